@@ -1,0 +1,332 @@
+"""Exact minimum-width back-and-forth (BFP) coverage of one convex area, in local metres.
+
+The paper's core (Algorithms 1-3): the convex hull, its antipodal pairs (Shamos), the minimum
+width by rotating calipers, BFP lines parallel to the supporting edge that attains it, and the entry
+and exit that minimise transit from take-off and to landing.
+
+Rotating calipers, vectorised: on a counter-clockwise convex polygon the edge directions increase
+monotonically through one turn. The vertex farthest from edge i (its antipodal vertex, where the
+opposite caliper touches) is where the edge direction passes ``angle_i + pi``, so all calipers are
+found by merging the edge-angle sequence with itself shifted by pi (one ``searchsorted``). The width
+function of a convex polygon is minimised with a caliper flush with an edge, so the minimum over
+edges of the distance to their antipodal vertex is the exact minimum width.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from numpy.typing import NDArray
+from shapely.geometry import LineString, MultiPoint, Polygon
+
+from gcs.errors import PlanError
+
+XY = tuple[float, float]
+Array = NDArray[np.float64]
+
+#: Directions whose line count ties with the best are compared by flight length (Algorithm 1);
+#: at most this many of the narrowest are tried (a circle has thousands of near-equal edges).
+MAX_DIRECTION_CANDIDATES = 8
+
+
+# --- hull and calipers --------------------------------------------------------------------------
+
+
+def convex_hull(points_m: Array) -> Array:
+    """Convex hull of (n, 2) points as (m, 2) vertices, counter-clockwise, no collinear vertices."""
+    pts = np.asarray(points_m, dtype=float)
+    hull = shapely.convex_hull(MultiPoint(pts))
+    if not isinstance(hull, Polygon) or hull.area <= 0.0:
+        raise PlanError(
+            f"points span no area (hull is a {hull.geom_type}); give at least 3 corners"
+        )
+    ring = np.asarray(shapely.get_coordinates(shapely.normalize(hull).exterior))[:-1]
+    if _signed_area(ring) < 0:
+        ring = ring[::-1]
+    return _drop_collinear(ring)
+
+
+def _signed_area(ring: Array) -> float:
+    x, y = ring[:, 0], ring[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+
+
+def _drop_collinear(ring: Array) -> Array:
+    scale = float(np.ptp(ring, axis=0).max())
+    while len(ring) > 3:
+        prev, nxt = np.roll(ring, 1, axis=0), np.roll(ring, -1, axis=0)
+        cross = (ring[:, 0] - prev[:, 0]) * (nxt[:, 1] - prev[:, 1]) - (ring[:, 1] - prev[:, 1]) * (
+            nxt[:, 0] - prev[:, 0]
+        )
+        keep = np.abs(cross) > 1e-12 * scale * scale
+        if keep.all():
+            break
+        ring = ring[keep]
+    return ring
+
+
+def edge_calipers(hull_m: Array) -> NDArray[np.int64]:
+    """For each edge i (hull[i] -> hull[i+1]) the index of its antipodal vertex (farthest away)."""
+    n = len(hull_m)
+    edges = np.roll(hull_m, -1, axis=0) - hull_m
+    turn = np.arctan2(
+        edges[:, 0] * np.roll(edges, -1, axis=0)[:, 1]
+        - edges[:, 1] * np.roll(edges, -1, axis=0)[:, 0],
+        np.einsum("ij,ij->i", edges, np.roll(edges, -1, axis=0)),
+    )
+    # angle[k] is the direction of edge k, unwrapped to increase over two turns (edges 0..2n-1).
+    angle = np.concatenate([[0.0], np.cumsum(np.concatenate([turn, turn]))[:-1]])
+    j = np.searchsorted(angle, angle[:n] + math.pi, side="left")
+    # Vertex j starts edge j: the first edge turned at least pi from edge i. Floating-point ties
+    # (parallel edges) are settled by the neighbours' true distances below.
+    cand = np.stack([j - 1, j, j + 1], axis=1) % n
+    dist = _edge_distance(hull_m, np.arange(n)[:, None], cand)
+    best = cand[np.arange(n), np.argmax(dist, axis=1)]
+    return np.asarray(best, dtype=np.int64)
+
+
+def _edge_distance(
+    hull_m: Array, edge_idx: NDArray[np.int64], vert_idx: NDArray[np.int64]
+) -> Array:
+    """Distance of vertices from the supporting lines of edges (broadcasting index arrays)."""
+    n = len(hull_m)
+    a = hull_m[edge_idx]
+    e = hull_m[(edge_idx + 1) % n] - a
+    v = hull_m[vert_idx] - a
+    cross = e[..., 0] * v[..., 1] - e[..., 1] * v[..., 0]
+    return np.asarray(cross / np.hypot(e[..., 0], e[..., 1]), dtype=float)
+
+
+def antipodal_pairs(hull_m: Array) -> set[tuple[int, int]]:
+    """All antipodal vertex pairs (i < j) of a counter-clockwise convex polygon (Shamos).
+
+    Two vertices are antipodal when parallel lines of support pass through them; every such pair
+    is an end of an edge together with that edge's antipodal vertex, or two vertices of two
+    parallel edges.
+    """
+    n = len(hull_m)
+    anti = edge_calipers(hull_m)
+    pairs: set[tuple[int, int]] = set()
+    widths = _edge_distance(hull_m, np.arange(n), anti)
+    for i in range(n):
+        j = int(anti[i])
+        opposite = [j]
+        # A parallel opposite edge: both of its ends touch the caliper.
+        for k in ((j + 1) % n, (j - 1) % n):
+            if abs(float(_edge_distance(hull_m, np.array(i), np.array(k))) - widths[i]) <= 1e-9 * (
+                1.0 + abs(widths[i])
+            ):
+                opposite.append(k)
+        for end in (i, (i + 1) % n):
+            for k in opposite:
+                if k != end:
+                    pairs.add((min(end, k), max(end, k)))
+    return pairs
+
+
+@dataclass(frozen=True, slots=True)
+class EdgeWidth:
+    """The width of a convex polygon measured across one of its edges."""
+
+    edge_index: int
+    width_m: float
+    azimuth_deg: float  # direction of the edge, clockwise from north, folded to [0, 180)
+
+
+def edge_widths(hull_m: Array) -> tuple[EdgeWidth, ...]:
+    """The caliper width across every hull edge, narrowest first."""
+    n = len(hull_m)
+    anti = edge_calipers(hull_m)
+    widths = _edge_distance(hull_m, np.arange(n), anti)
+    edges = np.roll(hull_m, -1, axis=0) - hull_m
+    az = np.degrees(np.arctan2(edges[:, 0], edges[:, 1])) % 180.0
+    order = np.argsort(widths, kind="stable")
+    return tuple(EdgeWidth(int(i), float(widths[i]), float(az[i])) for i in order)
+
+
+def min_width(hull_m: Array) -> EdgeWidth:
+    """The exact minimum width of a convex polygon and the edge that attains it."""
+    return edge_widths(hull_m)[0]
+
+
+# --- back-and-forth lines -----------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class Sweep:
+    """Back-and-forth lines across one area in one direction, in the order they are stacked."""
+
+    azimuth_deg: float
+    width_m: float
+    spacing_m: float
+    lines: tuple[tuple[XY, XY], ...]  # each line (start, end), all pointing the same way
+
+
+def line_count(usable_width_m: float, swath_m: float) -> int:
+    """``max(1, ceil(w / swath))``: the fewest lines whose strips span the width."""
+    if swath_m <= 0 or not math.isfinite(swath_m):
+        raise PlanError(f"swath_m={swath_m:g} must be a finite number > 0")
+    ratio = usable_width_m / swath_m
+    # A width that is an exact multiple of the swath up to rounding needs no extra line.
+    return max(1, math.ceil(ratio - 1e-9))
+
+
+def sweep_lines(area_m: Polygon, hull_m: Array, edge: EdgeWidth, swath_m: float) -> Sweep:
+    """Lines parallel to ``edge``, evenly spread, first and last half a strip inside.
+
+    Each line runs over the whole extent of the area inside its strip (the band of one spacing
+    centred on it), so corners that poke out between lines are still covered.
+    """
+    n_hull = len(hull_m)
+    a = hull_m[edge.edge_index]
+    e = hull_m[(edge.edge_index + 1) % n_hull] - a
+    u = e / np.hypot(e[0], e[1])  # along the lines
+    nrm = np.array([-u[1], u[0]])  # inward normal of a counter-clockwise polygon's edge
+    n_lines = line_count(edge.width_m, swath_m)
+    spacing = edge.width_m / n_lines
+    # The area in (s, t) coordinates: s along the lines, t across from the supporting edge.
+    rot = np.array([u, nrm])
+    coords = np.asarray(shapely.get_coordinates(area_m))
+    st_ring = (coords - a) @ rot.T
+    st_poly = Polygon(st_ring)
+    t_mid: Array = (np.arange(n_lines, dtype=float) + 0.5) * spacing
+    s_lo, s_hi = _band_extents(st_poly, t_mid - spacing / 2, t_mid + spacing / 2)
+    lines = []
+    for t, s0, s1 in zip(t_mid, s_lo, s_hi, strict=True):
+        p0 = a + s0 * u + t * nrm
+        p1 = a + s1 * u + t * nrm
+        lines.append(((float(p0[0]), float(p0[1])), (float(p1[0]), float(p1[1]))))
+    return Sweep(edge.azimuth_deg, edge.width_m, spacing, tuple(lines))
+
+
+def _band_extents(st_poly: Polygon, t_lo: Array, t_hi: Array) -> tuple[Array, Array]:
+    """Along-line extent of the polygon inside each band ``t_lo <= t <= t_hi``."""
+    xmin, _, xmax, _ = st_poly.bounds
+    pad = 1.0 + (xmax - xmin)
+    # Bands are widened by a hair so the first and last (flush with the hull) keep their extent.
+    eps = 1e-9 * pad
+    boxes = shapely.box(xmin - pad, t_lo - eps, xmax + pad, t_hi + eps)
+    parts = shapely.intersection(st_poly, boxes)
+    bounds = shapely.bounds(parts)
+    if np.isnan(bounds).any():
+        raise PlanError("a coverage line found no area inside its strip (degenerate area)")
+    return bounds[:, 0], bounds[:, 2]
+
+
+# --- the path through one area ------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class AreaRoute:
+    """One way to fly an area's lines: main way-points in order, entry first, exit last."""
+
+    sweep: Sweep
+    waypoints: tuple[XY, ...]
+    length_m: float
+
+    @property
+    def entry(self) -> XY:
+        """The first main way-point."""
+        return self.waypoints[0]
+
+    @property
+    def exit(self) -> XY:
+        """The last main way-point."""
+        return self.waypoints[-1]
+
+
+def _polyline_length(points: Sequence[XY]) -> float:
+    arr = np.asarray(points, dtype=float)
+    return float(np.hypot(*np.diff(arr, axis=0).T).sum()) if len(arr) > 1 else 0.0
+
+
+def route_options(sweep: Sweep) -> tuple[AreaRoute, ...]:
+    """The four boustrophedon routes: from either end of the first or of the last line."""
+    options = []
+    for stack in (sweep.lines, sweep.lines[::-1]):
+        for flip_first in (False, True):
+            pts: list[XY] = []
+            for k, (p0, p1) in enumerate(stack):
+                forward = (k % 2 == 0) != flip_first
+                pts.extend((p0, p1) if forward else (p1, p0))
+            options.append(AreaRoute(sweep, tuple(pts), _polyline_length(pts)))
+    return tuple(options)
+
+
+def distance_m(a: XY, b: XY) -> float:
+    """Straight-line distance between two local points, metres."""
+    return math.hypot(a[0] - b[0], a[1] - b[1])
+
+
+@dataclass(frozen=True, slots=True)
+class AreaCoverage:
+    """Everything the planner knows about covering one area."""
+
+    hull_m: Array
+    flight_area_m: Polygon  # the convex area the lines are planned over
+    min_width: EdgeWidth  # of the flight area
+    pond_min_width_m: float  # of the pond's own hull (before the margin)
+    candidates: tuple[tuple[AreaRoute, ...], ...]  # route options per tied direction
+
+
+def plan_area(pond_m: Polygon, swath_m: float, margin_m: float) -> AreaCoverage:
+    """Hull, minimum width and the candidate BFP routes of one pond (convex or over its hull)."""
+    if not math.isfinite(margin_m) or margin_m < 0:
+        raise PlanError(f"margin_m={margin_m} must be >= 0")
+    pond_hull = convex_hull(np.asarray(pond_m.exterior.coords))
+    pond_width = min_width(pond_hull)
+    inset = pond_m if margin_m == 0 else pond_m.buffer(-margin_m, join_style="mitre")
+    if inset.is_empty or inset.area <= 0:
+        raise PlanError(
+            f"margin_m={margin_m:g} leaves nothing to cover "
+            f"(the pond is {pond_width.width_m:.1f} m "
+            "wide); fix: use a margin below half the pond's width"
+        )
+    hull = convex_hull(np.asarray(shapely.get_coordinates(inset)))
+    flight_area = Polygon(hull)
+    widths = edge_widths(hull)
+    best_count = line_count(widths[0].width_m, swath_m)
+    tied = [w for w in widths if line_count(w.width_m, swath_m) == best_count]
+    chosen: list[EdgeWidth] = []
+    for w in tied:  # narrowest first; skip near-parallel repeats of a direction already tried
+        if all(abs((w.azimuth_deg - c.azimuth_deg + 90.0) % 180.0 - 90.0) > 0.5 for c in chosen):
+            chosen.append(w)
+        if len(chosen) == MAX_DIRECTION_CANDIDATES:
+            break
+    candidates = tuple(route_options(sweep_lines(flight_area, hull, w, swath_m)) for w in chosen)
+    return AreaCoverage(hull, flight_area, widths[0], pond_width.width_m, candidates)
+
+
+def observation_points(waypoints: Sequence[XY], per_leg: int) -> tuple[tuple[XY, str], ...]:
+    """Main way-points with ``per_leg`` evenly spaced observation points between each two."""
+    if per_leg < 0:
+        raise PlanError(f"observation points per leg = {per_leg} must be >= 0")
+    out: list[tuple[XY, str]] = []
+    for k, p in enumerate(waypoints):
+        if k > 0:
+            q = waypoints[k - 1]
+            for i in range(1, per_leg + 1):
+                f = i / (per_leg + 1)
+                out.append(((q[0] + f * (p[0] - q[0]), q[1] + f * (p[1] - q[1])), "observation"))
+        out.append((p, "main"))
+    return tuple(out)
+
+
+def coverage_ratio(pond_m: Polygon, lines: Sequence[tuple[XY, XY]], swath_m: float) -> float:
+    """Share of the pond inside the union of the lines' strips (``swath_m`` wide, flat ends)."""
+    strips = [LineString(line).buffer(swath_m / 2.0, cap_style="flat") for line in lines]
+    covered = shapely.union_all(strips).intersection(pond_m).area
+    return float(covered / pond_m.area)
+
+
+def outside_length_m(pond_m: Polygon, waypoints: Sequence[XY], swath_m: float) -> float:
+    """Length of the path farther than half a swath outside the pond (its strip misses the pond)."""
+    if len(waypoints) < 2:
+        return 0.0
+    # Buffering outward also shrinks holes by half a swath: a path over an island counts.
+    allowed = pond_m.buffer(swath_m / 2.0 + 1e-6)
+    return float(LineString(waypoints).difference(allowed).length)

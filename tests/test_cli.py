@@ -1,0 +1,138 @@
+"""`haucs plan` from the outside: files, --json, and one clear line for every bad input."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from gcs.cli import main
+from tests.conftest import BAD, MISSIONS, ROOT
+
+
+def run(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "gcs.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=cwd or ROOT,
+    )
+
+
+def test_plan_writes_every_file_and_json_prints_only_the_document(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    proc = run("plan", str(MISSIONS / "paper_wind_case_farm.geojson"), "--out", str(out), "--json")
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout)  # stdout is exactly one JSON document
+    assert doc["format"] == "haucs-plan/1"
+    assert proc.stderr == ""
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["aup-1.plan", "aup-1.waypoints", "plan.geojson", "plan.json", "plan.png"]
+    assert (out / "plan.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert json.loads((out / "plan.json").read_text()) == doc
+
+
+def test_default_output_folder_and_summary(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    assert main(["plan", str(MISSIONS / "id_hagerman_raceway_37deg.geojson")]) == 0
+    out = capsys.readouterr().out
+    assert "aup-1: 1 area(s), 2 lines" in out
+    assert (tmp_path / "id_hagerman_raceway_37deg-plan" / "plan.json").exists()
+
+
+def test_southern_and_western_coordinates_are_values(tmp_path: Path) -> None:
+    farm = MISSIONS / "fl_fort_pierce_single_pond.geojson"
+    assert (
+        main(
+            [
+                "plan",
+                str(farm),
+                "--home",
+                "27.5253,-80.3588",
+                "--land",
+                "27.527,-80.3562",
+                "--out",
+                str(tmp_path),
+                "--json",
+            ]
+        )
+        == 0
+    )
+
+
+def test_hull_planning_warns_on_stderr(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert (
+        main(["plan", str(MISSIONS / "al_auburn_l_shaped_pond.geojson"), "--out", str(tmp_path)])
+        == 0
+    )
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith("haucs: warning: pond 'L-shaped research pond'")
+
+
+BAD_ARGS = [
+    (["plan", "MISSING.geojson"], "no such file"),
+    (["plan", "{farm}", "--swath-m", "0"], "argument --swath-m: '0' must be a number > 0"),
+    (["plan", "{farm}", "--swath-m", "ten"], "'ten' is not a number"),
+    (["plan", "{farm}", "--margin-m", "-1"], "must be a number >= 0"),
+    (["plan", "{farm}", "--home", "27.5"], "'27.5' is not LAT,LON"),
+    (["plan", "{farm}", "--home", "-80.3,27.5,9"], "is not LAT,LON"),
+    (["plan", "{farm}", "--land", "127.5,-80.3"], "out of range"),
+    (
+        ["plan", "{farm}", "--aups", "3"],
+        "aups=3: splitting a farm among several AUPs is not available",
+    ),
+    (["plan", "{farm}", "--flavour", "inav"], "invalid choice: 'inav'"),
+    (["plan", "{farm}", "--margin-m", "150"], "margin_m=150 leaves nothing to cover"),
+    (["plan", "{farm}", "--home", "28.5,-80.3"], "home is 10"),
+    (["plan", "{farm}", "--observation-points", "-2"], "'-2' must be >= 0"),
+    (["frobnicate"], "invalid choice: 'frobnicate'"),
+    ([], "the following arguments are required: COMMAND"),
+]
+
+
+@pytest.mark.parametrize(
+    ("argv", "words"), BAD_ARGS, ids=[" ".join(a[0]) or "none" for a in BAD_ARGS]
+)
+def test_bad_arguments_exit_2_with_one_line_and_write_nothing(
+    argv: list[str], words: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    farm = str(MISSIONS / "fl_fort_pierce_single_pond.geojson")
+    out = tmp_path / "out"
+    args = [a.replace("{farm}", farm) for a in argv]
+    if args and args[0] == "plan":
+        args += ["--out", str(out)]
+    with pytest.raises(SystemExit) as info:
+        raise SystemExit(main(args))
+    assert info.value.code == 2
+    captured = capsys.readouterr()
+    lines = captured.err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("haucs: error: "), captured.err
+    assert words in lines[0]
+    assert captured.out == ""
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in BAD.glob("*.geojson")))
+def test_every_bad_farm_file_exits_2_with_one_line(
+    name: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "out"
+    assert main(["plan", str(BAD / name), "--out", str(out)]) == 2
+    captured = capsys.readouterr()
+    lines = captured.err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"haucs: error: {BAD / name}: ")
+    assert "fix:" in lines[0] or "--max-extent-km" in lines[0]
+    assert captured.out == "" and not out.exists()
+
+
+def test_a_real_process_prints_no_traceback(tmp_path: Path) -> None:
+    proc = run("plan", str(BAD / "bowtie_self_intersecting.geojson"), "--out", str(tmp_path / "o"))
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
+    assert proc.stdout == "" and not (tmp_path / "o").exists()

@@ -1,0 +1,269 @@
+"""Loading and validating farm files: every defect is one clear error, every valid form loads."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from gcs.farm import FarmError, load_farm, parse_farm
+from tests.conftest import BAD, FARMS, MISSIONS, collection, feature, rect
+
+LON, LAT = -80.3588, 27.5253  # Fort Pierce, FL
+SQUARE = rect(LON, LAT, 0.002, 0.0018)
+
+# file in tests/data/farms/bad -> words the message must contain (the category of expected_errors)
+BAD_FILES = {
+    "bowtie_self_intersecting.geojson": ["'bow-tie'", "self-intersection", "lon -80.", "fix:"],
+    "too_few_distinct_vertices.geojson": ["'degenerate'", "2 distinct vertices", "fix:"],
+    "ring_only_three_positions.geojson": ["'short ring'", "3 positions", "at least 4", "fix:"],
+    "collinear_points.geojson": ["'collinear'", "zero area", "collinear", "fix:"],
+    "latlon_swapped_out_of_range.geojson": ["'swapped AR'", "latitude -91.9", "[lat, lon]", "fix:"],
+    "unclosed_ring.geojson": ["'unclosed'", "not closed", "fix: repeat the first position"],
+    "empty_featurecollection.geojson": ["no pond polygons", "fix:"],
+    "feature_null_geometry.geojson": ["'pond 9 (not surveyed yet)'", "geometry is null", "fix:"],
+    "linestring_not_polygon.geojson": ["'levee centreline'", "'LineString'", "fix:"],
+    "invalid_json_truncated.geojson": ["invalid JSON at line", "truncated", "fix:"],
+    "nan_coordinate.geojson": ["invalid JSON at line 1 column", "NaN", "fix:"],
+    "huge_farm_200km.geojson": ["spans 234", "km", "--max-extent-km"],
+}
+
+
+def test_every_bad_sample_file_is_listed() -> None:
+    expected = json.loads((BAD / "expected_errors.json").read_text())["files"]
+    assert set(expected) == set(BAD_FILES)
+
+
+@pytest.mark.parametrize("name", sorted(BAD_FILES))
+def test_bad_sample_files_are_rejected_with_a_clear_line(name: str) -> None:
+    with pytest.raises(FarmError) as info:
+        load_farm(BAD / name)
+    message = str(info.value)
+    assert "\n" not in message
+    assert message.startswith(str(BAD / name))
+    for words in BAD_FILES[name]:
+        assert words in message, message
+
+
+def _poly_feature(coords: Any, name: str = "P1") -> dict[str, Any]:
+    return feature(coords, name=name)
+
+
+def _ring(*pts: tuple[float, float]) -> list[list[float]]:
+    return [[x, y] for x, y in (*pts, pts[0])]
+
+
+SQ = [(LON, LAT), (LON + 0.002, LAT), (LON + 0.002, LAT + 0.0018), (LON, LAT + 0.0018)]
+
+# (case, GeoJSON text or object, words the message must contain)
+DEFECTS: list[tuple[str, Any, list[str]]] = [
+    ("infinity", '{"type": "Polygon", "coordinates": [[[1, Infinity]]]}', ["Infinity", "line 1"]),
+    ("string coordinate", _poly_feature([[[LON, "27.5"], *SQUARE[0][1:]]]), ['latitude "27.5"']),
+    ("boolean coordinate", _poly_feature([[[True, LAT], *SQUARE[0][1:]]]), ["longitude true"]),
+    ("position too short", _poly_feature([[[LON], *SQUARE[0][1:]]]), ["[-80.3588]", "[lon, lat]"]),
+    ("empty features", collection(), ["no pond polygons"]),
+    ("missing features", {"type": "FeatureCollection"}, ["no 'features' list"]),
+    ("top level array", [1, 2], ["JSON list", "FeatureCollection"]),
+    ("unknown type", {"type": "Topology"}, ["'Topology'"]),
+    ("point feature", feature([LON, LAT], "Point", name="gps"), ["'gps'", "'Point'"]),
+    ("geometry collection", feature([], "GeometryCollection"), ["'GeometryCollection'"]),
+    ("polygon without rings", _poly_feature([]), ["no rings"]),
+    ("multipolygon empty", feature([], "MultiPolygon", name="M"), ["MultiPolygon has no polygons"]),
+    (
+        "multipolygon bad part",
+        feature([SQUARE, [[[LON, LAT]]]], "MultiPolygon", name="M"),
+        ["'M part 1'", "1 positions"],
+    ),
+    (
+        "feature not a feature",
+        collection({"type": "Polygon"}),
+        ["features[0]", "not a GeoJSON Feature"],
+    ),
+    (
+        "unclosed hole",
+        _poly_feature(
+            [
+                SQUARE[0],
+                [
+                    [LON + 0.0005, LAT + 0.0005],
+                    [LON + 0.001, LAT + 0.0005],
+                    [LON + 0.001, LAT + 0.001],
+                    [LON + 0.0005, LAT + 0.001],
+                ],
+            ]
+        ),
+        ["hole 1", "not closed"],
+    ),
+    (
+        "hole outside shell",
+        _poly_feature(
+            [SQUARE[0], _ring((LON + 0.01, LAT), (LON + 0.011, LAT), (LON + 0.011, LAT + 0.001))]
+        ),
+        ["hole lies outside shell", "near lon", "fix: move the hole"],
+    ),
+    (
+        "overlapping ponds",
+        collection(
+            _poly_feature(SQUARE, "A"), _poly_feature(rect(LON + 0.001, LAT, 0.002, 0.0018), "B")
+        ),
+        ["'A' and 'B' overlap", "m2"],
+    ),
+    (
+        "lon 0-360",
+        _poly_feature(rect(279.6412, LAT, 0.002, 0.0018)),
+        ["longitude 279.641", "0-360", "-80.3588"],
+    ),
+    (
+        "projected metres",
+        _poly_feature(rect(500000.0, 3045000.0, 200.0, 180.0)),
+        ["projected metres", "EPSG:4326"],
+    ),
+    ("latitude over 90", _poly_feature(rect(LON, 95.0, 0.002, 0.0018)), ["latitude 95"]),
+    (
+        "two sites",
+        collection(
+            _poly_feature(SQUARE, "FL"), _poly_feature(rect(-89.47, 37.70, 0.002, 0.0018), "IL")
+        ),
+        ["spans", "split the file by site"],
+    ),
+    (
+        "self touching ring",
+        _poly_feature(
+            [
+                _ring(
+                    (LON, LAT),
+                    (LON + 0.002, LAT),
+                    (LON + 0.001, LAT + 0.001),
+                    (LON + 0.002, LAT + 0.002),
+                    (LON, LAT + 0.002),
+                    (LON + 0.001, LAT + 0.001),
+                )
+            ]
+        ),
+        ["self-intersection", "near lon"],
+    ),
+]
+
+
+@pytest.mark.parametrize(("case", "doc", "words"), DEFECTS, ids=[d[0] for d in DEFECTS])
+def test_defects_give_one_line_naming_the_value_and_a_fix(
+    case: str, doc: Any, words: list[str]
+) -> None:
+    text = doc if isinstance(doc, str) else json.dumps(doc)
+    with pytest.raises(FarmError) as info:
+        parse_farm(text, source="f.geojson")
+    message = str(info.value)
+    assert "\n" not in message and message.startswith("f.geojson: ")
+    assert "fix:" in message
+    for w in words:
+        assert w in message, message
+
+
+def test_missing_file_and_directory_are_clear(tmp_path: Path) -> None:
+    with pytest.raises(FarmError, match="no such file"):
+        load_farm(tmp_path / "nope.geojson")
+    with pytest.raises(FarmError, match="is a directory"):
+        load_farm(tmp_path)
+    binary = tmp_path / "x.geojson"
+    binary.write_bytes(b"\xff\xfe\x00garbage")
+    with pytest.raises(FarmError, match="not UTF-8"):
+        load_farm(binary)
+
+
+def test_extent_limit_can_be_raised() -> None:
+    farm = load_farm(BAD / "huge_farm_200km.geojson", max_extent_m=300_000)
+    assert farm.ponds[0].area_m2 == pytest.approx(23998737817.9, rel=1e-4)
+
+
+@pytest.mark.parametrize(
+    "doc",
+    [
+        {"type": "Polygon", "coordinates": SQUARE},
+        {"type": "MultiPolygon", "coordinates": [SQUARE]},
+        feature(SQUARE, name="x"),
+        collection(feature(SQUARE, name="x")),
+    ],
+    ids=["bare polygon", "multipolygon", "feature", "collection"],
+)
+def test_every_container_form_loads(doc: dict[str, Any]) -> None:
+    farm = parse_farm(json.dumps(doc))
+    assert len(farm.ponds) == 1
+    assert farm.ponds[0].area_m2 == pytest.approx(farm.ponds[0].polygon_m.area, rel=1e-4)
+
+
+def test_orientation_repeats_and_elevation_do_not_matter() -> None:
+    base = parse_farm(json.dumps(feature(SQUARE))).ponds[0]
+    ring = SQUARE[0]
+    clockwise = [ring[::-1]]
+    repeated = [[ring[0], ring[0], ring[1], ring[1], ring[2], ring[3], ring[4]]]
+    collinear_extra = [[ring[0], [(ring[0][0] + ring[1][0]) / 2, ring[0][1]], *ring[1:]]]
+    elevated = [[[x, y, 12.5] for x, y in ring]]
+    for coords in (clockwise, repeated, collinear_extra, elevated):
+        pond = parse_farm(json.dumps(feature(coords))).ponds[0]
+        # A vertex added on a parallel of latitude moves the geodesic edge by millimetres.
+        assert pond.area_m2 == pytest.approx(base.area_m2, rel=1e-5)
+        assert pond.polygon_m.symmetric_difference(base.polygon_m).area < 0.5
+
+
+def test_names_come_from_name_id_or_number_then_the_index() -> None:
+    docs = collection(
+        feature(rect(LON, LAT, 0.001, 0.001), name="North pond"),
+        feature(rect(LON + 0.002, LAT, 0.001, 0.001), id="P-7"),
+        feature(rect(LON + 0.004, LAT, 0.001, 0.001), number=41),
+        {**feature(rect(LON + 0.006, LAT, 0.001, 0.001)), "id": "fid"},
+        feature(rect(LON + 0.008, LAT, 0.001, 0.001)),
+        feature(
+            [rect(LON + 0.010, LAT, 0.001, 0.001), rect(LON + 0.012, LAT, 0.001, 0.001)],
+            "MultiPolygon",
+            name="twin",
+        ),
+    )
+    names = [p.name for p in parse_farm(json.dumps(docs)).ponds]
+    assert names == ["North pond", "P-7", "41", "fid", "#4", "twin part 0", "twin part 1"]
+
+
+def test_ponds_sharing_a_levee_are_fine() -> None:
+    docs = collection(
+        feature(rect(LON, LAT, 0.001, 0.001)), feature(rect(LON + 0.001, LAT, 0.001, 0.001))
+    )
+    assert len(parse_farm(json.dumps(docs)).ponds) == 2
+
+
+def test_holes_are_kept_and_subtracted_from_the_area() -> None:
+    farm = load_farm(MISSIONS / "tx_pond_with_island_and_aerator_holes.geojson")
+    pond = farm.ponds[0]
+    assert len(pond.holes_lonlat) == 2 and pond.has_holes
+    assert pond.area_m2 == pytest.approx(45630.41, rel=1e-4)
+
+
+def test_the_raw_published_file_is_refused_as_two_sites() -> None:
+    with pytest.raises(FarmError, match=r"spans 14\d\d\.\d km"):
+        load_farm(FARMS / "haucs_ponds_raw.geojson")
+
+
+@pytest.mark.parametrize(
+    ("lon", "lat"),
+    [
+        (179.9995, 10.0),
+        (-0.0005, -33.9),
+        (6.0005, 60.0),
+        (-150.0, 78.2),
+        (12.0, -54.8),
+        (-2.9995, 0.0),
+    ],
+    ids=["antimeridian", "greenwich south", "utm boundary", "arctic", "far south", "equator"],
+)
+def test_any_place_on_earth_loads(lon: float, lat: float) -> None:
+    ring = [
+        [lon, lat],
+        [lon + 0.002, lat],
+        [lon + 0.002, lat + 0.001],
+        [lon, lat + 0.001],
+        [lon, lat],
+    ]
+    ring = [[(x + 180.0) % 360.0 - 180.0, y] for x, y in ring]
+    farm = parse_farm(json.dumps(feature([ring])))
+    pond = farm.ponds[0]
+    assert pond.polygon_m.area == pytest.approx(pond.area_m2, rel=1e-5)

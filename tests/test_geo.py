@@ -1,0 +1,42 @@
+"""The local frame agrees with geodesic distances to better than 1 mm per km, anywhere on Earth."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gcs.geo import WGS84_GEOD, GeoReference, geodesic_distance_m, wrap_lon_deg
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.floats(-84.0, 84.0),
+    st.floats(-180.0, 180.0),
+    st.lists(st.tuples(st.floats(0, 360), st.floats(0, 10_000)), min_size=2, max_size=2),
+)
+def test_planar_distances_match_geodesic_within_1mm_per_km(
+    lat0: float, lon0: float, offsets: list[tuple[float, float]]
+) -> None:
+    georef = GeoReference(lat_deg=lat0, lon_deg=lon0)
+    pts = []
+    for az, dist in offsets:  # two points up to 10 km from the centre
+        lon, lat, _ = WGS84_GEOD.fwd(lon0, lat0, az, dist)
+        pts.append((lon, lat))
+    (e1, n1), (e2, n2) = (georef.point_to_local(*p) for p in pts)
+    planar = math.hypot(e2 - e1, n2 - n1)
+    geodesic = geodesic_distance_m(*pts[0], *pts[1])
+    assert abs(planar - geodesic) <= 1e-6 * geodesic + 1e-5  # 1 mm per km, 10 um floor
+    for (lon, lat), (e, n) in zip(pts, [(e1, n1), (e2, n2)], strict=True):
+        lon_back, lat_back = georef.point_to_geo(e, n)
+        assert abs(wrap_lon_deg(lon_back - lon)) < 1e-9 and abs(lat_back - lat) < 1e-9
+
+
+def test_centre_of_a_farm_across_the_antimeridian() -> None:
+    georef = GeoReference.centred_on([(179.999, -16.0), (-179.999, -16.01)])
+    assert abs(abs(georef.lon_deg) - 180.0) < 1e-9
+    assert abs(georef.lat_deg + 16.005) < 1e-12
+    e, _ = georef.to_local(np.array([179.999, -179.999]), np.array([-16.0, -16.0]))
+    assert abs(e[1] - e[0] - geodesic_distance_m(179.999, -16.0, -179.999, -16.0)) < 1e-3

@@ -1,0 +1,153 @@
+"""Whole-farm planning: entry and exit, visiting order, the 60-pond farm's golden summary."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import os
+
+import pytest
+from shapely.geometry import Polygon
+
+from gcs.coverage import distance_m, plan_area
+from gcs.errors import PlanError
+from gcs.farm import load_farm
+from gcs.planner import PlanParams, best_routes, plan_farm, visit_order
+from tests.conftest import DATA, MISSIONS
+
+GOLDEN = DATA / "golden" / "lh_farm_60_summary.json"
+
+
+def summary(plan) -> dict:  # type: ignore[no-untyped-def,type-arg]
+    aup = plan.aups[0]
+    return {
+        "areas": [
+            {
+                "name": a.pond.name,
+                "lines": len(a.route.sweep.lines),
+                "min_width_m": round(a.coverage.pond_min_width_m, 3),
+                "sweep_azimuth_deg": round(a.route.sweep.azimuth_deg, 2),
+                "method": a.method,
+            }
+            for a in aup.areas
+        ],
+        "lines": sum(len(a.route.sweep.lines) for a in aup.areas),
+        "path_length_m": round(aup.path_length_m),
+    }
+
+
+def test_the_real_60_pond_farm_plans_cleanly_and_matches_its_golden_summary() -> None:
+    farm = load_farm(MISSIONS / "lh_farm_60_ponds.geojson")
+    plan = plan_farm(farm, PlanParams(swath_m=10.0))
+    got = summary(plan)
+    assert sorted(a["name"] for a in got["areas"]) == sorted(p.name for p in farm.ponds)
+    assert all(a.coverage_ratio >= 0.999 for a in plan.aups[0].areas)
+    if os.environ.get("HAUCS_UPDATE_GOLDEN"):
+        GOLDEN.parent.mkdir(parents=True, exist_ok=True)
+        GOLDEN.write_text(json.dumps(got, indent=1) + "\n")
+    want = json.loads(GOLDEN.read_text())
+    assert got["areas"] == want["areas"]
+    assert got["lines"] == want["lines"]
+    assert got["path_length_m"] == pytest.approx(want["path_length_m"], abs=1.0)
+
+
+def test_single_pond_entry_and_exit_minimise_algorithm_1_cost() -> None:
+    farm = load_farm(MISSIONS / "fl_fort_pierce_single_pond.geojson")
+    pond = farm.ponds[0]
+    x0, y0, x1, y1 = pond.polygon_m.bounds
+    for home, land in [((x0 - 50, y0 - 50), (x1 + 80, y1 + 10)), ((x1 + 5, y0), (x1 + 5, y0))]:
+        home_ll = farm.georef.point_to_geo(*home)
+        land_ll = farm.georef.point_to_geo(*land)
+        params = PlanParams(
+            home_lat_lon_deg=(home_ll[1], home_ll[0]), land_lat_lon_deg=(land_ll[1], land_ll[0])
+        )
+        plan = plan_farm(farm, params)
+        aup = plan.aups[0]
+        cov = plan_area(pond.polygon_m, params.swath_m, 0.0)
+        brute = min(
+            distance_m(aup.home_m, r.entry) + r.length_m + distance_m(r.exit, aup.land_m)
+            for group in cov.candidates
+            for r in group
+        )
+        assert aup.path_length_m == pytest.approx(brute, rel=1e-9)
+        assert distance_m(aup.home_m, home) < 1e-6 and distance_m(aup.land_m, land) < 1e-6
+
+
+def _squares(n: int) -> list:  # type: ignore[type-arg]
+    return [
+        Polygon([(x, y), (x + 60, y), (x + 60, y + 45), (x, y + 45)])
+        for x, y in [(0, 0), (200, 30), (90, 170), (260, 220), (-120, 140)][:n]
+    ]
+
+
+@pytest.mark.parametrize("n", [2, 3, 4])
+def test_route_choice_is_exact_for_the_order(n: int) -> None:
+    covs = [plan_area(p, 10.0, 0.0) for p in _squares(n)]
+    start, end = (-50.0, -50.0), (300.0, 0.0)
+    chosen = best_routes(covs, start, end)
+    options = [[r for g in c.candidates for r in g] for c in covs]
+
+    def cost(routes) -> float:  # type: ignore[no-untyped-def]
+        pts = [start]
+        total = 0.0
+        for r in routes:
+            total += distance_m(pts[-1], r.entry) + r.length_m
+            pts.append(r.exit)
+        return total + distance_m(pts[-1], end)
+
+    assert cost(chosen) == pytest.approx(
+        min(cost(c) for c in itertools.product(*options)), rel=1e-12
+    )
+
+
+def test_visit_order_is_a_permutation_no_longer_than_any_2opt_move() -> None:
+    pts = [(math.cos(k * 2.4) * 500 + k * 7, math.sin(k * 1.7) * 400) for k in range(25)]
+    start, end = (0.0, -600.0), (0.0, -600.0)
+    order = visit_order(pts, start, end)
+    assert sorted(order) == list(range(25))
+    tour = [start, *[pts[i] for i in order], end]
+
+    def length(t) -> float:  # type: ignore[no-untyped-def]
+        return sum(distance_m(a, b) for a, b in itertools.pairwise(t))
+
+    base = length(tour)
+    for i in range(1, 25):
+        for j in range(i + 1, 26):
+            assert length(tour[:i] + tour[i : j + 1][::-1] + tour[j + 1 :]) >= base - 1e-6
+
+
+def test_nonconvex_and_holed_ponds_are_planned_over_the_hull_with_a_warning() -> None:
+    for name, words in [
+        ("al_auburn_l_shaped_pond.geojson", "is not convex"),
+        ("tx_pond_with_island_and_aerator_holes.geojson", "has no-fly holes"),
+    ]:
+        plan = plan_farm(load_farm(MISSIONS / name), PlanParams())
+        area = plan.aups[0].areas[0]
+        assert area.method == "hull"
+        assert plan.warnings and words in plan.warnings[0]
+        assert area.outside_length_m > 10.0
+        assert f"{area.outside_length_m:.0f} m flown outside" in plan.warnings[0]
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "words"),
+    [
+        ({"aups": 3}, "aups=3: splitting a farm"),
+        ({"swath_m": -1.0}, "swath_m=-1 must be > 0"),
+        ({"alt_m": 500.0}, "alt_m=500"),
+        ({"speed_m_s": float("nan")}, "speed_m_s=nan"),
+        ({"flavour": "inav"}, "flavour='inav'"),
+        ({"home_lat_lon_deg": (127.5, -80.35)}, "home=127.5,-80.35 is not LAT,LON"),
+        ({"observation_points": -1}, "observation_points=-1"),
+    ],
+)
+def test_bad_parameters_are_refused_clearly(kwargs: dict, words: str) -> None:  # type: ignore[type-arg]
+    with pytest.raises(PlanError, match=words.replace("(", r"\(")):
+        PlanParams(**kwargs)
+
+
+def test_home_far_from_the_farm_is_refused() -> None:
+    farm = load_farm(MISSIONS / "fl_fort_pierce_single_pond.geojson")
+    with pytest.raises(PlanError, match=r"home is .* km from the farm"):
+        plan_farm(farm, PlanParams(home_lat_lon_deg=(27.0, -80.0)))
