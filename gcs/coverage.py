@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 from numpy.typing import NDArray
-from shapely.geometry import LineString, MultiPoint, Polygon
+from shapely.geometry import LineString, Polygon
 
 from gcs.errors import PlanError
 
@@ -36,57 +36,51 @@ MAX_DIRECTION_CANDIDATES = 8
 # --- hull and calipers --------------------------------------------------------------------------
 
 
+def _next(a: Array) -> Array:
+    """``a`` shifted by one, wrapping (``np.roll(a, -1)``, which is ten times slower)."""
+    return np.concatenate((a[1:], a[:1]))
+
+
+def _prev(a: Array) -> Array:
+    """``a`` shifted back by one, wrapping (``np.roll(a, 1)``)."""
+    return np.concatenate((a[-1:], a[:-1]))
+
+
 def convex_hull(points_m: Array) -> Array:
     """Convex hull of (n, 2) points as (m, 2) vertices, counter-clockwise, no collinear vertices."""
     pts = np.asarray(points_m, dtype=float)
-    hull = shapely.convex_hull(MultiPoint(pts))
+    # The hull of one LineString through the points: GEOS builds one geometry, not n points.
+    hull = shapely.convex_hull(shapely.linestrings(pts)) if len(pts) > 1 else Polygon()
     if not isinstance(hull, Polygon) or hull.area <= 0.0:
         raise PlanError(
             f"points span no area (hull is a {hull.geom_type}); give at least 3 corners"
         )
-    ring = np.asarray(shapely.get_coordinates(shapely.normalize(hull).exterior))[:-1]
-    if _signed_area(ring) < 0:
-        ring = ring[::-1]
-    return _drop_collinear(ring)
-
-
-def _signed_area(ring: Array) -> float:
+    ring = np.asarray(shapely.get_coordinates(hull))[:-1]
     x, y = ring[:, 0], ring[:, 1]
-    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+    # GEOS returns the hull without collinear vertices; its orientation is not promised.
+    return ring if float(x @ _next(y) - _next(x) @ y) > 0 else ring[::-1]
 
 
-def _drop_collinear(ring: Array) -> Array:
-    scale = float(np.ptp(ring, axis=0).max())
-    while len(ring) > 3:
-        prev, nxt = np.roll(ring, 1, axis=0), np.roll(ring, -1, axis=0)
-        cross = (ring[:, 0] - prev[:, 0]) * (nxt[:, 1] - prev[:, 1]) - (ring[:, 1] - prev[:, 1]) * (
-            nxt[:, 0] - prev[:, 0]
-        )
-        keep = np.abs(cross) > 1e-12 * scale * scale
-        if keep.all():
-            break
-        ring = ring[keep]
-    return ring
+def caliper_widths(hull_m: Array) -> tuple[NDArray[np.int64], Array]:
+    """For each edge i (hull[i] -> hull[i+1]): its antipodal vertex and the width across it."""
+    n = len(hull_m)
+    e = _next(hull_m) - hull_m
+    ex, ey = e[:, 0], e[:, 1]
+    # Edge directions relative to edge 0 increase through one turn on a counter-clockwise hull.
+    angle = np.arctan2(ey, ex)
+    rel = (angle - angle[0]) % (2.0 * math.pi)
+    # Vertex j starts the first edge turned at least pi from edge i: the opposite caliper touches
+    # it, so it is the vertex farthest from edge i. Where that edge is parallel to edge i (a
+    # floating-point tie) both of its ends are equally far, so either is exact.
+    j = np.searchsorted(np.concatenate((rel, rel + 2.0 * math.pi)), rel + math.pi) % n
+    v = hull_m[j] - hull_m
+    width = (ex * v[:, 1] - ey * v[:, 0]) / np.hypot(ex, ey)
+    return j.astype(np.int64), width
 
 
 def edge_calipers(hull_m: Array) -> NDArray[np.int64]:
     """For each edge i (hull[i] -> hull[i+1]) the index of its antipodal vertex (farthest away)."""
-    n = len(hull_m)
-    edges = np.roll(hull_m, -1, axis=0) - hull_m
-    turn = np.arctan2(
-        edges[:, 0] * np.roll(edges, -1, axis=0)[:, 1]
-        - edges[:, 1] * np.roll(edges, -1, axis=0)[:, 0],
-        np.einsum("ij,ij->i", edges, np.roll(edges, -1, axis=0)),
-    )
-    # angle[k] is the direction of edge k, unwrapped to increase over two turns (edges 0..2n-1).
-    angle = np.concatenate([[0.0], np.cumsum(np.concatenate([turn, turn]))[:-1]])
-    j = np.searchsorted(angle, angle[:n] + math.pi, side="left")
-    # Vertex j starts edge j: the first edge turned at least pi from edge i. Floating-point ties
-    # (parallel edges) are settled by the neighbours' true distances below.
-    cand = np.stack([j - 1, j, j + 1], axis=1) % n
-    dist = _edge_distance(hull_m, np.arange(n)[:, None], cand)
-    best = cand[np.arange(n), np.argmax(dist, axis=1)]
-    return np.asarray(best, dtype=np.int64)
+    return caliper_widths(hull_m)[0]
 
 
 def _edge_distance(
@@ -109,22 +103,18 @@ def antipodal_pairs(hull_m: Array) -> set[tuple[int, int]]:
     parallel edges.
     """
     n = len(hull_m)
-    anti = edge_calipers(hull_m)
+    anti, widths = caliper_widths(hull_m)
+    edge = np.arange(n)
     pairs: set[tuple[int, int]] = set()
-    widths = _edge_distance(hull_m, np.arange(n), anti)
-    for i in range(n):
-        j = int(anti[i])
-        opposite = [j]
-        # A parallel opposite edge: both of its ends touch the caliper.
-        for k in ((j + 1) % n, (j - 1) % n):
-            if abs(float(_edge_distance(hull_m, np.array(i), np.array(k))) - widths[i]) <= 1e-9 * (
-                1.0 + abs(widths[i])
-            ):
-                opposite.append(k)
-        for end in (i, (i + 1) % n):
-            for k in opposite:
-                if k != end:
-                    pairs.add((min(end, k), max(end, k)))
+    for k in (0, 1, -1):  # the antipodal vertex, and the ends of a parallel opposite edge
+        opposite = (anti + k) % n
+        touching = np.abs(_edge_distance(hull_m, edge, opposite) - widths) <= 1e-9 * (
+            1.0 + np.abs(widths)
+        )
+        for i, j in zip(edge[touching].tolist(), opposite[touching].tolist(), strict=True):
+            for end in (i, (i + 1) % n):
+                if end != j:
+                    pairs.add((min(end, j), max(end, j)))
     return pairs
 
 
@@ -137,20 +127,22 @@ class EdgeWidth:
     azimuth_deg: float  # direction of the edge, clockwise from north, folded to [0, 180)
 
 
+def _edge_width(hull_m: Array, i: int, width_m: float) -> EdgeWidth:
+    e = hull_m[(i + 1) % len(hull_m)] - hull_m[i]
+    return EdgeWidth(i, width_m, math.degrees(math.atan2(e[0], e[1])) % 180.0)
+
+
 def edge_widths(hull_m: Array) -> tuple[EdgeWidth, ...]:
     """The caliper width across every hull edge, narrowest first."""
-    n = len(hull_m)
-    anti = edge_calipers(hull_m)
-    widths = _edge_distance(hull_m, np.arange(n), anti)
-    edges = np.roll(hull_m, -1, axis=0) - hull_m
-    az = np.degrees(np.arctan2(edges[:, 0], edges[:, 1])) % 180.0
-    order = np.argsort(widths, kind="stable")
-    return tuple(EdgeWidth(int(i), float(widths[i]), float(az[i])) for i in order)
+    _, widths = caliper_widths(hull_m)
+    return tuple(_edge_width(hull_m, int(i), float(widths[i])) for i in np.argsort(widths))
 
 
 def min_width(hull_m: Array) -> EdgeWidth:
     """The exact minimum width of a convex polygon and the edge that attains it."""
-    return edge_widths(hull_m)[0]
+    _, widths = caliper_widths(hull_m)
+    i = int(np.argmin(widths))
+    return _edge_width(hull_m, i, float(widths[i]))
 
 
 # --- back-and-forth lines -----------------------------------------------------------------------
@@ -288,17 +280,19 @@ def plan_area(pond_m: Polygon, swath_m: float, margin_m: float) -> AreaCoverage:
         )
     hull = convex_hull(np.asarray(shapely.get_coordinates(inset)))
     flight_area = Polygon(hull)
-    widths = edge_widths(hull)
-    best_count = line_count(widths[0].width_m, swath_m)
-    tied = [w for w in widths if line_count(w.width_m, swath_m) == best_count]
+    _, widths = caliper_widths(hull)
+    order = np.argsort(widths)
+    narrowest = _edge_width(hull, int(order[0]), float(widths[order[0]]))
+    best_count = line_count(narrowest.width_m, swath_m)
     chosen: list[EdgeWidth] = []
-    for w in tied:  # narrowest first; skip near-parallel repeats of a direction already tried
+    for i in order:  # narrowest first; skip near-parallel repeats of a direction already tried
+        w = _edge_width(hull, int(i), float(widths[i]))
+        if line_count(w.width_m, swath_m) != best_count or len(chosen) == MAX_DIRECTION_CANDIDATES:
+            break
         if all(abs((w.azimuth_deg - c.azimuth_deg + 90.0) % 180.0 - 90.0) > 0.5 for c in chosen):
             chosen.append(w)
-        if len(chosen) == MAX_DIRECTION_CANDIDATES:
-            break
     candidates = tuple(route_options(sweep_lines(flight_area, hull, w, swath_m)) for w in chosen)
-    return AreaCoverage(hull, flight_area, widths[0], pond_width.width_m, candidates)
+    return AreaCoverage(hull, flight_area, narrowest, pond_width.width_m, candidates)
 
 
 def observation_points(waypoints: Sequence[XY], per_leg: int) -> tuple[tuple[XY, str], ...]:
