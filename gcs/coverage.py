@@ -15,7 +15,7 @@ edges of the distance to their antipodal vertex is the exact minimum width.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -214,11 +214,35 @@ def _band_extents(st_poly: Polygon, t_lo: Array, t_hi: Array) -> tuple[Array, Ar
 
 @dataclass(frozen=True, slots=True)
 class AreaRoute:
-    """One way to fly an area's lines: main way-points in order, entry first, exit last."""
+    """One way to fly an area: main way-points in order (entry first, exit last) and its lines."""
 
-    sweep: Sweep
     waypoints: tuple[XY, ...]
     length_m: float
+    lines: tuple[tuple[XY, XY], ...]  # the coverage lines, as flown
+    azimuth_deg: float  # line direction, clockwise from north, folded to [0, 180)
+    spacing_m: float
+    cells: int = 1  # sweep cells the area was split into
+    turning_rad: float = 0.0  # sum of the heading changes at the inner way-points
+
+    @classmethod
+    def of(
+        cls,
+        waypoints: Sequence[XY],
+        lines: Sequence[tuple[XY, XY]],
+        azimuth_deg: float,
+        spacing_m: float,
+        cells: int = 1,
+    ) -> AreaRoute:
+        """A route with its length and turning measured from its way-points."""
+        return cls(
+            tuple(waypoints),
+            polyline_length_m(waypoints),
+            tuple(lines),
+            azimuth_deg,
+            spacing_m,
+            cells,
+            turning_rad(waypoints),
+        )
 
     @property
     def entry(self) -> XY:
@@ -230,10 +254,64 @@ class AreaRoute:
         """The last main way-point."""
         return self.waypoints[-1]
 
+    def reversed(self) -> AreaRoute:
+        """The same route flown backwards."""
+        return AreaRoute(
+            self.waypoints[::-1],
+            self.length_m,
+            tuple((b, a) for a, b in self.lines[::-1]),
+            self.azimuth_deg,
+            self.spacing_m,
+            self.cells,
+            self.turning_rad,
+        )
 
-def _polyline_length(points: Sequence[XY]) -> float:
+
+def polyline_length_m(points: Sequence[XY]) -> float:
+    """Length of a polyline, metres."""
     arr = np.asarray(points, dtype=float)
     return float(np.hypot(*np.diff(arr, axis=0).T).sum()) if len(arr) > 1 else 0.0
+
+
+def turning_rad(points: Sequence[XY]) -> float:
+    """Sum of the heading changes along a polyline, radians (a U-turn is pi)."""
+    arr = np.asarray(points, dtype=float)
+    if len(arr) < 3:
+        return 0.0
+    d = np.diff(arr, axis=0)
+    d = d[np.hypot(d[:, 0], d[:, 1]) > 1e-9]
+    if len(d) < 2:
+        return 0.0
+    a, b = d[:-1], d[1:]
+    return float(np.abs(np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], (a * b).sum(1))).sum())
+
+
+Connector = Callable[[XY, XY], Sequence[XY]]
+
+
+def _direct(a: XY, b: XY) -> Sequence[XY]:
+    return ()
+
+
+def boustrophedon(
+    rows: Sequence[Sequence[tuple[XY, XY]]], flip_first: bool, connect: Connector = _direct
+) -> tuple[list[XY], list[tuple[XY, XY]]]:
+    """Way-points and flown lines of a back-and-forth pass over ``rows`` in the given order.
+
+    A row is one coverage line: its pieces in order along it, all pointing the same way (a line
+    cut by a hole has several). ``connect(a, b)`` gives the via points from one piece's end to
+    the next piece's start.
+    """
+    pts: list[XY] = []
+    flown: list[tuple[XY, XY]] = []
+    for k, row in enumerate(rows):
+        forward = (k % 2 == 0) != flip_first
+        for p0, p1 in row if forward else [(q, p) for p, q in reversed(row)]:
+            if pts:
+                pts.extend(connect(pts[-1], p0))
+            pts.extend((p0, p1))
+            flown.append((p0, p1))
+    return pts, flown
 
 
 def route_options(sweep: Sweep) -> tuple[AreaRoute, ...]:
@@ -241,11 +319,8 @@ def route_options(sweep: Sweep) -> tuple[AreaRoute, ...]:
     options = []
     for stack in (sweep.lines, sweep.lines[::-1]):
         for flip_first in (False, True):
-            pts: list[XY] = []
-            for k, (p0, p1) in enumerate(stack):
-                forward = (k % 2 == 0) != flip_first
-                pts.extend((p0, p1) if forward else (p1, p0))
-            options.append(AreaRoute(sweep, tuple(pts), _polyline_length(pts)))
+            pts, flown = boustrophedon([[line] for line in stack], flip_first)
+            options.append(AreaRoute.of(pts, flown, sweep.azimuth_deg, sweep.spacing_m))
     return tuple(options)
 
 
@@ -259,10 +334,12 @@ class AreaCoverage:
     """Everything the planner knows about covering one area."""
 
     hull_m: Array
-    flight_area_m: Polygon  # the convex area the lines are planned over
-    min_width: EdgeWidth  # of the flight area
+    flight_area_m: Polygon  # the area the lines are planned over
+    min_width: EdgeWidth  # of the flight area's hull
     pond_min_width_m: float  # of the pond's own hull (before the margin)
     candidates: tuple[tuple[AreaRoute, ...], ...]  # route options per tied direction
+    method: str = "convex"  # convex | hull | cells
+    reason: str = ""
 
 
 def plan_area(pond_m: Polygon, swath_m: float, margin_m: float) -> AreaCoverage:
@@ -317,10 +394,19 @@ def coverage_ratio(pond_m: Polygon, lines: Sequence[tuple[XY, XY]], swath_m: flo
     return float(covered / pond_m.area)
 
 
+def allowed_area(pond_m: Polygon, swath_m: float) -> Polygon:
+    """Where the path may go: up to half a swath beyond the pond's outer edge (so a strip can
+    reach the edge), never over a hole (islands, aerators)."""
+    outer = Polygon(pond_m.exterior).buffer(swath_m / 2.0 + 1e-6, join_style="mitre")
+    holes = [Polygon(r) for r in pond_m.interiors]
+    return outer.difference(shapely.union_all(holes)) if holes else outer
+
+
 def outside_length_m(pond_m: Polygon, waypoints: Sequence[XY], swath_m: float) -> float:
-    """Length of the path farther than half a swath outside the pond (its strip misses the pond)."""
+    """Length of the path outside ``allowed_area``: more than half a swath off the pond, or over
+    a hole."""
     if len(waypoints) < 2:
         return 0.0
-    # Buffering outward also shrinks holes by half a swath: a path over an island counts.
-    allowed = pond_m.buffer(swath_m / 2.0 + 1e-6)
+    # A micrometre of slack: a leg along an island's shore is on the boundary, not over it.
+    allowed = allowed_area(pond_m, swath_m).buffer(1e-6)
     return float(LineString(waypoints).difference(allowed).length)

@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 from pyproj import Geod, Transformer
 
 WGS84_GEOD = Geod(ellps="WGS84")
+ORIGIN_OFFSET_DEG = 9.1e-7
 
 
 def wrap_lon_deg(lon_deg: float) -> float:
@@ -33,8 +34,13 @@ class GeoReference:
     _to_geo: Transformer = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        # PROJ's aeqd maps every point within 1e-10 rad (0.6 mm) of its origin to the origin.
+        # The origin is put 0.14 m off the farm's centre, where no corner is likely to be (a
+        # grid farm's ponds often meet at its centre); the plane is no less accurate for it.
+        lat0 = self.lat_deg + ORIGIN_OFFSET_DEG
+        lon0 = self.lon_deg + ORIGIN_OFFSET_DEG
         proj = (
-            f"+proj=aeqd +lat_0={self.lat_deg!r} +lon_0={self.lon_deg!r} "
+            f"+proj=aeqd +lat_0={lat0:.12f} +lon_0={lon0:.12f} "
             "+x_0=0 +y_0=0 +ellps=WGS84 +units=m +no_defs"
         )
         object.__setattr__(

@@ -1,10 +1,12 @@
 """From a validated farm and the planning inputs to a flight plan for one AUP.
 
-Every pond is an area covered by its own minimum-width BFP (``gcs.coverage``). The AUP visits the
-areas in a short order from take-off to landing: nearest neighbour over the area centres, improved
-by 2-opt, and then, for that order, an exact dynamic programme over every area's candidate routes
-(tied directions x four entries) that minimises the whole flight: transit from take-off, the lines,
-transit between areas, and transit to landing (the paper's Algorithm 1 cost, lines first).
+Every pond is an area. A convex pond is covered by its own minimum-width BFP (``gcs.coverage``);
+a non-convex pond or one with holes by a cell decomposition that never leaves it
+(``gcs.decompose``), unless sweeping its hull flies nothing outside and is quicker: the choice and
+its reason go into the plan. The AUP visits the areas in a short order from take-off to landing
+(``gcs.routing``): nearest neighbour and 2-opt over the area centres, then an exact dynamic
+programme over every area's route options (tied directions x entries) that minimises the whole
+flight (the paper's Algorithm 1 cost, lines first).
 """
 
 from __future__ import annotations
@@ -12,10 +14,7 @@ from __future__ import annotations
 import itertools
 import logging
 import math
-from collections.abc import Sequence
-from dataclasses import dataclass, field
-
-import numpy as np
+from dataclasses import dataclass, field, replace
 
 from gcs.coverage import (
     XY,
@@ -26,9 +25,12 @@ from gcs.coverage import (
     observation_points,
     outside_length_m,
     plan_area,
+    turning_rad,
 )
+from gcs.decompose import cell_routes
 from gcs.errors import PlanError
 from gcs.farm import Farm, Pond
+from gcs.routing import best_routes, visit_order
 
 log = logging.getLogger(__name__)
 
@@ -48,6 +50,7 @@ class PlanParams:
     home_lat_lon_deg: tuple[float, float] | None = None
     land_lat_lon_deg: tuple[float, float] | None = None
     acceptance_radius_m: float = 1.0
+    turn_s: float = 4.0  # time lost in a U-turn (stop, turn, speed up), less for gentler turns
 
     def __post_init__(self) -> None:
         checks: list[tuple[str, float, bool, str]] = [
@@ -57,6 +60,7 @@ class PlanParams:
             ("speed_m_s", self.speed_m_s, 0 < self.speed_m_s <= 30, "must be in (0, 30] m/s"),
             ("climb_m_s", self.climb_m_s, 0 < self.climb_m_s <= 10, "must be in (0, 10] m/s"),
             ("acceptance_radius_m", self.acceptance_radius_m, self.acceptance_radius_m > 0, "> 0"),
+            ("turn_s", self.turn_s, 0 <= self.turn_s <= 60, "must be in [0, 60] s"),
         ]
         for name, value, ok, rule in checks:
             if not (math.isfinite(value) and ok):
@@ -89,7 +93,8 @@ class AreaPlan:
     waypoints: tuple[tuple[XY, str], ...]  # main and observation points, in flight order
     coverage_ratio: float
     outside_length_m: float
-    method: str  # "convex" or "hull"
+    method: str  # convex | hull | cells
+    reason: str
     warnings: tuple[str, ...]
 
 
@@ -134,11 +139,12 @@ def plan_farm(farm: Farm, params: PlanParams) -> FarmPlan:
     coverages = []
     for pond in farm.ponds:
         try:
-            coverages.append(plan_area(pond.polygon_m, params.swath_m, params.margin_m))
+            coverages.append(cover_pond(pond, params))
         except PlanError as exc:
             raise PlanError(f"pond {pond.name!r}: {exc}") from None
     order = visit_order([_centre(c) for c in coverages], home_m, land_m)
-    routes = best_routes([coverages[i] for i in order], home_m, land_m)
+    options = [[r for group in coverages[i].candidates for r in group] for i in order]
+    routes = best_routes(options, home_m, land_m)
     areas = []
     warnings: list[str] = []
     for k, (i, route) in enumerate(zip(order, routes, strict=True)):
@@ -147,7 +153,10 @@ def plan_farm(farm: Farm, params: PlanParams) -> FarmPlan:
         warnings.extend(area.warnings)
     path = [home_m] + [p for a in areas for p in a.route.waypoints] + [land_m]
     length = float(sum(distance_m(a, b) for a, b in itertools.pairwise(path)))
-    duration = length / params.speed_m_s + 2.0 * params.alt_m / params.climb_m_s
+    u_turns = turning_rad(path) / math.pi
+    duration = (
+        length / params.speed_m_s + u_turns * params.turn_s + 2.0 * params.alt_m / params.climb_m_s
+    )
     aup = AupPlan("aup-1", 1, home_m, land_m, tuple(areas), length, duration)
     return FarmPlan(farm, params, (aup,), tuple(warnings))
 
@@ -172,18 +181,51 @@ def _centre(c: AreaCoverage) -> XY:
     return (float(p.x), float(p.y))
 
 
+def estimated_time_s(route: AreaRoute, params: PlanParams) -> float:
+    """Flight time of a route: its length at cruise speed plus the time lost turning."""
+    return route.length_m / params.speed_m_s + params.turn_s * route.turning_rad / math.pi
+
+
+def cover_pond(pond: Pond, params: PlanParams) -> AreaCoverage:
+    """The candidate routes of one pond, by the method that suits it, with the reason."""
+    hull = plan_area(pond.polygon_m, params.swath_m, params.margin_m)
+    if _is_convex(pond) and not pond.has_holes:
+        return replace(hull, method="convex", reason="convex: one sweep at its minimum width")
+    hull_best = min((r for g in hull.candidates for r in g), key=lambda r: r.length_m)
+    hull_outside = outside_length_m(pond.polygon_m, hull_best.waypoints, params.swath_m)
+    hull_s = estimated_time_s(hull_best, params)
+    cells = cell_routes(
+        pond.polygon_m, params.swath_m, params.margin_m, params.speed_m_s * params.turn_s
+    )
+    cells_best = min(cells, key=lambda r: r.length_m)
+    cells_s = estimated_time_s(cells_best, params)
+    if hull_outside <= 1e-3 and hull_s <= cells_s:
+        reason = (
+            f"hull sweep flies nothing outside the pond and takes {hull_s:.0f} s against "
+            f"{cells_s:.0f} s in {cells_best.cells} cells"
+        )
+        return replace(hull, method="hull", reason=reason)
+    reason = (
+        f"{cells_best.cells} cells, {cells_s:.0f} s; sweeping the hull would take {hull_s:.0f} s"
+        + (
+            f" and fly {hull_outside:.0f} m outside the pond or over holes"
+            if hull_outside > 1e-3
+            else ""
+        )
+    )
+    return replace(hull, candidates=(cells,), method="cells", reason=reason)
+
+
 def _area_plan(
     pond: Pond, cov: AreaCoverage, route: AreaRoute, params: PlanParams, area_id: str
 ) -> AreaPlan:
-    method = "convex" if _is_convex(pond) and not pond.has_holes else "hull"
-    ratio = coverage_ratio(pond.polygon_m, route.sweep.lines, params.swath_m)
+    ratio = coverage_ratio(pond.polygon_m, route.lines, params.swath_m)
     outside = outside_length_m(pond.polygon_m, route.waypoints, params.swath_m)
     warnings: tuple[str, ...] = ()
-    if method == "hull":
-        why = "has no-fly holes" if pond.has_holes else "is not convex"
+    if ratio < 0.995 or outside > 1e-3:
         warnings = (
-            f"pond {pond.name!r} {why}: planned over its convex hull for now "
-            f"(coverage_ratio {ratio:.4f}, {outside:.0f} m flown outside the pond)",
+            f"pond {pond.name!r}: coverage_ratio {ratio:.4f}, {outside:.0f} m flown outside the "
+            f"pond or over holes ({cov.method}: {cov.reason})",
         )
         log.info("%s", warnings[0])
     return AreaPlan(
@@ -194,7 +236,8 @@ def _area_plan(
         waypoints=observation_points(route.waypoints, params.observation_points),
         coverage_ratio=ratio,
         outside_length_m=outside,
-        method=method,
+        method=cov.method,
+        reason=cov.reason,
         warnings=warnings,
     )
 
@@ -203,56 +246,3 @@ def _is_convex(pond: Pond) -> bool:
     poly = pond.polygon_m
     # Within 1e-6 of its hull: a parallel of latitude bulges by millimetres in the plane.
     return bool(poly.convex_hull.area - poly.area <= 1e-6 * poly.area)
-
-
-def visit_order(centres: Sequence[XY], start: XY, end: XY) -> list[int]:
-    """A short order of visiting points from ``start`` to ``end``: nearest neighbour, then 2-opt."""
-    n = len(centres)
-    if n <= 1:
-        return list(range(n))
-    pts = np.asarray([start, *centres, end], dtype=float)
-    dist = np.hypot(*(pts[:, None, :] - pts[None, :, :]).transpose(2, 0, 1))
-    tour = [0]
-    left = set(range(1, n + 1))
-    while left:
-        nxt = min(left, key=lambda j: (dist[tour[-1], j], j))
-        tour.append(nxt)
-        left.remove(nxt)
-    tour.append(n + 1)
-    improved = True
-    while improved:
-        improved = False
-        for i in range(1, n):
-            for j in range(i + 1, n + 1):
-                a, b, c, d = tour[i - 1], tour[i], tour[j], tour[j + 1]
-                if dist[a, c] + dist[b, d] < dist[a, b] + dist[c, d] - 1e-9:
-                    tour[i : j + 1] = tour[i : j + 1][::-1]
-                    improved = True
-    return [k - 1 for k in tour[1:-1]]
-
-
-def best_routes(coverages: Sequence[AreaCoverage], start: XY, end: XY) -> list[AreaRoute]:
-    """For areas visited in this order, the route of each that minimises the total flight length.
-
-    Exact over the candidates (dynamic programming over areas; each area's state is its route).
-    """
-    options = [[r for group in c.candidates for r in group] for c in coverages]
-    cost = [distance_m(start, r.entry) + r.length_m for r in options[0]]
-    back: list[list[int]] = []
-    for k in range(1, len(options)):
-        prev = options[k - 1]
-        new_cost, new_back = [], []
-        for r in options[k]:
-            arrive = [cost[p] + distance_m(prev[p].exit, r.entry) for p in range(len(prev))]
-            p_best = int(np.argmin(arrive))
-            new_cost.append(arrive[p_best] + r.length_m)
-            new_back.append(p_best)
-        cost, back = new_cost, [*back, new_back]
-    total = [cost[i] + distance_m(options[-1][i].exit, end) for i in range(len(options[-1]))]
-    i = int(np.argmin(total))
-    chosen = [i]
-    for b in reversed(back):
-        i = b[i]
-        chosen.append(i)
-    chosen.reverse()
-    return [options[k][chosen[k]] for k in range(len(options))]

@@ -78,7 +78,7 @@ def plan_png(plan: FarmPlan, *, dpi: int = 110) -> bytes:
         a0 = plan.aups[0]
         ax.set_title(
             f"{len(plan.farm.ponds)} pond(s), swath {plan.params.swath_m:g} m, "
-            f"{sum(len(a.route.sweep.lines) for a in a0.areas)} lines, "
+            f"{sum(len(a.route.lines) for a in a0.areas)} lines, "
             f"{a0.path_length_m / 1000:.2f} km, ~{a0.duration_s / 60:.0f} min",
             fontsize=10,
         )

@@ -66,13 +66,13 @@ def test_southern_and_western_coordinates_are_values(tmp_path: Path) -> None:
     )
 
 
-def test_hull_planning_warns_on_stderr(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert (
-        main(["plan", str(MISSIONS / "al_auburn_l_shaped_pond.geojson"), "--out", str(tmp_path)])
-        == 0
-    )
-    err = capsys.readouterr().err.splitlines()
-    assert len(err) == 1 and err[0].startswith("haucs: warning: pond 'L-shaped research pond'")
+def test_plan_document_says_which_method_and_why(tmp_path: Path) -> None:
+    proc = run("plan", str(MISSIONS / "al_auburn_l_shaped_pond.geojson"), "--out", str(tmp_path),
+               "--json")
+    assert proc.returncode == 0 and proc.stderr == ""
+    area = json.loads(proc.stdout)["areas"][0]
+    assert area["method"] == "cells" and "sweeping the hull would take" in area["method_reason"]
+    assert area["outside_length_m"] == 0.0 and area["coverage_ratio"] >= 0.995
 
 
 BAD_ARGS = [

@@ -135,7 +135,7 @@ def test_lines_count_spacing_coverage_and_containment(points: np.ndarray, lines:
     swath_m = w / lines
     assume(abs(w / swath_m - round(w / swath_m)) > 1e-6)
     cov = plan_area(pond, swath_m, 0.0)
-    sweep = cov.candidates[0][0].sweep
+    sweep = cov.candidates[0][0]
     assert len(sweep.lines) == max(1, math.ceil(w / swath_m))
     assert sweep.spacing_m <= swath_m * (1 + 1e-12)
     # Every line runs parallel to the sweep direction, stacked evenly across the width.
@@ -179,7 +179,7 @@ def test_corners_between_lines_are_covered() -> None:
     # A triangle: the tip pokes out beyond any line's centre; lines must still reach it.
     tri = Polygon([(0, 0), (100, 0), (50, 37)])
     cov = plan_area(tri, 10.0, 0.0)
-    assert coverage_ratio(tri, cov.candidates[0][0].sweep.lines, 10.0) == pytest.approx(
+    assert coverage_ratio(tri, cov.candidates[0][0].lines, 10.0) == pytest.approx(
         1.0, abs=1e-9
     )
 
@@ -202,7 +202,7 @@ def test_margin_shrinks_the_width_and_too_much_margin_is_refused() -> None:
     cov = plan_area(rect, 10.0, 5.0)
     assert cov.min_width.width_m == pytest.approx(30.0)
     assert cov.pond_min_width_m == pytest.approx(40.0)
-    assert len(cov.candidates[0][0].sweep.lines) == 3
+    assert len(cov.candidates[0][0].lines) == 3
     with pytest.raises(PlanError, match="margin_m=20 leaves nothing to cover"):
         plan_area(rect, 10.0, 20.0)
 

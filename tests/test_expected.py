@@ -33,9 +33,9 @@ def test_width_azimuth_lines_and_area(name: str, k: int, facts: dict, farms: dic
     if facts["azimuth_unique"]:
         diff = (cov.min_width.azimuth_deg - facts["min_width_edge_azimuth_deg"] + 90) % 180 - 90
         assert abs(diff) <= 0.05
-    assert len(cov.candidates[0][0].sweep.lines) == facts["lines_swath_10m"]
+    assert len(cov.candidates[0][0].lines) == facts["lines_swath_10m"]
     assert (
-        len(plan_area(pond.polygon_m, 20.0, 0.0).candidates[0][0].sweep.lines)
+        len(plan_area(pond.polygon_m, 20.0, 0.0).candidates[0][0].lines)
         == facts["lines_swath_20m"]
     )
     assert pond.area_m2 == pytest.approx(facts["area_m2"], rel=1e-4, abs=0.05)

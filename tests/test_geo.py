@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -32,6 +33,19 @@ def test_planar_distances_match_geodesic_within_1mm_per_km(
     for (lon, lat), (e, n) in zip(pts, [(e1, n1), (e2, n2)], strict=True):
         lon_back, lat_back = georef.point_to_geo(e, n)
         assert abs(wrap_lon_deg(lon_back - lon)) < 1e-9 and abs(lat_back - lat) < 1e-9
+
+
+@pytest.mark.parametrize("lat0", [1e-9, 0.0, 45.0])
+def test_points_at_the_centre_are_not_snapped(lat0: float) -> None:
+    # PROJ's aeqd puts everything within 0.6 mm of its origin on the origin: with the farm's
+    # centre as origin, a point 0.1 mm north of it came out at 0 and 1 m north at 1.00011 m.
+    georef = GeoReference(lat_deg=lat0, lon_deg=10.0)
+    lon, lat, _ = WGS84_GEOD.fwd(10.0, lat0, 0.0, 1.0)
+    (e0, n0), (e1, n1) = georef.point_to_local(10.0, lat0), georef.point_to_local(lon, lat)
+    assert abs(math.hypot(e1 - e0, n1 - n0) - 1.0) < 1e-6
+    near_lon, near_lat, _ = WGS84_GEOD.fwd(10.0, lat0, 90.0, 1e-4)
+    e2, n2 = georef.point_to_local(near_lon, near_lat)
+    assert abs(math.hypot(e2 - e0, n2 - n0) - 1e-4) < 1e-7
 
 
 def test_centre_of_a_farm_across_the_antimeridian() -> None:

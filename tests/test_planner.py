@@ -10,10 +10,11 @@ import os
 import pytest
 from shapely.geometry import Polygon
 
-from gcs.coverage import distance_m, plan_area
+from gcs.coverage import distance_m, outside_length_m, plan_area
 from gcs.errors import PlanError
 from gcs.farm import load_farm
-from gcs.planner import PlanParams, best_routes, plan_farm, visit_order
+from gcs.planner import PlanParams, plan_farm
+from gcs.routing import best_routes, visit_order
 from tests.conftest import DATA, MISSIONS
 
 GOLDEN = DATA / "golden" / "lh_farm_60_summary.json"
@@ -25,14 +26,14 @@ def summary(plan) -> dict:  # type: ignore[no-untyped-def,type-arg]
         "areas": [
             {
                 "name": a.pond.name,
-                "lines": len(a.route.sweep.lines),
+                "lines": len(a.route.lines),
                 "min_width_m": round(a.coverage.pond_min_width_m, 3),
-                "sweep_azimuth_deg": round(a.route.sweep.azimuth_deg, 2),
+                "sweep_azimuth_deg": round(a.route.azimuth_deg, 2),
                 "method": a.method,
             }
             for a in aup.areas
         ],
-        "lines": sum(len(a.route.sweep.lines) for a in aup.areas),
+        "lines": sum(len(a.route.lines) for a in aup.areas),
         "path_length_m": round(aup.path_length_m),
     }
 
@@ -85,8 +86,8 @@ def _squares(n: int) -> list:  # type: ignore[type-arg]
 def test_route_choice_is_exact_for_the_order(n: int) -> None:
     covs = [plan_area(p, 10.0, 0.0) for p in _squares(n)]
     start, end = (-50.0, -50.0), (300.0, 0.0)
-    chosen = best_routes(covs, start, end)
     options = [[r for g in c.candidates for r in g] for c in covs]
+    chosen = best_routes(options, start, end)
 
     def cost(routes) -> float:  # type: ignore[no-untyped-def]
         pts = [start]
@@ -117,17 +118,13 @@ def test_visit_order_is_a_permutation_no_longer_than_any_2opt_move() -> None:
             assert length(tour[:i] + tour[i : j + 1][::-1] + tour[j + 1 :]) >= base - 1e-6
 
 
-def test_nonconvex_and_holed_ponds_are_planned_over_the_hull_with_a_warning() -> None:
-    for name, words in [
-        ("al_auburn_l_shaped_pond.geojson", "is not convex"),
-        ("tx_pond_with_island_and_aerator_holes.geojson", "has no-fly holes"),
-    ]:
-        plan = plan_farm(load_farm(MISSIONS / name), PlanParams())
-        area = plan.aups[0].areas[0]
-        assert area.method == "hull"
-        assert plan.warnings and words in plan.warnings[0]
-        assert area.outside_length_m > 10.0
-        assert f"{area.outside_length_m:.0f} m flown outside" in plan.warnings[0]
+def test_a_hull_sweep_that_leaves_a_non_convex_pond_is_not_chosen() -> None:
+    plan = plan_farm(load_farm(MISSIONS / "al_auburn_l_shaped_pond.geojson"), PlanParams())
+    area = plan.aups[0].areas[0]
+    hull = plan_area(area.pond.polygon_m, 10.0, 0.0)
+    hull_route = min((r for g in hull.candidates for r in g), key=lambda r: r.length_m)
+    assert outside_length_m(area.pond.polygon_m, hull_route.waypoints, 10.0) > 100.0
+    assert area.method == "cells" and area.outside_length_m < 1e-3
 
 
 @pytest.mark.parametrize(
