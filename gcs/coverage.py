@@ -14,6 +14,7 @@ edges of the distance to their antipodal vertex is the exact minimum width.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -58,7 +59,11 @@ def convex_hull(points_m: Array) -> Array:
     ring = np.asarray(shapely.get_coordinates(hull))[:-1]
     x, y = ring[:, 0], ring[:, 1]
     # GEOS returns the hull without collinear vertices; its orientation is not promised.
-    return ring if float(x @ _next(y) - _next(x) @ y) > 0 else ring[::-1]
+    ring = ring if float(x @ _next(y) - _next(x) @ y) > 0 else ring[::-1]
+    # Vertices a billionth of the hull's size apart are one vertex (their edge has no direction).
+    step = np.hypot(*(_next(ring) - ring).T)
+    keep = step > 1e-9 * float(np.ptp(ring, axis=0).max())
+    return ring if keep.all() else ring[keep]
 
 
 def caliper_widths(hull_m: Array) -> tuple[NDArray[np.int64], Array]:
@@ -253,6 +258,11 @@ class AreaRoute:
     def exit(self) -> XY:
         """The last main way-point."""
         return self.waypoints[-1]
+
+    @property
+    def legs(self) -> tuple[tuple[XY, XY], ...]:
+        """Every straight leg of the route, lines, turns and detours alike."""
+        return tuple(itertools.pairwise(self.waypoints))
 
     def reversed(self) -> AreaRoute:
         """The same route flown backwards."""

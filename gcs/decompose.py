@@ -175,15 +175,15 @@ def _chain(
 
 
 def _directions(region_m: Polygon) -> list[float]:
-    """Candidate line azimuths: the minimum-width one, then the longest edges' directions."""
+    """Candidate line azimuths: the minimum-width one, then the directions of the outline's
+    longest edges (lines along an edge leave no slivers there; holes' edges are not tried)."""
     hull = convex_hull(np.asarray(shapely.get_coordinates(region_m)))
     found = [min_width(hull).azimuth_deg]
-    edges = []
-    for ring in [region_m.exterior, *region_m.interiors]:
-        c = np.asarray(ring.coords)
-        e = np.diff(c, axis=0)
-        for (dx, dy), length in zip(e, np.hypot(e[:, 0], e[:, 1]), strict=True):
-            edges.append((float(length), math.degrees(math.atan2(dx, dy)) % 180.0))
+    e = np.diff(np.asarray(region_m.exterior.coords), axis=0)
+    edges = [
+        (float(length), math.degrees(math.atan2(dx, dy)) % 180.0)
+        for (dx, dy), length in zip(e, np.hypot(e[:, 0], e[:, 1]), strict=True)
+    ]
     for _, az in sorted(edges, reverse=True):
         if len(found) == MAX_DIRECTIONS:
             break
@@ -220,7 +220,9 @@ def cell_routes(
         if len(cells) > 1:
             for start, end in ((corners[0], corners[1]), (corners[2], corners[3])):
                 order = visit_order([_centre(c) for c in cells], start, end)
-                chosen = best_routes([cell_options[i] for i in order], start, end, safe.length_m)
+                # Straight-line transits in the search (a lower bound); the chosen ones are then
+                # routed inside the pond.
+                chosen = best_routes([cell_options[i] for i in order], start, end)
                 route = _join(chosen, safe, az, spacing)
                 candidates.append([route, route.reversed()])
         for routes in candidates:

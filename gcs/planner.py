@@ -16,6 +16,8 @@ import logging
 import math
 from dataclasses import dataclass, field, replace
 
+from shapely.geometry import Polygon
+
 from gcs.coverage import (
     XY,
     AreaCoverage,
@@ -139,7 +141,7 @@ def plan_farm(farm: Farm, params: PlanParams) -> FarmPlan:
     coverages = []
     for pond in farm.ponds:
         try:
-            coverages.append(cover_pond(pond, params))
+            coverages.append(cover_pond(pond.polygon_m, params))
         except PlanError as exc:
             raise PlanError(f"pond {pond.name!r}: {exc}") from None
     order = visit_order([_centre(c) for c in coverages], home_m, land_m)
@@ -186,17 +188,15 @@ def estimated_time_s(route: AreaRoute, params: PlanParams) -> float:
     return route.length_m / params.speed_m_s + params.turn_s * route.turning_rad / math.pi
 
 
-def cover_pond(pond: Pond, params: PlanParams) -> AreaCoverage:
+def cover_pond(pond_m: Polygon, params: PlanParams) -> AreaCoverage:
     """The candidate routes of one pond, by the method that suits it, with the reason."""
-    hull = plan_area(pond.polygon_m, params.swath_m, params.margin_m)
-    if _is_convex(pond) and not pond.has_holes:
+    hull = plan_area(pond_m, params.swath_m, params.margin_m)
+    if _is_convex(pond_m) and not pond_m.interiors:
         return replace(hull, method="convex", reason="convex: one sweep at its minimum width")
     hull_best = min((r for g in hull.candidates for r in g), key=lambda r: r.length_m)
-    hull_outside = outside_length_m(pond.polygon_m, hull_best.waypoints, params.swath_m)
+    hull_outside = outside_length_m(pond_m, hull_best.waypoints, params.swath_m)
     hull_s = estimated_time_s(hull_best, params)
-    cells = cell_routes(
-        pond.polygon_m, params.swath_m, params.margin_m, params.speed_m_s * params.turn_s
-    )
+    cells = cell_routes(pond_m, params.swath_m, params.margin_m, params.speed_m_s * params.turn_s)
     cells_best = min(cells, key=lambda r: r.length_m)
     cells_s = estimated_time_s(cells_best, params)
     if hull_outside <= 1e-3 and hull_s <= cells_s:
@@ -219,7 +219,8 @@ def cover_pond(pond: Pond, params: PlanParams) -> AreaCoverage:
 def _area_plan(
     pond: Pond, cov: AreaCoverage, route: AreaRoute, params: PlanParams, area_id: str
 ) -> AreaPlan:
-    ratio = coverage_ratio(pond.polygon_m, route.lines, params.swath_m)
+    # The sensor works on every leg inside the pond, turns and detours around holes included.
+    ratio = coverage_ratio(pond.polygon_m, route.legs, params.swath_m)
     outside = outside_length_m(pond.polygon_m, route.waypoints, params.swath_m)
     warnings: tuple[str, ...] = ()
     if ratio < 0.995 or outside > 1e-3:
@@ -242,7 +243,6 @@ def _area_plan(
     )
 
 
-def _is_convex(pond: Pond) -> bool:
-    poly = pond.polygon_m
+def _is_convex(poly: Polygon) -> bool:
     # Within 1e-6 of its hull: a parallel of latitude bulges by millimetres in the plane.
     return bool(poly.convex_hull.area - poly.area <= 1e-6 * poly.area)

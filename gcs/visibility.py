@@ -31,6 +31,7 @@ class SafePaths:
         self._check = area_m.buffer(tolerance_m)
         shapely.prepare(self._check)
         self._nodes: np.ndarray | None = None
+        self._node_xy: list[XY] = []
         self._adj: list[list[tuple[int, float]]] = []
         self._via: dict[tuple[XY, XY], tuple[XY, ...]] = {}
 
@@ -45,10 +46,10 @@ class SafePaths:
 
     def via(self, a: XY, b: XY) -> tuple[XY, ...]:
         """The inner vertices of the shortest path from a to b (empty when a-b is straight)."""
-        key = (a, b)
-        if key not in self._via:
-            self._via[key] = () if self.inside(a, b) else tuple(self._dijkstra(a, b)[1:-1])
-        return self._via[key]
+        if (a, b) not in self._via:
+            path = () if self.inside(a, b) else tuple(self._dijkstra(a, b)[1:-1])
+            self._via[(a, b)], self._via[(b, a)] = path, path[::-1]
+        return self._via[(a, b)]
 
     def length_m(self, a: XY, b: XY) -> float:
         """Length of the shortest path from a to b inside the area, metres."""
@@ -68,6 +69,7 @@ class SafePaths:
                 self._adj[u].append((v, d))
                 self._adj[v].append((u, d))
             self._nodes = nodes
+            self._node_xy = [(float(x), float(y)) for x, y in nodes]
         return self._nodes
 
     def _dijkstra(self, a: XY, b: XY) -> Sequence[XY]:
@@ -104,5 +106,5 @@ class SafePaths:
         path = [dst]
         while path[-1] != src:
             path.append(prev[path[-1]])
-        pts = [*[(float(x), float(y)) for x, y in nodes], a, b]
+        pts = [*self._node_xy, a, b]
         return [pts[i] for i in reversed(path)]

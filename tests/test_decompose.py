@@ -61,7 +61,7 @@ def test_every_leg_stays_inside_and_coverage_is_at_least_99_5(
     assert routes
     for route in routes:
         assert outside_length_m(pond, route.waypoints, swath_m) < 1e-3
-        assert coverage_ratio(pond, route.lines, swath_m) >= 0.995
+        assert coverage_ratio(pond, route.legs, swath_m) >= 0.995
         assert route.length_m > 0 and len(route.waypoints) >= 2
 
 
@@ -121,4 +121,4 @@ def test_a_margin_keeps_the_path_away_from_holes_too() -> None:
         assert LineString(route.waypoints).intersection(grown_hole).length == 0.0
         # The margin is left uncovered on purpose; the inset pond is covered.
         inset = pond.buffer(-3.0, join_style="mitre")
-        assert coverage_ratio(inset, route.lines, 10.0) >= 0.995
+        assert coverage_ratio(inset, route.legs, 10.0) >= 0.995

@@ -1,0 +1,1561 @@
+"""The ground station's side of the MAVLink mission protocol, as sans-I/O state machines.
+
+Spec: https://mavlink.io/en/services/mission.html (the devguide), MAV_MISSION_RESULT in
+common.xml; the shape follows MAVSDK's MavlinkMissionTransferClient.
+
+Contract
+--------
+One single-use object per operation: `Upload`, `Download`, `Clear`, for any mission_type
+(MISSION 0, FENCE 1, RALLY 2; `Clear` also ALL 255). Each is built with the target's
+(sysid, compid), the mission_type, a `send(msg)` callable that takes pymavlink message objects
+and a `TimeoutPolicy`; it never reads a clock or a socket. The owner calls `start(now_s)` once,
+then `handle(msg, now_s)` for every received message and `tick(now_s)` at or after `deadline_s`
+(or simply often). `done` turns True exactly once, and `result` (a `TransferResult`) is set in
+the one place every exit goes through (`_finish`), which also calls `on_done` once. `cancel(now_s)`
+sends MISSION_ACK OPERATION_CANCELLED (the devguide's "Canceling Operations") and finishes with
+`Outcome.CANCELLED`. Messages from another system/component, of another mission_type, or that
+do not fit the current step are ignored and logged, never raised.
+
+- Upload: validated before anything is sent (`validate_items`; an `InputError` subclass and
+  nothing sent). MISSION_COUNT -> the vehicle requests each seq with MISSION_REQUEST_INT or the
+  legacy MISSION_REQUEST (ArduPilot) -> we answer each with MISSION_ITEM_INT -> the vehicle's
+  MISSION_ACK. ACCEPTED after every seq was requested is success; ACCEPTED earlier is a protocol
+  error; any other code is a `MissionRejected` outcome carrying the code and the seq in flight.
+  A request for the current seq again re-sends it and counts a retry; a request for an older seq
+  re-sends that item (the vehicle drops duplicates); a request for a seq >= count is a protocol
+  error, answered with MISSION_ACK INVALID_SEQUENCE so the vehicle goes idle too. Timeouts:
+  before the first request, MISSION_COUNT is re-sent; after it, the item last requested is
+  re-sent. The vehicle paces an upload (it re-requests lost items itself), so our item timer
+  also waits out one vehicle re-request interval; its job is the lost final ACK: re-sending the
+  last item makes the vehicle ACK again (RELIABILITY.md item 5).
+- Download: MISSION_REQUEST_LIST -> MISSION_COUNT -> MISSION_REQUEST_INT for seq 0, 1, ... in
+  order, each answered by MISSION_ITEM_INT (or the legacy MISSION_ITEM, converted) -> our
+  MISSION_ACK ACCEPTED. Items with the wrong seq are dropped and the expected one re-requested
+  (the devguide: "out-of-sequence ... re-requested by the GCS"), except an echo of the item just
+  received (a duplicate on the link: our next request is already out). A count of 0 is an empty
+  mission (ACKed at once).
+- Clear: MISSION_CLEAR_ALL -> MISSION_ACK.
+- Timing: every step waits `timeout_s` for its answer, then re-sends (a "retry"); after
+  `max_retries` retries without progress (devguide: 5) the operation fails with
+  `Outcome.TIMEOUT` and tells the vehicle MISSION_ACK OPERATION_CANCELLED (devguide: "the client
+  must cancel the operation and return to an idle state"; MAVSDK just stops). Progress (a new
+  seq, a count) resets the step's retry counter. The timeout adapts to the measured round trip
+  (RFC 6298's smoothed RTT and variance, Karn's rule: no samples from re-sent messages), with
+  the devguide's 1500 ms as the upper bound, so a lost message costs about one round trip
+  instead of 1.5 s; `TimeoutPolicy.fixed` gives MAVSDK-style constant timeouts.
+
+`compare_items` is the read-back check (ints exact, lat/lon within 1e-7 deg, floats as float32,
+ArduPilot's home at seq 0 and its frame 6 -> 3 reporting understood). `item_to_message` and
+`item_from_message` convert between `gcs.mission.MissionItem` and the wire messages.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import math
+import operator
+import struct
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from gcs.errors import InputError, OperationError
+from gcs.mission import MissionItem
+
+log = logging.getLogger(__name__)
+
+Send = Callable[[Any], None]
+
+MISSION = 0  # MAV_MISSION_TYPE_MISSION
+FENCE = 1  # MAV_MISSION_TYPE_FENCE
+RALLY = 2  # MAV_MISSION_TYPE_RALLY
+ALL = 255  # MAV_MISSION_TYPE_ALL (MISSION_CLEAR_ALL only)
+MISSION_TYPES = (MISSION, FENCE, RALLY)
+MISSION_TYPE_NAMES = {MISSION: "mission", FENCE: "fence", RALLY: "rally", ALL: "all"}
+
+MAV_MISSION_ACCEPTED = 0
+MAV_MISSION_ERROR = 1
+MAV_MISSION_INVALID_SEQUENCE = 13
+MAV_MISSION_OPERATION_CANCELLED = 15
+
+MAV_FRAME_MISSION = 2
+# Frames whose x/y are latitude/longitude (degE7 in MISSION_ITEM_INT).
+GLOBAL_FRAMES = frozenset({0, 3, 5, 6, 10, 11})
+# Local frames: MISSION_ITEM_INT carries their x/y as metres * 1e4 (devguide, "Param 5, 6").
+LOCAL_FRAMES = frozenset({1, 4, 7, 8, 9, 12, 20, 21})
+# The non-INT and INT variant of a global frame mean the same altitude reference; vehicles
+# report the one they store (ArduPilot: GLOBAL_RELATIVE_ALT 3 for an uploaded 6; PX4 the _INT
+# one), so the read-back treats each pair as one frame.
+_FRAME_CANONICAL = {5: 0, 6: 3, 11: 10}
+
+LAT_MAX_E7 = 900_000_000
+LON_MAX_E7 = 1_800_000_000
+INT32_MIN, INT32_MAX = -(2**31), 2**31 - 1
+UINT16_MAX = 65535
+FLOAT32_MAX = 3.4028234663852886e38
+
+FLAVOURS = ("px4", "ardupilot")
+
+
+# ---- outcomes and the MAV_MISSION_RESULT table ------------------------------------------------
+
+
+class Outcome(enum.Enum):
+    """How an operation ended. Every MAV_MISSION_RESULT error code has its own member."""
+
+    SUCCESS = "success"
+    TIMEOUT = "timeout"  # no answer after max_retries re-sends
+    CANCELLED = "cancelled"  # we cancelled (`cancel`)
+    PROTOCOL_ERROR = "protocol_error"  # the vehicle broke the protocol
+    # One per MAV_MISSION_RESULT error code the vehicle can answer with:
+    ERROR = "error"
+    UNSUPPORTED_FRAME = "unsupported_frame"
+    UNSUPPORTED = "unsupported"
+    NO_SPACE = "no_space"
+    INVALID = "invalid"
+    INVALID_PARAM1 = "invalid_param1"
+    INVALID_PARAM2 = "invalid_param2"
+    INVALID_PARAM3 = "invalid_param3"
+    INVALID_PARAM4 = "invalid_param4"
+    INVALID_PARAM5_X = "invalid_param5_x"
+    INVALID_PARAM6_Y = "invalid_param6_y"
+    INVALID_PARAM7 = "invalid_param7"
+    INVALID_SEQUENCE = "invalid_sequence"
+    DENIED = "denied"
+    VEHICLE_CANCELLED = "vehicle_cancelled"  # the vehicle sent OPERATION_CANCELLED
+    UNKNOWN_RESULT = "unknown_result"  # a code newer than this table
+
+
+@dataclass(frozen=True, slots=True)
+class ResultInfo:
+    """What one MAV_MISSION_RESULT code means to a user, and what to do about it."""
+
+    code: int
+    name: str
+    outcome: Outcome
+    meaning: str
+    fix: str
+
+
+def _info(code: int, outcome: Outcome, meaning: str, fix: str) -> ResultInfo:
+    return ResultInfo(code, mavlink2.enums["MAV_MISSION_RESULT"][code].name, outcome, meaning, fix)
+
+
+#: Every code of common.xml's MAV_MISSION_RESULT (0..15).
+MISSION_RESULTS: Mapping[int, ResultInfo] = {
+    info.code: info
+    for info in (
+        _info(0, Outcome.SUCCESS, "accepted", "nothing to fix"),
+        _info(
+            1,
+            Outcome.ERROR,
+            "the vehicle reported a generic error",
+            "check the vehicle's STATUSTEXT messages for the reason, then retry",
+        ),
+        _info(
+            2,
+            Outcome.UNSUPPORTED_FRAME,
+            "the vehicle does not support the item's frame",
+            "plan the items in MAV_FRAME_GLOBAL_RELATIVE_ALT_INT (6) or a frame it supports",
+        ),
+        _info(
+            3,
+            Outcome.UNSUPPORTED,
+            "the vehicle does not support this command or mission type",
+            "remove the unsupported command, or check the autopilot supports this mission type",
+        ),
+        _info(
+            4,
+            Outcome.NO_SPACE,
+            "the mission has more items than the vehicle can store",
+            "split the mission or reduce the number of items (e.g. fewer observation points)",
+        ),
+        _info(
+            5,
+            Outcome.INVALID,
+            "one of the item's parameters is invalid",
+            "check the item's parameters against the command's definition",
+        ),
+        _info(
+            6, Outcome.INVALID_PARAM1, "param1 of the item is invalid", "fix param1 of that item"
+        ),
+        _info(
+            7,
+            Outcome.INVALID_PARAM2,
+            "param2 of the item is invalid",
+            "fix param2 of that item (e.g. the acceptance radius)",
+        ),
+        _info(
+            8, Outcome.INVALID_PARAM3, "param3 of the item is invalid", "fix param3 of that item"
+        ),
+        _info(
+            9,
+            Outcome.INVALID_PARAM4,
+            "param4 of the item is invalid",
+            "fix param4 of that item (e.g. yaw; NaN means 'keep the default')",
+        ),
+        _info(
+            10,
+            Outcome.INVALID_PARAM5_X,
+            "x (param5, latitude) of the item is invalid",
+            "fix the item's latitude (degrees * 1e7, within +-90 deg)",
+        ),
+        _info(
+            11,
+            Outcome.INVALID_PARAM6_Y,
+            "y (param6, longitude) of the item is invalid",
+            "fix the item's longitude (degrees * 1e7, within +-180 deg)",
+        ),
+        _info(
+            12,
+            Outcome.INVALID_PARAM7,
+            "z (param7, altitude) of the item is invalid",
+            "fix the item's altitude (a finite number of metres the vehicle accepts)",
+        ),
+        _info(
+            13,
+            Outcome.INVALID_SEQUENCE,
+            "an item arrived or was requested out of sequence",
+            "retry the transfer; if it repeats, the link reorders or another GCS interferes",
+        ),
+        _info(
+            14,
+            Outcome.DENIED,
+            "the vehicle refused the operation (e.g. busy with another GCS)",
+            "wait for the other transfer to finish (or the vehicle to leave AUTO), then retry",
+        ),
+        _info(
+            15,
+            Outcome.VEHICLE_CANCELLED,
+            "the vehicle cancelled the operation",
+            "retry; the vehicle gave up waiting (a lossy or interrupted link)",
+        ),
+    )
+}
+
+
+def result_info(code: int) -> ResultInfo:
+    """The table row of a MAV_MISSION_RESULT code (a generic row for unknown codes)."""
+    info = MISSION_RESULTS.get(code)
+    if info is None:
+        return ResultInfo(
+            code,
+            f"MAV_MISSION_RESULT({code})",
+            Outcome.UNKNOWN_RESULT,
+            "the vehicle answered with a result code unknown to this GCS",
+            "update the GCS or check the autopilot's documentation",
+        )
+    return info
+
+
+# ---- errors -----------------------------------------------------------------------------------
+
+
+class MissionValidationError(InputError):
+    """A mission refused before anything was sent (our fault, RELIABILITY.md item 7)."""
+
+    def __init__(self, message: str, *, seq: int | None = None, field: str | None = None) -> None:
+        super().__init__(message)
+        self.seq = seq
+        self.field = field
+
+
+class MissionTransferError(OperationError):
+    """A transfer that did not succeed; `result` is the full outcome when there is one."""
+
+    def __init__(self, message: str, *, result: TransferResult | None = None) -> None:
+        super().__init__(message)
+        self.result = result
+
+
+class MissionRejected(MissionTransferError):
+    """The vehicle answered with a MAV_MISSION_RESULT error code (the peer's verdict)."""
+
+    def __init__(
+        self, message: str, *, code: int, seq: int | None, result: TransferResult | None = None
+    ) -> None:
+        super().__init__(message, result=result)
+        self.code = code
+        self.seq = seq
+
+    @property
+    def code_name(self) -> str:
+        """The code's name in common.xml, e.g. ``MAV_MISSION_NO_SPACE``."""
+        return result_info(self.code).name
+
+    @property
+    def fix(self) -> str:
+        """What the user can do about it."""
+        return result_info(self.code).fix
+
+
+class MissionTimeout(MissionTransferError):
+    """No answer from the vehicle after the last retry."""
+
+
+class MissionProtocolError(MissionTransferError):
+    """The vehicle broke the mission protocol (the peer's fault)."""
+
+
+class MissionCancelled(MissionTransferError):
+    """The operation was cancelled by us."""
+
+
+# ---- the outcome ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class TransferResult:
+    """How one operation ended.
+
+    code: the MAV_MISSION_RESULT the vehicle answered with (ACCEPTED on success), or for a
+        protocol error the code naming the violation; None for timeouts and our cancel.
+    seq: the item in flight when it ended (None before any item).
+    items: the downloaded items (downloads only).
+    retries: re-sent messages in total; elapsed_s: from `start` to the end.
+    srtt_s: the smoothed round-trip time measured (None without a sample).
+    """
+
+    operation: str
+    mission_type: int
+    outcome: Outcome
+    message: str
+    items: tuple[MissionItem, ...] = ()
+    retries: int = 0
+    elapsed_s: float = 0.0
+    code: int | None = None
+    seq: int | None = None
+    srtt_s: float | None = None
+
+    @property
+    def ok(self) -> bool:
+        """True when the operation succeeded."""
+        return self.outcome is Outcome.SUCCESS
+
+    @property
+    def code_name(self) -> str | None:
+        """The name of `code` in common.xml, or None."""
+        return None if self.code is None else result_info(self.code).name
+
+    def error(self) -> MissionTransferError | None:
+        """The exception describing a failure (None on success)."""
+        if self.outcome is Outcome.SUCCESS:
+            return None
+        if self.outcome is Outcome.TIMEOUT:
+            return MissionTimeout(self.message, result=self)
+        if self.outcome is Outcome.CANCELLED:
+            return MissionCancelled(self.message, result=self)
+        if self.outcome is Outcome.PROTOCOL_ERROR:
+            return MissionProtocolError(self.message, result=self)
+        assert self.code is not None
+        return MissionRejected(self.message, code=self.code, seq=self.seq, result=self)
+
+    def raise_for_outcome(self) -> None:
+        """Raise `error()` unless the operation succeeded."""
+        error = self.error()
+        if error is not None:
+            raise error
+
+
+# ---- timing -----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class TimeoutPolicy:
+    """How long a step waits for its answer, and how often it is re-sent.
+
+    The step timeout is RFC 6298's ``srtt + max(margin_s, 4 * rttvar)`` once a round trip was
+    measured (`initial_timeout_s` before), times ``backoff ** retries_of_this_step``, clamped to
+    [min_timeout_s, max_timeout_s]. Upload item steps add `vehicle_rerequest_s`: the vehicle
+    paces an upload and re-requests a lost item itself (devguide: 250 ms for mission items;
+    PX4 every 250 ms), and re-sending before its re-request could arrive buys nothing.
+
+    initial_timeout_s: before any sample (MAVSDK's 0.5 s per step).
+    max_timeout_s: the upper bound (the devguide's default timeout, 1500 ms).
+    max_retries: re-sends of one step before giving up (the devguide's 5).
+    adaptive: False for a constant `initial_timeout_s` (see `fixed`).
+    """
+
+    initial_timeout_s: float = 0.5
+    min_timeout_s: float = 0.05
+    max_timeout_s: float = 1.5
+    margin_s: float = 0.02
+    max_retries: int = 5
+    backoff: float = 2.0
+    vehicle_rerequest_s: float = 0.25
+    adaptive: bool = True
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.min_timeout_s <= self.max_timeout_s:
+            raise InputError(
+                f"min_timeout_s={self.min_timeout_s} must be > 0 and <= "
+                f"max_timeout_s={self.max_timeout_s}"
+            )
+        if not self.min_timeout_s <= self.initial_timeout_s <= self.max_timeout_s:
+            raise InputError(
+                f"initial_timeout_s={self.initial_timeout_s} must be within "
+                f"[{self.min_timeout_s}, {self.max_timeout_s}]"
+            )
+        if self.margin_s < 0.0 or self.vehicle_rerequest_s < 0.0:
+            raise InputError(
+                f"margin_s={self.margin_s} and vehicle_rerequest_s={self.vehicle_rerequest_s} "
+                "must be >= 0"
+            )
+        if not 0 <= self.max_retries <= 100:
+            raise InputError(f"max_retries={self.max_retries} must be in [0, 100]")
+        if not self.backoff >= 1.0:
+            raise InputError(f"backoff={self.backoff} must be >= 1")
+
+    @classmethod
+    def fixed(cls, timeout_s: float, max_retries: int = 5) -> TimeoutPolicy:
+        """Every step waits exactly `timeout_s` (MAVSDK style: 0.5 s, 5 retries)."""
+        return cls(
+            initial_timeout_s=timeout_s,
+            min_timeout_s=timeout_s,
+            max_timeout_s=timeout_s,
+            max_retries=max_retries,
+            backoff=1.0,
+            vehicle_rerequest_s=0.0,
+            adaptive=False,
+        )
+
+    def step_timeout_s(self, rtt: RttEstimator, retries: int, *, vehicle_paced: bool) -> float:
+        """The timeout of a step that has been re-sent `retries` times."""
+        base_s = self.initial_timeout_s
+        if self.adaptive and rtt.srtt_s is not None:
+            base_s = rtt.srtt_s + max(self.margin_s, 4.0 * rtt.rttvar_s)
+        if vehicle_paced:
+            base_s += self.vehicle_rerequest_s
+        base_s *= self.backoff ** min(retries, 32)
+        return min(self.max_timeout_s, max(self.min_timeout_s, base_s))
+
+
+@dataclass(slots=True)
+class RttEstimator:
+    """Smoothed round-trip time (RFC 6298: alpha 1/8, beta 1/4). Mutable state; pass one
+    estimator to consecutive operations with the same vehicle (upload, then its read-back) so
+    the second starts with what the first measured."""
+
+    srtt_s: float | None = None
+    rttvar_s: float = 0.0
+    samples: int = 0
+
+    def add(self, sample_s: float) -> None:
+        """Account one round trip (a negative or non-finite sample is ignored)."""
+        if not (math.isfinite(sample_s) and sample_s >= 0.0):
+            return
+        self.samples += 1
+        if self.srtt_s is None:
+            self.srtt_s, self.rttvar_s = sample_s, sample_s / 2.0
+            return
+        self.rttvar_s = 0.75 * self.rttvar_s + 0.25 * abs(self.srtt_s - sample_s)
+        self.srtt_s = 0.875 * self.srtt_s + 0.125 * sample_s
+
+
+# ---- wire conversion --------------------------------------------------------------------------
+
+
+def item_to_message(item: MissionItem, target_system: int, target_component: int) -> Any:
+    """The MISSION_ITEM_INT message (pymavlink object) carrying `item`."""
+    return mavlink2.MAVLink_mission_item_int_message(
+        target_system,
+        target_component,
+        item.seq,
+        item.frame,
+        item.command,
+        item.current,
+        item.autocontinue,
+        item.param1,
+        item.param2,
+        item.param3,
+        item.param4,
+        item.x,
+        item.y,
+        item.z,
+        item.mission_type,
+    )
+
+
+def _xy_scale(frame: int) -> float:
+    """How MISSION_ITEM_INT encodes x/y of a frame given as floats in MISSION_ITEM."""
+    if frame in GLOBAL_FRAMES:
+        return 1e7  # degrees -> degE7
+    if frame in LOCAL_FRAMES:
+        return 1e4  # metres -> metres * 1e4 (devguide)
+    return 1.0  # MAV_FRAME_MISSION: integer data as-is
+
+
+def item_from_message(msg: Any) -> MissionItem:
+    """A `MissionItem` from a received MISSION_ITEM_INT or legacy MISSION_ITEM.
+
+    Legacy float x/y are scaled as MISSION_ITEM_INT would carry them (``round(deg * 1e7)`` in
+    global frames). Raises `MissionProtocolError` when they cannot be represented (NaN, or
+    beyond int32).
+    """
+    x, y = msg.x, msg.y
+    if msg.get_type() == "MISSION_ITEM":
+        scale = _xy_scale(msg.frame)
+        converted = []
+        for name, value in (("x", x), ("y", y)):
+            scaled = value * scale
+            if not math.isfinite(scaled) or not INT32_MIN <= round(scaled) <= INT32_MAX:
+                raise MissionProtocolError(
+                    f"MISSION_ITEM seq {msg.seq}: {name}={value!r} in frame {msg.frame} cannot "
+                    "be represented as a MISSION_ITEM_INT; the vehicle sent a corrupt item"
+                )
+            converted.append(round(scaled))
+        x, y = converted
+    return MissionItem(
+        seq=int(msg.seq),
+        frame=int(msg.frame),
+        command=int(msg.command),
+        current=int(msg.current),
+        autocontinue=int(msg.autocontinue),
+        param1=float(msg.param1),
+        param2=float(msg.param2),
+        param3=float(msg.param3),
+        param4=float(msg.param4),
+        x=int(x),
+        y=int(y),
+        z=float(msg.z),
+        mission_type=int(getattr(msg, "mission_type", MISSION)),
+    )
+
+
+# ---- validation before sending ----------------------------------------------------------------
+
+
+def _check_int(item: MissionItem, name: str, low: int, high: int, fix: str) -> int:
+    value = getattr(item, name)
+    try:
+        number = operator.index(value)
+    except TypeError:
+        raise MissionValidationError(
+            f"mission item {item.seq}: {name}={value!r} must be an integer; {fix}",
+            seq=item.seq,
+            field=name,
+        ) from None
+    if not low <= number <= high:
+        raise MissionValidationError(
+            f"mission item {item.seq}: {name}={number} must be in [{low}, {high}]; {fix}",
+            seq=item.seq,
+            field=name,
+        )
+    return number
+
+
+def _check_item(item: MissionItem, index: int, mission_type: int) -> None:
+    if item.seq != index:
+        raise MissionValidationError(
+            f"mission item at index {index} has seq={item.seq}; seqs must run 0..n-1 in order "
+            "without gaps: renumber the items",
+            seq=item.seq,
+            field="seq",
+        )
+    if item.mission_type != mission_type:
+        raise MissionValidationError(
+            f"mission item {index}: mission_type={item.mission_type} differs from the upload's "
+            f"mission_type={mission_type}; upload each mission type separately",
+            seq=index,
+            field="mission_type",
+        )
+    frame = _check_int(item, "frame", 0, 255, "use a MAV_FRAME value")
+    _check_int(item, "command", 0, UINT16_MAX, "use a MAV_CMD value")
+    _check_int(item, "current", 0, 1, "set current=1 on the first item only")
+    _check_int(item, "autocontinue", 0, 1, "use 1 to continue to the next item")
+    x = _check_int(item, "x", INT32_MIN, INT32_MAX, "x is an int32 (degE7 in global frames)")
+    y = _check_int(item, "y", INT32_MIN, INT32_MAX, "y is an int32 (degE7 in global frames)")
+    if frame in GLOBAL_FRAMES:
+        swapped = " (latitude and longitude swapped?)" if abs(y) <= LAT_MAX_E7 else ""
+        if not -LAT_MAX_E7 <= x <= LAT_MAX_E7:
+            raise MissionValidationError(
+                f"mission item {index}: latitude x={x} ({x / 1e7:.7f} deg) is outside "
+                f"[-90, 90] deg{swapped}; fix the item's coordinates",
+                seq=index,
+                field="x",
+            )
+        if not -LON_MAX_E7 <= y <= LON_MAX_E7:
+            raise MissionValidationError(
+                f"mission item {index}: longitude y={y} ({y / 1e7:.7f} deg) is outside "
+                "[-180, 180] deg; use longitudes in [-180, 180], not 0-360",
+                seq=index,
+                field="y",
+            )
+    for name in ("param1", "param2", "param3", "param4", "z"):
+        value = getattr(item, name)
+        if not isinstance(value, (int, float)):
+            raise MissionValidationError(
+                f"mission item {index}: {name}={value!r} must be a number",
+                seq=index,
+                field=name,
+            )
+        # NaN is MAVLink's "use the default" for params (e.g. yaw), and param7/z is free data
+        # in MAV_FRAME_MISSION; a position's altitude must be a number. Infinity never.
+        nan_ok = name != "z" or frame == MAV_FRAME_MISSION
+        if math.isnan(value) and nan_ok:
+            continue
+        if not (math.isfinite(value) and abs(value) <= FLOAT32_MAX):
+            raise MissionValidationError(
+                f"mission item {index}: {name}={value!r} must be a finite float32"
+                f"{' (NaN allowed)' if nan_ok else ''}; fix the item",
+                seq=index,
+                field=name,
+            )
+
+
+def validate_items(
+    items: Sequence[MissionItem],
+    mission_type: int = MISSION,
+    *,
+    capacity_items: int | None = None,
+    allow_empty: bool = False,
+) -> None:
+    """Refuse a mission that must not be sent, with a one-line `MissionValidationError`.
+
+    Checks (RELIABILITY.md item 7): not empty (unless `allow_empty`: an empty upload is the
+    protocol's way to clear, so it must be asked for), seqs 0..n-1 in order, one mission_type,
+    exactly one current item for MISSION (MAVSDK's rule; at most one for FENCE and RALLY, whose
+    items have no current), integer fields in their wire ranges, lat/lon within +-90/+-180 deg
+    in global frames, no infinities, NaN only in params (and z in MAV_FRAME_MISSION), and the
+    count within uint16 and `capacity_items`.
+    """
+    if mission_type not in MISSION_TYPES:
+        raise MissionValidationError(
+            f"mission_type={mission_type} must be one of {MISSION_TYPES} (mission, fence, rally)",
+            field="mission_type",
+        )
+    count = len(items)
+    if count == 0 and not allow_empty:
+        raise MissionValidationError(
+            f"the {MISSION_TYPE_NAMES[mission_type]} to upload is empty; an empty upload clears "
+            "the vehicle's mission: use Clear, or pass allow_empty=True",
+            field="count",
+        )
+    limit = UINT16_MAX if capacity_items is None else min(capacity_items, UINT16_MAX)
+    if count > limit:
+        raise MissionValidationError(
+            f"the mission has {count} items, more than the vehicle's capacity of {limit}; "
+            "split it or reduce the items (e.g. fewer observation points)",
+            field="count",
+        )
+    currents = 0
+    for index, item in enumerate(items):
+        _check_item(item, index, mission_type)
+        currents += item.current
+    if count and mission_type == MISSION and currents != 1:
+        raise MissionValidationError(
+            f"the mission has {currents} items with current=1; exactly one must be current "
+            "(normally seq 0)",
+            field="current",
+        )
+    if mission_type != MISSION and currents > 1:
+        raise MissionValidationError(
+            f"the {MISSION_TYPE_NAMES[mission_type]} has {currents} items with current=1; "
+            "at most one may be",
+            field="current",
+        )
+
+
+# ---- the state machines -----------------------------------------------------------------------
+
+
+class UploadStep(enum.Enum):
+    """Where an upload is."""
+
+    IDLE = "idle"  # not started
+    SEND_COUNT = "send_count"  # MISSION_COUNT sent, waiting for the first request
+    SEND_ITEMS = "send_items"  # answering requests
+    WAIT_ACK = "wait_ack"  # the last seq was requested, waiting for MISSION_ACK
+    DONE = "done"
+
+
+class DownloadStep(enum.Enum):
+    """Where a download is."""
+
+    IDLE = "idle"
+    REQUEST_LIST = "request_list"  # MISSION_REQUEST_LIST sent, waiting for MISSION_COUNT
+    REQUEST_ITEMS = "request_items"  # requesting items in order
+    DONE = "done"
+
+
+class ClearStep(enum.Enum):
+    """Where a clear is."""
+
+    IDLE = "idle"
+    CLEAR = "clear"  # MISSION_CLEAR_ALL sent, waiting for MISSION_ACK
+    DONE = "done"
+
+
+class _Transfer:
+    """What the three operations share: addressing, timers, retries, the single exit."""
+
+    operation: ClassVar[str] = ""
+    # Received message types this operation reacts to -> handler method name.
+    _handled: ClassVar[Mapping[str, str]] = {}
+
+    def __init__(
+        self,
+        target_system: int,
+        target_component: int,
+        mission_type: int,
+        send: Send,
+        policy: TimeoutPolicy | None,
+        *,
+        rtt: RttEstimator | None,
+        source_system: int | None,
+        source_component: int | None,
+        on_done: Callable[[TransferResult], None] | None,
+    ) -> None:
+        for name, value in (
+            ("target_system", target_system),
+            ("target_component", target_component),
+        ):
+            if not 0 <= value <= 255:
+                raise InputError(f"{name}={value} must be in [0, 255]")
+        self.target_system = target_system
+        self.target_component = target_component
+        self.mission_type = mission_type
+        self.policy = policy if policy is not None else TimeoutPolicy()
+        self.rtt = rtt if rtt is not None else RttEstimator()
+        self._send_callable = send
+        self._source = (source_system, source_component)
+        self._on_done = on_done
+        self._result: TransferResult | None = None
+        self._started_s: float | None = None
+        self._deadline_s: float | None = None
+        self._timeout_s = self.policy.initial_timeout_s
+        self._step_retries = 0  # re-sends of the current step (reset on progress)
+        self._retries = 0  # re-sends in total
+        # When the current step's message went out, while it went out only once: Karn's rule
+        # takes RTT samples only from messages that were not re-sent.
+        self._sent_once_at_s: float | None = None
+
+    # ---- public API ---------------------------------------------------------------------------
+
+    @property
+    def done(self) -> bool:
+        """True once the operation ended (the result is then set)."""
+        return self._result is not None
+
+    @property
+    def result(self) -> TransferResult | None:
+        """The outcome once `done`, else None."""
+        return self._result
+
+    @property
+    def retries(self) -> int:
+        """Messages re-sent so far."""
+        return self._retries
+
+    @property
+    def timeout_s(self) -> float:
+        """The current step's timeout."""
+        return self._timeout_s
+
+    @property
+    def deadline_s(self) -> float | None:
+        """When `tick` must next be called (None when not running)."""
+        return None if self.done else self._deadline_s
+
+    @property
+    def progress(self) -> float:
+        """0 at the start, 1 when done successfully."""
+        raise NotImplementedError
+
+    def start(self, now_s: float) -> None:
+        """Send the first message and start the timer."""
+        if self._started_s is not None:
+            raise RuntimeError(f"{self.operation} already started: operations are single-use")
+        self._started_s = now_s
+        log.info(
+            "%s of %s to %d/%d started",
+            self.operation,
+            self._type_name(),
+            self.target_system,
+            self.target_component,
+        )
+        self._begin(now_s)
+
+    def handle(self, msg: Any, now_s: float) -> bool:
+        """Feed one received message; True when it belonged to this operation."""
+        if self._started_s is None or self.done:
+            return False
+        method = self._handled.get(msg.get_type())
+        if method is None or not self._from_target(msg) or not self._addressed_to_us(msg):
+            return False
+        if not self._type_matches(getattr(msg, "mission_type", MISSION)):
+            log.debug(
+                "%s: ignoring %s of mission_type %s",
+                self.operation,
+                msg.get_type(),
+                getattr(msg, "mission_type", None),
+            )
+            return False
+        getattr(self, method)(msg, now_s)
+        return True
+
+    def tick(self, now_s: float) -> None:
+        """Advance the timer: re-send or give up when the step's deadline passed."""
+        if self.done or self._deadline_s is None or now_s < self._deadline_s:
+            return
+        if self._step_retries >= self.policy.max_retries:
+            log.warning(
+                "%s of %s: no answer after %d retries, giving up",
+                self.operation,
+                self._type_name(),
+                self._step_retries,
+            )
+            self._fail_timeout(now_s)
+            return
+        self._retry(now_s)
+        log.debug(
+            "%s: timeout, re-sent (retry %d of this step)", self.operation, self._step_retries
+        )
+        self._resend(now_s)
+
+    def cancel(self, now_s: float) -> None:
+        """Stop now: tell the vehicle OPERATION_CANCELLED and finish as cancelled."""
+        if self.done:
+            return
+        if self._started_s is None:
+            self._started_s = now_s
+        else:
+            self._send_ack(MAV_MISSION_OPERATION_CANCELLED)
+        self._finish(now_s, Outcome.CANCELLED, f"{self.operation} cancelled")
+
+    # ---- for subclasses -----------------------------------------------------------------------
+
+    def _begin(self, now_s: float) -> None:
+        raise NotImplementedError
+
+    def _resend(self, now_s: float) -> None:
+        """Re-send the current step's message (the retry counters are already updated)."""
+        raise NotImplementedError
+
+    def _vehicle_paced(self) -> bool:
+        return False
+
+    def _current_seq(self) -> int | None:
+        return None
+
+    def _finished_items(self) -> tuple[MissionItem, ...]:
+        return ()
+
+    def _type_matches(self, mission_type: int) -> bool:
+        return mission_type == self.mission_type
+
+    def _send(self, msg: Any) -> None:
+        self._send_callable(msg)
+
+    def _send_ack(self, code: int) -> None:
+        self._send(
+            mavlink2.MAVLink_mission_ack_message(
+                self.target_system, self.target_component, code, self.mission_type
+            )
+        )
+
+    def _arm(self, now_s: float) -> None:
+        """(Re)start the step's timer with the timeout for its retries so far."""
+        self._timeout_s = self.policy.step_timeout_s(
+            self.rtt, self._step_retries, vehicle_paced=self._vehicle_paced()
+        )
+        self._deadline_s = now_s + self._timeout_s
+
+    def _sent_first(self, now_s: float) -> None:
+        """A step's message went out for the first time: new step, fresh retries and timer."""
+        self._step_retries = 0
+        self._sent_once_at_s = now_s
+        self._arm(now_s)
+
+    def _retry(self, now_s: float) -> None:
+        """Count one re-send of the current step and re-arm its (backed-off) timer."""
+        self._step_retries += 1
+        self._retries += 1
+        self._sent_once_at_s = None
+        self._arm(now_s)
+
+    def _sample_rtt(self, now_s: float, *, ambiguous_s: float = math.inf) -> None:
+        """Account the round trip of the current step's message, if it went out once and the
+        answer came before `ambiguous_s` (after which it may answer something else)."""
+        if self._sent_once_at_s is not None:
+            sample_s = now_s - self._sent_once_at_s
+            if sample_s < ambiguous_s:
+                self.rtt.add(sample_s)
+            self._sent_once_at_s = None
+
+    def _fail_timeout(self, now_s: float) -> None:
+        # Devguide: after the retries "the client must cancel the operation and return to an
+        # idle state"; the ACK lets a vehicle that is still listening go idle at once.
+        self._send_ack(MAV_MISSION_OPERATION_CANCELLED)
+        self._finish(
+            now_s,
+            Outcome.TIMEOUT,
+            f"{self.operation} of {self._type_name()} timed out in step {self._step_name()} "
+            f"after {self._step_retries} retries ({self._timeout_s:.2f} s timeout): the vehicle "
+            f"{self.target_system} stopped answering; check the link and retry",
+            seq=self._current_seq(),
+        )
+
+    def _fail_rejected(self, now_s: float, code: int) -> None:
+        info = result_info(code)
+        seq = self._current_seq()
+        where = "" if seq is None else f" at item {seq}"
+        self._finish(
+            now_s,
+            info.outcome,
+            f"vehicle {self.target_system} rejected the {self.operation} of "
+            f"{self._type_name()}{where} with {info.name} ({code}): {info.meaning}; {info.fix}",
+            code=code,
+            seq=seq,
+        )
+
+    def _fail_protocol(
+        self, now_s: float, message: str, *, code: int, seq: int | None, ack: int | None
+    ) -> None:
+        if ack is not None:
+            self._send_ack(ack)
+        self._finish(
+            now_s,
+            Outcome.PROTOCOL_ERROR,
+            f"{self.operation} of {self._type_name()}: vehicle {self.target_system} "
+            f"broke the mission protocol: {message}; retry, and report the autopilot "
+            "version if it repeats",
+            code=code,
+            seq=seq,
+        )
+
+    def _finish(
+        self,
+        now_s: float,
+        outcome: Outcome,
+        message: str,
+        *,
+        code: int | None = None,
+        seq: int | None = None,
+    ) -> None:
+        """The one exit: set the result, stop the timer, tell `on_done` (exactly once)."""
+        assert self._result is None, "an operation finishes exactly once"
+        started_s = self._started_s if self._started_s is not None else now_s
+        self._deadline_s = None
+        self._mark_done()
+        self._result = TransferResult(
+            operation=self.operation,
+            mission_type=self.mission_type,
+            outcome=outcome,
+            message=message,
+            items=self._finished_items() if outcome is Outcome.SUCCESS else (),
+            retries=self._retries,
+            elapsed_s=max(0.0, now_s - started_s),
+            code=code,
+            seq=seq,
+            srtt_s=self.rtt.srtt_s,
+        )
+        level = (
+            logging.INFO if outcome in (Outcome.SUCCESS, Outcome.CANCELLED) else (logging.WARNING)
+        )
+        log.log(
+            level,
+            "%s of %s to %d/%d: %s (%.2f s, %d retries)",
+            self.operation,
+            self._type_name(),
+            self.target_system,
+            self.target_component,
+            outcome.value,
+            self._result.elapsed_s,
+            self._retries,
+        )
+        if self._on_done is not None:
+            self._on_done(self._result)
+
+    def _mark_done(self) -> None:
+        raise NotImplementedError
+
+    def _step_name(self) -> str:
+        raise NotImplementedError
+
+    # ---- helpers ------------------------------------------------------------------------------
+
+    def _type_name(self) -> str:
+        return MISSION_TYPE_NAMES.get(self.mission_type, f"mission_type {self.mission_type}")
+
+    def _from_target(self, msg: Any) -> bool:
+        if msg.get_srcSystem() != self.target_system:
+            return False
+        return self.target_component == 0 or msg.get_srcComponent() == self.target_component
+
+    def _addressed_to_us(self, msg: Any) -> bool:
+        """Messages addressed to another GCS are not ours (contention, RELIABILITY item 9)."""
+        system, component = self._source
+        if system is not None and getattr(msg, "target_system", 0) not in (0, system):
+            return False
+        return component is None or getattr(msg, "target_component", 0) in (0, component)
+
+
+class Upload(_Transfer):
+    """Upload one mission_type's items (see the module docstring for the protocol)."""
+
+    operation = "upload"
+    _handled: ClassVar[Mapping[str, str]] = {
+        "MISSION_REQUEST_INT": "_handle_mission_request",
+        "MISSION_REQUEST": "_handle_mission_request",  # legacy; ArduPilot asks with it
+        "MISSION_ACK": "_handle_mission_ack",
+    }
+
+    def __init__(
+        self,
+        target_system: int,
+        target_component: int,
+        mission_type: int,
+        items: Sequence[MissionItem],
+        send: Send,
+        policy: TimeoutPolicy | None = None,
+        *,
+        capacity_items: int | None = None,
+        allow_empty: bool = False,
+        rtt: RttEstimator | None = None,
+        source_system: int | None = None,
+        source_component: int | None = None,
+        on_done: Callable[[TransferResult], None] | None = None,
+    ) -> None:
+        """Validate `items` (raises `MissionValidationError`, nothing sent); `start` sends."""
+        validate_items(items, mission_type, capacity_items=capacity_items, allow_empty=allow_empty)
+        super().__init__(
+            target_system,
+            target_component,
+            mission_type,
+            send,
+            policy,
+            rtt=rtt,
+            source_system=source_system,
+            source_component=source_component,
+            on_done=on_done,
+        )
+        self.items = tuple(items)
+        self.step = UploadStep.IDLE
+        self._requested = bytearray(len(self.items))  # seqs requested at least once
+        self._n_requested = 0
+        self._seq = -1  # the highest seq requested so far: the item in flight
+
+    @property
+    def progress(self) -> float:
+        """Items requested so far, the final ACK counting as one more step."""
+        if self.step is UploadStep.DONE and self._result is not None and self._result.ok:
+            return 1.0
+        return self._n_requested / (len(self.items) + 1)
+
+    def _begin(self, now_s: float) -> None:
+        self.step = UploadStep.SEND_COUNT
+        self._send_count()
+        self._sent_first(now_s)
+
+    def _send_count(self) -> None:
+        self._send(
+            mavlink2.MAVLink_mission_count_message(
+                self.target_system, self.target_component, len(self.items), self.mission_type
+            )
+        )
+
+    def _send_item(self, seq: int) -> None:
+        self._send(item_to_message(self.items[seq], self.target_system, self.target_component))
+
+    def _resend(self, now_s: float) -> None:
+        if self.step is UploadStep.SEND_COUNT:
+            self._send_count()
+        else:
+            # No request came after our item: re-send it. If only the vehicle's request was
+            # lost, it drops the duplicate and re-requests; if it was the last item and the
+            # vehicle's ACK was lost, it ACKs again (PX4, MissionStore; RELIABILITY item 5).
+            self._send_item(self._seq)
+
+    def _vehicle_paced(self) -> bool:
+        return self.step in (UploadStep.SEND_ITEMS, UploadStep.WAIT_ACK)
+
+    def _ambiguous_s(self) -> float:
+        rerequest_s = self.policy.vehicle_rerequest_s
+        return rerequest_s if rerequest_s > 0.0 else math.inf
+
+    def _current_seq(self) -> int | None:
+        return self._seq if self._seq >= 0 else None
+
+    def _mark_done(self) -> None:
+        self.step = UploadStep.DONE
+
+    def _step_name(self) -> str:
+        return self.step.value
+
+    def _handle_mission_request(self, msg: Any, now_s: float) -> None:
+        seq, count = int(msg.seq), len(self.items)
+        if seq >= count:
+            # MAVSDK only logs this; answering INVALID_SEQUENCE ends it on both sides now
+            # instead of after the vehicle's own timeout (devguide: an error ACK cancels).
+            self._fail_protocol(
+                now_s,
+                f"requested item {seq} of a {count}-item upload",
+                code=MAV_MISSION_INVALID_SEQUENCE,
+                seq=seq,
+                ack=MAV_MISSION_INVALID_SEQUENCE,
+            )
+            return
+        if not self._requested[seq]:
+            self._requested[seq] = 1
+            self._n_requested += 1
+        if seq > self._seq:
+            if seq == self._seq + 1:
+                # MISSION_COUNT or item seq-1 -> this request. A request later than the
+                # vehicle's re-request interval may be its re-request after a lost one.
+                self._sample_rtt(now_s, ambiguous_s=self._ambiguous_s())
+            else:
+                # The vehicle owns the order; answer, and let the final ACK check that every
+                # item was requested.
+                log.warning(
+                    "upload: vehicle %d requested item %d after %d (skipped items)",
+                    self.target_system,
+                    seq,
+                    self._seq,
+                )
+            self._seq = seq
+            self.step = UploadStep.WAIT_ACK if seq == count - 1 else UploadStep.SEND_ITEMS
+            self._send_item(seq)
+            self._sent_first(now_s)
+            return
+        if seq == self._seq:
+            # The vehicle did not get our item (or its request was duplicated): a retry.
+            if self._step_retries >= self.policy.max_retries:
+                log.warning(
+                    "upload: item %d requested %d times, giving up", seq, self._step_retries + 1
+                )
+                self._fail_timeout(now_s)
+                return
+            self._retry(now_s)
+        else:
+            # An older seq (a stale or reordered request): answer it, the vehicle drops
+            # duplicates; it counts as a re-send but not against the current step.
+            self._retries += 1
+            log.debug("upload: stale request for item %d (in flight: %d)", seq, self._seq)
+        self._send_item(seq)
+
+    def _handle_mission_ack(self, msg: Any, now_s: float) -> None:
+        code = int(msg.type)
+        if code != MAV_MISSION_ACCEPTED:
+            self._fail_rejected(now_s, code)
+            return
+        if self._n_requested == len(self.items):
+            self._sample_rtt(now_s)
+            self._finish(
+                now_s,
+                Outcome.SUCCESS,
+                f"uploaded {len(self.items)} {self._type_name()} items to vehicle "
+                f"{self.target_system}",
+                code=MAV_MISSION_ACCEPTED,
+            )
+            return
+        missing = self._requested.find(0)
+        self._fail_protocol(
+            now_s,
+            f"MISSION_ACK ACCEPTED before item {missing} of {len(self.items)} was requested",
+            code=MAV_MISSION_ACCEPTED,
+            seq=missing,
+            ack=None,
+        )
+
+
+class Download(_Transfer):
+    """Download one mission_type's items (see the module docstring for the protocol)."""
+
+    operation = "download"
+    _handled: ClassVar[Mapping[str, str]] = {
+        "MISSION_COUNT": "_handle_mission_count",
+        "MISSION_ITEM_INT": "_handle_mission_item",
+        "MISSION_ITEM": "_handle_mission_item",  # legacy, converted
+        "MISSION_ACK": "_handle_mission_ack",
+    }
+
+    def __init__(
+        self,
+        target_system: int,
+        target_component: int,
+        mission_type: int,
+        send: Send,
+        policy: TimeoutPolicy | None = None,
+        *,
+        rtt: RttEstimator | None = None,
+        source_system: int | None = None,
+        source_component: int | None = None,
+        on_done: Callable[[TransferResult], None] | None = None,
+    ) -> None:
+        """`start` sends MISSION_REQUEST_LIST; `result.items` holds the mission when done."""
+        if mission_type not in MISSION_TYPES:
+            raise MissionValidationError(
+                f"mission_type={mission_type} must be one of {MISSION_TYPES} to download",
+                field="mission_type",
+            )
+        super().__init__(
+            target_system,
+            target_component,
+            mission_type,
+            send,
+            policy,
+            rtt=rtt,
+            source_system=source_system,
+            source_component=source_component,
+            on_done=on_done,
+        )
+        self.step = DownloadStep.IDLE
+        self._count: int | None = None
+        self._items: list[MissionItem] = []
+
+    @property
+    def progress(self) -> float:
+        """Items received over the count (0 before the count is known)."""
+        if self._result is not None and self._result.ok:
+            return 1.0
+        return 0.0 if not self._count else len(self._items) / self._count
+
+    def _begin(self, now_s: float) -> None:
+        self.step = DownloadStep.REQUEST_LIST
+        self._send_request_list()
+        self._sent_first(now_s)
+
+    def _send_request_list(self) -> None:
+        self._send(
+            mavlink2.MAVLink_mission_request_list_message(
+                self.target_system, self.target_component, self.mission_type
+            )
+        )
+
+    def _request_next(self) -> None:
+        self._send(
+            mavlink2.MAVLink_mission_request_int_message(
+                self.target_system, self.target_component, len(self._items), self.mission_type
+            )
+        )
+
+    def _resend(self, now_s: float) -> None:
+        if self.step is DownloadStep.REQUEST_LIST:
+            self._send_request_list()
+        else:
+            self._request_next()
+
+    def _current_seq(self) -> int | None:
+        return len(self._items) if self.step is DownloadStep.REQUEST_ITEMS else None
+
+    def _finished_items(self) -> tuple[MissionItem, ...]:
+        return tuple(self._items)
+
+    def _mark_done(self) -> None:
+        self.step = DownloadStep.DONE
+
+    def _step_name(self) -> str:
+        return self.step.value
+
+    def _succeed(self, now_s: float) -> None:
+        # Devguide: the receiving side sends the final ACCEPTED; nothing comes back after it.
+        self._send_ack(MAV_MISSION_ACCEPTED)
+        self._finish(
+            now_s,
+            Outcome.SUCCESS,
+            f"downloaded {len(self._items)} {self._type_name()} items from vehicle "
+            f"{self.target_system}",
+            code=MAV_MISSION_ACCEPTED,
+        )
+
+    def _handle_mission_count(self, msg: Any, now_s: float) -> None:
+        count = int(msg.count)
+        if self.step is DownloadStep.REQUEST_ITEMS:
+            if count != self._count:
+                # Two answers to our REQUEST_LISTs disagree: the mission changed under us.
+                self._fail_protocol(
+                    now_s,
+                    f"MISSION_COUNT changed from {self._count} to {count} during the "
+                    "download (the mission changed)",
+                    code=MAV_MISSION_ERROR,
+                    seq=len(self._items),
+                    ack=MAV_MISSION_OPERATION_CANCELLED,
+                )
+            else:
+                log.debug("download: duplicate MISSION_COUNT %d ignored", count)
+            return
+        self._sample_rtt(now_s)
+        self._count = count
+        if count == 0:
+            self._succeed(now_s)
+            return
+        self.step = DownloadStep.REQUEST_ITEMS
+        self._request_next()
+        self._sent_first(now_s)
+
+    def _handle_mission_item(self, msg: Any, now_s: float) -> None:
+        if self.step is not DownloadStep.REQUEST_ITEMS:
+            log.warning(
+                "download: unsolicited %s seq %s before MISSION_COUNT ignored",
+                msg.get_type(),
+                msg.seq,
+            )
+            return
+        assert self._count is not None
+        seq, expected = int(msg.seq), len(self._items)
+        if seq != expected:
+            if seq == expected - 1:
+                log.debug("download: duplicate of item %d dropped", seq)  # our request is out
+                return
+            log.warning(
+                "download: item %d received while expecting %d: dropped, re-requested",
+                seq,
+                expected,
+            )
+            if self._step_retries >= self.policy.max_retries:
+                self._fail_timeout(now_s)
+                return
+            self._retry(now_s)
+            self._request_next()
+            return
+        try:
+            item = item_from_message(msg)
+        except MissionProtocolError as error:
+            self._fail_protocol(
+                now_s,
+                str(error),
+                code=MAV_MISSION_ERROR,
+                seq=seq,
+                ack=MAV_MISSION_OPERATION_CANCELLED,
+            )
+            return
+        self._sample_rtt(now_s)
+        self._items.append(item)
+        if len(self._items) == self._count:
+            self._succeed(now_s)
+            return
+        self._request_next()
+        self._sent_first(now_s)
+
+    def _handle_mission_ack(self, msg: Any, now_s: float) -> None:
+        code = int(msg.type)
+        if code == MAV_MISSION_ACCEPTED:
+            # E.g. the vehicle's repeated final ACK of the upload just before this read-back.
+            log.debug("download: stray MISSION_ACK ACCEPTED ignored")
+            return
+        self._fail_rejected(now_s, code)
+
+
+class Clear(_Transfer):
+    """Clear one mission_type, or ALL (255), on the vehicle."""
+
+    operation = "clear"
+    _handled: ClassVar[Mapping[str, str]] = {"MISSION_ACK": "_handle_mission_ack"}
+
+    def __init__(
+        self,
+        target_system: int,
+        target_component: int,
+        mission_type: int,
+        send: Send,
+        policy: TimeoutPolicy | None = None,
+        *,
+        rtt: RttEstimator | None = None,
+        source_system: int | None = None,
+        source_component: int | None = None,
+        on_done: Callable[[TransferResult], None] | None = None,
+    ) -> None:
+        """`start` sends MISSION_CLEAR_ALL."""
+        if mission_type not in (*MISSION_TYPES, ALL):
+            raise MissionValidationError(
+                f"mission_type={mission_type} must be one of {(*MISSION_TYPES, ALL)} to clear",
+                field="mission_type",
+            )
+        super().__init__(
+            target_system,
+            target_component,
+            mission_type,
+            send,
+            policy,
+            rtt=rtt,
+            source_system=source_system,
+            source_component=source_component,
+            on_done=on_done,
+        )
+        self.step = ClearStep.IDLE
+
+    @property
+    def progress(self) -> float:
+        """0 until the vehicle ACKed, then 1."""
+        return 1.0 if self._result is not None and self._result.ok else 0.0
+
+    def cancel(self, now_s: float) -> None:
+        """Stop waiting (there is nothing to cancel on the vehicle: MISSION_CLEAR_ALL is one
+        message, so no ACK is sent)."""
+        if self.done:
+            return
+        if self._started_s is None:
+            self._started_s = now_s
+        self._finish(now_s, Outcome.CANCELLED, "clear cancelled")
+
+    def _begin(self, now_s: float) -> None:
+        self.step = ClearStep.CLEAR
+        self._send_clear()
+        self._sent_first(now_s)
+
+    def _send_clear(self) -> None:
+        self._send(
+            mavlink2.MAVLink_mission_clear_all_message(
+                self.target_system, self.target_component, self.mission_type
+            )
+        )
+
+    def _resend(self, now_s: float) -> None:
+        self._send_clear()
+
+    def _type_matches(self, mission_type: int) -> bool:
+        return self.mission_type == ALL or mission_type == self.mission_type
+
+    def _mark_done(self) -> None:
+        self.step = ClearStep.DONE
+
+    def _step_name(self) -> str:
+        return self.step.value
+
+    def _handle_mission_ack(self, msg: Any, now_s: float) -> None:
+        code = int(msg.type)
+        if code != MAV_MISSION_ACCEPTED:
+            self._fail_rejected(now_s, code)
+            return
+        self._sample_rtt(now_s)
+        self._finish(
+            now_s,
+            Outcome.SUCCESS,
+            f"cleared the {self._type_name()} on vehicle {self.target_system}",
+            code=MAV_MISSION_ACCEPTED,
+        )
+
+
+# ---- read-back comparison ---------------------------------------------------------------------
+
+_INT_FIELDS = ("seq", "frame", "command", "autocontinue", "mission_type")
+_FLOAT_FIELDS = ("param1", "param2", "param3", "param4", "z")
+
+#: Extra absolute tolerance per float field and flavour, on top of float32 rounding. ArduPilot
+#: keeps altitudes in integer centimetres (its Location class).
+FLOAT_TOLERANCES: Mapping[str, Mapping[str, float]] = {
+    "px4": {},
+    "ardupilot": {"z": 0.01},
+}
+
+
+_FLOAT32 = struct.Struct("<f")
+
+
+def _float32(value: float) -> float:
+    """`value` rounded to float32 as on the wire, saturating to +-inf like a C cast."""
+    if not math.isfinite(value):
+        return value
+    try:
+        rounded: float = _FLOAT32.unpack(_FLOAT32.pack(value))[0]
+    except OverflowError:
+        return math.copysign(math.inf, value)
+    return rounded
+
+
+def _float_matches(sent: float, got: float, tolerance: float) -> bool:
+    if math.isnan(sent) or math.isnan(got):
+        return math.isnan(sent) and math.isnan(got)  # NaN == NaN: "default" survives a trip
+    sent32, got32 = _float32(sent), _float32(got)
+    if sent32 == got32:
+        return True
+    if math.isinf(sent32) or math.isinf(got32):
+        return False
+    # One float32 ulp either way (a vehicle may compute the value it reports) plus the field's
+    # tolerance for vehicles that round.
+    ulp = math.ulp(abs(sent32)) * 2**29  # float64 ulp -> float32 ulp (52 - 23 bits)
+    return abs(sent32 - got32) <= tolerance + ulp
+
+
+def compare_items(
+    uploaded: Sequence[MissionItem],
+    downloaded: Sequence[MissionItem],
+    *,
+    flavour: str = "px4",
+    tolerances: Mapping[str, float] | None = None,
+) -> list[str]:
+    """One line per difference between what was uploaded and what the vehicle reports.
+
+    Empty when the read-back verifies. Integer fields must match exactly (frames up to their
+    INT/non-INT variant, see `_FRAME_CANONICAL`); x/y within 1 (1e-7 deg) in global frames and
+    exactly otherwise; float fields after float32 rounding (params travel as float32), within
+    one float32 ulp plus `tolerances` (default `FLOAT_TOLERANCES[flavour]`); NaN matches NaN.
+    `current` is not compared: it is the vehicle's execution state, not mission content. In the
+    ardupilot flavour seq 0 of a MISSION is home, which the vehicle replaces with its own, so it
+    is skipped.
+    """
+    if flavour not in FLAVOURS:
+        raise InputError(f"flavour={flavour!r} must be one of {FLAVOURS}")
+    limits = dict(FLOAT_TOLERANCES[flavour]) if tolerances is None else dict(tolerances)
+    problems: list[str] = []
+    if len(uploaded) != len(downloaded):
+        problems.append(f"count: uploaded {len(uploaded)} items, the vehicle has {len(downloaded)}")
+    for index, (sent, got) in enumerate(zip(uploaded, downloaded, strict=False)):
+        if flavour == "ardupilot" and index == 0 and sent.mission_type == MISSION:
+            continue
+        problems.extend(_compare_item(index, sent, got, limits))
+    return problems
+
+
+def _compare_item(
+    index: int, sent: MissionItem, got: MissionItem, limits: Mapping[str, float]
+) -> list[str]:
+    problems: list[str] = []
+
+    def differ(name: str, a: object, b: object, note: str = "") -> None:
+        problems.append(f"item {index}: {name} uploaded {a!r}, vehicle has {b!r}{note}")
+
+    for name in _INT_FIELDS:
+        a, b = getattr(sent, name), getattr(got, name)
+        if name == "frame":
+            a_c, b_c = _FRAME_CANONICAL.get(a, a), _FRAME_CANONICAL.get(b, b)
+            if a_c != b_c:
+                differ(name, a, b)
+        elif a != b:
+            differ(name, a, b)
+    tolerance_e7 = 1 if _FRAME_CANONICAL.get(sent.frame, sent.frame) in GLOBAL_FRAMES else 0
+    for name in ("x", "y"):
+        a, b = getattr(sent, name), getattr(got, name)
+        if abs(a - b) > tolerance_e7:
+            differ(name, a, b, f" (tolerance {tolerance_e7})")
+    for name in _FLOAT_FIELDS:
+        a, b = getattr(sent, name), getattr(got, name)
+        if not _float_matches(a, b, limits.get(name, 0.0)):
+            differ(name, a, b)
+    return problems
+
+
+__all__ = [
+    "ALL",
+    "FENCE",
+    "FLOAT_TOLERANCES",
+    "MISSION",
+    "MISSION_RESULTS",
+    "RALLY",
+    "Clear",
+    "ClearStep",
+    "Download",
+    "DownloadStep",
+    "MissionCancelled",
+    "MissionProtocolError",
+    "MissionRejected",
+    "MissionTimeout",
+    "MissionTransferError",
+    "MissionValidationError",
+    "Outcome",
+    "ResultInfo",
+    "RttEstimator",
+    "TimeoutPolicy",
+    "TransferResult",
+    "Upload",
+    "UploadStep",
+    "compare_items",
+    "item_from_message",
+    "item_to_message",
+    "result_info",
+    "validate_items",
+]
