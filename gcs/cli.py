@@ -163,6 +163,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--json", action="store_true", help="print the plan document on stdout and nothing else"
     )
     p.set_defaults(func=_cmd_plan)
+    sub.add_parser(
+        "sim",
+        help="run simulated AUPs that speak MAVLink over UDP (same as python -m sitl_harness)",
+        add_help=False,
+    )
     return parser
 
 
@@ -210,6 +215,11 @@ def _cmd_plan(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``haucs`` console script."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["sim"]:  # the simulator has its own parser and its own --help
+        from sitl_harness.cli import main as sim_main
+
+        return sim_main(argv[1:])
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))

@@ -10,10 +10,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-from gcs.coverage import XY
-from gcs.geo import GeoReference
-from gcs.planner import AupPlan, PlanParams
+if TYPE_CHECKING:  # the plan types only; MissionItem stays importable without the planner
+    from gcs.coverage import XY
+    from gcs.geo import GeoReference
+    from gcs.planner import AupPlan, PlanParams
 
 MAV_FRAME_GLOBAL = 0
 MAV_FRAME_MISSION = 2

@@ -1,0 +1,283 @@
+"""Command line of the simulator: ``python -m sitl_harness`` / ``haucs sim`` (DESIGN.md contract).
+
+Prints one line per vehicle (sysid and addresses) on stdout once its socket is bound, runs until
+SIGINT or SIGTERM, and exits 0. Bad arguments give one line ``sitl_harness: error: ...`` naming
+the value and the fix on stderr, and exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import logging
+import math
+import os
+import signal
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import NoReturn
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from sitl_harness.faults import FaultSettings
+from sitl_harness.physics import DriftEvent, VehicleLimits, WindSettings
+from sitl_harness.sim import SimSettings, Simulation, VehicleAddress, serve
+from sitl_harness.transport import Address
+
+__all__ = ["main"]
+
+PROG = "sitl_harness"
+
+
+class UsageError(ValueError):
+    """A bad command-line value (exit status 2)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        raise UsageError(f"{message} (see --help)")
+
+
+def _float(name: str, text: str, *, lo: float | None = None, hi: float | None = None,
+           lo_open: bool = False) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise UsageError(f"{name}={text!r} is not a number; give e.g. {name} 1.5") from None
+    if not math.isfinite(value):
+        raise UsageError(f"{name}={text!r} must be a finite number")
+    if lo is not None and (value <= lo if lo_open else value < lo):
+        raise UsageError(f"{name}={text} must be {'>' if lo_open else '>='} {lo:g}")
+    if hi is not None and value > hi:
+        raise UsageError(f"{name}={text} must be <= {hi:g}")
+    return value
+
+
+def _parse_home(text: str) -> tuple[float, float, float]:
+    parts = text.split(",")
+    if len(parts) not in (2, 3):
+        raise UsageError(f"--home={text!r} must be LAT,LON or LAT,LON,ALT in degrees "
+                         "(e.g. --home 27.535,-80.352)")
+    lat = _float("--home latitude", parts[0], lo=-89.0, hi=89.0)
+    lon = _float("--home longitude", parts[1], lo=-180.0, hi=180.0)
+    alt = _float("--home altitude", parts[2]) if len(parts) == 3 else 0.0
+    return lat, lon, alt
+
+
+def _parse_address(text: str) -> Address | None:
+    if text.lower() == "none":
+        return None
+    body = text
+    for prefix in ("udpout://", "udp://", "udpout:", "udp:"):
+        if text.startswith(prefix):
+            body = text[len(prefix):]
+            break
+    host, sep, port_text = body.rpartition(":")
+    if not sep or not host or ":" in host:
+        raise UsageError(f"--gcs={text!r} must be udpout:HOST:PORT (e.g. "
+                         "udpout:127.0.0.1:14550) or 'none'")
+    try:
+        port = int(port_text)
+    except ValueError:
+        raise UsageError(f"--gcs={text!r}: port {port_text!r} is not an integer; give "
+                         "udpout:HOST:PORT (e.g. udpout:127.0.0.1:14550)") from None
+    if not 1 <= port <= 65535:
+        raise UsageError(f"--gcs={text!r}: port {port} must be within 1..65535")
+    return host, port
+
+
+def _parse_drift(text: str) -> DriftEvent:
+    parts = text.split(":")
+    if len(parts) not in (3, 4):
+        raise UsageError(f"--drift={text!r} must be SEQ:DISTANCE_M:AZIMUTH_DEG[:DURATION_S] "
+                         "(e.g. --drift 5:20:90)")
+    try:
+        seq = int(parts[0])
+    except ValueError:
+        raise UsageError(f"--drift={text!r}: item seq {parts[0]!r} is not an integer") from None
+    if seq < 0:
+        raise UsageError(f"--drift={text!r}: item seq must be >= 0")
+    dist = _float("--drift distance", parts[1], lo=0.0)
+    az = _float("--drift azimuth", parts[2])
+    dur = _float("--drift duration", parts[3], lo=0.0, lo_open=True) if len(parts) == 4 else 2.0
+    return DriftEvent(seq, dist, az, dur)
+
+
+def _parse_key(text: str) -> bytes:
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        raise UsageError("--signing-key is not hexadecimal; give 64 hex digits (32 bytes)") \
+            from None
+    if len(key) != 32:
+        raise UsageError(f"--signing-key has {len(key)} bytes; give exactly 64 hex digits "
+                         "(32 bytes)")
+    return key
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser (strings only; values are validated in ``parse_settings``)."""
+    p = _Parser(prog=PROG, description="Kinematic MAVLink 2 vehicle simulator (PX4/ArduCopter).")
+    p.add_argument("--vehicles", default="1", help="number of vehicles (1..50+)")
+    p.add_argument("--home", required=True, help="LAT,LON[,ALT] of vehicle 0's home")
+    p.add_argument("--home-spacing-m", default="5", help="east offset between vehicle homes")
+    p.add_argument("--gcs", default="udpout:127.0.0.1:14550",
+                   help="where every vehicle streams to (udpout:HOST:PORT or none)")
+    p.add_argument("--listen-base", default="14560",
+                   help="vehicle i binds 127.0.0.1:LISTEN_BASE+i (0: free ports)")
+    p.add_argument("--listen-host", default="127.0.0.1", help=argparse.SUPPRESS)
+    p.add_argument("--sysid-base", default="1", help="vehicle i has sysid SYSID_BASE+i")
+    p.add_argument("--flavour", "--flavor", default="px4", help="px4 or ardupilot")
+    p.add_argument("--wind-n-m-s", default="0", help="mean wind towards north (m/s)")
+    p.add_argument("--wind-e-m-s", default="0", help="mean wind towards east (m/s)")
+    p.add_argument("--gust-m-s", default="0", help="gust intensity (std dev, m/s)")
+    p.add_argument("--gust-tau-s", default="5", help="gust correlation time (s)")
+    p.add_argument("--gps-noise-m", default="0", help="std dev of reported position noise (m)")
+    p.add_argument("--max-speed-m-s", default="12", help="vehicle airspeed limit (m/s)")
+    p.add_argument("--drift", action="append", default=[],
+                   help="SEQ:DISTANCE_M:AZIMUTH_DEG[:DURATION_S], repeatable")
+    p.add_argument("--loss", default="0", help="packet loss probability, each direction")
+    p.add_argument("--duplicate", default="0", help="packet duplication probability")
+    p.add_argument("--reorder", default="0", help="packet reordering probability")
+    p.add_argument("--delay-ms", default="0", help="one-way link delay (sim ms)")
+    p.add_argument("--speedup", default="1", help="sim time runs K times faster than wall time")
+    p.add_argument("--seed", default="0", help="seed of wind, noise and link faults")
+    p.add_argument("--signing-key", default=None, help="MAVLink 2 signing key, 64 hex digits")
+    p.add_argument("--signing-state-dir", default=None,
+                   help="where signing timestamps persist (default ~/.local/state/sitl_harness)")
+    p.add_argument("--gcs-loss-action", default="rtl", help="rtl, hold or none")
+    p.add_argument("--gcs-loss-timeout-s", default="5", help="GCS heartbeat loss failsafe (s)")
+    p.add_argument("--position-rate-hz", default=None,
+                   help="GLOBAL_POSITION_INT / LOCAL_POSITION_NED rate (default 5 Hz)")
+    p.add_argument("--physics-hz", default="50", help="physics steps per sim second")
+    p.add_argument("-v", "--verbose", action="count", default=0, help="log to stderr")
+    return p
+
+
+def _int(name: str, text: str, lo: int, hi: int) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise UsageError(f"{name}={text!r} is not an integer; give e.g. {name} {lo}") from None
+    if not lo <= value <= hi:
+        raise UsageError(f"{name}={value} must be within {lo}..{hi}")
+    return value
+
+
+def parse_settings(argv: Sequence[str]) -> tuple[SimSettings, dict[str, object]]:
+    """Validate argv into simulation settings plus shell options (listen, gcs, speedup)."""
+    a = build_parser().parse_args(list(argv))
+    vehicles = _int("--vehicles", a.vehicles, 1, 250)
+    sysid_base = _int("--sysid-base", a.sysid_base, 1, 255)
+    if sysid_base + vehicles - 1 > 255:
+        raise UsageError(f"--sysid-base={sysid_base} with --vehicles={vehicles} exceeds sysid "
+                         f"255; use --sysid-base <= {256 - vehicles}")
+    listen_base = _int("--listen-base", a.listen_base, 0, 65535)
+    if listen_base and listen_base + vehicles - 1 > 65535:
+        raise UsageError(f"--listen-base={listen_base} + {vehicles} vehicles exceeds port 65535")
+    flavour = a.flavour.lower()
+    if flavour not in ("px4", "ardupilot"):
+        raise UsageError(f"--flavour={a.flavour!r} must be px4 or ardupilot")
+    action = a.gcs_loss_action.lower()
+    if action not in ("rtl", "hold", "none"):
+        raise UsageError(f"--gcs-loss-action={a.gcs_loss_action!r} must be rtl, hold or none")
+    lat, lon, alt = _parse_home(a.home)
+    wind = WindSettings(
+        w0_n_m_s=_float("--wind-n-m-s", a.wind_n_m_s),
+        w0_e_m_s=_float("--wind-e-m-s", a.wind_e_m_s),
+        gust_sigma_m_s=_float("--gust-m-s", a.gust_m_s, lo=0.0),
+        gust_tau_s=_float("--gust-tau-s", a.gust_tau_s, lo=0.0, lo_open=True))
+    limits = VehicleLimits(max_speed_m_s=_float("--max-speed-m-s", a.max_speed_m_s, lo=0.0,
+                                                lo_open=True),
+                           gps_noise_m=_float("--gps-noise-m", a.gps_noise_m, lo=0.0))
+    faults = FaultSettings(
+        loss=_float("--loss", a.loss, lo=0.0, hi=1.0),
+        duplicate=_float("--duplicate", a.duplicate, lo=0.0, hi=1.0),
+        reorder=_float("--reorder", a.reorder, lo=0.0, hi=1.0),
+        delay_s=_float("--delay-ms", a.delay_ms, lo=0.0, hi=60_000.0) / 1000.0)
+    overrides: tuple[tuple[int, float | None], ...] = ()
+    if a.position_rate_hz is not None:
+        hz = _float("--position-rate-hz", a.position_rate_hz, lo=0.0, hi=50.0, lo_open=True)
+        overrides = ((mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 1.0 / hz),
+                     (mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 1.0 / hz))
+    key = _parse_key(a.signing_key) if a.signing_key is not None else None
+    state_dir = None
+    if key is not None:
+        state_dir = Path(a.signing_state_dir) if a.signing_state_dir else \
+            Path(os.path.expanduser("~/.local/state/sitl_harness"))
+    try:
+        seed = int(a.seed)
+    except ValueError:
+        raise UsageError(f"--seed={a.seed!r} is not an integer") from None
+    settings = SimSettings(
+        vehicles=vehicles, home_lat_deg=lat, home_lon_deg=lon, home_alt_m=alt,
+        home_spacing_m=_float("--home-spacing-m", a.home_spacing_m, lo=0.0),
+        sysid_base=sysid_base, flavour=flavour, wind=wind, limits=limits, faults_in=faults,
+        faults_out=faults, seed=seed,
+        physics_hz=_float("--physics-hz", a.physics_hz, lo=1.0, hi=1000.0),
+        signing_key=key, signing_state_dir=state_dir, gcs_loss_action=action,
+        gcs_loss_timeout_s=_float("--gcs-loss-timeout-s", a.gcs_loss_timeout_s, lo=0.0,
+                                  lo_open=True),
+        drift_events=tuple(_parse_drift(d) for d in a.drift),
+        stream_overrides_s=overrides)
+    shell: dict[str, object] = {
+        "listen_host": a.listen_host, "listen_base": listen_base,
+        "gcs": _parse_address(a.gcs),
+        "speedup": _float("--speedup", a.speedup, lo=0.0, lo_open=True, hi=1e6),
+        "verbose": int(a.verbose),
+    }
+    return settings, shell
+
+
+def _print_ready(addresses: list[VehicleAddress], flavour: str) -> None:
+    for va in addresses:
+        gcs = f"udpout:{va.gcs[0]}:{va.gcs[1]}" if va.gcs else "none"
+        print(f"vehicle {va.index} sysid={va.sysid} compid=1 flavour={flavour} "
+              f"listen=udpin:{va.listen[0]}:{va.listen[1]} gcs={gcs}", flush=True)
+    print(f"{PROG}: {len(addresses)} vehicle(s) running; Ctrl-C to stop", flush=True)
+
+
+async def _run(settings: SimSettings, shell: dict[str, object]) -> None:
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError, RuntimeError):  # non-main thread
+            loop.add_signal_handler(sig, stop.set)
+    sim = Simulation(settings)
+    gcs = shell["gcs"]
+    await serve(sim, listen_host=str(shell["listen_host"]),
+                listen_base=int(str(shell["listen_base"])),
+                gcs=gcs if isinstance(gcs, tuple) else None,
+                speedup=float(str(shell["speedup"])), stop=stop,
+                on_ready=lambda addrs: _print_ready(addrs, settings.flavour))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point; returns the exit status."""
+    args = sys.argv[1:] if argv is None else argv
+    try:
+        settings, shell = parse_settings(args)
+    except SystemExit as exc:  # --help
+        return int(exc.code or 0) if not isinstance(exc.code, str) else 2
+    except UsageError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr, flush=True)
+        return 2
+    except ValueError as exc:  # a settings dataclass refused a value
+        print(f"{PROG}: error: {exc}", file=sys.stderr, flush=True)
+        return 2
+    verbose = int(str(shell["verbose"]))
+    level = {0: logging.WARNING, 1: logging.INFO}.get(verbose, logging.DEBUG)
+    logging.basicConfig(level=level, stream=sys.stderr,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        asyncio.run(_run(settings, shell))
+    except OSError as exc:
+        print(f"{PROG}: error: cannot open UDP socket: {exc} (choose another --listen-base "
+              "or use 0 for free ports)", file=sys.stderr, flush=True)
+        return 2 if exc.errno in (98, 99, 13) else 1
+    except KeyboardInterrupt:
+        pass
+    print(f"{PROG}: stopped", flush=True)
+    return 0

@@ -1,0 +1,268 @@
+"""Vehicle kinematics and wind for the simulator (paper eq. 1-2).
+
+Contract: ``p_dot = v + W(t)`` with ``W = w0 + gusts`` (horizontal). ``v`` is the vehicle's own
+velocity (relative to the air); it follows the commanded velocity through a first-order lag with
+speed, climb/descent and acceleration limits. Gusts are a seeded first-order Gauss-Markov process
+per axis, discretised exactly (so their statistics do not depend on ``dt``). A scripted drift
+(``push``) displaces the vehicle by exactly D metres over a short time, on top of everything else.
+Wind only acts while airborne; reaching altitude 0 while descending is a landing (on ground or on
+water alike). Positions are metres in a local NED frame around home; ``LocalTangentPlane``
+converts to latitude/longitude.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import dataclass
+
+__all__ = [
+    "DriftEvent",
+    "GaussMarkov",
+    "Kinematics",
+    "LocalTangentPlane",
+    "VehicleLimits",
+    "WindSettings",
+]
+
+# WGS84 ellipsoid, for the radii of curvature of the tangent plane.
+_WGS84_A_M = 6378137.0
+_WGS84_E2 = 6.69437999014e-3
+
+
+@dataclass(frozen=True, slots=True)
+class WindSettings:
+    """Mean wind (towards north/east, m/s) plus Gauss-Markov gusts (std dev, correlation time)."""
+
+    w0_n_m_s: float = 0.0
+    w0_e_m_s: float = 0.0
+    gust_sigma_m_s: float = 0.0
+    gust_tau_s: float = 5.0
+
+    def __post_init__(self) -> None:
+        for name in ("w0_n_m_s", "w0_e_m_s", "gust_sigma_m_s", "gust_tau_s"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"{name}={getattr(self, name)} must be a finite number")
+        if self.gust_sigma_m_s < 0:
+            raise ValueError(f"gust_sigma_m_s={self.gust_sigma_m_s} must be >= 0")
+        if self.gust_tau_s <= 0:
+            raise ValueError(f"gust_tau_s={self.gust_tau_s} must be > 0")
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleLimits:
+    """Dynamics limits of the simulated multicopter."""
+
+    max_speed_m_s: float = 12.0  # horizontal airspeed; must beat the paper's 10 m/s wind
+    max_accel_m_s2: float = 5.0  # horizontal
+    velocity_tau_s: float = 0.3  # first-order response of v to the command
+    max_climb_m_s: float = 3.0
+    max_descent_m_s: float = 1.5
+    gps_noise_m: float = 0.0  # std dev of white position noise on reported positions
+
+    def __post_init__(self) -> None:
+        for name in ("max_speed_m_s", "max_accel_m_s2", "velocity_tau_s", "max_climb_m_s",
+                     "max_descent_m_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name}={value} must be a finite number > 0")
+        if not (math.isfinite(self.gps_noise_m) and self.gps_noise_m >= 0):
+            raise ValueError(f"gps_noise_m={self.gps_noise_m} must be >= 0")
+
+
+@dataclass(frozen=True, slots=True)
+class DriftEvent:
+    """Push the vehicle ``distance_m`` towards ``azimuth_deg`` (clockwise from north) over
+    ``duration_s``, when mission item ``at_item_seq`` becomes current (paper Fig. 7-8)."""
+
+    at_item_seq: int
+    distance_m: float
+    azimuth_deg: float
+    duration_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        if self.at_item_seq < 0:
+            raise ValueError(f"at_item_seq={self.at_item_seq} must be >= 0")
+        if not (math.isfinite(self.distance_m) and self.distance_m >= 0):
+            raise ValueError(f"distance_m={self.distance_m} must be >= 0")
+        if not math.isfinite(self.azimuth_deg):
+            raise ValueError(f"azimuth_deg={self.azimuth_deg} must be finite")
+        if not (math.isfinite(self.duration_s) and self.duration_s > 0):
+            raise ValueError(f"duration_s={self.duration_s} must be > 0")
+
+
+class LocalTangentPlane:
+    """North/east metres around an origin <-> WGS84 degrees (local tangent plane; the sim only
+    needs it to be self-consistent and accurate to well under a metre over a few km)."""
+
+    __slots__ = ("_m_per_deg_lat", "_m_per_deg_lon", "alt_m", "lat_deg", "lon_deg")
+
+    def __init__(self, lat_deg: float, lon_deg: float, alt_m: float = 0.0) -> None:
+        if not (-89.0 <= lat_deg <= 89.0):
+            raise ValueError(f"lat_deg={lat_deg} must be within [-89, 89]")
+        if not (-180.0 <= lon_deg <= 180.0):
+            raise ValueError(f"lon_deg={lon_deg} must be within [-180, 180]")
+        self.lat_deg = lat_deg
+        self.lon_deg = lon_deg
+        self.alt_m = alt_m
+        s = math.sin(math.radians(lat_deg))
+        w = 1.0 - _WGS84_E2 * s * s
+        meridian_m = _WGS84_A_M * (1.0 - _WGS84_E2) / (w**1.5)
+        normal_m = _WGS84_A_M / math.sqrt(w)
+        self._m_per_deg_lat = math.radians(1.0) * meridian_m
+        self._m_per_deg_lon = math.radians(1.0) * normal_m * math.cos(math.radians(lat_deg))
+
+    def to_lat_lon(self, north_m: float, east_m: float) -> tuple[float, float]:
+        """Local metres -> (lat_deg, lon_deg)."""
+        return (self.lat_deg + north_m / self._m_per_deg_lat,
+                self.lon_deg + east_m / self._m_per_deg_lon)
+
+    def to_north_east(self, lat_deg: float, lon_deg: float) -> tuple[float, float]:
+        """(lat_deg, lon_deg) -> local (north_m, east_m)."""
+        return ((lat_deg - self.lat_deg) * self._m_per_deg_lat,
+                (lon_deg - self.lon_deg) * self._m_per_deg_lon)
+
+
+class GaussMarkov:
+    """First-order Gauss-Markov process: stationary N(0, sigma^2), autocorrelation
+    exp(-|t|/tau). Exact discretisation x' = a x + sigma sqrt(1 - a^2) n, a = exp(-dt/tau)."""
+
+    __slots__ = ("_rng", "sigma", "tau_s", "value")
+
+    def __init__(self, sigma: float, tau_s: float, rng: random.Random) -> None:
+        self.sigma = sigma
+        self.tau_s = tau_s
+        self._rng = rng
+        # Start in the stationary distribution so there is no warm-up transient.
+        self.value = rng.gauss(0.0, sigma) if sigma > 0 else 0.0
+
+    def step(self, dt_s: float) -> float:
+        """Advance by dt_s seconds; returns the new value."""
+        if self.sigma <= 0:
+            return 0.0
+        a = math.exp(-dt_s / self.tau_s)
+        self.value = a * self.value + self.sigma * math.sqrt(1.0 - a * a) * self._rng.gauss(0, 1)
+        return self.value
+
+
+class Kinematics:
+    """State and integration of one vehicle. Position (north, east, down) in metres from home."""
+
+    __slots__ = (
+        "_gust_e",
+        "_gust_n",
+        "_noise_rng",
+        "_push_dir",
+        "_push_left_m",
+        "_push_speed_m_s",
+        "down_m",
+        "east_m",
+        "limits",
+        "north_m",
+        "on_ground",
+        "push_total_m",
+        "vd_m_s",
+        "ve_m_s",
+        "vn_m_s",
+        "wind",
+    )
+
+    def __init__(self, limits: VehicleLimits, wind: WindSettings, rng: random.Random,
+                 north_m: float = 0.0, east_m: float = 0.0) -> None:
+        self.limits = limits
+        self.wind = wind
+        self._gust_n = GaussMarkov(wind.gust_sigma_m_s, wind.gust_tau_s, rng)
+        self._gust_e = GaussMarkov(wind.gust_sigma_m_s, wind.gust_tau_s, rng)
+        self._noise_rng = random.Random(rng.random())
+        self.north_m = north_m
+        self.east_m = east_m
+        self.down_m = 0.0
+        self.vn_m_s = 0.0
+        self.ve_m_s = 0.0
+        self.vd_m_s = 0.0
+        self.on_ground = True
+        self._push_left_m = 0.0
+        self._push_speed_m_s = 0.0
+        self._push_dir = (0.0, 0.0)
+        self.push_total_m = 0.0  # distance pushed so far by scripted drifts (for tests/logs)
+
+    @property
+    def alt_m(self) -> float:
+        """Height above home (m)."""
+        return -self.down_m
+
+    def wind_n_e(self) -> tuple[float, float]:
+        """Current total wind W = w0 + gust (m/s, towards north/east)."""
+        return (self.wind.w0_n_m_s + self._gust_n.value, self.wind.w0_e_m_s + self._gust_e.value)
+
+    def ground_velocity(self) -> tuple[float, float, float]:
+        """Velocity over ground (m/s, NED), excluding scripted pushes."""
+        if self.on_ground:
+            return (0.0, 0.0, 0.0)
+        wn, we = self.wind_n_e()
+        return (self.vn_m_s + wn, self.ve_m_s + we, self.vd_m_s)
+
+    def push(self, distance_m: float, azimuth_deg: float, duration_s: float) -> None:
+        """Start a scripted drift: exactly distance_m towards azimuth_deg within duration_s."""
+        az = math.radians(azimuth_deg)
+        self._push_dir = (math.cos(az), math.sin(az))
+        self._push_left_m = distance_m
+        self._push_speed_m_s = distance_m / duration_s
+
+    def measured_position(self) -> tuple[float, float, float]:
+        """Position as the GPS reports it (true position plus white noise), NED metres."""
+        sd = self.limits.gps_noise_m
+        if sd <= 0:
+            return (self.north_m, self.east_m, self.down_m)
+        g = self._noise_rng.gauss
+        return (self.north_m + g(0, sd), self.east_m + g(0, sd), self.down_m + g(0, sd))
+
+    def step(self, dt_s: float, cmd_vn_m_s: float, cmd_ve_m_s: float, cmd_vd_m_s: float,
+             *, motors_on: bool) -> None:
+        """Advance dt_s seconds with a commanded own velocity (m/s, NED)."""
+        lim = self.limits
+        # Gusts evolve always so one seed gives one wind history whatever the vehicle does.
+        self._gust_n.step(dt_s)
+        self._gust_e.step(dt_s)
+        if self.on_ground and (not motors_on or cmd_vd_m_s >= -0.05):
+            self.vn_m_s = self.ve_m_s = self.vd_m_s = 0.0
+            return
+        if not motors_on:
+            # Airborne with motors off (disarmed in flight): fall at the descent limit.
+            cmd_vn_m_s = cmd_ve_m_s = 0.0
+            cmd_vd_m_s = lim.max_descent_m_s
+        self.on_ground = False
+        # Saturate the command (speed and climb limits).
+        h = math.hypot(cmd_vn_m_s, cmd_ve_m_s)
+        if h > lim.max_speed_m_s:
+            k = lim.max_speed_m_s / h
+            cmd_vn_m_s *= k
+            cmd_ve_m_s *= k
+        cmd_vd_m_s = min(max(cmd_vd_m_s, -lim.max_climb_m_s), lim.max_descent_m_s)
+        # First-order response, then the horizontal acceleration limit.
+        alpha = 1.0 - math.exp(-dt_s / lim.velocity_tau_s)
+        dvn = (cmd_vn_m_s - self.vn_m_s) * alpha
+        dve = (cmd_ve_m_s - self.ve_m_s) * alpha
+        dv = math.hypot(dvn, dve)
+        dv_max = lim.max_accel_m_s2 * dt_s
+        if dv > dv_max:
+            dvn *= dv_max / dv
+            dve *= dv_max / dv
+        self.vn_m_s += dvn
+        self.ve_m_s += dve
+        self.vd_m_s += (cmd_vd_m_s - self.vd_m_s) * alpha
+        wn, we = self.wind_n_e()
+        self.north_m += (self.vn_m_s + wn) * dt_s
+        self.east_m += (self.ve_m_s + we) * dt_s
+        self.down_m += self.vd_m_s * dt_s
+        if self._push_left_m > 0:
+            d = min(self._push_speed_m_s * dt_s, self._push_left_m)
+            self.north_m += self._push_dir[0] * d
+            self.east_m += self._push_dir[1] * d
+            self._push_left_m -= d
+            self.push_total_m += d
+        if self.down_m >= 0.0:
+            # Touch down: ground or water surface at home altitude counts as landed.
+            self.down_m = 0.0
+            self.on_ground = True
+            self.vn_m_s = self.ve_m_s = self.vd_m_s = 0.0

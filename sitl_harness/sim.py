@@ -1,0 +1,275 @@
+"""Many simulated vehicles in one process, on one sim clock, plus the asyncio UDP shell.
+
+Contract. ``Simulation`` is pure: ``step()`` advances every vehicle by one physics step
+(``1 / physics_hz`` s of sim time), ``deliver(i, datagram)`` hands vehicle i a received datagram
+(it is processed at the current sim time, through the vehicle's seeded inbound fault injector),
+and ``take_outgoing(i)`` returns the datagrams vehicle i has released (after its outbound fault
+injector). Sim time is ``steps / physics_hz`` exactly; nothing in here reads a wall clock, so a
+test can run minutes of flight in milliseconds. Vehicle i has sysid ``sysid_base + i``, compid 1,
+home ``home_spacing_m * i`` metres east of the given home, and its own gust and fault seeds.
+
+``serve()`` is the thin shell: one UDP endpoint per vehicle, a single asyncio loop that keeps sim
+time at ``speedup`` times wall time (falling behind rather than skipping physics when the CPU
+cannot keep up), flushing outgoing datagrams after every step and every received datagram.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import random
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from sitl_harness.autopilot import Autopilot, AutopilotSettings
+from sitl_harness.faults import FaultInjector, FaultSettings
+from sitl_harness.physics import (
+    DriftEvent,
+    Kinematics,
+    LocalTangentPlane,
+    VehicleLimits,
+    WindSettings,
+)
+from sitl_harness.signing import TimestampStore
+from sitl_harness.transport import Address, MavlinkCodec, UdpEndpoint
+
+__all__ = ["SimSettings", "SimVehicle", "Simulation", "VehicleAddress", "serve"]
+
+_log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, slots=True)
+class SimSettings:
+    """Everything that defines a simulation run."""
+
+    vehicles: int = 1
+    home_lat_deg: float = 27.535
+    home_lon_deg: float = -80.352
+    home_alt_m: float = 0.0
+    home_spacing_m: float = 5.0  # vehicle i's home is i * spacing metres east of home
+    sysid_base: int = 1
+    flavour: str = "px4"
+    wind: WindSettings = field(default_factory=WindSettings)
+    limits: VehicleLimits = field(default_factory=VehicleLimits)
+    faults_in: FaultSettings = field(default_factory=FaultSettings)  # GCS -> vehicle
+    faults_out: FaultSettings = field(default_factory=FaultSettings)  # vehicle -> GCS
+    seed: int = 0
+    physics_hz: float = 50.0
+    signing_key: bytes | None = None
+    signing_state_dir: Path | None = None  # None: keep the signing timestamp in memory only
+    gcs_loss_action: str = "rtl"
+    gcs_loss_timeout_s: float = 5.0
+    drift_events: tuple[DriftEvent, ...] = ()
+    stream_overrides_s: tuple[tuple[int, float | None], ...] = ()
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.vehicles <= 250:
+            raise ValueError(f"vehicles={self.vehicles} must be within 1..250")
+        if self.sysid_base < 1 or self.sysid_base + self.vehicles - 1 > 255:
+            raise ValueError(
+                f"sysid_base={self.sysid_base} with {self.vehicles} vehicles leaves 1..255")
+        if not 1.0 <= self.physics_hz <= 1000.0:
+            raise ValueError(f"physics_hz={self.physics_hz} must be within 1..1000")
+
+    def autopilot_settings(self, index: int) -> AutopilotSettings:
+        """Autopilot settings of vehicle ``index``."""
+        return AutopilotSettings(
+            flavour=self.flavour, sysid=self.sysid_base + index, compid=1,
+            gcs_loss_action=self.gcs_loss_action, gcs_loss_timeout_s=self.gcs_loss_timeout_s,
+            drift_events=self.drift_events, stream_overrides_s=self.stream_overrides_s)
+
+
+class SimVehicle:
+    """One vehicle: autopilot + kinematics + codec + fault injectors, on the shared clock."""
+
+    def __init__(self, settings: SimSettings, index: int, *,
+                 wall_clock_s: Callable[[], float] = time.time) -> None:
+        self.index = index
+        self.sysid = settings.sysid_base + index
+        self.now_s = 0.0
+        self.errors = 0  # unexpected exceptions caught (should stay 0)
+        base = LocalTangentPlane(settings.home_lat_deg, settings.home_lon_deg,
+                                 settings.home_alt_m)
+        lat, lon = base.to_lat_lon(0.0, settings.home_spacing_m * index)
+        self.plane = LocalTangentPlane(lat, lon, settings.home_alt_m)
+        seed = settings.seed
+        # String seeds are hashed deterministically by random.Random (no PYTHONHASHSEED issue).
+        self.kin = Kinematics(settings.limits, settings.wind,
+                              random.Random(f"{seed}:wind:{self.sysid}"))
+        ts_store: TimestampStore | None = None
+        if settings.signing_key is not None:
+            path = (settings.signing_state_dir / f"signing-ts-{self.sysid}.txt"
+                    if settings.signing_state_dir is not None else None)
+            ts_store = TimestampStore(path, wall_clock_s=wall_clock_s)
+        self.codec = MavlinkCodec(self.sysid, 1, signing_key=settings.signing_key,
+                                  timestamps=ts_store)
+        self.fault_in = FaultInjector(settings.faults_in,
+                                      random.Random(f"{seed}:in:{self.sysid}"))
+        self.fault_out = FaultInjector(settings.faults_out,
+                                       random.Random(f"{seed}:out:{self.sysid}"))
+        self.autopilot = Autopilot(settings.autopilot_settings(index), self.kin, self.plane,
+                                   self._send, boot_unix_s=wall_clock_s(),
+                                   seed=seed * 1000 + self.sysid)
+
+    def _send(self, msg: Any) -> None:
+        try:
+            data = self.codec.encode(msg)
+        except Exception as exc:  # a value out of its wire range must not stop the sim
+            self.errors += 1
+            _log.warning("sysid %d: cannot encode %s: %s", self.sysid, msg.get_type(), exc)
+            return
+        self.fault_out.push(data, self.now_s)
+
+    def step(self, dt_s: float) -> None:
+        """Process due input and advance the autopilot by one physics step."""
+        try:
+            self.process_incoming()
+            self.autopilot.step(self.now_s, dt_s)
+        except Exception:
+            # Never expected; counted (tests assert zero) so one vehicle cannot stop the rest.
+            self.errors += 1
+            _log.exception("sysid %d: step failed", self.sysid)
+
+    def process_incoming(self) -> None:
+        """Hand every inbound datagram that is due to the autopilot."""
+        for data in self.fault_in.pop_due(self.now_s):
+            for msg in self.codec.decode(data):
+                self.autopilot.handle(msg, self.now_s)
+
+    def deliver(self, data: bytes) -> None:
+        """A datagram arrived now (sim time)."""
+        self.fault_in.push(data, self.now_s)
+        self.process_incoming()
+
+    def take_outgoing(self) -> list[bytes]:
+        """Datagrams released by the outbound fault injector up to now."""
+        return self.fault_out.pop_due(self.now_s)
+
+
+class Simulation:
+    """All vehicles on one sim clock (no I/O)."""
+
+    def __init__(self, settings: SimSettings, *,
+                 wall_clock_s: Callable[[], float] = time.time) -> None:
+        self.settings = settings
+        self.dt_s = 1.0 / settings.physics_hz
+        self.steps = 0
+        self.vehicles = [SimVehicle(settings, i, wall_clock_s=wall_clock_s)
+                         for i in range(settings.vehicles)]
+
+    @property
+    def now_s(self) -> float:
+        """Sim time (s)."""
+        return self.steps * self.dt_s
+
+    def step(self) -> None:
+        """Advance every vehicle by one physics step."""
+        self.steps += 1
+        now = self.now_s
+        for v in self.vehicles:
+            v.now_s = now
+            v.step(self.dt_s)
+
+    def run_for(self, seconds: float) -> None:
+        """Advance sim time by ``seconds`` (rounded to whole steps)."""
+        for _ in range(round(seconds / self.dt_s)):
+            self.step()
+
+    def deliver(self, index: int, data: bytes) -> None:
+        """Vehicle ``index`` received ``data`` now."""
+        self.vehicles[index].deliver(data)
+
+    def take_outgoing(self, index: int) -> list[bytes]:
+        """Datagrams vehicle ``index`` sends now."""
+        return self.vehicles[index].take_outgoing()
+
+    def close(self) -> None:
+        """Persist signing timestamps."""
+        for v in self.vehicles:
+            v.codec.flush()
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleAddress:
+    """Where a vehicle listens and whom it streams to."""
+
+    index: int
+    sysid: int
+    listen: Address
+    gcs: Address | None
+
+
+@dataclass(slots=True)
+class ServeStats:
+    """What the shell measured (wall seconds, sim seconds)."""
+
+    wall_s: float = 0.0
+    sim_s: float = 0.0
+    max_lag_s: float = 0.0
+
+    @property
+    def achieved_speedup(self) -> float:
+        """Sim seconds per wall second actually achieved."""
+        return self.sim_s / self.wall_s if self.wall_s > 0 else 0.0
+
+
+async def serve(sim: Simulation, *, listen_host: str = "127.0.0.1", listen_base: int = 0,
+                gcs: Address | None = None, speedup: float = 1.0,
+                stop: asyncio.Event, on_ready: Callable[[list[VehicleAddress]], None] | None
+                = None, max_steps_per_wakeup: int = 25) -> ServeStats:
+    """Run the simulation over UDP until ``stop`` is set. ``listen_base`` 0: free ports."""
+    if not speedup > 0:
+        raise ValueError(f"speedup={speedup} must be > 0")
+    endpoints: list[UdpEndpoint] = []
+
+    def flush(i: int) -> None:
+        ep = endpoints[i]
+        for data in sim.take_outgoing(i):
+            ep.send(data)
+
+    def make_handler(i: int) -> Callable[[bytes, Address], None]:
+        def on_datagram(data: bytes, addr: Address) -> None:
+            sim.deliver(i, data)
+            flush(i)
+        return on_datagram
+
+    stats = ServeStats()
+    try:
+        for i in range(len(sim.vehicles)):
+            port = listen_base + i if listen_base else 0
+            ep = UdpEndpoint((listen_host, port), gcs, make_handler(i))
+            endpoints.append(ep)
+            await ep.open()
+        if on_ready is not None:
+            on_ready([VehicleAddress(i, v.sysid, endpoints[i].listen, gcs)
+                      for i, v in enumerate(sim.vehicles)])
+        loop = asyncio.get_running_loop()
+        t0 = loop.time()
+        sim0 = sim.now_s
+        n_vehicles = len(sim.vehicles)
+        while not stop.is_set():
+            target = sim0 + (loop.time() - t0) * speedup
+            n = 0
+            while sim.now_s + sim.dt_s <= target + 1e-9 and n < max_steps_per_wakeup:
+                sim.step()
+                for i in range(n_vehicles):
+                    flush(i)
+                n += 1
+            lag = target - sim.now_s
+            if lag > stats.max_lag_s:
+                stats.max_lag_s = lag
+            if n >= max_steps_per_wakeup:
+                await asyncio.sleep(0)  # behind: let the sockets in, then keep stepping
+                continue
+            next_wall = t0 + (sim.now_s + sim.dt_s - sim0) / speedup
+            await asyncio.sleep(max(0.0, next_wall - loop.time()))
+        stats.wall_s = loop.time() - t0
+        stats.sim_s = sim.now_s - sim0
+    finally:
+        for ep in endpoints:
+            ep.close()
+        sim.close()
+    return stats
