@@ -49,7 +49,8 @@ def plan_png(plan: FarmPlan, *, dpi: int = 110) -> bytes:
                 ox, oy = zip(*obs, strict=True)
                 ax.plot(ox, oy, ".", color="0.35", ms=2, label="observation points", zorder=4)
             mx, my = zip(*path[1:-1], strict=True)
-            ax.plot(mx, my, "o", color=colour, ms=2.5, label="main way-points", zorder=4)
+            size = 2.5 if len(mx) < 400 else 1.2  # a big farm's way-points would hide its lines
+            ax.plot(mx, my, "o", color=colour, ms=size, label="main way-points", zorder=4)
             ax.plot(*aup.home_m, "^", color="green", ms=10, label="take-off", zorder=5)
             ax.plot(*aup.land_m, "v", color="black", ms=9, mfc="none", label="landing", zorder=5)
             for area in aup.areas:
@@ -61,19 +62,31 @@ def plan_png(plan: FarmPlan, *, dpi: int = 110) -> bytes:
         span = max(x1 - x0, y1 - y0)
         bar = _nice_length(x1 - x0)
         bx, by = x0 + 0.05 * (x1 - x0), y0 + 0.05 * (y1 - y0)
-        ax.plot([bx, bx + bar], [by, by], "k-", lw=3, zorder=7)
+        white = {"facecolor": "white", "edgecolor": "0.6", "alpha": 0.9, "boxstyle": "round"}
+        ax.plot([bx, bx + bar], [by, by], "k-", lw=3, zorder=8)
         label = f"{bar / 1000:g} km" if bar >= 1000 else f"{bar:g} m"
-        ax.text(bx + bar / 2, by + 0.015 * span, label, ha="center", va="bottom", fontsize=8)
+        ax.text(
+            bx + bar / 2,
+            by + 0.015 * span,
+            label,
+            ha="center",
+            va="bottom",
+            fontsize=8,
+            zorder=8,
+            bbox=white,
+        )
         ax.annotate(
             "N",
-            xy=(0.95, 0.95),
-            xytext=(0.95, 0.84),
+            xy=(0.95, 0.96),
+            xytext=(0.95, 0.86),
             xycoords="axes fraction",
             ha="center",
             va="center",
             fontsize=11,
             fontweight="bold",
+            bbox=white,
             arrowprops={"arrowstyle": "-|>", "color": "black", "lw": 1.5},
+            zorder=8,
         )
         a0 = plan.aups[0]
         ax.set_title(
