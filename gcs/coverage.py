@@ -400,7 +400,10 @@ def observation_points(waypoints: Sequence[XY], per_leg: int) -> tuple[tuple[XY,
 def coverage_ratio(pond_m: Polygon, lines: Sequence[tuple[XY, XY]], swath_m: float) -> float:
     """Share of the pond inside the union of the lines' strips (``swath_m`` wide, flat ends)."""
     strips = [LineString(line).buffer(swath_m / 2.0, cap_style="flat") for line in lines]
-    covered = shapely.union_all(strips).intersection(pond_m).area
+    # Snap to a micrometre grid: GEOS's union of strips that abut to within rounding can drop
+    # whole strips (a 60 x 128 m pond at 1 degree came out 16 % uncovered).
+    union = shapely.union_all(strips, grid_size=1e-6)
+    covered = shapely.intersection(union, pond_m, grid_size=1e-6).area
     return float(covered / pond_m.area)
 
 

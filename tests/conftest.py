@@ -7,6 +7,13 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from hypothesis import settings
+
+# Deterministic by default, so CI and every developer see the same examples; explore new ones
+# with `pytest --hypothesis-profile=explore`.
+settings.register_profile("default", derandomize=True, database=None, print_blob=True)
+settings.register_profile("explore", derandomize=False, max_examples=1000)
+settings.load_profile("default")
 
 ROOT = Path(__file__).resolve().parent.parent
 MISSIONS = ROOT / "missions"

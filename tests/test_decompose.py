@@ -65,6 +65,13 @@ def test_every_leg_stays_inside_and_coverage_is_at_least_99_5(
         assert route.length_m > 0 and len(route.waypoints) >= 2
 
 
+def test_coverage_of_strips_that_abut_exactly_is_not_lost() -> None:
+    # GEOS once lost 16 % of this union: 12 strips 5 m apart, 5 m wide, at 1 degree.
+    pond = affinity.rotate(box(0, 0, 60, 128), 1.0, origin=(0, 0))
+    for route in cell_routes(pond, 5.0, 0.0, 20.0):
+        assert coverage_ratio(pond, route.legs, 5.0) >= 0.9999
+
+
 def test_lines_are_cut_at_a_hole_and_grouped_into_cells() -> None:
     pond = Polygon(box(0, 0, 100, 60).exterior, [box(40, 20, 60, 40).exterior.coords])
     allowed = allowed_area(pond, 10.0)
