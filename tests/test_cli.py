@@ -136,3 +136,15 @@ def test_a_real_process_prints_no_traceback(tmp_path: Path) -> None:
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
     assert proc.stdout == "" and not (tmp_path / "o").exists()
+
+
+def test_the_shipped_example_plan_is_what_haucs_plan_makes_today(tmp_path: Path) -> None:
+    shipped = MISSIONS / "plans" / "fl_fort_pierce_single_pond"
+    proc = run("plan", "missions/fl_fort_pierce_single_pond.geojson", "--out", str(tmp_path))
+    assert proc.returncode == 0, proc.stderr
+    for name in ("plan.json", "aup-1.plan", "aup-1.waypoints", "plan.geojson"):
+        assert (tmp_path / name).read_text() == (shipped / name).read_text(), (
+            f"{name} is stale: regenerate with `haucs plan "
+            "missions/fl_fort_pierce_single_pond.geojson --out missions/plans/"
+            "fl_fort_pierce_single_pond`"
+        )
