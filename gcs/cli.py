@@ -163,12 +163,280 @@ def build_parser() -> argparse.ArgumentParser:
         "--json", action="store_true", help="print the plan document on stdout and nothing else"
     )
     p.set_defaults(func=_cmd_plan)
+    _add_upload_parsers(sub)
     sub.add_parser(
         "sim",
         help="run simulated AUPs that speak MAVLink over UDP (same as python -m sitl_harness)",
         add_help=False,
     )
     return parser
+
+
+def _sysid(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number (a sysid 1..255)") \
+            from None
+    if not 1 <= value <= 255:
+        raise argparse.ArgumentTypeError(f"sysid {value} must be within 1..255")
+    return value
+
+
+def _connect_url(text: str) -> str:
+    from gcs.link import parse_url
+
+    try:
+        parse_url(text)
+    except InputError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+def _add_link_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--connect",
+        required=True,
+        type=_connect_url,
+        metavar="URL",
+        help="udpin:HOST:PORT (listen), udpout:HOST:PORT, tcp:HOST:PORT or /dev/ttyX[,BAUD]",
+    )
+    p.add_argument(
+        "--timeout-s",
+        type=_positive,
+        default=120.0,
+        help="give up on a vehicle after this long (discovery + transfer + read-back)",
+    )
+    p.add_argument("--signing-key", metavar="HEX", help="MAVLink 2 signing key, 64 hex digits")
+    p.add_argument("--gcs-sysid", type=_sysid, default=255, help="our own MAVLink sysid")
+    p.add_argument(
+        "--speedup",
+        type=_positive,
+        default=1.0,
+        help="run our timers K times faster (only against a simulator run with --speedup K)",
+    )
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("-v", "--verbose", action="count", default=0, help="log to stderr (-vv: debug)")
+
+
+def _configure_logging(verbose: int) -> None:
+    """Library warnings go to stderr only with -v: by default each vehicle gets one line."""
+    import logging
+
+    if verbose:
+        logging.basicConfig(
+            level=logging.INFO if verbose == 1 else logging.DEBUG,
+            stream=sys.stderr,
+            format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+        )
+    else:
+        logging.getLogger("gcs").addHandler(logging.NullHandler())
+
+
+def _add_upload_parsers(sub: Any) -> None:
+    p = sub.add_parser(
+        "upload",
+        help="upload each AUP's mission from plan.json to its vehicle and verify it",
+        description=(
+            "Upload every AUP's mission items (plan.json) to the vehicle with its sysid, all "
+            "vehicles at once, then read each mission back: a vehicle succeeds only when the "
+            "read-back matches. Never arms a vehicle or starts a mission."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("plan", type=Path, help="plan.json written by haucs plan")
+    p.add_argument(
+        "--sysid",
+        type=_sysid,
+        help="only the AUP with this sysid (a one-AUP plan: send it to this vehicle)",
+    )
+    p.add_argument(
+        "--flavour",
+        choices=("px4", "ardupilot"),
+        help="the vehicles' autopilot (default: from their HEARTBEAT)",
+    )
+    _add_link_arguments(p)
+    p.set_defaults(func=_cmd_upload)
+    d = sub.add_parser(
+        "download",
+        help="download a vehicle's mission (QGC WPL 110 file or a summary)",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    d.add_argument("--sysid", type=_sysid, required=True, help="the vehicle's sysid")
+    d.add_argument("--out", type=Path, help="write the mission to this .waypoints file")
+    _add_link_arguments(d)
+    d.set_defaults(func=_cmd_download)
+
+
+def _link_settings(args: argparse.Namespace) -> Any:
+    from gcs.link import LinkSettings, parse_signing_key
+
+    key = parse_signing_key(args.signing_key) if args.signing_key is not None else None
+    return LinkSettings(sysid=args.gcs_sysid, signing_key=key)
+
+
+def _select_jobs(args: argparse.Namespace) -> Any:
+    from dataclasses import replace
+
+    from gcs.upload import load_plan
+
+    jobs = load_plan(args.plan)
+    if args.flavour is not None:
+        for job in jobs:
+            if job.plan_flavour is not None and job.plan_flavour != args.flavour:
+                raise InputError(
+                    f"--flavour {args.flavour} contradicts {args.plan}: {job.name} was planned "
+                    f"for {job.plan_flavour}; re-plan with haucs plan --flavour {args.flavour}"
+                )
+    if args.sysid is None:
+        return jobs
+    chosen = [job for job in jobs if job.sysid == args.sysid]
+    if chosen:
+        return tuple(chosen)
+    if len(jobs) == 1:
+        return (replace(jobs[0], sysid=args.sysid),)
+    raise InputError(
+        f"--sysid {args.sysid}: {args.plan} has no AUP with that sysid; its AUPs have sysids "
+        f"{', '.join(str(j.sysid) for j in jobs)}"
+    )
+
+
+class _ProgressBars:
+    """One bar per vehicle on stderr, redrawn in place (only used on a terminal)."""
+
+    def __init__(self, jobs: Sequence[Any]) -> None:
+        self._order = [job.sysid for job in jobs]
+        self._names = {job.sysid: job.name for job in jobs}
+        self._state: dict[int, tuple[str, float]] = {s: ("discover", 0.0) for s in self._order}
+        self._drawn = False
+        self._last_s = 0.0
+
+    def update(self, sysid: int, stage: str, fraction: float) -> None:
+        import time
+
+        self._state[sysid] = (stage, fraction)
+        now_s = time.monotonic()
+        if stage in ("done", "failed") or now_s - self._last_s >= 0.1:
+            self._last_s = now_s
+            self.draw()
+
+    def draw(self) -> None:
+        lines = []
+        for sysid in self._order:
+            stage, fraction = self._state[sysid]
+            filled = round(30 * fraction)
+            bar = "#" * filled + "-" * (30 - filled)
+            lines.append(
+                f"{self._names[sysid]:>8} (sysid {sysid:3d}) {stage:>8} [{bar}] "
+                f"{100 * fraction:5.1f}%"
+            )
+        up = f"\x1b[{len(lines)}F" if self._drawn else ""
+        sys.stderr.write(up + "".join(f"\x1b[2K{line}\n" for line in lines))
+        sys.stderr.flush()
+        self._drawn = True
+
+
+def _cmd_upload(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from gcs.link import MavlinkLink
+    from gcs.upload import upload_fleet
+
+    _configure_logging(args.verbose)
+    jobs = _select_jobs(args)
+    settings = _link_settings(args)
+    bars = _ProgressBars(jobs) if sys.stderr.isatty() and not args.json else None
+
+    async def run() -> Any:
+        async with MavlinkLink(args.connect, settings, time_scale=args.speedup) as link:
+            return await upload_fleet(
+                link,
+                jobs,
+                flavour=args.flavour,
+                timeout_s=args.timeout_s,
+                on_progress=bars.update if bars is not None else None,
+            )
+
+    reports = asyncio.run(run())
+    ok = all(r.ok for r in reports)
+    if args.json:
+        doc = {"ok": ok, "vehicles": [r.to_json() for r in reports]}
+        sys.stdout.write(json.dumps(doc, allow_nan=False) + "\n")
+    for r in reports:
+        if not r.ok:
+            sys.stderr.write(f"haucs: error: {r.name} (sysid {r.sysid}): {r.error}\n")
+        elif not args.json:
+            print(
+                f"{r.name} (sysid {r.sysid}, {r.flavour}): {r.items} items uploaded and "
+                f"verified in {r.seconds:.2f} s ({r.retries} retries)"
+            )
+    return 0 if ok else 1
+
+
+def _summary(items: Sequence[Any]) -> str:
+    from collections import Counter
+
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    names = mavlink2.enums["MAV_CMD"]
+    counts = Counter(
+        names[i.command].name.removeprefix("MAV_CMD_") if i.command in names else str(i.command)
+        for i in items
+    )
+    return ", ".join(f"{n} {name}" for name, n in counts.most_common())
+
+
+def _cmd_download(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from gcs.export import item_dict, waypoints_text, write_files
+    from gcs.link import MavlinkLink
+    from gcs.upload import download
+
+    if args.out is not None and args.out.is_dir():
+        raise InputError(f"--out {args.out} is a folder; give a file name like mission.waypoints")
+    _configure_logging(args.verbose)
+    settings = _link_settings(args)
+
+    async def run() -> Any:
+        async with MavlinkLink(args.connect, settings, time_scale=args.speedup) as link:
+            return await download(link, args.sysid, timeout_s=args.timeout_s)
+
+    got = asyncio.run(run())
+    rows = [item_dict(i) for i in got.items]
+    ardupilot = got.flavour == "ardupilot"
+    if ardupilot and rows:
+        rows[0]["kind"] = "home"  # ArduPilot keeps its home at seq 0
+    if got.home_e7 is not None:
+        home = {"lat_deg": got.home_e7[0] / 1e7, "lon_deg": got.home_e7[1] / 1e7}
+    else:
+        first = next((i for i in got.items if i.x or i.y), None)
+        home = {"lat_deg": first.x / 1e7 if first else 0.0,
+                "lon_deg": first.y / 1e7 if first else 0.0}
+    if args.out is not None and rows:
+        text = waypoints_text({"items": rows, "home": home})
+        write_files(args.out.parent if str(args.out.parent) else Path("."),
+                    {args.out.name: text.encode()})
+    if args.json:
+        doc = {
+            "sysid": got.sysid,
+            "flavour": got.flavour,
+            "items": rows,
+            "home": home,
+            "seconds": round(got.seconds, 3),
+            "retries": got.retries,
+            "out": str(args.out) if args.out is not None and rows else None,
+        }
+        sys.stdout.write(json.dumps(doc, allow_nan=False) + "\n")
+        return 0
+    where = f"; wrote {args.out}" if args.out is not None and rows else ""
+    if args.out is not None and not rows:
+        where = f"; nothing written to {args.out} (the vehicle has no mission)"
+    print(
+        f"vehicle {got.sysid} ({got.flavour or 'unknown autopilot'}): {len(got.items)} mission "
+        f"items{': ' + _summary(got.items) if got.items else ''}{where}"
+    )
+    return 0
 
 
 def _cmd_plan(args: argparse.Namespace) -> int:

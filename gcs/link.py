@@ -1,0 +1,928 @@
+"""The ground station's MAVLink endpoint: the one place that owns sockets.
+
+Contract
+--------
+`parse_url` turns a connection URL into a `LinkUrl` (pymavlink's spelling): ``udpin:HOST:PORT``
+(bind, answer whoever sends), ``udpout:HOST:PORT`` (send to), ``tcp:HOST:PORT`` (connect), or a
+serial device path ``/dev/ttyUSB0[,BAUD]`` / ``COM3[,BAUD]`` (best effort, via pyserial). A bad
+URL is an `InputError` naming the value and the fix.
+
+`LinkCore` is the sans-I/O heart, driven with explicit times: `receive(data, addr, now_s)`
+parses bytes (a UDP datagram on its own; a stream keeps its partial frame), never raises, counts
+everything it drops in `counters` (garbage, bad CRC, unknown ids, truncated frames, frames
+failing signature checks), learns vehicles from their HEARTBEATs and dispatches every accepted
+message to the listeners of its sender's sysid and to the global listeners. `poll(now_s)` sends
+our GCS HEARTBEAT (MAV_TYPE_GCS, default sysid 255 / compid 190 like QGroundControl) once per
+`heartbeat_period_s`, but only while the owner's loop is alive: the deadman withholds it when
+the last `kick` is `deadman_s` (2 s, RELIABILITY.md item 15) or more ago, so a vehicle sees a
+stalled ground station as lost instead of a ghost that still beats. `poll` also declares a vehicle
+lost after `loss_timeout_s` (3 s, as MAVSDK) without its heartbeat; its next heartbeat recovers
+it. Both raise `LinkEvent`s. `send(msg, sysid)` packs a message (MAVLink 2; signed with the key
+when signing is on) and hands it to the transport addressed to that vehicle.
+
+Signing: outgoing frames are signed by pymavlink (timestamps in 10 us since 2015-01-01, from the
+wall clock, never going backwards within a run). Incoming frames are NOT verified by pymavlink:
+its `check_signature` stores a stream's timestamp before comparing the signature, so one forged
+frame with a future timestamp locks the genuine sender out (RELIABILITY.md item 18). `_Verifier`
+checks the signature first, then freshness. With a key set, unsigned frames are rejected.
+
+`MavlinkLink` is the asyncio shell: it opens the transport, runs the service task (kick + poll
+every `service_period_s`), and drives the sans-I/O transfer objects of `gcs.mavlink`
+(`run_transfer`: start, feed every message of the target, `tick` at `deadline_s`, cancel on
+timeout or task cancellation). Flavour: from HEARTBEAT.autopilot (PX4 12, ArduPilot 3); any
+other autopilot is reported as None (callers decide; the standard protocol is PX4's).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import hashlib
+import logging
+import math
+import re
+import struct
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from gcs.errors import InputError, OperationError
+from gcs.mavlink import TransferResult
+
+log = logging.getLogger(__name__)
+
+Address = tuple[str, int]
+Clock = Callable[[], float]
+Listener = Callable[[Any, float], None]
+
+MAV_TYPE_GCS = 6
+MAV_AUTOPILOT_INVALID = 8
+MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+MAV_AUTOPILOT_PX4 = 12
+AUTOPILOT_FLAVOURS = {MAV_AUTOPILOT_PX4: "px4", MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot"}
+
+SIGNING_EPOCH_UNIX_S = 1_420_070_400  # 2015-01-01T00:00:00Z (devguide, message signing)
+_NEW_STREAM_MAX_BEHIND_10US = 6_000_000  # one minute (devguide)
+_SIGNED_FLAG = 0x01
+_SIGNATURE_LEN = 13  # link_id (1) + timestamp (6) + signature (6)
+DEFAULT_BAUD = 57600
+_MAX_PEERS = 64
+_URL_HELP = "udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or a serial device /dev/ttyX[,BAUD]"
+
+
+class LinkError(OperationError):
+    """The link could not be opened or used (exit status 1)."""
+
+
+# ---- URLs ------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class LinkUrl:
+    """A parsed connection URL. kind: udpin | udpout | tcp | serial."""
+
+    kind: str
+    host: str = ""
+    port: int = 0
+    device: str = ""
+    baud: int = DEFAULT_BAUD
+
+    def __str__(self) -> str:
+        if self.kind == "serial":
+            return f"{self.device},{self.baud}"
+        return f"{self.kind}:{self.host}:{self.port}"
+
+
+def parse_url(text: str) -> LinkUrl:
+    """Parse `text` (see the module docstring); raises `InputError` with the fix."""
+    raw = text.strip()
+    if not raw:
+        raise InputError(f"connection URL {text!r} is empty; give {_URL_HELP}")
+    if raw.startswith("/") or re.fullmatch(r"(?i)com\d+(,\d+)?", raw):
+        device, _, baud_text = raw.partition(",")
+        baud = DEFAULT_BAUD
+        if baud_text:
+            if not baud_text.isdigit() or not 50 <= int(baud_text) <= 10_000_000:
+                raise InputError(
+                    f"connection URL {text!r}: baud rate {baud_text!r} must be a whole number "
+                    "of bits per second, e.g. /dev/ttyUSB0,57600"
+                )
+            baud = int(baud_text)
+        return LinkUrl("serial", device=device, baud=baud)
+    scheme, sep, rest = raw.partition(":")
+    scheme = scheme.lower()
+    rest = rest[2:] if rest.startswith("//") else rest  # udpin://host:port as MAVSDK spells it
+    aliases = {"udp": "udpin", "udpin": "udpin", "udpout": "udpout", "tcp": "tcp"}
+    if not sep or scheme not in aliases:
+        raise InputError(f"connection URL {text!r}: unknown scheme {scheme!r}; give {_URL_HELP}")
+    host, sep, port_text = rest.rpartition(":")
+    if not sep or not host:
+        raise InputError(
+            f"connection URL {text!r} lacks HOST:PORT; give e.g. {aliases[scheme]}:127.0.0.1:14550"
+        )
+    if not port_text.isdigit() or not 1 <= int(port_text) <= 65535:
+        raise InputError(
+            f"connection URL {text!r}: port {port_text!r} must be a whole number in 1..65535, "
+            f"e.g. {aliases[scheme]}:{host}:14550"
+        )
+    return LinkUrl(aliases[scheme], host=host, port=int(port_text))
+
+
+def parse_signing_key(text: str) -> bytes:
+    """A 32-byte signing key from 64 hex digits; raises `InputError`."""
+    try:
+        key = bytes.fromhex(text.strip())
+    except ValueError:
+        raise InputError(
+            "--signing-key is not hexadecimal; give 64 hex digits (a 32-byte key)"
+        ) from None
+    if len(key) != 32:
+        raise InputError(f"--signing-key has {len(key)} bytes; give exactly 64 hex digits")
+    return key
+
+
+def flavour_of(autopilot: int) -> str | None:
+    """'px4' / 'ardupilot' from HEARTBEAT.autopilot, None for any other autopilot."""
+    return AUTOPILOT_FLAVOURS.get(autopilot)
+
+
+# ---- settings, counters, vehicles, events ----------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class LinkSettings:
+    """Who we are on the link and its timing (seconds)."""
+
+    sysid: int = 255
+    compid: int = 190  # MAV_COMP_ID_MISSIONPLANNER, as QGroundControl
+    heartbeat_period_s: float = 1.0
+    deadman_s: float = 2.0
+    loss_timeout_s: float = 3.0
+    service_period_s: float = 0.1
+    signing_key: bytes | None = None
+    signing_link_id: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("sysid", "compid"):
+            value = getattr(self, name)
+            if not 1 <= value <= 255:
+                raise InputError(f"link {name}={value} must be within 1..255")
+        for name in ("heartbeat_period_s", "deadman_s", "loss_timeout_s", "service_period_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise InputError(f"link {name}={value} must be a number of seconds > 0")
+        if self.signing_key is not None and len(self.signing_key) != 32:
+            raise InputError(f"signing key has {len(self.signing_key)} bytes; it must have 32")
+
+
+@dataclass(slots=True)
+class LinkCounters:
+    """What the link received, sent and dropped (mutable statistics)."""
+
+    bytes_in: int = 0
+    chunks_in: int = 0
+    frames_ok: int = 0
+    bad_data: int = 0  # garbage bytes or bad CRC (pymavlink's BAD_DATA)
+    unknown_msgid: int = 0
+    truncated: int = 0  # a datagram ending inside a frame
+    parser_errors: int = 0
+    rejected_unsigned: int = 0
+    rejected_bad_signature: int = 0
+    rejected_replayed: int = 0
+    rejected_too_old: int = 0
+    listener_errors: int = 0
+    frames_out: int = 0
+    send_errors: int = 0
+    heartbeats_out: int = 0
+    heartbeats_withheld: int = 0
+    sent_by_type: dict[str, int] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleInfo:
+    """A vehicle as last heard (a snapshot)."""
+
+    sysid: int
+    compid: int
+    autopilot: int
+    mav_type: int
+    flavour: str | None
+    last_heartbeat_s: float
+    lost: bool
+    address: Address | None
+
+
+@dataclass(frozen=True, slots=True)
+class LinkEvent:
+    """kind: found | lost | recovered (vehicles), heartbeat_withheld | heartbeat_resumed."""
+
+    kind: str
+    now_s: float
+    sysid: int | None = None
+    compid: int | None = None
+
+
+@dataclass(slots=True)
+class _Vehicle:
+    sysid: int
+    compid: int
+    autopilot: int
+    mav_type: int
+    last_heartbeat_s: float
+    address: Address | None
+    lost: bool = False
+
+    def snapshot(self) -> VehicleInfo:
+        return VehicleInfo(
+            self.sysid,
+            self.compid,
+            self.autopilot,
+            self.mav_type,
+            flavour_of(self.autopilot),
+            self.last_heartbeat_s,
+            self.lost,
+            self.address,
+        )
+
+
+# ---- signing ---------------------------------------------------------------------------------
+
+
+def unix_to_signing_ts(unix_s: float) -> int:
+    """Unix seconds -> signing timestamp (10 us units since 2015-01-01)."""
+    return max(0, int((unix_s - SIGNING_EPOCH_UNIX_S) * 100_000))
+
+
+class _Verifier:
+    """Incoming signature checks: signature first, then the stream's freshness."""
+
+    def __init__(self, key: bytes, counters: LinkCounters, own_ts: Callable[[], int]) -> None:
+        self._key = key
+        self._counters = counters
+        self._own_ts = own_ts
+        self.streams: dict[tuple[int, int, int], int] = {}
+        self.newest_ts = 0
+
+    def verify(self, frame: bytes | bytearray) -> bool:
+        c = self._counters
+        if len(frame) < 12 + _SIGNATURE_LEN or frame[0] != 0xFD or not frame[2] & _SIGNED_FLAG:
+            c.rejected_unsigned += 1
+            return False
+        if hashlib.sha256(self._key + bytes(frame[:-6])).digest()[:6] != bytes(frame[-6:]):
+            c.rejected_bad_signature += 1
+            return False
+        tlow, thigh = struct.unpack_from("<IH", frame, len(frame) - 12)
+        ts = tlow | (thigh << 32)
+        stream = (frame[-13], frame[5], frame[6])  # link_id, sysid, compid
+        last = self.streams.get(stream)
+        if last is not None and ts <= last:
+            c.rejected_replayed += 1
+            return False
+        if last is None and ts + _NEW_STREAM_MAX_BEHIND_10US < self._own_ts():
+            c.rejected_too_old += 1
+            return False
+        self.streams[stream] = ts
+        self.newest_ts = max(self.newest_ts, ts)
+        return True
+
+
+class _Sink:
+    __slots__ = ("data",)
+
+    def __init__(self) -> None:
+        self.data = b""
+
+    def write(self, data: bytes) -> None:
+        self.data = bytes(data)
+
+
+# ---- the sans-I/O core -----------------------------------------------------------------------
+
+
+SendBytes = Callable[[bytes, Address | None], None]
+
+
+class LinkCore:
+    """Parsing, demultiplexing, heartbeat with deadman and loss detection (no I/O)."""
+
+    def __init__(
+        self,
+        settings: LinkSettings,
+        send_bytes: SendBytes,
+        *,
+        stream: bool = False,
+        wall_clock_s: Clock = time.time,
+    ) -> None:
+        self.settings = settings
+        self.counters = LinkCounters()
+        self._send_bytes = send_bytes
+        self._stream = stream
+        self._wall = wall_clock_s
+        self._sink = _Sink()
+        self._out = mavlink2.MAVLink(self._sink, srcSystem=settings.sysid,
+                                     srcComponent=settings.compid)
+        self._in = mavlink2.MAVLink(None)
+        self._in.robust_parsing = True
+        self._verifier: _Verifier | None = None
+        if settings.signing_key is not None:
+            self._out.signing.secret_key = settings.signing_key
+            self._out.signing.link_id = settings.signing_link_id
+            self._out.signing.sign_outgoing = True
+            self._out.signing.timestamp = unix_to_signing_ts(wall_clock_s())
+            self._verifier = _Verifier(settings.signing_key, self.counters, self._signing_now)
+        self._vehicles: dict[tuple[int, int], _Vehicle] = {}
+        self._by_sysid_addr: dict[int, Address] = {}
+        self._peers: dict[Address, None] = {}
+        self._homes: dict[int, tuple[int, int]] = {}
+        self._listeners: dict[int | None, list[Listener]] = {}
+        self._event_listeners: list[Callable[[LinkEvent], None]] = []
+        self._next_heartbeat_s: float | None = None
+        self._last_kick_s: float | None = None
+        self._withholding = False
+
+    # ---- listeners ---------------------------------------------------------------------------
+
+    def add_listener(self, listener: Listener, sysid: int | None = None) -> None:
+        """Call `listener(msg, now_s)` for messages from `sysid` (None: every message)."""
+        self._listeners.setdefault(sysid, []).append(listener)
+
+    def remove_listener(self, listener: Listener, sysid: int | None = None) -> None:
+        """Undo `add_listener` (unknown listeners are ignored)."""
+        with contextlib.suppress(KeyError, ValueError):
+            self._listeners[sysid].remove(listener)
+
+    def add_event_listener(self, listener: Callable[[LinkEvent], None]) -> None:
+        """Call `listener(event)` for every `LinkEvent`."""
+        self._event_listeners.append(listener)
+
+    # ---- vehicles ----------------------------------------------------------------------------
+
+    def vehicles(self) -> tuple[VehicleInfo, ...]:
+        """Every vehicle heard so far, by (sysid, compid)."""
+        return tuple(v.snapshot() for _, v in sorted(self._vehicles.items()))
+
+    def vehicle(self, sysid: int, compid: int | None = None) -> VehicleInfo | None:
+        """The vehicle `sysid` (its autopilot component, or `compid`), or None."""
+        found = [v for (s, c), v in sorted(self._vehicles.items())
+                 if s == sysid and (compid is None or c == compid)]
+        if not found:
+            return None
+        # Prefer MAV_COMP_ID_AUTOPILOT1 (1) when several components of one system beat.
+        found.sort(key=lambda v: (v.compid != 1, v.compid))
+        return found[0].snapshot()
+
+    # ---- sending -----------------------------------------------------------------------------
+
+    def _signing_now(self) -> int:
+        return max(int(self._out.signing.timestamp), unix_to_signing_ts(self._wall()))
+
+    def encode(self, msg: Any) -> bytes:
+        """Pack `msg` as our GCS (signed when signing is on)."""
+        if self._verifier is not None:
+            # Never behind the wall clock nor anything a peer signed (devguide).
+            self._out.signing.timestamp = max(
+                int(self._out.signing.timestamp),
+                unix_to_signing_ts(self._wall()),
+                self._verifier.newest_ts + 1,
+            )
+        self._out.send(msg)
+        return self._sink.data
+
+    def send(self, msg: Any, sysid: int | None = None) -> None:
+        """Send `msg` to vehicle `sysid` (its last address) or to every peer (None)."""
+        try:
+            data = self.encode(msg)
+        except Exception as exc:  # a value outside its wire range: our bug, never fatal
+            self.counters.send_errors += 1
+            log.warning("cannot encode %s: %s", msg.get_type(), exc)
+            return
+        self.counters.frames_out += 1
+        kind = msg.get_type()
+        self.counters.sent_by_type[kind] = self.counters.sent_by_type.get(kind, 0) + 1
+        address = self._by_sysid_addr.get(sysid) if sysid is not None else None
+        try:
+            self._send_bytes(data, address)
+        except OSError as exc:
+            self.counters.send_errors += 1
+            log.debug("send failed: %s", exc)
+
+    def home_e7(self, sysid: int) -> tuple[int, int] | None:
+        """The last HOME_POSITION (lat, lon in degE7) of vehicle `sysid`, if any arrived."""
+        return self._homes.get(sysid)
+
+    def peers(self) -> tuple[Address, ...]:
+        """Addresses that sent us anything (udpin answers all of them)."""
+        return tuple(self._peers)
+
+    # ---- receiving ---------------------------------------------------------------------------
+
+    def receive(self, data: bytes, addr: Address | None, now_s: float) -> list[Any]:
+        """Parse `data`; dispatch and return the accepted messages. Never raises."""
+        c = self.counters
+        c.bytes_in += len(data)
+        c.chunks_in += 1
+        if addr is not None and addr not in self._peers:
+            if len(self._peers) >= _MAX_PEERS:
+                self._peers.pop(next(iter(self._peers)))
+            self._peers[addr] = None
+        parser = self._in
+        if not self._stream:
+            # UDP keeps frames whole: a truncated frame must not swallow the next datagram.
+            parser.buf = bytearray()
+            parser.buf_index = 0
+            parser.expected_length = mavlink2.HEADER_LEN_V1 + 2
+            parser.have_prefix_error = False
+        try:
+            msgs = self._single_frame(data)
+            if msgs is None:
+                msgs = parser.parse_buffer(data) or []
+        except Exception as exc:  # robust_parsing should prevent this; never let it out
+            c.parser_errors += 1
+            log.debug("parser error: %s", exc)
+            return []
+        accepted: list[Any] = []
+        for msg in msgs:
+            try:
+                if self._accept(msg, addr, now_s):
+                    accepted.append(msg)
+            except Exception:  # a malformed field in a CRC-valid frame
+                c.parser_errors += 1
+                log.debug("dropping a frame that could not be read", exc_info=True)
+        if not self._stream and parser.buf_len() > 0:
+            c.truncated += 1
+        for msg in accepted:
+            self._dispatch(msg, now_s)
+        return accepted
+
+    def _single_frame(self, data: bytes) -> list[Any] | None:
+        """The common case fast: a datagram holding exactly one MAVLink 2 frame is decoded in
+        one call (pymavlink's byte-wise parser costs more than the rest of a round trip).
+        None: anything else, for the general parser."""
+        if self._stream or len(data) < 12 or data[0] != mavlink2.PROTOCOL_MARKER_V2:
+            return None
+        signature = _SIGNATURE_LEN if data[2] & _SIGNED_FLAG else 0
+        if len(data) != 10 + data[1] + 2 + signature:
+            return None
+        try:
+            return [self._in.decode(bytearray(data))]
+        except mavlink2.MAVError:
+            return None  # bad CRC and the like: the general parser counts it
+
+    def _accept(self, msg: Any, addr: Address | None, now_s: float) -> bool:
+        c = self.counters
+        if isinstance(msg, mavlink2.MAVLink_bad_data) or msg.get_type() == "BAD_DATA":
+            c.bad_data += 1
+            return False
+        if isinstance(msg, mavlink2.MAVLink_unknown) or msg.get_msgId() < 0:
+            c.unknown_msgid += 1
+            return False
+        if self._verifier is not None and not self._verifier.verify(msg.get_msgbuf()):
+            return False
+        c.frames_ok += 1
+        sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
+        if addr is not None and (sysid, compid) != (self.settings.sysid, self.settings.compid):
+            self._by_sysid_addr[sysid] = addr
+        kind = msg.get_type()
+        if kind == "HEARTBEAT":
+            self._on_heartbeat(msg, sysid, compid, addr, now_s)
+        elif kind == "HOME_POSITION":
+            self._homes[sysid] = (int(msg.latitude), int(msg.longitude))
+        return True
+
+    def _on_heartbeat(
+        self, msg: Any, sysid: int, compid: int, addr: Address | None, now_s: float
+    ) -> None:
+        if int(msg.type) == MAV_TYPE_GCS or int(msg.autopilot) == MAV_AUTOPILOT_INVALID:
+            return  # another ground station or a non-autopilot component
+        key = (sysid, compid)
+        vehicle = self._vehicles.get(key)
+        if vehicle is None:
+            vehicle = _Vehicle(sysid, compid, int(msg.autopilot), int(msg.type), now_s, addr)
+            self._vehicles[key] = vehicle
+            log.info("vehicle %d/%d found (autopilot %d, %s)", sysid, compid, vehicle.autopilot,
+                     flavour_of(vehicle.autopilot) or "unknown flavour")
+            self._event(LinkEvent("found", now_s, sysid, compid))
+            return
+        vehicle.last_heartbeat_s = now_s
+        vehicle.autopilot, vehicle.mav_type, vehicle.address = (
+            int(msg.autopilot), int(msg.type), addr)
+        if vehicle.lost:
+            vehicle.lost = False
+            log.info("vehicle %d/%d recovered", sysid, compid)
+            self._event(LinkEvent("recovered", now_s, sysid, compid))
+
+    def _dispatch(self, msg: Any, now_s: float) -> None:
+        for key in (msg.get_srcSystem(), None):
+            for listener in tuple(self._listeners.get(key, ())):
+                try:
+                    listener(msg, now_s)
+                except Exception:  # a listener's bug must not stop the receive loop
+                    self.counters.listener_errors += 1
+                    log.exception("listener failed on %s", msg.get_type())
+
+    def _event(self, event: LinkEvent) -> None:
+        for listener in tuple(self._event_listeners):
+            try:
+                listener(event)
+            except Exception:
+                self.counters.listener_errors += 1
+                log.exception("event listener failed on %s", event.kind)
+
+    # ---- timers ------------------------------------------------------------------------------
+
+    def kick(self, now_s: float) -> None:
+        """The owner's main loop is alive at `now_s` (feeds the heartbeat deadman)."""
+        self._last_kick_s = now_s
+
+    def poll(self, now_s: float) -> None:
+        """Send a due heartbeat (unless the deadman holds it) and detect lost vehicles."""
+        s = self.settings
+        if self._next_heartbeat_s is None or now_s >= self._next_heartbeat_s:
+            alive = self._last_kick_s is not None and now_s - self._last_kick_s < s.deadman_s
+            if alive:
+                if self._withholding:
+                    self._withholding = False
+                    log.info("main loop alive again: GCS heartbeat resumed")
+                    self._event(LinkEvent("heartbeat_resumed", now_s))
+                self.send(
+                    mavlink2.MAVLink_heartbeat_message(
+                        MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, 0, 3
+                    )
+                )
+                self.counters.heartbeats_out += 1
+                # A fixed grid (not now + period): no drift when polls come a bit late.
+                due_s = self._next_heartbeat_s
+                if due_s is None or now_s - due_s > s.heartbeat_period_s:
+                    self._next_heartbeat_s = now_s + s.heartbeat_period_s
+                else:
+                    self._next_heartbeat_s = due_s + s.heartbeat_period_s
+            else:
+                self.counters.heartbeats_withheld += 1
+                self._next_heartbeat_s = now_s + s.heartbeat_period_s
+                if not self._withholding:
+                    self._withholding = True
+                    log.warning("main loop silent for >= %.1f s: GCS heartbeat withheld",
+                                s.deadman_s)
+                    self._event(LinkEvent("heartbeat_withheld", now_s))
+        for vehicle in self._vehicles.values():
+            if not vehicle.lost and now_s - vehicle.last_heartbeat_s >= s.loss_timeout_s:
+                vehicle.lost = True
+                log.warning("vehicle %d/%d lost: no heartbeat for %.1f s", vehicle.sysid,
+                            vehicle.compid, now_s - vehicle.last_heartbeat_s)
+                self._event(LinkEvent("lost", now_s, vehicle.sysid, vehicle.compid))
+
+
+# ---- transports ------------------------------------------------------------------------------
+
+
+class _Transport(Protocol):
+    def send(self, data: bytes, address: Address | None) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class _Datagrams(asyncio.DatagramProtocol):
+    def __init__(self, on_data: Callable[[bytes, Address | None], None]) -> None:
+        self._on_data = on_data
+        self.errors = 0
+
+    def datagram_received(self, data: bytes, addr: Any) -> None:
+        self._on_data(data, (str(addr[0]), int(addr[1])))
+
+    def error_received(self, exc: Exception) -> None:
+        self.errors += 1  # ICMP port unreachable while nobody listens: not fatal
+        log.debug("udp error: %s", exc)
+
+
+class _UdpTransport:
+    def __init__(self, transport: asyncio.DatagramTransport, remote: Address | None,
+                 peers: Callable[[], tuple[Address, ...]]) -> None:
+        self._t = transport
+        self._remote = remote
+        self._peers = peers
+
+    def send(self, data: bytes, address: Address | None) -> None:
+        if self._remote is not None:
+            self._t.sendto(data)
+        elif address is not None:
+            self._t.sendto(data, address)
+        else:
+            for peer in self._peers():
+                self._t.sendto(data, peer)
+
+    def close(self) -> None:
+        self._t.close()
+
+
+class _TcpTransport:
+    def __init__(self, writer: asyncio.StreamWriter) -> None:
+        self._w = writer
+
+    def send(self, data: bytes, address: Address | None) -> None:
+        if not self._w.is_closing():
+            self._w.write(data)
+
+    def close(self) -> None:
+        self._w.close()
+
+
+class _SerialTransport:
+    def __init__(self, port: Any, loop: asyncio.AbstractEventLoop) -> None:
+        self._port = port
+        self._loop = loop
+
+    def send(self, data: bytes, address: Address | None) -> None:
+        self._port.write(data)
+
+    def close(self) -> None:
+        with contextlib.suppress(Exception):
+            self._loop.remove_reader(self._port.fileno())
+        self._port.close()
+
+
+# ---- the asyncio shell -----------------------------------------------------------------------
+
+
+class _Transferish(Protocol):
+    """What `run_transfer` needs from `gcs.mavlink.Upload/Download/Clear`."""
+
+    target_system: int
+
+    @property
+    def done(self) -> bool: ...
+    @property
+    def result(self) -> TransferResult | None: ...
+    @property
+    def deadline_s(self) -> float | None: ...
+    @property
+    def progress(self) -> float: ...
+    def start(self, now_s: float) -> None: ...
+    def handle(self, msg: Any, now_s: float) -> bool: ...
+    def tick(self, now_s: float) -> None: ...
+    def cancel(self, now_s: float) -> None: ...
+
+
+class MavlinkLink:
+    """One asyncio MAVLink endpoint serving any number of vehicles (see the module docstring).
+
+    Use ``async with MavlinkLink(url) as link:`` or `open` / `close`. `clock` gives the time
+    every timer runs on (default: monotonic seconds times `time_scale`); `time_scale` is clock
+    seconds per wall second, so against a simulator run with ``--speedup K`` all protocol and
+    heartbeat timing happens in the vehicle's (sim) time.
+    """
+
+    def __init__(
+        self,
+        url: LinkUrl | str,
+        settings: LinkSettings | None = None,
+        *,
+        clock: Clock | None = None,
+        time_scale: float = 1.0,
+        auto_kick: bool = True,
+    ) -> None:
+        if not (math.isfinite(time_scale) and time_scale > 0):
+            raise InputError(f"time_scale={time_scale} must be > 0 (clock seconds per second)")
+        self.url = parse_url(url) if isinstance(url, str) else url
+        self.settings = settings if settings is not None else LinkSettings()
+        self.time_scale = time_scale
+        self.clock: Clock = clock if clock is not None else (
+            time.monotonic if time_scale == 1.0 else lambda: time.monotonic() * time_scale)
+        self.auto_kick = auto_kick
+        self.core = LinkCore(self.settings, self._send_bytes,
+                             stream=self.url.kind in ("tcp", "serial"))
+        self._transport: _Transport | None = None
+        self._tasks: list[asyncio.Task[None]] = []
+        self._changed = asyncio.Event()
+        self.core.add_event_listener(lambda _e: self._changed.set())
+
+    @property
+    def counters(self) -> LinkCounters:
+        """The core's counters."""
+        return self.core.counters
+
+    async def __aenter__(self) -> MavlinkLink:
+        await self.open()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    def _send_bytes(self, data: bytes, address: Address | None) -> None:
+        if self._transport is not None:
+            self._transport.send(data, address)
+
+    def _on_data(self, data: bytes, addr: Address | None) -> None:
+        self.core.receive(data, addr, self.clock())
+
+    async def open(self) -> None:
+        """Open the transport and start the service task; `LinkError` on failure."""
+        loop = asyncio.get_running_loop()
+        url = self.url
+        try:
+            if url.kind in ("udpin", "udpout"):
+                remote = (url.host, url.port) if url.kind == "udpout" else None
+                transport, _ = await loop.create_datagram_endpoint(
+                    lambda: _Datagrams(self._on_data),
+                    local_addr=(url.host, url.port) if remote is None else None,
+                    remote_addr=remote,
+                )
+                self._transport = _UdpTransport(transport, remote, self.core.peers)
+            elif url.kind == "tcp":
+                reader, writer = await asyncio.wait_for(
+                    asyncio.open_connection(url.host, url.port), timeout=10.0)
+                self._transport = _TcpTransport(writer)
+                self._tasks.append(asyncio.create_task(self._read_stream(reader)))
+            else:
+                self._transport = self._open_serial(loop)
+        except (OSError, TimeoutError) as exc:
+            raise LinkError(
+                f"cannot open {url}: {getattr(exc, 'strerror', None) or exc}; check the "
+                "address/port (is it in use or is nothing listening?)"
+            ) from None
+        log.info("link %s open", url)
+        self.core.kick(self.clock())
+        self._tasks.append(asyncio.create_task(self._service()))
+
+    def _open_serial(self, loop: asyncio.AbstractEventLoop) -> _Transport:
+        try:
+            import serial  # type: ignore[import-untyped]
+        except ImportError:
+            raise LinkError(
+                f"cannot open {self.url}: serial links need pyserial (pip install pyserial)"
+            ) from None
+        try:
+            port = serial.Serial(self.url.device, self.url.baud, timeout=0, write_timeout=1)
+        except (serial.SerialException, ValueError) as exc:
+            raise LinkError(f"cannot open serial device {self.url.device}: {exc}") from None
+
+        def readable() -> None:
+            try:
+                data = port.read(4096)
+            except Exception as exc:  # device unplugged
+                log.warning("serial read failed: %s", exc)
+                return
+            if data:
+                self._on_data(bytes(data), None)
+
+        loop.add_reader(port.fileno(), readable)
+        return _SerialTransport(port, loop)
+
+    async def _read_stream(self, reader: asyncio.StreamReader) -> None:
+        while True:
+            data = await reader.read(65536)
+            if not data:
+                log.warning("link %s: connection closed by the peer", self.url)
+                return
+            self._on_data(data, None)
+
+    async def _service(self) -> None:
+        period_s = self.settings.service_period_s
+        while True:
+            now_s = self.clock()
+            # poll first: after a stall the deadman sees the gap before this kick hides it.
+            self.core.poll(now_s)
+            if self.auto_kick:
+                self.core.kick(now_s)
+            await asyncio.sleep(period_s / self.time_scale)
+
+    def kick(self) -> None:
+        """The owner's main loop is alive (needed when auto_kick is False)."""
+        self.core.kick(self.clock())
+
+    async def close(self) -> None:
+        """Stop the tasks and close the transport (idempotent)."""
+        for task in self._tasks:
+            task.cancel()
+        for task in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await task
+        self._tasks.clear()
+        if self._transport is not None:
+            self._transport.close()
+            self._transport = None
+
+    def send(self, msg: Any, sysid: int | None = None) -> None:
+        """Send one message (see `LinkCore.send`)."""
+        self.core.send(msg, sysid)
+
+    def send_to(self, sysid: int) -> Callable[[Any], None]:
+        """A `send(msg)` for the transfer objects of `gcs.mavlink`, addressed to `sysid`."""
+        return lambda msg: self.core.send(msg, sysid)
+
+    def vehicles(self) -> tuple[VehicleInfo, ...]:
+        """Every vehicle heard so far."""
+        return self.core.vehicles()
+
+    def home_e7(self, sysid: int) -> tuple[int, int] | None:
+        """See `LinkCore.home_e7`."""
+        return self.core.home_e7(sysid)
+
+    async def wait_vehicle(self, sysid: int, timeout_s: float) -> VehicleInfo | None:
+        """The vehicle `sysid` once its heartbeat arrived (None after `timeout_s`)."""
+        deadline_s = self.clock() + timeout_s
+        while True:
+            found = self.core.vehicle(sysid)
+            if found is not None:
+                return found
+            remaining_s = deadline_s - self.clock()
+            if remaining_s <= 0:
+                return None
+            self._changed.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._changed.wait(),
+                                       timeout=min(remaining_s, 0.5) / self.time_scale)
+
+    async def run_transfer(
+        self,
+        transfer: _Transferish,
+        *,
+        timeout_s: float | None = None,
+        on_progress: Callable[[float], None] | None = None,
+    ) -> TransferResult:
+        """Run one `gcs.mavlink` operation to its end and return its result.
+
+        The operation sees every message from its target system; `tick` runs at its deadline.
+        After `timeout_s` (overall) or when the calling task is cancelled, the operation is
+        cancelled (the vehicle is told OPERATION_CANCELLED); cancellation re-raises.
+        """
+        loop = asyncio.get_running_loop()
+        done: asyncio.Future[TransferResult] = loop.create_future()
+        timer: list[asyncio.TimerHandle | None] = [None]
+        armed_s = [math.inf]
+        last_progress = [-1.0]
+
+        def after() -> None:
+            if transfer.done:
+                if timer[0] is not None:
+                    timer[0].cancel()
+                    timer[0] = None
+                if not done.done() and transfer.result is not None:
+                    done.set_result(transfer.result)
+                return
+            if on_progress is not None and transfer.progress != last_progress[0]:
+                last_progress[0] = transfer.progress
+                on_progress(transfer.progress)
+            deadline_s = transfer.deadline_s
+            if deadline_s is None:
+                return
+            # Re-arm only when the deadline moved earlier than the armed timer: a timer that
+            # fires before the deadline just re-arms (tick is a no-op then). Most messages
+            # push the deadline later, so this saves a timer per message.
+            if timer[0] is not None and armed_s[0] <= deadline_s:
+                return
+            if timer[0] is not None:
+                timer[0].cancel()
+            armed_s[0] = deadline_s
+            timer[0] = loop.call_later(
+                max(0.0, deadline_s - self.clock()) / self.time_scale, on_timer)
+
+        def on_timer() -> None:
+            timer[0] = None
+            transfer.tick(self.clock())
+            after()
+
+        def on_message(msg: Any, now_s: float) -> None:
+            if transfer.handle(msg, now_s):
+                after()
+
+        sysid = transfer.target_system
+        self.core.add_listener(on_message, sysid)
+        try:
+            transfer.start(self.clock())
+            after()
+            if timeout_s is None:
+                return await done
+            try:
+                return await asyncio.wait_for(asyncio.shield(done),
+                                              timeout=timeout_s / self.time_scale)
+            except TimeoutError:
+                transfer.cancel(self.clock())
+                assert transfer.result is not None
+                return transfer.result
+        except asyncio.CancelledError:
+            transfer.cancel(self.clock())
+            raise
+        finally:
+            self.core.remove_listener(on_message, sysid)
+            if timer[0] is not None:
+                timer[0].cancel()
+
+
+__all__ = [
+    "AUTOPILOT_FLAVOURS",
+    "LinkCore",
+    "LinkCounters",
+    "LinkError",
+    "LinkEvent",
+    "LinkSettings",
+    "LinkUrl",
+    "MavlinkLink",
+    "VehicleInfo",
+    "flavour_of",
+    "parse_signing_key",
+    "parse_url",
+    "unix_to_signing_ts",
+]

@@ -1,0 +1,371 @@
+"""gcs.link on a fake clock: URLs, demultiplexing, heartbeat deadman, loss detection, robust
+parsing and signing; plus the asyncio shell over real UDP and TCP on 127.0.0.1."""
+
+from __future__ import annotations
+
+import asyncio
+import hashlib
+import random
+import struct
+from typing import Any
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pymavlink.dialects.v20 import common as M
+
+from gcs.errors import InputError
+from gcs.link import (
+    LinkCore,
+    LinkEvent,
+    LinkSettings,
+    LinkUrl,
+    MavlinkLink,
+    parse_signing_key,
+    parse_url,
+    unix_to_signing_ts,
+)
+
+KEY = bytes(range(32))
+WALL_S = 1_700_000_000.0
+A1 = ("127.0.0.1", 5001)
+A2 = ("127.0.0.1", 5002)
+
+
+def frame(msg: Any, sysid: int = 1, compid: int = 1, *, key: bytes | None = None,
+          ts: int | None = None, link_id: int = 0) -> bytes:
+    mav = M.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+    if key is not None:
+        mav.signing.secret_key = key
+        mav.signing.sign_outgoing = True
+        mav.signing.link_id = link_id
+        mav.signing.timestamp = ts if ts is not None else unix_to_signing_ts(WALL_S)
+    return bytes(msg.pack(mav))
+
+
+def heartbeat(autopilot: int = M.MAV_AUTOPILOT_PX4, mav_type: int = M.MAV_TYPE_QUADROTOR) -> Any:
+    return M.MAVLink_heartbeat_message(mav_type, autopilot, 0, 0, 3, 3)
+
+
+class Wire:
+    """What the core handed to the transport."""
+
+    def __init__(self) -> None:
+        self.sent: list[tuple[bytes, tuple[str, int] | None]] = []
+
+    def __call__(self, data: bytes, address: tuple[str, int] | None) -> None:
+        self.sent.append((data, address))
+
+    def messages(self) -> list[Any]:
+        parser = M.MAVLink(None)
+        return [parser.decode(bytearray(data)) for data, _ in self.sent]
+
+
+def core(**changes: Any) -> tuple[LinkCore, Wire, list[LinkEvent]]:
+    wire = Wire()
+    link = LinkCore(LinkSettings(**changes), wire, wall_clock_s=lambda: WALL_S)
+    events: list[LinkEvent] = []
+    link.add_event_listener(events.append)
+    return link, wire, events
+
+
+# ---- URLs ------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("udpin:0.0.0.0:14550", LinkUrl("udpin", "0.0.0.0", 14550)),
+        ("udp:127.0.0.1:14550", LinkUrl("udpin", "127.0.0.1", 14550)),
+        ("udpout:10.0.0.2:14555", LinkUrl("udpout", "10.0.0.2", 14555)),
+        ("udpin://127.0.0.1:1", LinkUrl("udpin", "127.0.0.1", 1)),
+        ("tcp:localhost:5760", LinkUrl("tcp", "localhost", 5760)),
+        ("/dev/ttyUSB0", LinkUrl("serial", device="/dev/ttyUSB0", baud=57600)),
+        ("/dev/ttyACM0,115200", LinkUrl("serial", device="/dev/ttyACM0", baud=115200)),
+        ("COM3,921600", LinkUrl("serial", device="COM3", baud=921600)),
+    ],
+)
+def test_urls_parse(text: str, expected: LinkUrl) -> None:
+    assert parse_url(text) == expected
+
+
+@pytest.mark.parametrize(
+    ("text", "says"),
+    [
+        ("", "empty"),
+        ("bogus:1.2.3.4:5", "unknown scheme 'bogus'"),
+        ("udpin:14550", "lacks HOST:PORT"),
+        ("udpout:127.0.0.1:", "port ''"),
+        ("tcp:127.0.0.1:70000", "port '70000'"),
+        ("udpin:127.0.0.1:http", "port 'http'"),
+        ("/dev/ttyUSB0,fast", "baud rate 'fast'"),
+    ],
+)
+def test_bad_urls_say_what_and_how_to_fix(text: str, says: str) -> None:
+    with pytest.raises(InputError) as err:
+        parse_url(text)
+    message = str(err.value)
+    assert says in message and "\n" not in message
+    assert "udpin:" in message or "e.g." in message
+
+
+def test_signing_key_must_be_64_hex_digits() -> None:
+    assert parse_signing_key(KEY.hex()) == KEY
+    with pytest.raises(InputError, match="not hexadecimal"):
+        parse_signing_key("zz" * 32)
+    with pytest.raises(InputError, match="has 3 bytes"):
+        parse_signing_key("abcdef")
+
+
+# ---- demultiplexing and flavours -------------------------------------------------------------
+
+
+def test_vehicles_are_demultiplexed_by_sysid_and_answered_where_they_are() -> None:
+    link, wire, events = core()
+    heard: dict[str, list[int]] = {"one": [], "two": [], "all": []}
+    link.add_listener(lambda m, _t: heard["one"].append(m.get_srcSystem()), 1)
+    link.add_listener(lambda m, _t: heard["two"].append(m.get_srcSystem()), 2)
+    link.add_listener(lambda m, _t: heard["all"].append(m.get_srcSystem()))
+    link.receive(frame(heartbeat(M.MAV_AUTOPILOT_PX4), 1), A1, 0.0)
+    link.receive(frame(heartbeat(M.MAV_AUTOPILOT_ARDUPILOTMEGA), 2), A2, 0.1)
+    link.receive(frame(M.MAVLink_mission_ack_message(255, 190, 0, 0), 2), A2, 0.2)
+    assert heard == {"one": [1], "two": [2, 2], "all": [1, 2, 2]}
+    v1, v2 = link.vehicle(1), link.vehicle(2)
+    assert v1 is not None and v2 is not None
+    assert (v1.flavour, v1.address, v2.flavour, v2.address) == ("px4", A1, "ardupilot", A2)
+    assert [e.kind for e in events] == ["found", "found"]
+    link.send(M.MAVLink_mission_request_list_message(2, 1, 0), 2)
+    link.send(M.MAVLink_mission_request_list_message(0, 0, 0))
+    assert [address for _, address in wire.sent] == [A2, None]  # None: every peer
+    assert set(link.peers()) == {A1, A2}
+    sent = wire.messages()[0]
+    assert (sent.get_srcSystem(), sent.get_srcComponent()) == (255, 190)
+
+
+def test_other_ground_stations_and_non_autopilots_are_not_vehicles() -> None:
+    link, _, events = core()
+    link.receive(frame(heartbeat(M.MAV_AUTOPILOT_INVALID, M.MAV_TYPE_GCS), 250, 190), A1, 0.0)
+    link.receive(frame(heartbeat(M.MAV_AUTOPILOT_INVALID, M.MAV_TYPE_GIMBAL), 1, 154), A1, 0.0)
+    link.receive(frame(heartbeat(M.MAV_AUTOPILOT_GENERIC), 7), A1, 0.0)
+    assert [(v.sysid, v.compid, v.flavour) for v in link.vehicles()] == [(7, 1, None)]
+    assert len(events) == 1
+
+
+# ---- heartbeat, deadman, loss ----------------------------------------------------------------
+
+
+def test_gcs_heartbeat_is_1_hz_and_the_deadman_withholds_it_when_the_loop_stalls() -> None:
+    link, wire, events = core()
+    link.kick(0.0)
+    for t in (0.0, 0.5, 0.99, 1.0, 1.5):
+        link.poll(t)
+    assert len(wire.sent) == 2  # t = 0 and t = 1
+    hb = wire.messages()[0]
+    assert (hb.get_type(), hb.type, hb.autopilot) == ("HEARTBEAT", M.MAV_TYPE_GCS,
+                                                     M.MAV_AUTOPILOT_INVALID)
+    link.kick(0.1)  # the loop's last sign of life
+    link.poll(2.05)  # 1.95 s after the kick: still alive
+    assert len(wire.sent) == 3
+    link.poll(3.05)  # >= 2 s: withheld
+    link.poll(4.05)
+    assert len(wire.sent) == 3 and link.counters.heartbeats_withheld == 2
+    assert [e.kind for e in events] == ["heartbeat_withheld"]
+    link.kick(4.5)
+    link.poll(5.05)
+    assert len(wire.sent) == 4
+    assert [e.kind for e in events] == ["heartbeat_withheld", "heartbeat_resumed"]
+
+
+def test_a_vehicle_is_lost_after_3_s_without_heartbeat_and_recovers_on_the_next() -> None:
+    link, _, events = core()
+    link.kick(0.0)
+    link.receive(frame(heartbeat(), 3), A1, 10.0)
+    link.receive(frame(M.MAVLink_system_time_message(0, 0), 3), A1, 12.5)  # not a heartbeat
+    for t in (12.99, 13.0, 20.0):
+        link.kick(t)
+    link.poll(12.99)
+    v = link.vehicle(3)
+    assert v is not None and not v.lost
+    link.poll(13.0)
+    v = link.vehicle(3)
+    assert v is not None and v.lost
+    link.poll(20.0)  # lost once, reported once
+    link.receive(frame(heartbeat(), 3), A1, 21.0)
+    v = link.vehicle(3)
+    assert v is not None and not v.lost
+    assert [(e.kind, e.sysid, e.now_s) for e in events] == [
+        ("found", 3, 10.0), ("lost", 3, 13.0), ("recovered", 3, 21.0)]
+
+
+# ---- robust parsing --------------------------------------------------------------------------
+
+
+def test_bad_data_is_counted_and_good_frames_around_it_survive() -> None:
+    link, _, _ = core()
+    good = frame(heartbeat(), 1)
+    bad_crc = bytearray(good)
+    bad_crc[-1] ^= 0xFF
+    unknown = bytearray(frame(heartbeat(), 1))
+    unknown[7:10] = (60000).to_bytes(3, "little")  # a msgid nobody knows (CRC now wrong too)
+    # Garbage without a start marker: the frame after it is found. (A stray 0xFD/0xFE can
+    # swallow the frame after it, but only within its own datagram.)
+    got = link.receive(b"\x00garbage\x01" + good, A1, 0.0)
+    assert [m.get_type() for m in got] == ["HEARTBEAT"]
+    assert link.receive(bytes(bad_crc), A1, 0.0) == []
+    assert link.receive(good[:9], A1, 0.0) == []  # truncated
+    assert link.receive(good, A1, 0.0)  # the truncated frame did not poison the parser
+    link.receive(bytes(unknown), A1, 0.0)
+    c = link.counters
+    assert c.frames_ok == 2
+    assert c.bad_data >= 2 and c.truncated == 1
+    assert c.parser_errors == 0
+
+
+def test_a_listener_that_raises_is_counted_not_propagated() -> None:
+    link, _, _ = core()
+
+    def boom(_m: Any, _t: float) -> None:
+        raise RuntimeError("listener bug")
+
+    link.add_listener(boom)
+    assert link.receive(frame(heartbeat(), 1), A1, 0.0)
+    assert link.counters.listener_errors == 1
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=600), st.integers(0, 2**31))
+def test_random_bytes_never_raise(data: bytes, seed: int) -> None:
+    link, _, _ = core()
+    rng = random.Random(seed)
+    good = bytearray(frame(heartbeat(), 1))
+    good[rng.randrange(len(good))] ^= 1 << rng.randrange(8)  # one flipped bit
+    link.receive(data, A1, 0.0)
+    link.receive(bytes(good), A1, 0.0)
+    link.receive(data + frame(heartbeat(), 2), A1, 0.0)
+    assert link.vehicle(2) is not None or link.counters.truncated or link.counters.bad_data
+
+
+# ---- signing ---------------------------------------------------------------------------------
+
+
+def test_outgoing_frames_are_signed_with_a_fresh_timestamp() -> None:
+    link, wire, _ = core(signing_key=KEY)
+    link.send(M.MAVLink_mission_request_list_message(1, 1, 0), 1)
+    link.send(M.MAVLink_mission_request_list_message(1, 1, 0), 1)
+    stamps = []
+    for data, _ in wire.sent:
+        assert data[2] & 0x01  # MAVLINK_IFLAG_SIGNED
+        assert hashlib.sha256(KEY + data[:-6]).digest()[:6] == data[-6:]
+        low, high = struct.unpack_from("<IH", data, len(data) - 12)
+        stamps.append(low | high << 32)
+    assert stamps[0] >= unix_to_signing_ts(WALL_S) and stamps[1] > stamps[0]
+
+
+def test_incoming_signing_rejects_unsigned_wrong_key_replayed_and_too_old() -> None:
+    link, _, _ = core(signing_key=KEY)
+    now = unix_to_signing_ts(WALL_S)
+    assert link.receive(frame(heartbeat(), 1, key=KEY, ts=now), A1, 0.0)
+    assert not link.receive(frame(heartbeat(), 1), A1, 0.0)
+    assert not link.receive(frame(heartbeat(), 1, key=bytes(32), ts=now + 5), A1, 0.0)
+    replay = frame(heartbeat(), 1, key=KEY, ts=now)
+    assert not link.receive(replay, A1, 0.0)
+    assert not link.receive(frame(heartbeat(), 9, key=KEY, ts=now - 7_000_000), A1, 0.0)
+    c = link.counters
+    assert (c.rejected_unsigned, c.rejected_bad_signature, c.rejected_replayed,
+            c.rejected_too_old) == (1, 1, 1, 1)
+
+
+def test_a_forged_future_timestamp_does_not_lock_out_the_genuine_stream() -> None:
+    now = unix_to_signing_ts(WALL_S)
+    forged = frame(heartbeat(), 1, key=bytes([7]) * 32, ts=now + 10**9)
+    genuine = frame(heartbeat(), 1, key=KEY, ts=now + 1)
+    link, _, _ = core(signing_key=KEY)
+    assert link.receive(frame(heartbeat(), 1, key=KEY, ts=now), A1, 0.0)
+    assert not link.receive(forged, A1, 0.0)
+    assert link.receive(genuine, A1, 0.0)  # still accepted
+
+    # Why gcs.link verifies by itself: pymavlink stores the stream timestamp before it
+    # compares the signature, so the same forged frame locks the genuine sender out.
+    mav = M.MAVLink(None)
+    mav.signing.secret_key = KEY
+    mav.signing.timestamp = now
+    mav.robust_parsing = True
+    assert mav.parse_buffer(frame(heartbeat(), 1, key=KEY, ts=now))[0].get_type() == "HEARTBEAT"
+    mav.parse_buffer(forged)
+    assert mav.parse_buffer(genuine)[0].get_type() == "BAD_DATA"
+
+
+# ---- the asyncio shell over real sockets -----------------------------------------------------
+
+
+async def _udp_vehicle(port_holder: list[int], got: list[Any]) -> asyncio.DatagramTransport:
+    loop = asyncio.get_running_loop()
+
+    class Vehicle(asyncio.DatagramProtocol):
+        def connection_made(self, transport: Any) -> None:
+            self.t = transport
+
+        def datagram_received(self, data: bytes, addr: Any) -> None:
+            for m in M.MAVLink(None).parse_buffer(data) or []:
+                got.append(m)
+                self.t.sendto(frame(heartbeat(), 42), addr)
+
+    transport, _ = await loop.create_datagram_endpoint(Vehicle, local_addr=("127.0.0.1", 0))
+    port_holder.append(transport.get_extra_info("sockname")[1])
+    return transport
+
+
+def test_udpout_heartbeats_reach_the_vehicle_and_its_answer_is_demultiplexed() -> None:
+    async def main() -> None:
+        got: list[Any] = []
+        port: list[int] = []
+        vehicle = await _udp_vehicle(port, got)
+        try:
+            async with MavlinkLink(f"udpout:127.0.0.1:{port[0]}",
+                                   LinkSettings(service_period_s=0.01)) as link:
+                info = await asyncio.wait_for(link.wait_vehicle(42, 5.0), 6.0)
+                assert info is not None and info.sysid == 42
+        finally:
+            vehicle.close()
+        assert got and got[0].get_type() == "HEARTBEAT" and got[0].type == M.MAV_TYPE_GCS
+
+    asyncio.run(main())
+
+
+def test_tcp_link_parses_a_stream_split_anywhere() -> None:
+    async def main() -> None:
+        data = frame(heartbeat(M.MAV_AUTOPILOT_ARDUPILOTMEGA), 5) * 3
+
+        async def serve(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+            for i in range(0, len(data), 7):  # frames cut across TCP segments
+                writer.write(data[i:i + 7])
+                await writer.drain()
+            await reader.read(100)
+            writer.close()
+
+        server = await asyncio.start_server(serve, "127.0.0.1", 0)
+        port = server.sockets[0].getsockname()[1]
+        try:
+            async with MavlinkLink(f"tcp:127.0.0.1:{port}") as link:
+                info = await asyncio.wait_for(link.wait_vehicle(5, 5.0), 6.0)
+                assert info is not None and info.flavour == "ardupilot"
+                assert link.counters.frames_ok >= 1 and link.counters.bad_data == 0
+        finally:
+            server.close()
+
+    asyncio.run(main())
+
+
+def test_udpin_on_a_port_in_use_is_a_clear_link_error() -> None:
+    from gcs.link import LinkError
+
+    async def main() -> None:
+        port: list[int] = []
+        holder = await _udp_vehicle(port, [])
+        try:
+            with pytest.raises(LinkError, match=f"cannot open udpin:127.0.0.1:{port[0]}"):
+                await MavlinkLink(f"udpin:127.0.0.1:{port[0]}").open()
+        finally:
+            holder.close()
+
+    asyncio.run(main())
