@@ -194,6 +194,7 @@ class AutopilotSettings:
     wind_estimate_tau_s: float = 2.0  # low-pass of the autopilot's wind estimate
     stream_overrides_s: tuple[tuple[int, float | None], ...] = ()
     drift_events: tuple[DriftEvent, ...] = ()
+    mission_capacity_items: int = 1000  # per mission type; a larger MISSION_COUNT gets NO_SPACE
 
     def __post_init__(self) -> None:
         if self.flavour not in ("px4", "ardupilot"):
@@ -1223,23 +1224,14 @@ def _default_store_factory(settings: AutopilotSettings) -> StoreFactory:
              on_mission_changed: Callable[[int], None]) -> MissionStoreLike:
         from sitl_harness import mission_store
 
-        config = _store_config(mission_store, settings.flavour)
+        config = mission_store.MissionStoreConfig.for_flavour(
+            settings.flavour, capacity_items=settings.mission_capacity_items)
         store: MissionStoreLike = mission_store.MissionStore(
             config, sysid=settings.sysid, compid=settings.compid, send=send, home=home,
             on_set_current=on_set_current, on_mission_changed=on_mission_changed)
         return store
 
     return make
-
-
-def _store_config(module: Any, flavour: str) -> Any:
-    cfg_cls = module.MissionStoreConfig
-    for factory_name in ("for_flavour", "default_for", "for_flavor", "flavour_default"):
-        factory = getattr(cfg_cls, factory_name, None)
-        if callable(factory):
-            return factory(flavour)
-    abort_s = 5.0 if flavour == "px4" else 8.0
-    return cfg_cls(flavour=flavour, abort_after_s=abort_s)
 
 
 def describe_modes(flavour: str) -> Sequence[tuple[str, int]]:

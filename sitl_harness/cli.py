@@ -152,6 +152,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--position-rate-hz", default=None,
                    help="GLOBAL_POSITION_INT / LOCAL_POSITION_NED rate (default 5 Hz)")
     p.add_argument("--physics-hz", default="50", help="physics steps per sim second")
+    p.add_argument("--mission-capacity", default="1000",
+                   help="mission items the vehicle holds per type (more: MAV_MISSION_NO_SPACE)")
     p.add_argument("-v", "--verbose", action="count", default=0, help="log to stderr")
     return p
 
@@ -221,7 +223,8 @@ def parse_settings(argv: Sequence[str]) -> tuple[SimSettings, dict[str, object]]
         gcs_loss_timeout_s=_float("--gcs-loss-timeout-s", a.gcs_loss_timeout_s, lo=0.0,
                                   lo_open=True),
         drift_events=tuple(_parse_drift(d) for d in a.drift),
-        stream_overrides_s=overrides)
+        stream_overrides_s=overrides,
+        mission_capacity_items=_int("--mission-capacity", a.mission_capacity, 1, 65535))
     shell: dict[str, object] = {
         "listen_host": a.listen_host, "listen_base": listen_base,
         "gcs": _parse_address(a.gcs),

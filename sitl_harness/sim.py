@@ -64,6 +64,7 @@ class SimSettings:
     gcs_loss_timeout_s: float = 5.0
     drift_events: tuple[DriftEvent, ...] = ()
     stream_overrides_s: tuple[tuple[int, float | None], ...] = ()
+    mission_capacity_items: int = 1000
 
     def __post_init__(self) -> None:
         if not 1 <= self.vehicles <= 250:
@@ -79,7 +80,8 @@ class SimSettings:
         return AutopilotSettings(
             flavour=self.flavour, sysid=self.sysid_base + index, compid=1,
             gcs_loss_action=self.gcs_loss_action, gcs_loss_timeout_s=self.gcs_loss_timeout_s,
-            drift_events=self.drift_events, stream_overrides_s=self.stream_overrides_s)
+            drift_events=self.drift_events, stream_overrides_s=self.stream_overrides_s,
+            mission_capacity_items=self.mission_capacity_items)
 
 
 class SimVehicle:

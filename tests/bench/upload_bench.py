@@ -9,10 +9,9 @@ throughput (> 1: ours is faster). The default run skips MAVSDK's 2000-item lossy
 
 Fairness: each tool gets a fresh simulator with the same seed, loss (each way) and speed-up, and
 both GCSs keep wall-clock timers (our link runs with time_scale 1, like MAVSDK), so only the
-vehicle's own timers (re-request interval, abort) run faster than real time. The simulator's
-mission store holds 1000 items by default and has no option for more, so this script starts it
-through a small wrapper that raises the capacity to 65535 (PX4's limit depends on its SD card;
-ArduPilot's on its storage), which changes nothing else.
+vehicle's own timers (re-request interval, abort) run faster than real time. The simulator runs
+with ``--mission-capacity 65535`` (its default is 1000; PX4's limit depends on its SD card,
+ArduPilot's on its storage).
 """
 
 from __future__ import annotations
@@ -37,29 +36,13 @@ HOME = (27.535, -80.352)
 _READY = re.compile(r"vehicle \d+ sysid=(\d+) compid=1 flavour=\w+ listen=udpin:([\d.]+):(\d+)")
 
 
-def _serve_sim(argv: list[str]) -> int:
-    """The simulator with a larger mission store (see the module docstring)."""
-    from dataclasses import replace
-
-    from sitl_harness import mission_store
-    from sitl_harness.cli import main
-
-    original = mission_store.MissionStoreConfig.for_flavour.__func__  # type: ignore[attr-defined]
-
-    def for_flavour(cls: Any, flavour: str, **changes: Any) -> Any:
-        return replace(original(cls, flavour, **changes), capacity_items=65535)
-
-    mission_store.MissionStoreConfig.for_flavour = classmethod(for_flavour)  # type: ignore
-    return main(argv)
-
-
 class Sim:
-    """The wrapped simulator as a child process."""
+    """The simulator as a child process."""
 
     def __init__(self, *args: str, cwd: Path) -> None:
         self.err = (cwd / f"sim-{time.monotonic_ns()}.err").open("w")
         self.proc = subprocess.Popen(
-            [sys.executable, str(Path(__file__).resolve()), "--serve-sim", *args],
+            [sys.executable, "-m", "sitl_harness", "--mission-capacity", "65535", *args],
             cwd=cwd, env=dict(os.environ, PYTHONUNBUFFERED="1"),
             stdout=subprocess.PIPE, stderr=self.err)
         assert self.proc.stdout is not None
@@ -172,8 +155,6 @@ def bench_mavsdk(n: int, loss: float, speedup: float, seed: int, cwd: Path) -> d
 
 def main(argv: list[str] | None = None) -> int:
     args_in = sys.argv[1:] if argv is None else argv
-    if args_in[:1] == ["--serve-sim"]:
-        return _serve_sim(args_in[1:])
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--sizes", default="100,500,2000")
     p.add_argument("--losses", default="0,0.05")

@@ -114,6 +114,18 @@ def test_messages_for_another_system_are_ignored() -> None:
     assert not g.of_type("MISSION_REQUEST_INT")
 
 
+def test_mission_capacity_setting_reaches_the_store() -> None:
+    g = MemoryGcs(make_sim(mission_capacity_items=5))
+    g.send(M.MAVLink_mission_count_message(g.target, 1, 6, 0))
+    g.step(2)
+    ack = g.last("MISSION_ACK")
+    assert ack is not None and ack.type == M.MAV_MISSION_NO_SPACE
+    g.clear()
+    g.send(M.MAVLink_mission_count_message(g.target, 1, 5, 0))
+    g.step(2)
+    assert g.last("MISSION_REQUEST_INT").seq == 0
+
+
 def test_arm_disarm_and_in_air_disarm_refused() -> None:
     g = flying()
     assert g.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0) == M.MAV_RESULT_DENIED

@@ -113,6 +113,7 @@ def test_fixed_listen_port_and_gcs_none(tmp_path: Path) -> None:
     (["--home", "27,-80", "--gust-tau-s", "0"], "--gust-tau-s=0"),
     (["--home", "27,-80", "--drift", "5:20"], "SEQ:DISTANCE_M:AZIMUTH_DEG"),
     (["--home", "27,-80", "--wind-n-m-s", "nan"], "finite"),
+    (["--home", "27,-80", "--mission-capacity", "0"], "--mission-capacity=0"),
     (["--home", "27,-80", "--bogus"], "unrecognized"),
 ])
 def test_bad_arguments_give_one_line_and_exit_2(argv: list[str], needle: str,
