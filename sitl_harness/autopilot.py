@@ -648,12 +648,11 @@ class Autopilot:
             self.counters.setpoints_rejected += 1
             return
         mask = int(msg.type_mask)
-        vel = pos = None
-        if not mask & _IGNORE_VEL:
-            if not _finite(msg.vx, msg.vy, msg.vz):
-                self.counters.setpoints_rejected += 1
-                return
-            vel = (float(msg.vx), float(msg.vy), float(msg.vz))
+        vel, ok = _setpoint_velocity(msg, mask)
+        pos = None
+        if not ok:
+            self.counters.setpoints_rejected += 1
+            return
         if not mask & _IGNORE_POS:
             if not _finite(msg.x, msg.y, msg.z) or max(abs(msg.x), abs(msg.y), abs(msg.z)) > 1e6:
                 self.counters.setpoints_rejected += 1
@@ -674,12 +673,11 @@ class Autopilot:
             self.counters.setpoints_rejected += 1
             return
         mask = int(msg.type_mask)
-        vel = pos = None
-        if not mask & _IGNORE_VEL:
-            if not _finite(msg.vx, msg.vy, msg.vz):
-                self.counters.setpoints_rejected += 1
-                return
-            vel = (float(msg.vx), float(msg.vy), float(msg.vz))
+        vel, ok = _setpoint_velocity(msg, mask)
+        pos = None
+        if not ok:
+            self.counters.setpoints_rejected += 1
+            return
         if not mask & _IGNORE_POS:
             lat, lon = msg.lat_int / 1e7, msg.lon_int / 1e7
             alt = float(msg.alt)
@@ -1232,6 +1230,16 @@ def _default_store_factory(settings: AutopilotSettings) -> StoreFactory:
         return store
 
     return make
+
+
+def _setpoint_velocity(msg: Any, mask: int) -> tuple[tuple[float, float, float] | None, bool]:
+    """The velocity of a SET_POSITION_TARGET_* message (None when masked out), and whether the
+    message is acceptable so far (a used velocity must be finite)."""
+    if mask & _IGNORE_VEL:
+        return None, True
+    if not _finite(msg.vx, msg.vy, msg.vz):
+        return None, False
+    return (float(msg.vx), float(msg.vy), float(msg.vz)), True
 
 
 def describe_modes(flavour: str) -> Sequence[tuple[str, int]]:
