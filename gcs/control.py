@@ -165,8 +165,15 @@ class SmcGains:
         owner = "SmcGains"
         _pair(owner, "k1_per_s", self.k1_per_s)
         _pair(owner, "k2_m_s", self.k2_m_s)
-        for name in ("phi_m", "adapt_per_s2", "adapt_error_cap_m", "w_max_m_s", "v_max_m_s",
-                     "brake_m_s2", "max_dt_s"):
+        for name in (
+            "phi_m",
+            "adapt_per_s2",
+            "adapt_error_cap_m",
+            "w_max_m_s",
+            "v_max_m_s",
+            "brake_m_s2",
+            "max_dt_s",
+        ):
             _finite_positive(owner, name, getattr(self, name))
         if not (math.isfinite(self.v_reserve_m_s) and 0 <= self.v_reserve_m_s < self.v_max_m_s):
             raise InputError(
@@ -185,9 +192,7 @@ class SmcGains:
                 "lower k2_m_s or brake_lag_s"
             )
         if max(self.k2_m_s) >= self.v_max_m_s:
-            raise InputError(
-                f"{owner}: k2_m_s={self.k2_m_s} must be < v_max_m_s={self.v_max_m_s}"
-            )
+            raise InputError(f"{owner}: k2_m_s={self.k2_m_s} must be < v_max_m_s={self.v_max_m_s}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -211,8 +216,14 @@ class ReferenceSettings:
 
     def __post_init__(self) -> None:
         owner = "ReferenceSettings"
-        for name in ("cruise_m_s", "accel_m_s2", "acceptance_m", "slow_error_m", "stop_error_m",
-                     "hold_timeout_s"):
+        for name in (
+            "cruise_m_s",
+            "accel_m_s2",
+            "acceptance_m",
+            "slow_error_m",
+            "stop_error_m",
+            "hold_timeout_s",
+        ):
             _finite_positive(owner, name, getattr(self, name))
         if self.stop_error_m <= self.slow_error_m:
             raise InputError(
@@ -241,8 +252,9 @@ class ReferencePath:
     stop_arcs_m: tuple[float, ...]  # arc of each main way-point, ascending
 
     @classmethod
-    def build(cls, points_n_e_m: Sequence[Vec2], kinds: Sequence[str] | None = None
-              ) -> ReferencePath:
+    def build(
+        cls, points_n_e_m: Sequence[Vec2], kinds: Sequence[str] | None = None
+    ) -> ReferencePath:
         pts = tuple((float(p[0]), float(p[1])) for p in points_n_e_m)
         kk = tuple(kinds) if kinds is not None else ("main",) * len(pts)
         if len(pts) < 2:
@@ -379,8 +391,9 @@ def project_to_ball(w_n_e_m_s: Vec2, w_max_m_s: float) -> Vec2:
     return w_n_e_m_s[0] * k, w_n_e_m_s[1] * k
 
 
-def reference_speed_limit(tangent: Vec2, w_hat_n_e_m_s: Vec2, budget_m_s: float,
-                          cruise_m_s: float) -> float:
+def reference_speed_limit(
+    tangent: Vec2, w_hat_n_e_m_s: Vec2, budget_m_s: float, cruise_m_s: float
+) -> float:
     """Largest pace u in [0, cruise] along ``tangent`` with ``|u t - W0hat| <= budget``.
 
     ``|u t - W|^2 = (u - w_a)^2 + w_c^2`` with ``w_a``, ``w_c`` the wind along and across the
@@ -460,18 +473,23 @@ class PathController:
         if self.variant not in VARIANTS:
             raise InputError(f"controller variant={self.variant!r} must be one of {VARIANTS}")
 
-    def initial_state(self, resume_from_n_e_m: Vec2 | None = None,
-                      w_hat_n_e_m_s: Vec2 = (0.0, 0.0)) -> ControlState:
+    def initial_state(
+        self, resume_from_n_e_m: Vec2 | None = None, w_hat_n_e_m_s: Vec2 = (0.0, 0.0)
+    ) -> ControlState:
         """Start at the first way-point, or (``resume_from_n_e_m``) at the point of the path
         nearest to that position, with the way-points before it left out of the record."""
         arc = 0.0 if resume_from_n_e_m is None else self.path.closest_arc_m(resume_from_n_e_m)
         nxt = bisect.bisect_left(self.path.arc_m, arc)  # first way-point at or after arc
-        w = project_to_ball(w_hat_n_e_m_s, self.gains.w_max_m_s) if self.variant == "smc" else (
-            0.0, 0.0)
+        w = (
+            project_to_ball(w_hat_n_e_m_s, self.gains.w_max_m_s)
+            if self.variant == "smc"
+            else (0.0, 0.0)
+        )
         return ControlState(None, w, arc, 0.0, nxt, None, ())
 
-    def step(self, t_s: float, position_n_e_m: Vec2, state: ControlState
-             ) -> tuple[Vec2, ControlState, StepDiagnostics]:
+    def step(
+        self, t_s: float, position_n_e_m: Vec2, state: ControlState
+    ) -> tuple[Vec2, ControlState, StepDiagnostics]:
         """One control step at vehicle time ``t_s`` with the measured horizontal position."""
         pn, pe = position_n_e_m
         if not (math.isfinite(pn) and math.isfinite(pe) and math.isfinite(t_s)):
@@ -536,8 +554,9 @@ class PathController:
         else:
             # Pace the wind estimate lets the vehicle follow; floored at the creep so a wind
             # beyond the budget slows progress (saturation keeps the line) but never stalls it.
-            target = reference_speed_limit((t_n, t_e), w_hat, g.v_max_m_s - g.v_reserve_m_s,
-                                           ref.cruise_m_s)
+            target = reference_speed_limit(
+                (t_n, t_e), w_hat, g.v_max_m_s - g.v_reserve_m_s, ref.cruise_m_s
+            )
             target = max(target, ref.creep_fraction * ref.cruise_m_s)
             i_stop = bisect.bisect_left(path.stop_arcs_m, arc + 1e-9)
             to_stop = path.stop_arcs_m[min(i_stop, len(path.stop_arcs_m) - 1)] - arc
@@ -589,11 +608,23 @@ class PathController:
             events=events,
         )
         diag = StepDiagnostics(
-            t_s=t_s, dt_s=dt, leg=leg, ref_n_e_m=(rn, re), ref_speed_m_s=speed,
-            error_n_e_m=(xn, xe), along_track_m=x_along, cross_track_m=x_cross,
-            w_hat_n_e_m_s=new_w, command_n_e_m_s=cmd, saturated=shrunk or clipped,
-            along_shrunk=shrunk, cross_clipped=clipped,
-            dt_clamped=dt_clamped, slowed=slowed, holding=holding, resolved=tuple(resolved),
+            t_s=t_s,
+            dt_s=dt,
+            leg=leg,
+            ref_n_e_m=(rn, re),
+            ref_speed_m_s=speed,
+            error_n_e_m=(xn, xe),
+            along_track_m=x_along,
+            cross_track_m=x_cross,
+            w_hat_n_e_m_s=new_w,
+            command_n_e_m_s=cmd,
+            saturated=shrunk or clipped,
+            along_shrunk=shrunk,
+            cross_clipped=clipped,
+            dt_clamped=dt_clamped,
+            slowed=slowed,
+            holding=holding,
+            resolved=tuple(resolved),
             done=nxt >= n_pts,
         )
         return cmd, new_state, diag

@@ -21,6 +21,7 @@ import numpy as np
 import shapely
 import shapely.ops
 from shapely.geometry import LineString, Point, Polygon
+from shapely.geometry.base import BaseGeometry
 
 from gcs.coverage import (
     XY,
@@ -193,7 +194,11 @@ def _directions(region_m: Polygon) -> list[float]:
 
 
 def cell_routes(
-    pond_m: Polygon, swath_m: float, margin_m: float, u_turn_cost_m: float
+    pond_m: Polygon,
+    swath_m: float,
+    margin_m: float,
+    u_turn_cost_m: float,
+    no_fly_m: BaseGeometry | None = None,
 ) -> tuple[AreaRoute, ...]:
     """Route options over the pond's cells at the best direction (entries at its four corners).
 
@@ -203,6 +208,9 @@ def cell_routes(
     if not isinstance(region, Polygon) or region.is_empty:
         raise PlanError(f"margin_m={margin_m:g} splits or removes the pond; fix: a smaller margin")
     allowed = allowed_area(region, swath_m)
+    if no_fly_m is not None:  # holes of the whole pond next to this part of it
+        free = allowed.difference(no_fly_m)
+        allowed = max(_polygons(free), key=lambda g: g.area) if _polygons(free) else allowed
     safe = SafePaths(allowed)
     x0, y0, x1, y1 = region.bounds
     corners = [_nearest_inside(allowed, c) for c in ((x0, y0), (x1, y1), (x0, y1), (x1, y0))]
@@ -269,6 +277,8 @@ def _centre(cell: Sequence[Line]) -> XY:
 
 def _options(rows: list[list[Line]], az: float, spacing: float, safe: SafePaths) -> list[AreaRoute]:
     """The four back-and-forth routes over rows of pieces, turns routed inside the area."""
+    if not rows:
+        return []
     out = []
     for stack in (rows, rows[::-1]):
         for flip in (False, True):

@@ -72,14 +72,17 @@ def plan_document(plan: FarmPlan) -> dict[str, Any]:
             areas.append(
                 {
                     "id": area.area_id,
-                    "name": area.pond.name,
+                    "name": area.name,
+                    "pond": area.pond.name,
                     "feature_index": area.pond.feature_index,
                     "part_index": area.pond.part_index,
                     "aup": aup.name,
                     "method": area.method,
                     "method_reason": area.reason,
                     "cells": area.route.cells,
-                    "area_m2": round(area.pond.area_m2, 3),
+                    "area_m2": round(
+                        area.pond.area_m2 * area.polygon_m.area / area.pond.polygon_m.area, 3
+                    ),
                     "min_width_m": round(cov.pond_min_width_m, 4),
                     "min_width_azimuth_deg": round(cov.min_width.azimuth_deg, 4),
                     "usable_width_m": round(cov.min_width.width_m, 4),
@@ -91,7 +94,7 @@ def plan_document(plan: FarmPlan) -> dict[str, Any]:
                     "outside_length_m": round(area.outside_length_m, 2),
                     "warnings": list(area.warnings),
                     "waypoints": [
-                        {"lat_deg": lat, "lon_deg": lon, "alt_m": p.alt_m, "kind": kind}
+                        {"lat_deg": lat, "lon_deg": lon, "alt_m": aup.alt_m, "kind": kind}
                         for (lon, lat), (_, kind) in zip(
                             _lon_lat_list(geo, [xy for xy, _ in area.waypoints]),
                             area.waypoints,
@@ -110,6 +113,7 @@ def plan_document(plan: FarmPlan) -> dict[str, Any]:
                 "home": {"lat_deg": home_lat, "lon_deg": home_lon},
                 "land": {"lat_deg": land_lat, "lon_deg": land_lon},
                 "areas": [a.area_id for a in aup.areas],
+                "alt_m": aup.alt_m,
                 "path_length_m": round(aup.path_length_m, 2),
                 "duration_s": round(aup.duration_s, 1),
                 "items": [item_dict(i) for i in items],
@@ -129,12 +133,22 @@ def plan_document(plan: FarmPlan) -> dict[str, Any]:
             "observation_points": p.observation_points,
             "acceptance_radius_m": p.acceptance_radius_m,
             "turn_s": p.turn_s,
+            "layer_m": p.layer_m,
             "aups": p.aups,
             "flavour": p.flavour,
             "home_lat_lon_deg": list(p.home_lat_lon_deg) if p.home_lat_lon_deg else None,
             "land_lat_lon_deg": list(p.land_lat_lon_deg) if p.land_lat_lon_deg else None,
         },
         "warnings": list(plan.warnings),
+        "fleet": {
+            "aups": len(plan.aups),
+            "imbalance": round(plan.imbalance, 4),
+            "min_separation_m": (
+                None if math.isinf(plan.min_separation_m) else round(plan.min_separation_m, 2)
+            ),
+            "altitude_layers": plan.layered,
+            "layer_m": p.layer_m,
+        },
         "areas": areas,
         "aups": aups,
     }

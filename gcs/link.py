@@ -322,8 +322,9 @@ class LinkCore:
         self._stream = stream
         self._wall = wall_clock_s
         self._sink = _Sink()
-        self._out = mavlink2.MAVLink(self._sink, srcSystem=settings.sysid,
-                                     srcComponent=settings.compid)
+        self._out = mavlink2.MAVLink(
+            self._sink, srcSystem=settings.sysid, srcComponent=settings.compid
+        )
         self._in = mavlink2.MAVLink(None)
         self._in.robust_parsing = True
         self._verifier: _Verifier | None = None
@@ -366,8 +367,11 @@ class LinkCore:
 
     def vehicle(self, sysid: int, compid: int | None = None) -> VehicleInfo | None:
         """The vehicle `sysid` (its autopilot component, or `compid`), or None."""
-        found = [v for (s, c), v in sorted(self._vehicles.items())
-                 if s == sysid and (compid is None or c == compid)]
+        found = [
+            v
+            for (s, c), v in sorted(self._vehicles.items())
+            if s == sysid and (compid is None or c == compid)
+        ]
         if not found:
             return None
         # Prefer MAV_COMP_ID_AUTOPILOT1 (1) when several components of one system beat.
@@ -502,13 +506,21 @@ class LinkCore:
         if vehicle is None:
             vehicle = _Vehicle(sysid, compid, int(msg.autopilot), int(msg.type), now_s, addr)
             self._vehicles[key] = vehicle
-            log.info("vehicle %d/%d found (autopilot %d, %s)", sysid, compid, vehicle.autopilot,
-                     flavour_of(vehicle.autopilot) or "unknown flavour")
+            log.info(
+                "vehicle %d/%d found (autopilot %d, %s)",
+                sysid,
+                compid,
+                vehicle.autopilot,
+                flavour_of(vehicle.autopilot) or "unknown flavour",
+            )
             self._event(LinkEvent("found", now_s, sysid, compid))
             return
         vehicle.last_heartbeat_s = now_s
         vehicle.autopilot, vehicle.mav_type, vehicle.address = (
-            int(msg.autopilot), int(msg.type), addr)
+            int(msg.autopilot),
+            int(msg.type),
+            addr,
+        )
         if vehicle.lost:
             vehicle.lost = False
             log.info("vehicle %d/%d recovered", sysid, compid)
@@ -564,14 +576,19 @@ class LinkCore:
                 self._next_heartbeat_s = now_s + s.heartbeat_period_s
                 if not self._withholding:
                     self._withholding = True
-                    log.warning("main loop silent for >= %.1f s: GCS heartbeat withheld",
-                                s.deadman_s)
+                    log.warning(
+                        "main loop silent for >= %.1f s: GCS heartbeat withheld", s.deadman_s
+                    )
                     self._event(LinkEvent("heartbeat_withheld", now_s))
         for vehicle in self._vehicles.values():
             if not vehicle.lost and now_s - vehicle.last_heartbeat_s >= s.loss_timeout_s:
                 vehicle.lost = True
-                log.warning("vehicle %d/%d lost: no heartbeat for %.1f s", vehicle.sysid,
-                            vehicle.compid, now_s - vehicle.last_heartbeat_s)
+                log.warning(
+                    "vehicle %d/%d lost: no heartbeat for %.1f s",
+                    vehicle.sysid,
+                    vehicle.compid,
+                    now_s - vehicle.last_heartbeat_s,
+                )
                 self._event(LinkEvent("lost", now_s, vehicle.sysid, vehicle.compid))
 
 
@@ -598,8 +615,12 @@ class _Datagrams(asyncio.DatagramProtocol):
 
 
 class _UdpTransport:
-    def __init__(self, transport: asyncio.DatagramTransport, remote: Address | None,
-                 peers: Callable[[], tuple[Address, ...]]) -> None:
+    def __init__(
+        self,
+        transport: asyncio.DatagramTransport,
+        remote: Address | None,
+        peers: Callable[[], tuple[Address, ...]],
+    ) -> None:
         self._t = transport
         self._remote = remote
         self._peers = peers
@@ -688,11 +709,15 @@ class MavlinkLink:
         self.url = parse_url(url) if isinstance(url, str) else url
         self.settings = settings if settings is not None else LinkSettings()
         self.time_scale = time_scale
-        self.clock: Clock = clock if clock is not None else (
-            time.monotonic if time_scale == 1.0 else lambda: time.monotonic() * time_scale)
+        self.clock: Clock = (
+            clock
+            if clock is not None
+            else (time.monotonic if time_scale == 1.0 else lambda: time.monotonic() * time_scale)
+        )
         self.auto_kick = auto_kick
-        self.core = LinkCore(self.settings, self._send_bytes,
-                             stream=self.url.kind in ("tcp", "serial"))
+        self.core = LinkCore(
+            self.settings, self._send_bytes, stream=self.url.kind in ("tcp", "serial")
+        )
         self._transport: _Transport | None = None
         self._tasks: list[asyncio.Task[None]] = []
         self._changed = asyncio.Event()
@@ -732,7 +757,8 @@ class MavlinkLink:
                 self._transport = _UdpTransport(transport, remote, self.core.peers)
             elif url.kind == "tcp":
                 reader, writer = await asyncio.wait_for(
-                    asyncio.open_connection(url.host, url.port), timeout=10.0)
+                    asyncio.open_connection(url.host, url.port), timeout=10.0
+                )
                 self._transport = _TcpTransport(writer)
                 self._tasks.append(asyncio.create_task(self._read_stream(reader)))
             else:
@@ -832,8 +858,9 @@ class MavlinkLink:
                 return None
             self._changed.clear()
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._changed.wait(),
-                                       timeout=min(remaining_s, 0.5) / self.time_scale)
+                await asyncio.wait_for(
+                    self._changed.wait(), timeout=min(remaining_s, 0.5) / self.time_scale
+                )
 
     async def run_transfer(
         self,
@@ -877,7 +904,8 @@ class MavlinkLink:
                 timer[0].cancel()
             armed_s[0] = deadline_s
             timer[0] = loop.call_later(
-                max(0.0, deadline_s - self.clock()) / self.time_scale, on_timer)
+                max(0.0, deadline_s - self.clock()) / self.time_scale, on_timer
+            )
 
         def on_timer() -> None:
             timer[0] = None
@@ -896,8 +924,9 @@ class MavlinkLink:
             if timeout_s is None:
                 return await done
             try:
-                return await asyncio.wait_for(asyncio.shield(done),
-                                              timeout=timeout_s / self.time_scale)
+                return await asyncio.wait_for(
+                    asyncio.shield(done), timeout=timeout_s / self.time_scale
+                )
             except TimeoutError:
                 transfer.cancel(self.clock())
                 assert transfer.result is not None

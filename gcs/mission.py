@@ -91,13 +91,13 @@ def mission_items(
             _Step(MAV_FRAME_GLOBAL, MAV_CMD_NAV_WAYPOINT, (0, 0, 0, 0), aup.home_m, 0, "home")
         )
     steps.append(
-        _Step(frame, MAV_CMD_NAV_TAKEOFF, (0, 0, 0, yaw), aup.home_m, params.alt_m, "takeoff")
+        _Step(frame, MAV_CMD_NAV_TAKEOFF, (0, 0, 0, yaw), aup.home_m, aup.alt_m, "takeoff")
     )
     speed = (SPEED_TYPE_GROUNDSPEED, params.speed_m_s, -1.0, 0.0)
     steps.append(_Step(MAV_FRAME_MISSION, MAV_CMD_DO_CHANGE_SPEED, speed, None, 0.0, "speed"))
     for area in aup.areas:
         for point, kind in area.waypoints:
-            steps.append(_Step(frame, MAV_CMD_NAV_WAYPOINT, nav, point, params.alt_m, kind))
+            steps.append(_Step(frame, MAV_CMD_NAV_WAYPOINT, nav, point, aup.alt_m, kind))
     steps.append(_Step(frame, MAV_CMD_NAV_LAND, (0, 0, 0, yaw), aup.land_m, 0.0, "land"))
     lat_lon = iter(georef.points_to_lat_lon([s.point_m for s in steps if s.point_m is not None]))
     items = []

@@ -14,8 +14,10 @@ from __future__ import annotations
 import itertools
 import logging
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
+import shapely
 from shapely.geometry import Polygon
 
 from gcs.coverage import (
@@ -32,6 +34,7 @@ from gcs.coverage import (
 from gcs.decompose import cell_routes
 from gcs.errors import PlanError
 from gcs.farm import Farm, Pond
+from gcs.fleet import imbalance, min_separation_m, partition_run, split_directions, split_polygon
 from gcs.routing import best_routes, visit_order
 
 log = logging.getLogger(__name__)
@@ -53,6 +56,7 @@ class PlanParams:
     land_lat_lon_deg: tuple[float, float] | None = None
     acceptance_radius_m: float = 1.0
     turn_s: float = 4.0  # time lost in a U-turn (stop, turn, speed up), less for gentler turns
+    layer_m: float = 3.0  # altitude step between AUPs whose paths come close
 
     def __post_init__(self) -> None:
         checks: list[tuple[str, float, bool, str]] = [
@@ -69,11 +73,10 @@ class PlanParams:
                 raise PlanError(f"{name}={value:g} {rule}")
         if self.observation_points < 0:
             raise PlanError(f"observation_points={self.observation_points} must be >= 0")
-        if self.aups != 1:
-            raise PlanError(
-                f"aups={self.aups}: splitting a farm among several AUPs is not available yet; "
-                "use --aups 1"
-            )
+        if not 1 <= self.aups <= 50:
+            raise PlanError(f"aups={self.aups} must be within 1..50")
+        if not (math.isfinite(self.layer_m) and 0 <= self.layer_m <= 20):
+            raise PlanError(f"layer_m={self.layer_m:g} must be in [0, 20] m")
         if self.flavour not in ("px4", "ardupilot"):
             raise PlanError(f"flavour={self.flavour!r} must be 'px4' or 'ardupilot'")
         for name, ll in (("home", self.home_lat_lon_deg), ("land", self.land_lat_lon_deg)):
@@ -90,6 +93,8 @@ class AreaPlan:
 
     area_id: str
     pond: Pond
+    polygon_m: Polygon  # the area covered: the pond, or its part when split among AUPs
+    name: str
     coverage: AreaCoverage
     route: AreaRoute
     waypoints: tuple[tuple[XY, str], ...]  # main and observation points, in flight order
@@ -111,6 +116,7 @@ class AupPlan:
     areas: tuple[AreaPlan, ...]
     path_length_m: float
     duration_s: float
+    alt_m: float
 
 
 @dataclass(frozen=True, slots=True)
@@ -121,10 +127,13 @@ class FarmPlan:
     params: PlanParams
     aups: tuple[AupPlan, ...]
     warnings: tuple[str, ...] = field(default=())
+    imbalance: float = 0.0  # (longest - shortest) / longest flight time
+    min_separation_m: float = math.inf  # horizontal, between different AUPs' paths
+    layered: bool = False  # True when AUPs fly at different altitudes
 
 
 def plan_farm(farm: Farm, params: PlanParams) -> FarmPlan:
-    """Plan coverage of every pond for one AUP, from take-off to landing."""
+    """Plan coverage of every pond, split among ``params.aups`` AUPs, take-off to landing."""
     geo = farm.georef
     if params.home_lat_lon_deg is None:
         home = farm.ponds[0].polygon_m.exterior.coords[0]
@@ -138,29 +147,143 @@ def plan_farm(farm: Farm, params: PlanParams) -> FarmPlan:
     )
     _check_near_farm(farm, "home", home_m)
     _check_near_farm(farm, "land", land_m)
-    coverages = []
-    for pond in farm.ponds:
-        try:
-            coverages.append(cover_pond(pond.polygon_m, params))
-        except PlanError as exc:
-            raise PlanError(f"pond {pond.name!r}: {exc}") from None
+    pieces = [_Piece(p, p.polygon_m, p.name, 1.0) for p in farm.ponds]
+    coverages = [_cover(piece, params) for piece in pieces]
+    while len(pieces) < params.aups:
+        big = max(range(len(pieces)), key=lambda i: _best_time_s(coverages[i], params))
+        parts = params.aups - len(pieces) + 1
+        split = _split(pieces[big], parts, params, home_m, land_m)
+        pieces[big : big + 1] = [s for s, _ in split]
+        coverages[big : big + 1] = [c for _, c in split]
     order = visit_order([_centre(c) for c in coverages], home_m, land_m)
-    options = [[r for group in coverages[i].candidates for r in group] for i in order]
-    routes = best_routes(options, home_m, land_m)
-    areas = []
+    runs = _balanced_runs([coverages[i] for i in order], home_m, land_m, params)
+    aups = []
     warnings: list[str] = []
-    for k, (i, route) in enumerate(zip(order, routes, strict=True)):
-        area = _area_plan(farm.ponds[i], coverages[i], route, params, f"A{k + 1}")
-        areas.append(area)
-        warnings.extend(area.warnings)
-    path = [home_m] + [p for a in areas for p in a.route.waypoints] + [land_m]
-    length = float(sum(distance_m(a, b) for a, b in itertools.pairwise(path)))
-    u_turns = turning_rad(path) / math.pi
-    duration = (
-        length / params.speed_m_s + u_turns * params.turn_s + 2.0 * params.alt_m / params.climb_m_s
+    n_area = 0
+    for k, (i, j) in enumerate(runs):
+        members = order[i:j]
+        sub_order = visit_order([_centre(coverages[m]) for m in members], home_m, land_m)
+        chosen = [members[m] for m in sub_order]
+        options = [[r for group in coverages[m].candidates for r in group] for m in chosen]
+        routes = best_routes(options, home_m, land_m)
+        areas = []
+        for m, route in zip(chosen, routes, strict=True):
+            n_area += 1
+            area = _area_plan(pieces[m], coverages[m], route, params, f"A{n_area}")
+            areas.append(area)
+            warnings.extend(area.warnings)
+        path = [home_m] + [p for a in areas for p in a.route.waypoints] + [land_m]
+        length = float(sum(distance_m(a, b) for a, b in itertools.pairwise(path)))
+        duration = (
+            length / params.speed_m_s
+            + turning_rad(path) / math.pi * params.turn_s
+            + 2.0 * params.alt_m / params.climb_m_s
+        )
+        aups.append(
+            AupPlan(
+                f"aup-{k + 1}", k + 1, home_m, land_m, tuple(areas), length, duration, params.alt_m
+            )
+        )
+    paths = [[a.home_m, *(p for ar in a.areas for p in ar.route.waypoints), a.land_m] for a in aups]
+    separation = min_separation_m(paths) if len(aups) > 1 else math.inf
+    # Paths that come within two swaths of each other are put on separate altitude layers.
+    layered = len(aups) > 1 and separation < 2.0 * params.swath_m and params.layer_m > 0
+    if layered:
+        aups = [replace(a, alt_m=params.alt_m + k * params.layer_m) for k, a in enumerate(aups)]
+    return FarmPlan(
+        farm,
+        params,
+        tuple(aups),
+        tuple(warnings),
+        imbalance=imbalance([a.duration_s for a in aups]),
+        min_separation_m=separation,
+        layered=layered,
     )
-    aup = AupPlan("aup-1", 1, home_m, land_m, tuple(areas), length, duration)
-    return FarmPlan(farm, params, (aup,), tuple(warnings))
+
+
+@dataclass(frozen=True, slots=True)
+class _Piece:
+    pond: Pond
+    polygon_m: Polygon
+    name: str
+    share: float  # of the pond's area
+
+
+def _cover(piece: _Piece, params: PlanParams) -> AreaCoverage:
+    try:
+        return cover_pond(piece.polygon_m, params, piece.pond.polygon_m)
+    except PlanError as exc:
+        raise PlanError(f"pond {piece.name!r}: {exc}") from None
+
+
+def _best_time_s(cov: AreaCoverage, params: PlanParams) -> float:
+    return min(estimated_time_s(r, params) for g in cov.candidates for r in g)
+
+
+def _split(
+    piece: _Piece, parts: int, params: PlanParams, home_m: XY, land_m: XY
+) -> list[tuple[_Piece, AreaCoverage]]:
+    """The piece cut into ``parts``, along whichever direction plans quicker, with the cuts then
+    moved (up to three times) so the AUPs' jobs, transit included, even out: equal areas are not
+    equal times where a part holds a notch or a hole, or lies farther from take-off."""
+
+    def cut(az: float, shares: Sequence[float] | None) -> list[tuple[_Piece, AreaCoverage]]:
+        polys = split_polygon(piece.polygon_m, parts, az, shares)
+        out = []
+        for n, poly in enumerate(polys):
+            share = piece.share * poly.area / piece.polygon_m.area
+            sub = _Piece(piece.pond, poly, f"{piece.name} part {n + 1}/{len(polys)}", share)
+            out.append((sub, _cover(sub, params)))
+        return out
+
+    def transit_s(c: AreaCoverage) -> float:
+        centre = _centre(c)
+        return (distance_m(home_m, centre) + distance_m(centre, land_m)) / params.speed_m_s
+
+    def worst(out: list[tuple[_Piece, AreaCoverage]]) -> float:
+        return max(_best_time_s(c, params) + transit_s(c) for _, c in out)
+
+    az, best = min(
+        ((az, cut(az, None)) for az in split_directions(piece.polygon_m)),
+        key=lambda pair: worst(pair[1]),
+    )
+    for _ in range(3):
+        if len(best) != parts:  # a cut through a notch made extra polygons: keep equal areas
+            break
+        # Each part's time per unit area and its transit; the areas that make every job
+        # (transit + part) equally long: area_k = (T - transit_k) / rate_k, summing to the whole.
+        rates = [_best_time_s(c, params) / p.polygon_m.area for p, c in best]
+        transits = [transit_s(c) for _, c in best]
+        total = sum(p.polygon_m.area for p, _ in best)
+        inv = sum(1.0 / r for r in rates)
+        t_job = (total + sum(t / r for t, r in zip(transits, rates, strict=True))) / inv
+        floor = 0.05 * total / parts
+        shares = [max((t_job - t) / r, floor) for t, r in zip(transits, rates, strict=True)]
+        trial = cut(az, shares)
+        if worst(trial) >= worst(best):
+            break
+        best = trial
+    return best
+
+
+def _balanced_runs(
+    covs: Sequence[AreaCoverage], home_m: XY, land_m: XY, params: PlanParams
+) -> list[tuple[int, int]]:
+    """Contiguous runs of the tour, one per AUP, with the longest estimated time smallest."""
+    if params.aups == 1:
+        return [(0, len(covs))]
+    times = [_best_time_s(c, params) for c in covs]
+    centres = [_centre(c) for c in covs]
+    hop = [0.0] + [distance_m(a, b) for a, b in itertools.pairwise(centres)]
+    prefix_t = list(itertools.accumulate(times, initial=0.0))
+    prefix_h = list(itertools.accumulate(hop))
+
+    def cost(i: int, j: int) -> float:
+        transit = distance_m(home_m, centres[i]) + prefix_h[j - 1] - prefix_h[i]
+        transit += distance_m(centres[j - 1], land_m)
+        return prefix_t[j] - prefix_t[i] + transit / params.speed_m_s
+
+    return partition_run(cost, len(covs), params.aups)
 
 
 def _check_near_farm(farm: Farm, what: str, point_m: XY) -> None:
@@ -188,15 +311,24 @@ def estimated_time_s(route: AreaRoute, params: PlanParams) -> float:
     return route.length_m / params.speed_m_s + params.turn_s * route.turning_rad / math.pi
 
 
-def cover_pond(pond_m: Polygon, params: PlanParams) -> AreaCoverage:
-    """The candidate routes of one pond, by the method that suits it, with the reason."""
+def cover_pond(pond_m: Polygon, params: PlanParams, whole_m: Polygon | None = None) -> AreaCoverage:
+    """The candidate routes of one pond (or of ``pond_m``, a part of the pond ``whole_m``), by
+    the method that suits it, with the reason. Nothing may fly over the whole pond's holes."""
+    whole = pond_m if whole_m is None else whole_m
     hull = plan_area(pond_m, params.swath_m, params.margin_m)
-    if _is_convex(pond_m) and not pond_m.interiors:
-        return replace(hull, method="convex", reason="convex: one sweep at its minimum width")
     hull_best = min((r for g in hull.candidates for r in g), key=lambda r: r.length_m)
-    hull_outside = outside_length_m(pond_m, hull_best.waypoints, params.swath_m)
+    hull_outside = outside_length_m(whole, hull_best.waypoints, params.swath_m)
+    if _is_convex(pond_m) and not pond_m.interiors and hull_outside <= 1e-3:
+        return replace(hull, method="convex", reason="convex: one sweep at its minimum width")
     hull_s = estimated_time_s(hull_best, params)
-    cells = cell_routes(pond_m, params.swath_m, params.margin_m, params.speed_m_s * params.turn_s)
+    holes = [Polygon(r) for r in whole.interiors]
+    cells = cell_routes(
+        pond_m,
+        params.swath_m,
+        params.margin_m,
+        params.speed_m_s * params.turn_s,
+        no_fly_m=shapely.union_all(holes) if holes else None,
+    )
     cells_best = min(cells, key=lambda r: r.length_m)
     cells_s = estimated_time_s(cells_best, params)
     if hull_outside <= 1e-3 and hull_s <= cells_s:
@@ -217,21 +349,25 @@ def cover_pond(pond_m: Polygon, params: PlanParams) -> AreaCoverage:
 
 
 def _area_plan(
-    pond: Pond, cov: AreaCoverage, route: AreaRoute, params: PlanParams, area_id: str
+    piece: _Piece, cov: AreaCoverage, route: AreaRoute, params: PlanParams, area_id: str
 ) -> AreaPlan:
+    pond = piece.pond
     # The sensor works on every leg inside the pond, turns and detours around holes included.
-    ratio = coverage_ratio(pond.polygon_m, route.legs, params.swath_m)
+    ratio = coverage_ratio(piece.polygon_m, route.legs, params.swath_m)
+    # What may be flown is judged against the whole pond: a part's strip may reach its neighbour.
     outside = outside_length_m(pond.polygon_m, route.waypoints, params.swath_m)
     warnings: tuple[str, ...] = ()
     if ratio < 0.995 or outside > 1e-3:
         warnings = (
-            f"pond {pond.name!r}: coverage_ratio {ratio:.4f}, {outside:.0f} m flown outside the "
+            f"pond {piece.name!r}: coverage_ratio {ratio:.4f}, {outside:.0f} m flown outside the "
             f"pond or over holes ({cov.method}: {cov.reason})",
         )
         log.info("%s", warnings[0])
     return AreaPlan(
         area_id=area_id,
         pond=pond,
+        polygon_m=piece.polygon_m,
+        name=piece.name,
         coverage=cov,
         route=route,
         waypoints=observation_points(route.waypoints, params.observation_points),

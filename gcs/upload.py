@@ -140,8 +140,10 @@ class DownloadReport:
 
 def _item_from_json(where: str, index: int, raw: Any) -> MissionItem:
     if not isinstance(raw, dict):
-        raise InputError(f"{where} item {index} is {type(raw).__name__}, not an object; "
-                         "re-create the plan with haucs plan")
+        raise InputError(
+            f"{where} item {index} is {type(raw).__name__}, not an object; "
+            "re-create the plan with haucs plan"
+        )
     values: dict[str, Any] = {}
     for name in _ITEM_INT_FIELDS:
         value = raw.get(name)
@@ -154,8 +156,10 @@ def _item_from_json(where: str, index: int, raw: Any) -> MissionItem:
             values[name] = math.nan  # JSON null: "autopilot default"
             continue
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise InputError(f"{where} item {index}: {name}={value!r} must be a number"
-                             f"{' or null' if name != 'z' else ''}")
+            raise InputError(
+                f"{where} item {index}: {name}={value!r} must be a number"
+                f"{' or null' if name != 'z' else ''}"
+            )
         values[name] = float(value)
     mission_type = raw.get("mission_type", MISSION)
     if isinstance(mission_type, bool) or not isinstance(mission_type, int):
@@ -169,21 +173,26 @@ def load_plan(path: Path) -> tuple[VehicleJob, ...]:
     try:
         text = path.read_text()
     except FileNotFoundError:
-        raise InputError(f"{path}: no such file; give the plan.json written by haucs plan") \
-            from None
+        raise InputError(
+            f"{path}: no such file; give the plan.json written by haucs plan"
+        ) from None
     except OSError as exc:
         raise InputError(f"{path}: cannot read it ({exc.strerror})") from None
     try:
         doc = json.loads(text, parse_constant=_reject_constant)
     except json.JSONDecodeError as exc:
-        raise InputError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno}); give the "
-                         "plan.json written by haucs plan") from None
+        raise InputError(
+            f"{path}: not valid JSON ({exc.msg} at line {exc.lineno}); give the "
+            "plan.json written by haucs plan"
+        ) from None
     except ValueError as exc:
         raise InputError(f"{path}: {exc}") from None
     if not isinstance(doc, dict) or doc.get("format") != PLAN_FORMAT:
         found = doc.get("format") if isinstance(doc, dict) else type(doc).__name__
-        raise InputError(f"{path}: format={found!r} is not {PLAN_FORMAT!r}; give the plan.json "
-                         "written by haucs plan")
+        raise InputError(
+            f"{path}: format={found!r} is not {PLAN_FORMAT!r}; give the plan.json "
+            "written by haucs plan"
+        )
     params = doc.get("params")
     flavour = params.get("flavour") if isinstance(params, dict) else None
     if flavour is not None and flavour not in FLAVOURS:
@@ -201,8 +210,9 @@ def load_plan(path: Path) -> tuple[VehicleJob, ...]:
         if isinstance(sysid, bool) or not isinstance(sysid, int) or not 1 <= sysid <= 255:
             raise InputError(f"{path}: {name}: sysid={sysid!r} must be an integer in 1..255")
         if sysid in seen:
-            raise InputError(f"{path}: {name}: sysid {sysid} is used by two AUPs; give each "
-                             "AUP its own sysid")
+            raise InputError(
+                f"{path}: {name}: sysid {sysid} is used by two AUPs; give each AUP its own sysid"
+            )
         seen.add(sysid)
         raw_items = aup.get("items")
         if not isinstance(raw_items, list) or not raw_items:
@@ -240,8 +250,12 @@ def _vehicle_flavour(info: VehicleInfo, override: str | None) -> str:
     if override is not None:
         return override
     if info.flavour is None:
-        log.warning("vehicle %d: autopilot %d is neither PX4 nor ArduPilot; using the standard "
-                    "(PX4) mission protocol", info.sysid, info.autopilot)
+        log.warning(
+            "vehicle %d: autopilot %d is neither PX4 nor ArduPilot; using the standard "
+            "(PX4) mission protocol",
+            info.sysid,
+            info.autopilot,
+        )
         return "px4"
     return info.flavour
 
@@ -250,9 +264,11 @@ def _flavour_problem(job: VehicleJob, flavour: str, detected: str | None) -> str
     if job.plan_flavour is None or job.plan_flavour == flavour:
         return None
     how = "detected from its HEARTBEAT" if detected == flavour else "as given with --flavour"
-    return (f"{job.name} was planned for {job.plan_flavour} but vehicle {job.sysid} is "
-            f"{flavour} ({how}); the missions differ (ArduPilot keeps home at seq 0), so it "
-            f"was not sent: re-plan with haucs plan --flavour {flavour}")
+    return (
+        f"{job.name} was planned for {job.plan_flavour} but vehicle {job.sysid} is "
+        f"{flavour} ({how}); the missions differ (ArduPilot keeps home at seq 0), so it "
+        f"was not sent: re-plan with haucs plan --flavour {flavour}"
+    )
 
 
 async def _download(
@@ -263,9 +279,16 @@ async def _download(
     timeout_s: float,
     on_progress: Callable[[float], None] | None = None,
 ) -> TransferResult:
-    download = Download(info.sysid, info.compid, MISSION, link.send_to(info.sysid), policy,
-                        rtt=rtt, source_system=link.settings.sysid,
-                        source_component=link.settings.compid)
+    download = Download(
+        info.sysid,
+        info.compid,
+        MISSION,
+        link.send_to(info.sysid),
+        policy,
+        rtt=rtt,
+        source_system=link.settings.sysid,
+        source_component=link.settings.compid,
+    )
     return await link.run_transfer(download, timeout_s=timeout_s, on_progress=on_progress)
 
 
@@ -288,41 +311,73 @@ async def upload_and_verify(
         if on_progress is not None:
             on_progress(job.sysid, stage, fraction)
 
-    def report(stage: str, *, error: str | None, verified: bool = False,
-               flavour_used: str | None = None, differences: Sequence[str] = (),
-               vehicle_items: int | None = None) -> UploadReport:
+    def report(
+        stage: str,
+        *,
+        error: str | None,
+        verified: bool = False,
+        flavour_used: str | None = None,
+        differences: Sequence[str] = (),
+        vehicle_items: int | None = None,
+    ) -> UploadReport:
         if error is not None:
             log.warning("vehicle %d: %s", job.sysid, error)
         progress("done" if error is None else "failed", 1.0 if error is None else 0.0)
-        return UploadReport(job.sysid, job.name, n, clock.elapsed_s(), clock.retries, verified,
-                            stage, flavour_used, error, tuple(differences[:20]), vehicle_items)
+        return UploadReport(
+            job.sysid,
+            job.name,
+            n,
+            clock.elapsed_s(),
+            clock.retries,
+            verified,
+            stage,
+            flavour_used,
+            error,
+            tuple(differences[:20]),
+            vehicle_items,
+        )
 
     progress("discover", 0.0)
     info = await link.wait_vehicle(job.sysid, min(discovery_timeout_s, timeout_s))
     if info is None:
-        return report("discover", error=(
-            f"no HEARTBEAT from vehicle {job.sysid} on {link.url} within "
-            f"{min(discovery_timeout_s, timeout_s):.0f} s; check --connect, that the vehicle "
-            "is on, and its sysid (--sysid)"))
+        return report(
+            "discover",
+            error=(
+                f"no HEARTBEAT from vehicle {job.sysid} on {link.url} within "
+                f"{min(discovery_timeout_s, timeout_s):.0f} s; check --connect, that the vehicle "
+                "is on, and its sysid (--sysid)"
+            ),
+        )
     used = _vehicle_flavour(info, flavour)
     problem = _flavour_problem(job, used, info.flavour)
     if problem is not None:
         return report("flavour", error=problem, flavour_used=used)
     rtt = RttEstimator()
     try:
-        upload = Upload(info.sysid, info.compid, MISSION, job.items, link.send_to(info.sysid),
-                        policy, rtt=rtt, source_system=link.settings.sysid,
-                        source_component=link.settings.compid)
+        upload = Upload(
+            info.sysid,
+            info.compid,
+            MISSION,
+            job.items,
+            link.send_to(info.sysid),
+            policy,
+            rtt=rtt,
+            source_system=link.settings.sysid,
+            source_component=link.settings.compid,
+        )
     except MissionValidationError as exc:
         return report("upload", error=f"{job.name}: {exc}", flavour_used=used)
-    result = await link.run_transfer(upload, timeout_s=clock.remaining_s(timeout_s),
-                                     on_progress=lambda f: progress("upload", f))
+    result = await link.run_transfer(
+        upload, timeout_s=clock.remaining_s(timeout_s), on_progress=lambda f: progress("upload", f)
+    )
     clock.retries += result.retries
     if not result.ok:
         error = result.message
         if result.outcome is Outcome.CANCELLED:
-            error = (f"upload to vehicle {job.sysid} did not finish within --timeout-s "
-                     f"{timeout_s:g} s ({result.message}); check the link and retry")
+            error = (
+                f"upload to vehicle {job.sysid} did not finish within --timeout-s "
+                f"{timeout_s:g} s ({result.message}); check the link and retry"
+            )
         if used != "ardupilot":
             return report("upload", error=error, flavour_used=used)
         # ArduPilot is not atomic: say what the vehicle holds now.
@@ -330,30 +385,58 @@ async def upload_and_verify(
         clock.retries += back.retries
         if back.ok:
             diffs = compare_items(job.items, back.items, flavour=used)
-            state = ("the vehicle holds the new mission (all items arrived before the failure)"
-                     if not diffs else
-                     f"the vehicle now holds a partial mission ({len(back.items)} items, "
-                     f"{len(diffs)} differences from the plan): do not fly it, re-upload")
-            return report("upload", error=f"{error}; read-back: {state}", flavour_used=used,
-                          differences=diffs, vehicle_items=len(back.items))
-        return report("upload", error=f"{error}; its mission could not be read back "
-                      "(ArduPilot may hold a partial mission): re-upload before flying",
-                      flavour_used=used)
-    back = await _download(link, info, policy, rtt, clock.remaining_s(timeout_s),
-                           on_progress=lambda f: progress("verify", f))
+            state = (
+                "the vehicle holds the new mission (all items arrived before the failure)"
+                if not diffs
+                else f"the vehicle now holds a partial mission ({len(back.items)} items, "
+                f"{len(diffs)} differences from the plan): do not fly it, re-upload"
+            )
+            return report(
+                "upload",
+                error=f"{error}; read-back: {state}",
+                flavour_used=used,
+                differences=diffs,
+                vehicle_items=len(back.items),
+            )
+        return report(
+            "upload",
+            error=f"{error}; its mission could not be read back "
+            "(ArduPilot may hold a partial mission): re-upload before flying",
+            flavour_used=used,
+        )
+    back = await _download(
+        link,
+        info,
+        policy,
+        rtt,
+        clock.remaining_s(timeout_s),
+        on_progress=lambda f: progress("verify", f),
+    )
     clock.retries += back.retries
     if not back.ok:
-        return report("verify", flavour_used=used, error=(
-            f"uploaded, but the read-back failed ({back.message}); the mission is unverified: "
-            "do not start it, retry the upload"))
+        return report(
+            "verify",
+            flavour_used=used,
+            error=(
+                f"uploaded, but the read-back failed ({back.message}); the mission is unverified: "
+                "do not start it, retry the upload"
+            ),
+        )
     diffs = compare_items(job.items, back.items, flavour=used)
     if diffs:
-        return report("verify", flavour_used=used, differences=diffs,
-                      vehicle_items=len(back.items), error=(
-                          f"read-back differs from the upload in {len(diffs)} place(s), first: "
-                          f"{diffs[0]}; the mission is unverified: do not start it"))
-    return report("done", error=None, verified=True, flavour_used=used,
-                  vehicle_items=len(back.items))
+        return report(
+            "verify",
+            flavour_used=used,
+            differences=diffs,
+            vehicle_items=len(back.items),
+            error=(
+                f"read-back differs from the upload in {len(diffs)} place(s), first: "
+                f"{diffs[0]}; the mission is unverified: do not start it"
+            ),
+        )
+    return report(
+        "done", error=None, verified=True, flavour_used=used, vehicle_items=len(back.items)
+    )
 
 
 async def upload_fleet(
@@ -367,10 +450,22 @@ async def upload_fleet(
     on_progress: Progress | None = None,
 ) -> tuple[UploadReport, ...]:
     """`upload_and_verify` for every job, concurrently; reports in the order of `jobs`."""
-    return tuple(await asyncio.gather(*(
-        upload_and_verify(link, job, flavour=flavour, timeout_s=timeout_s, policy=policy,
-                          discovery_timeout_s=discovery_timeout_s, on_progress=on_progress)
-        for job in jobs)))
+    return tuple(
+        await asyncio.gather(
+            *(
+                upload_and_verify(
+                    link,
+                    job,
+                    flavour=flavour,
+                    timeout_s=timeout_s,
+                    policy=policy,
+                    discovery_timeout_s=discovery_timeout_s,
+                    on_progress=on_progress,
+                )
+                for job in jobs
+            )
+        )
+    )
 
 
 async def download(
@@ -388,14 +483,24 @@ async def download(
     start_s = link.clock()
     info = await link.wait_vehicle(sysid, min(discovery_timeout_s, timeout_s))
     if info is None:
-        raise LinkError(f"no HEARTBEAT from vehicle {sysid} on {link.url} within "
-                        f"{min(discovery_timeout_s, timeout_s):.0f} s; check --connect, that "
-                        "the vehicle is on, and --sysid")
-    result = await _download(link, info, policy, RttEstimator(),
-                             max(0.0, timeout_s - (link.clock() - start_s)))
+        raise LinkError(
+            f"no HEARTBEAT from vehicle {sysid} on {link.url} within "
+            f"{min(discovery_timeout_s, timeout_s):.0f} s; check --connect, that "
+            "the vehicle is on, and --sysid"
+        )
+    result = await _download(
+        link, info, policy, RttEstimator(), max(0.0, timeout_s - (link.clock() - start_s))
+    )
     result.raise_for_outcome()
-    return DownloadReport(sysid, info.compid, info.flavour, result.items,
-                          link.clock() - start_s, result.retries, link.home_e7(sysid))
+    return DownloadReport(
+        sysid,
+        info.compid,
+        info.flavour,
+        result.items,
+        link.clock() - start_s,
+        result.retries,
+        link.home_e7(sysid),
+    )
 
 
 __all__ = [

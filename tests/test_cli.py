@@ -84,8 +84,8 @@ BAD_ARGS = [
     (["plan", "{farm}", "--home", "-80.3,27.5,9"], "is not LAT,LON"),
     (["plan", "{farm}", "--land", "127.5,-80.3"], "out of range"),
     (
-        ["plan", "{farm}", "--aups", "3"],
-        "aups=3: splitting a farm among several AUPs is not available",
+        ["plan", "{farm}", "--aups", "60"],
+        "aups=60 must be within 1..50",
     ),
     (["plan", "{farm}", "--flavour", "inav"], "invalid choice: 'inav'"),
     (["plan", "{farm}", "--margin-m", "150"], "margin_m=150 leaves nothing to cover"),

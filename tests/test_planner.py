@@ -130,7 +130,7 @@ def test_a_hull_sweep_that_leaves_a_non_convex_pond_is_not_chosen() -> None:
 @pytest.mark.parametrize(
     ("kwargs", "words"),
     [
-        ({"aups": 3}, "aups=3: splitting a farm"),
+        ({"aups": 0}, "aups=0 must be within 1..50"),
         ({"swath_m": -1.0}, "swath_m=-1 must be > 0"),
         ({"alt_m": 500.0}, "alt_m=500"),
         ({"speed_m_s": float("nan")}, "speed_m_s=nan"),

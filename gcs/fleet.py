@@ -1,0 +1,131 @@
+"""Splitting a farm among several AUPs with balanced flight time.
+
+Many ponds: the single-AUP tour through all areas (``gcs.routing``) is cut into K contiguous
+runs by an exact dynamic programme that minimises the longest run's estimated time (transit from
+take-off, the areas, transit to landing). Contiguous runs of a short tour are compact groups of
+neighbouring ponds, so the AUPs' areas stay apart. Fewer areas than AUPs: the largest areas are cut
+into equal-area strips by parallel cuts (across or along their minimum-width direction, whichever
+plans quicker), each strip then planned at its own minimum-width direction (the paper's Fig. 6,
+done automatically). Different AUPs fly at different altitudes (layers ``layer_m`` apart), so
+transits that cross another AUP's path are separated vertically.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Callable, Sequence
+
+import shapely
+from shapely.geometry import MultiPolygon, Polygon
+from shapely.geometry.base import BaseGeometry
+
+from gcs.coverage import convex_hull, min_width
+
+XY = tuple[float, float]
+
+
+def split_polygon(
+    poly: Polygon, parts: int, azimuth_deg: float, shares: Sequence[float] | None = None
+) -> list[Polygon]:
+    """``parts`` pieces cut by lines along ``azimuth_deg``, of equal area or of the given area
+    ``shares``; together exactly the polygon, without overlap. A cut through a notch can leave a
+    piece in several polygons: they are returned separately (each part's polygons in turn)."""
+    if parts < 1:
+        raise ValueError(f"parts={parts} must be >= 1")
+    weights = [1.0] * parts if shares is None else [float(w) for w in shares]
+    if len(weights) != parts or min(weights) <= 0:
+        raise ValueError(f"shares={shares} must be {parts} positive numbers")
+    if parts == 1:
+        return [poly]
+    a = math.radians(azimuth_deg)
+    nrm = (-math.cos(a), math.sin(a))  # across the cut lines
+    coords = shapely.get_coordinates(poly)
+    t = coords @ nrm
+    lo, hi = float(t.min()), float(t.max())
+    along = (math.sin(a), math.cos(a))
+    reach = 2.0 * (float(abs(coords).max()) + 1.0)
+
+    def slab(t0: float, t1: float) -> BaseGeometry:
+        # The polygon between the cut lines t = t0 and t = t1, as one intersection (differences
+        # of half-planes leave zero-width spikes along shared edges).
+        pts = [
+            (nrm[0] * t + along[0] * r, nrm[1] * t + along[1] * r)
+            for t, r in ((t0, reach), (t0, -reach), (t1, -reach), (t1, reach))
+        ]
+        return poly.intersection(Polygon(pts))
+
+    total = poly.area
+    levels = [lo - 1.0]
+    bounds = list(itertools.accumulate(weights))
+    for i in range(1, parts):
+        target = total * bounds[i - 1] / bounds[-1]
+        a_lo, a_hi = max(levels[-1], lo), hi
+        for _ in range(60):  # bisection to far below a millimetre
+            mid = (a_lo + a_hi) / 2
+            if slab(lo - 1.0, mid).area < target:
+                a_lo = mid
+            else:
+                a_hi = mid
+        levels.append((a_lo + a_hi) / 2)
+    levels.append(hi + 1.0)
+    pieces: list[Polygon] = []
+    for k in range(parts):
+        pieces.extend(_polygons(slab(levels[k], levels[k + 1])))
+    return pieces
+
+
+def _polygons(geom: BaseGeometry) -> list[Polygon]:
+    if isinstance(geom, Polygon):
+        return [geom] if geom.area > 1e-6 else []
+    if isinstance(geom, MultiPolygon):
+        return [g for g in geom.geoms if g.area > 1e-6]
+    return [g for g in getattr(geom, "geoms", []) if isinstance(g, Polygon) and g.area > 1e-6]
+
+
+def split_directions(poly: Polygon) -> tuple[float, float]:
+    """The two cut directions worth trying: along and across the minimum-width direction."""
+    az = min_width(convex_hull(shapely.get_coordinates(poly))).azimuth_deg
+    return az, (az + 90.0) % 180.0
+
+
+def partition_run(cost: Callable[[int, int], float], n: int, k: int) -> list[tuple[int, int]]:
+    """Cut items 0..n-1 (in tour order) into ``k`` contiguous runs minimising the largest
+    ``cost(i, j)`` (the estimated time of flying items i..j-1 as one run). Exact DP, O(k n^2)."""
+    if not 1 <= k <= n:
+        raise ValueError(f"cannot cut {n} areas into {k} runs")
+    inf = math.inf
+    best = [[inf] * (n + 1) for _ in range(k + 1)]
+    cut = [[0] * (n + 1) for _ in range(k + 1)]
+    best[0][0] = 0.0
+    for r in range(1, k + 1):
+        for j in range(r, n - (k - r) + 1):
+            for i in range(r - 1, j):
+                if best[r - 1][i] == inf:
+                    continue
+                v = max(best[r - 1][i], cost(i, j))
+                if v < best[r][j]:
+                    best[r][j], cut[r][j] = v, i
+    runs = []
+    j = n
+    for r in range(k, 0, -1):
+        i = cut[r][j]
+        runs.append((i, j))
+        j = i
+    return runs[::-1]
+
+
+def imbalance(durations_s: Sequence[float]) -> float:
+    """(longest - shortest) / longest of the AUPs' flight times."""
+    longest = max(durations_s)
+    return (longest - min(durations_s)) / longest if longest > 0 else 0.0
+
+
+def min_separation_m(paths: Sequence[Sequence[XY]]) -> float:
+    """The smallest horizontal distance between any two AUPs' paths (0 where they cross)."""
+    lines = [shapely.linestrings(list(p)) for p in paths if len(p) > 1]
+    best = math.inf
+    for i in range(len(lines)):
+        for j in range(i + 1, len(lines)):
+            best = min(best, float(shapely.distance(lines[i], lines[j])))
+    return best
