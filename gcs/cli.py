@@ -164,6 +164,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=_cmd_plan)
     _add_upload_parsers(sub)
+    _add_fly_parser(sub)
     sub.add_parser(
         "sim",
         help="run simulated AUPs that speak MAVLink over UDP (same as python -m sitl_harness)",
@@ -437,6 +438,116 @@ def _cmd_download(args: argparse.Namespace) -> int:
         f"items{': ' + _summary(got.items) if got.items else ''}{where}"
     )
     return 0
+
+
+def _add_fly_parser(sub: Any) -> None:
+    p = sub.add_parser(
+        "fly",
+        help="fly each AUP's plan: offboard sliding-mode tracking (or the vehicle's AUTO)",
+        description=(
+            "Arm, take off, track the plan's way-points with offboard velocity setpoints "
+            "(smc: adaptive sliding mode; smc-fixed: no wind adaptation; p: proportional), land "
+            "at the plan's landing point and disarm; or (auto) upload the mission and fly it in "
+            "the vehicle's own AUTO mode. All AUPs at once; writes metrics and pictures with "
+            "--report."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("plan", type=Path, help="plan.json written by haucs plan")
+    p.add_argument(
+        "--sysid", type=_sysid, help="only the AUP with this sysid (a one-AUP plan: this vehicle)"
+    )
+    p.add_argument(
+        "--controller", choices=("smc", "smc-fixed", "p", "auto"), default="smc",
+        help="tracking law, or auto: the vehicle's own mission mode",
+    )
+    p.add_argument(
+        "--rate-hz", type=_positive, default=25.0,
+        help="position messages and setpoints per second (20-50)",
+    )
+    p.add_argument(
+        "--upload", action="store_true",
+        help="also upload (and verify) the mission before an offboard flight",
+    )
+    p.add_argument("--report", type=Path, metavar="DIR", help="write metrics.json and pictures")
+    _add_link_arguments(p)
+    p.set_defaults(func=_cmd_fly)
+
+
+class _StatusLines:
+    """One live status line per AUP on stderr (only used on a terminal)."""
+
+    def __init__(self, names: Sequence[tuple[int, str]]) -> None:
+        self._order = [sysid for sysid, _ in names]
+        self._lines = {sysid: f"{name:>8} (sysid {sysid:3d}) waiting" for sysid, name in names}
+        self._drawn = False
+
+    def update(self, st: Any) -> None:
+        self._lines[st.sysid] = (
+            f"{st.name:>8} (sysid {st.sysid:3d}) {st.phase:>9} t={st.t_s:7.1f} s "
+            f"wp {st.waypoints_done:3d}/{st.waypoints_total:<3d} xte {st.cross_track_m:+6.2f} m "
+            f"wind ({st.w_hat_n_e_m_s[0]:+5.1f}, {st.w_hat_n_e_m_s[1]:+5.1f}) m/s"
+        )
+        up = f"\x1b[{len(self._order)}F" if self._drawn else ""
+        sys.stderr.write(up + "".join(f"\x1b[2K{self._lines[s]}\n" for s in self._order))
+        sys.stderr.flush()
+        self._drawn = True
+
+
+def _cmd_fly(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from gcs.fly import FlySettings, fly_fleet, load_fly_plans
+    from gcs.link import MavlinkLink
+
+    _configure_logging(args.verbose)
+    plans = load_fly_plans(args.plan)
+    if args.sysid is not None:
+        chosen = [p for p in plans if p.sysid == args.sysid]
+        if not chosen and len(plans) == 1:
+            chosen = [plans[0].with_sysid(args.sysid)]
+        if not chosen:
+            raise InputError(
+                f"--sysid {args.sysid}: {args.plan} has no AUP with that sysid; its AUPs have "
+                f"sysids {', '.join(str(p.sysid) for p in plans)}"
+            )
+        plans = tuple(chosen)
+    if not 2.0 <= args.rate_hz <= 50.0:
+        raise InputError(f"--rate-hz {args.rate_hz:g} must be within 2..50 (target 20-50)")
+    settings = FlySettings(controller=args.controller, position_rate_hz=args.rate_hz,
+                           upload=args.upload,
+                           discovery_timeout_s=min(args.timeout_s, 10.0))
+    lines = (_StatusLines([(p.sysid, p.name) for p in plans])
+             if sys.stderr.isatty() and not args.json else None)
+
+    async def run() -> Any:
+        async with MavlinkLink(args.connect, _link_settings(args), time_scale=args.speedup) as link:
+            return await fly_fleet(link, plans, settings,
+                                   on_status=lines.update if lines is not None else None)
+
+    results = asyncio.run(run())
+    from gcs.report import flight_metrics, write_report
+
+    metrics = [flight_metrics(r) for r in results]
+    if args.report is not None:
+        write_report(args.report, results)
+    ok = all(r.ok for r in results)
+    if args.json:
+        doc = {"ok": ok, "report": str(args.report) if args.report else None, "aups": metrics}
+        sys.stdout.write(json.dumps(doc, allow_nan=False) + "\n")
+    for r, m in zip(results, metrics, strict=True):
+        if not r.ok:
+            sys.stderr.write(f"haucs: error: {r.name} (sysid {r.sysid}): {r.outcome}: "
+                             f"{r.message}\n")
+        elif not args.json:
+            rms = m["rms_cross_track_m"]
+            print(
+                f"{r.name} (sysid {r.sysid}, {r.controller}): landed; "
+                f"{m['waypoints_reached']}/{m['waypoints_total']} way-points, RMS cross-track "
+                f"{rms if rms is not None else 'n/a'} m, max {m['max_cross_track_m']} m, "
+                f"flight {m['flight_time_s']} s"
+            )
+    return 0 if ok else 1
 
 
 def _cmd_plan(args: argparse.Namespace) -> int:

@@ -1,0 +1,988 @@
+"""Fly a plan: the offboard tracking loop over `gcs.link` (a task per AUP), or AUTO to compare.
+
+Contract
+--------
+`load_fly_plans(path)` reads a ``haucs-plan/1`` document (validated by `gcs.upload.load_plan`)
+into `FlyPlan`s: per AUP its mission items, and the main + observation way-points converted to
+the controller's local frame, (north, east) metres from the plan's ``georef`` (`GeoReference`),
+with the plan's altitude, cruise speed and landing point. Any defect is an `InputError`.
+
+`fly(link, plan, settings)` flies one AUP and always returns a `FlightResult` (only cancellation
+of the calling task propagates, after the vehicle was told to hold and land). In this order:
+
+1. wait for the vehicle's HEARTBEAT; ask for GLOBAL_POSITION_INT at ``position_rate_hz``
+   (MAV_CMD_SET_MESSAGE_INTERVAL); optionally (``upload``, always for ``auto``) upload the
+   mission with `gcs.upload.upload_and_verify` and refuse to go on unless it verified;
+2. offboard controllers (smc, smc-fixed, p): (ArduPilot: GUIDED first) arm, MAV_CMD_NAV_TAKEOFF
+   to the plan's altitude (PX4 takes param7 as AMSL), wait until within ``alt_tolerance_m``;
+   stream zero-velocity setpoints for ``prestream_s`` (> 1 s) of *vehicle* time, then switch to
+   OFFBOARD (PX4 custom mode 393216; ArduPilot is in GUIDED already);
+3. on every GLOBAL_POSITION_INT of that vehicle (vehicle time from ``time_boot_ms``, so the loop
+   is the same at any simulator speed-up) run `PathController.step` on the path
+   ``[start] + way-points + [landing point]`` and answer at once with one
+   SET_POSITION_TARGET_LOCAL_NED (MAV_FRAME_LOCAL_NED, velocity only, ``vz`` holding the plan's
+   altitude). The setpoint rate is the position rate (20-50 Hz);
+4. when the controller has resolved every way-point and reached the landing point:
+   MAV_CMD_NAV_LAND there, wait until on the ground, disarm.
+
+``auto`` instead uploads (verified), arms and sends MAV_CMD_MISSION_START: the vehicle flies its
+own mission; positions are logged the same way (MISSION_ITEM_REACHED gives the way-points).
+
+Failures, each ends commanding at once and is reported in `FlightResult.outcome`:
+
+- ``operator``: the vehicle left OFFBOARD / GUIDED (or AUTO) while we were commanding and the
+  loop was running: a pilot took over; we send nothing more.
+- ``failsafe``: it left OFFBOARD after our setpoints paused longer than ``stall_s`` (the
+  vehicle's COM_OF_LOSS_T, 1.0 s): its offboard-loss failsafe acted; reported when the loop
+  resumes, with the gap and the mode the vehicle chose. We send nothing more.
+- ``link-lost``: the link declared the vehicle lost: we stop commanding and let its failsafe
+  act; if it comes back still in OFFBOARD the loop resumes (the controller clamps the gap), else
+  the flight ends here.
+- ``failed``: a command was refused or timed out, or a phase exceeded its deadline.
+- ``cancelled``: the task was cancelled (Ctrl-C): setpoints stop, the vehicle is switched to
+  hold (AUTO.LOITER / LOITER), then told to land where it is; the cancellation re-raises.
+
+Every wait has a deadline on the link's clock (sim time against a simulator run with
+``--speedup``); nothing sleeps. Setpoint lateness: a setpoint counts as late when it leaves more
+than one position period after the message it answers (relative to the smallest such delay seen,
+which is the fixed transport latency).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from gcs.control import (
+    ControlState,
+    PathController,
+    ReferencePath,
+    ReferenceSettings,
+    SmcGains,
+    Variant,
+    WaypointEvent,
+)
+from gcs.errors import InputError
+from gcs.geo import GeoReference
+from gcs.link import LinkEvent, MavlinkLink
+from gcs.mission import MissionItem
+from gcs.upload import VehicleJob, load_plan, upload_and_verify
+
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "CONTROLLERS",
+    "FlightResult",
+    "FlightSample",
+    "FlyPlan",
+    "FlySettings",
+    "FlyStatus",
+    "Notice",
+    "fly",
+    "fly_fleet",
+    "load_fly_plans",
+]
+
+Vec2 = tuple[float, float]
+CONTROLLERS: tuple[str, ...] = ("smc", "smc-fixed", "p", "auto")
+
+M = mavlink2
+_CUSTOM = float(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
+# PX4 (main, sub) custom modes; ArduCopter mode numbers (DESIGN.md, Simulator).
+_PX4_OFFBOARD = (6, 0)
+_PX4_HOLD = (4, 3)
+_PX4_MISSION = (4, 4)
+_AP_GUIDED = 4
+_AP_LOITER = 5
+_AP_AUTO = 3
+# Velocity only: ignore position (bits 0-2), acceleration (6-8), yaw and yaw rate (10-11).
+_VELOCITY_ONLY_MASK = 0x7 | 0x1C0 | 0x400 | 0x800
+_ARMED = int(M.MAV_MODE_FLAG_SAFETY_ARMED)
+_ON_GROUND = int(M.MAV_LANDED_STATE_ON_GROUND)
+
+
+# ---- plans -----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class FlyPlan:
+    """One AUP's flight: mission items (for upload) and the path in local (north, east) m."""
+
+    sysid: int
+    name: str
+    flavour: str | None
+    georef: GeoReference
+    items: tuple[MissionItem, ...]
+    waypoints_n_e_m: tuple[Vec2, ...]  # main + observation way-points, in flight order
+    kinds: tuple[str, ...]  # "main" | "observation", one per way-point
+    seqs: tuple[int, ...]  # mission seq of each way-point
+    alt_m: float  # above home
+    speed_m_s: float
+    land_n_e_m: Vec2
+
+    def to_local(self, lat_deg: float, lon_deg: float) -> Vec2:
+        """A latitude/longitude -> (north, east) metres in the plan's frame."""
+        e, n = self.georef.point_to_local(lon_deg, lat_deg)
+        return (n, e)
+
+    def with_sysid(self, sysid: int) -> FlyPlan:
+        """The same plan for another vehicle."""
+        return replace(self, sysid=sysid)
+
+
+def _num(where: str, value: Any, *, lo: float, hi: float) -> float:
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, float))
+        or not (math.isfinite(value) and lo <= value <= hi)
+    ):
+        raise InputError(
+            f"{where}={value!r} must be a number within {lo:g}..{hi:g}; "
+            "re-create the plan with haucs plan"
+        )
+    return float(value)
+
+
+def load_fly_plans(path: Path) -> tuple[FlyPlan, ...]:
+    """The AUPs of a plan.json as `FlyPlan`s; `InputError` for any defect."""
+    jobs = load_plan(path)  # validates the document and every item
+    doc = json.loads(path.read_text())
+    georef_doc = doc.get("georef")
+    if not isinstance(georef_doc, dict):
+        raise InputError(
+            f"{path}: 'georef' must be an object {{lat_deg, lon_deg}}; re-create "
+            "the plan with haucs plan"
+        )
+    georef = GeoReference(
+        _num(f"{path}: georef.lat_deg", georef_doc.get("lat_deg"), lo=-90, hi=90),
+        _num(f"{path}: georef.lon_deg", georef_doc.get("lon_deg"), lo=-180, hi=180),
+    )
+    params = doc.get("params") if isinstance(doc.get("params"), dict) else {}
+    alt_m = _num(f"{path}: params.alt_m", params.get("alt_m"), lo=0.5, hi=1000.0)
+    speed = _num(f"{path}: params.speed_m_s", params.get("speed_m_s"), lo=0.1, hi=50.0)
+    by_sysid = {a.get("sysid"): a for a in doc["aups"]}
+    plans = []
+    for job in jobs:
+        plans.append(_fly_plan(path, job, by_sysid[job.sysid], georef, alt_m, speed))
+    return tuple(plans)
+
+
+def _fly_plan(
+    path: Path,
+    job: VehicleJob,
+    aup: dict[str, Any],
+    georef: GeoReference,
+    alt_m: float,
+    speed_m_s: float,
+) -> FlyPlan:
+    pts: list[Vec2] = []
+    kinds: list[str] = []
+    seqs: list[int] = []
+    land: Vec2 | None = None
+    for item in job.items:
+        if item.kind in ("main", "observation"):
+            e, n = georef.point_to_local(item.y / 1e7, item.x / 1e7)
+            if pts and math.hypot(n - pts[-1][0], e - pts[-1][1]) < 1e-3:
+                continue  # a repeated way-point adds no leg
+            pts.append((n, e))
+            kinds.append(item.kind)
+            seqs.append(item.seq)
+        elif item.kind == "land" and (item.x or item.y):
+            e, n = georef.point_to_local(item.y / 1e7, item.x / 1e7)
+            land = (n, e)
+    if len(pts) < 2:
+        raise InputError(
+            f"{path}: {job.name}: {len(pts)} main/observation way-points; at least "
+            "2 are needed to fly a path (re-create the plan with haucs plan)"
+        )
+    land_doc = aup.get("land")
+    if land is None and isinstance(land_doc, dict):
+        lat = _num(f"{path}: {job.name}: land.lat_deg", land_doc.get("lat_deg"), lo=-90, hi=90)
+        lon = _num(f"{path}: {job.name}: land.lon_deg", land_doc.get("lon_deg"), lo=-180, hi=180)
+        e, n = georef.point_to_local(lon, lat)
+        land = (n, e)
+    if land is None:
+        land = pts[-1]
+    return FlyPlan(
+        job.sysid,
+        job.name,
+        job.plan_flavour,
+        georef,
+        job.items,
+        tuple(pts),
+        tuple(kinds),
+        tuple(seqs),
+        alt_m,
+        speed_m_s,
+        land,
+    )
+
+
+# ---- settings and results --------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class FlySettings:
+    """How to fly (times in vehicle seconds, i.e. the link's clock)."""
+
+    controller: str = "smc"  # smc | smc-fixed | p | auto
+    position_rate_hz: float = 25.0  # GLOBAL_POSITION_INT rate = setpoint rate (20-50 Hz)
+    upload: bool = False  # offboard: also upload (and verify) the mission first
+    discovery_timeout_s: float = 10.0
+    command_timeout_s: float = 1.0  # per COMMAND_LONG attempt
+    command_attempts: int = 4
+    takeoff_timeout_s: float = 60.0
+    # More than the vehicle's 1 s (PX4 requires a stream > 1 s before OFFBOARD).
+    prestream_s: float = 1.5
+    alt_tolerance_m: float = 0.5
+    alt_gain_1_s: float = 1.0  # vz = -gain (alt_target - alt), clipped to max_vz_m_s
+    max_vz_m_s: float = 1.0
+    stall_s: float = 1.0  # a setpoint gap longer than this trips the vehicle (COM_OF_LOSS_T)
+    flight_timeout_s: float = 1800.0
+    land_timeout_s: float = 120.0
+    gains: SmcGains = field(default_factory=SmcGains)
+    reference: ReferenceSettings = field(default_factory=ReferenceSettings)
+
+    def __post_init__(self) -> None:
+        if self.controller not in CONTROLLERS:
+            raise InputError(
+                f"controller={self.controller!r} must be one of {', '.join(CONTROLLERS)}"
+            )
+        if not (math.isfinite(self.position_rate_hz) and 2.0 <= self.position_rate_hz <= 50.0):
+            raise InputError(
+                f"position_rate_hz={self.position_rate_hz} must be within 2..50 "
+                "(offboard setpoints at >= 2 Hz, the target is 20-50 Hz)"
+            )
+        if not self.prestream_s > 1.0:
+            raise InputError(
+                f"prestream_s={self.prestream_s} must be > 1 s (PX4 refuses "
+                "OFFBOARD without a longer setpoint stream)"
+            )
+        if self.command_attempts < 1:
+            raise InputError(f"command_attempts={self.command_attempts} must be >= 1")
+        for name in (
+            "discovery_timeout_s",
+            "command_timeout_s",
+            "takeoff_timeout_s",
+            "alt_tolerance_m",
+            "alt_gain_1_s",
+            "max_vz_m_s",
+            "stall_s",
+            "flight_timeout_s",
+            "land_timeout_s",
+        ):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise InputError(f"{name}={v} must be a number > 0")
+
+
+@dataclass(frozen=True, slots=True)
+class FlightSample:
+    """One position the loop saw (vehicle time) and what it did."""
+
+    t_s: float
+    north_m: float
+    east_m: float
+    alt_m: float
+    phase: str  # track | auto | land
+    cross_track_m: float  # the controller's (NaN in auto)
+    w_hat_n_m_s: float
+    w_hat_e_m_s: float
+    cmd_n_m_s: float
+    cmd_e_m_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class Notice:
+    """Something the vehicle said (STATUSTEXT) or the loop noticed, at vehicle time t_s."""
+
+    t_s: float
+    text: str
+
+
+@dataclass(frozen=True, slots=True)
+class FlyStatus:
+    """A live status for one AUP (for a status line)."""
+
+    sysid: int
+    name: str
+    phase: str
+    t_s: float
+    waypoints_done: int
+    waypoints_total: int
+    cross_track_m: float
+    w_hat_n_e_m_s: Vec2
+
+
+@dataclass(frozen=True, slots=True)
+class FlightResult:
+    """How one AUP's flight ended and everything logged on the way (see the module doc)."""
+
+    sysid: int
+    name: str
+    controller: str
+    flavour: str | None
+    outcome: str  # landed | operator | failsafe | link-lost | failed | cancelled
+    message: str
+    waypoints_n_e_m: tuple[Vec2, ...]
+    kinds: tuple[str, ...]
+    samples: tuple[FlightSample, ...]
+    events: tuple[WaypointEvent, ...]  # the plan's way-points (index into waypoints_n_e_m)
+    notices: tuple[Notice, ...]
+    takeoff_t_s: float | None
+    tracking_t_s: float | None
+    landed_t_s: float | None
+    setpoints_sent: int
+    setpoints_late: int
+    max_setpoint_gap_s: float
+
+    @property
+    def ok(self) -> bool:
+        """True when the flight was completed and the vehicle landed."""
+        return self.outcome == "landed"
+
+
+class _Abort(Exception):
+    def __init__(self, outcome: str, message: str) -> None:
+        super().__init__(message)
+        self.outcome = outcome
+        self.message = message
+
+
+# ---- one flight ------------------------------------------------------------------------------
+
+
+@dataclass(slots=True)
+class _Flight:
+    link: MavlinkLink
+    plan: FlyPlan
+    settings: FlySettings
+    on_status: Callable[[FlyStatus], None] | None
+    compid: int = 1
+    flavour: str = "px4"
+    custom_mode: int | None = None
+    armed: bool = False
+    landed_state: int | None = None
+    t_s: float | None = None  # vehicle time of the last position
+    pos_n_e_m: Vec2 | None = None
+    alt_m: float = 0.0
+    amsl_m: float = 0.0
+    phase: str = "idle"  # idle | prestream | track | auto | land | stopped
+    lost: bool = False
+    stop: _Abort | None = None
+    controller: PathController | None = None
+    state: ControlState | None = None
+    n_prefix: int = 0  # 1 when a start point was put before the plan's way-points
+    n_way: int = 0
+    done: bool = False
+    prestream_start_s: float | None = None
+    samples: list[FlightSample] = field(default_factory=list)
+    notices: list[Notice] = field(default_factory=list)
+    auto_events: list[WaypointEvent] = field(default_factory=list)
+    acks: dict[int, asyncio.Future[int]] = field(default_factory=dict)
+    waiter: asyncio.Future[None] | None = None
+    sent: int = 0
+    late: int = 0
+    last_send_clock_s: float | None = None
+    max_gap_s: float = 0.0
+    last_gap_s: float = 0.0
+    last_gap_clock_s: float | None = None
+    min_delay_s: float = math.inf
+    takeoff_t_s: float | None = None
+    tracking_t_s: float | None = None
+    landed_t_s: float | None = None
+    last_status_s: float = -math.inf
+
+    def _wake(self) -> None:
+        if self.waiter is not None and not self.waiter.done():
+            self.waiter.set_result(None)
+
+    # ---- mode helpers ----
+
+    def _mode_is(self, px4: tuple[int, int], ap: int) -> bool:
+        m = self.custom_mode
+        if m is None:
+            return False
+        if self.flavour == "ardupilot":
+            return m == ap
+        return ((m >> 16) & 0xFF, (m >> 24) & 0xFF) == px4 or (
+            px4[1] == 0 and (m >> 16) & 0xFF == px4[0]
+        )
+
+    def in_offboard(self) -> bool:
+        return self._mode_is(_PX4_OFFBOARD, _AP_GUIDED)
+
+    def in_mission(self) -> bool:
+        return self._mode_is(_PX4_MISSION, _AP_AUTO)
+
+    def mode_name(self) -> str:
+        m = self.custom_mode
+        if m is None:
+            return "unknown"
+        if self.flavour == "ardupilot":
+            return f"ArduPilot mode {m}"
+        return f"PX4 mode {(m >> 16) & 0xFF}.{(m >> 24) & 0xFF} ({m})"
+
+    def note(self, text: str) -> None:
+        t = self.t_s if self.t_s is not None else math.nan
+        self.notices.append(Notice(t, text))
+        log.info("%s (sysid %d) t=%.2f s: %s", self.plan.name, self.plan.sysid, t, text)
+
+    # ---- receiving ----
+
+    def on_message(self, msg: Any, now_s: float) -> None:
+        kind = msg.get_type()
+        if kind == "GLOBAL_POSITION_INT":
+            self._on_position(msg, now_s)
+        elif kind == "HEARTBEAT":
+            if msg.get_srcComponent() != self.compid:
+                return
+            self.custom_mode = int(msg.custom_mode)
+            self.armed = bool(int(msg.base_mode) & _ARMED)
+            self._check_mode()
+            self._wake()
+        elif kind == "COMMAND_ACK":
+            fut = self.acks.get(int(msg.command))
+            if fut is not None and not fut.done():
+                fut.set_result(int(msg.result))
+        elif kind == "EXTENDED_SYS_STATE":
+            self.landed_state = int(msg.landed_state)
+            self._wake()
+        elif kind == "STATUSTEXT":
+            text = bytes(msg.text, "latin-1") if isinstance(msg.text, str) else bytes(msg.text)
+            self.note("vehicle: " + text.rstrip(b"\0").decode("utf-8", "replace"))
+        elif kind == "MISSION_ITEM_REACHED" and self.phase == "auto":
+            seq = int(msg.seq)
+            if seq in self.plan.seqs:
+                idx = self.plan.seqs.index(seq)
+                if not any(e.index == idx for e in self.auto_events):
+                    self.auto_events.append(
+                        WaypointEvent(idx, self.plan.kinds[idx], self.t_s or 0.0, True)
+                    )
+                    self._wake()
+
+    def on_link_event(self, event: LinkEvent) -> None:
+        if event.sysid != self.plan.sysid:
+            return
+        if event.kind == "lost":
+            self.lost = True
+            if self.phase in ("track", "prestream"):
+                self.note("link lost: setpoints stopped, the vehicle's failsafe acts")
+        elif event.kind == "recovered":
+            self.lost = False
+            self.note("link recovered")
+        self._wake()
+
+    def _check_mode(self) -> None:
+        if self.stop is not None:
+            return
+        if self.phase == "track" and not self.in_offboard():
+            if self.lost or self._recent_stall():
+                how = (
+                    "link loss"
+                    if self.lost
+                    else (f"a {self.last_gap_s:.2f} s setpoint gap (> {self.settings.stall_s:g} s)")
+                )
+                self.stop = _Abort(
+                    "failsafe" if not self.lost else "link-lost",
+                    (
+                        f"the vehicle left offboard for {self.mode_name()} after {how}: its "
+                        "offboard-loss failsafe acted; no longer commanding"
+                    ),
+                )
+            else:
+                self.stop = _Abort(
+                    "operator",
+                    (
+                        f"the vehicle switched to {self.mode_name()}: the operator has taken over; "
+                        "no longer commanding"
+                    ),
+                )
+            self.phase = "stopped"
+            self.note(self.stop.message)
+        elif self.phase == "auto" and not self.in_mission() and not self.done and self.alt_m > 1:
+            self.stop = _Abort(
+                "operator",
+                (
+                    f"the vehicle left its mission for {self.mode_name()}: the operator has taken "
+                    "over"
+                ),
+            )
+            self.phase = "stopped"
+            self.note(self.stop.message)
+
+    def _recent_stall(self) -> bool:
+        now = self.link.clock()
+        return (
+            self.last_gap_s > self.settings.stall_s
+            and self.last_gap_clock_s is not None
+            and now - self.last_gap_clock_s < 5.0
+        )
+
+    def _on_position(self, msg: Any, now_s: float) -> None:
+        t = int(msg.time_boot_ms) / 1000.0
+        if self.t_s is not None and t <= self.t_s:
+            return  # duplicate or reordered
+        self.t_s = t
+        pos = self.plan.to_local(msg.lat / 1e7, msg.lon / 1e7)
+        self.pos_n_e_m = pos
+        self.alt_m = msg.relative_alt / 1000.0
+        self.amsl_m = msg.alt / 1000.0
+        if self.phase == "prestream" and not self.lost:
+            self._send_velocity(t, (0.0, 0.0), now_s)
+        elif self.phase == "track" and not self.lost:
+            self._track(t, pos, now_s)
+        elif self.phase in ("auto", "land"):
+            self.samples.append(
+                FlightSample(
+                    t,
+                    pos[0],
+                    pos[1],
+                    self.alt_m,
+                    self.phase,
+                    math.nan,
+                    math.nan,
+                    math.nan,
+                    math.nan,
+                    math.nan,
+                )
+            )
+        self._status()
+        self._wake()
+
+    def _track(self, t: float, pos: Vec2, now_s: float) -> None:
+        assert self.controller is not None and self.state is not None
+        cmd, self.state, d = self.controller.step(t, pos, self.state)
+        self._send_velocity(t, cmd, now_s)
+        self.samples.append(
+            FlightSample(
+                t,
+                pos[0],
+                pos[1],
+                self.alt_m,
+                "track",
+                d.cross_track_m,
+                d.w_hat_n_e_m_s[0],
+                d.w_hat_n_e_m_s[1],
+                cmd[0],
+                cmd[1],
+            )
+        )
+        if d.done and not self.done:
+            self.done = True
+            self._wake()
+
+    def _send_velocity(self, t: float, v_n_e: Vec2, now_s: float) -> None:
+        s = self.settings
+        vz = -s.alt_gain_1_s * (self.plan.alt_m - self.alt_m)
+        vz = min(max(vz, -s.max_vz_m_s), s.max_vz_m_s)
+        clock = self.link.clock()
+        self.link.send(
+            M.MAVLink_set_position_target_local_ned_message(
+                int(t * 1000) & 0xFFFFFFFF,
+                self.plan.sysid,
+                self.compid,
+                M.MAV_FRAME_LOCAL_NED,
+                _VELOCITY_ONLY_MASK,
+                0.0,
+                0.0,
+                0.0,
+                v_n_e[0],
+                v_n_e[1],
+                vz,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+            ),
+            self.plan.sysid,
+        )
+        self.sent += 1
+        if self.last_send_clock_s is not None:
+            gap = clock - self.last_send_clock_s
+            self.max_gap_s = max(self.max_gap_s, gap)
+            if gap > s.stall_s:
+                self.last_gap_s, self.last_gap_clock_s = gap, clock
+                self.note(
+                    f"setpoints paused for {gap:.2f} s (vehicle failsafe after {s.stall_s:g} s)"
+                )
+        self.last_send_clock_s = clock
+        # Delay from the vehicle's stamp to our send; its minimum is the transport latency.
+        delay = clock - t
+        self.min_delay_s = min(self.min_delay_s, delay)
+        if delay - self.min_delay_s > 1.0 / s.position_rate_hz:
+            self.late += 1
+
+    def _status(self) -> None:
+        if self.on_status is None or self.t_s is None or self.t_s - self.last_status_s < 0.2:
+            return
+        self.last_status_s = self.t_s
+        last = self.samples[-1] if self.samples else None
+        self.on_status(
+            FlyStatus(
+                self.plan.sysid,
+                self.plan.name,
+                self.phase,
+                self.t_s,
+                len(self.events()),
+                len(self.plan.waypoints_n_e_m),
+                last.cross_track_m if last is not None else math.nan,
+                (last.w_hat_n_m_s, last.w_hat_e_m_s) if last is not None else (math.nan, math.nan),
+            )
+        )
+
+    def events(self) -> tuple[WaypointEvent, ...]:
+        if self.state is None:
+            return tuple(self.auto_events)
+        out = []
+        for e in self.state.events:
+            i = e.index - self.n_prefix
+            if 0 <= i < self.n_way:
+                out.append(replace(e, index=i))
+        return tuple(out)
+
+    # ---- waiting and commands ----
+
+    async def wait(
+        self, pred: Callable[[], bool], timeout_s: float, what: str, *, abortable: bool = True
+    ) -> None:
+        deadline = self.link.clock() + timeout_s
+        while True:
+            if abortable and self.stop is not None:
+                raise self.stop
+            if pred():
+                return
+            remaining = deadline - self.link.clock()
+            if remaining <= 0:
+                raise _Abort("failed", f"{what}: not within {timeout_s:g} s (vehicle time)")
+            # asyncio.wait, not wait_for: Python 3.10/3.11's wait_for can swallow a cancellation
+            # that arrives as the awaited future completes (here: hundreds of times a second).
+            fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+            self.waiter = fut
+            try:
+                await asyncio.wait((fut,), timeout=min(remaining, 1.0) / self.link.time_scale)
+            finally:
+                self.waiter = None
+
+    async def command(
+        self,
+        command: int,
+        params: Sequence[float],
+        what: str,
+        *,
+        accept: tuple[int, ...] = (int(M.MAV_RESULT_ACCEPTED),),
+        attempts: int | None = None,
+    ) -> int:
+        p = [math.nan] * 7
+        for i, v in enumerate(params):
+            p[i] = v
+        loop = asyncio.get_running_loop()
+        s = self.settings
+        result = -1
+        for attempt in range(attempts or s.command_attempts):
+            fut: asyncio.Future[int] = loop.create_future()
+            self.acks[command] = fut
+            self.link.send(
+                M.MAVLink_command_long_message(self.plan.sysid, self.compid, command, attempt, *p),
+                self.plan.sysid,
+            )
+            try:
+                await asyncio.wait((fut,), timeout=s.command_timeout_s / self.link.time_scale)
+            finally:
+                self.acks.pop(command, None)
+            if not fut.done():
+                fut.cancel()
+                continue
+            result = fut.result()
+            if result in accept:
+                return result
+            if result != int(M.MAV_RESULT_TEMPORARILY_REJECTED):
+                break
+        name = (
+            M.enums["MAV_RESULT"][result].name
+            if result in M.enums["MAV_RESULT"]
+            else ("no COMMAND_ACK")
+        )
+        raise _Abort("failed", f"{what} refused by vehicle {self.plan.sysid}: {name}")
+
+    async def set_mode(self, px4: tuple[int, int], ap: int, what: str) -> None:
+        if self.flavour == "ardupilot":
+            await self.command(M.MAV_CMD_DO_SET_MODE, (_CUSTOM, float(ap)), what)
+        else:
+            await self.command(M.MAV_CMD_DO_SET_MODE, (_CUSTOM, float(px4[0]), float(px4[1])), what)
+
+    # ---- the phases ----
+
+    async def run(self) -> None:
+        s = self.settings
+        info = await self.link.wait_vehicle(self.plan.sysid, s.discovery_timeout_s)
+        if info is None:
+            raise _Abort(
+                "failed",
+                (
+                    f"no HEARTBEAT from vehicle {self.plan.sysid} on {self.link.url} within "
+                    f"{s.discovery_timeout_s:g} s; check --connect, that the vehicle is on, "
+                    "and its sysid (--sysid)"
+                ),
+            )
+        self.compid = info.compid
+        self.flavour = info.flavour or self.plan.flavour or "px4"
+        if self.plan.flavour is not None and info.flavour not in (None, self.plan.flavour):
+            raise _Abort(
+                "failed",
+                (
+                    f"{self.plan.name} was planned for {self.plan.flavour} but vehicle "
+                    f"{self.plan.sysid} is {info.flavour}; re-plan with --flavour {info.flavour}"
+                ),
+            )
+        interval_us = 1e6 / s.position_rate_hz
+        await self.command(
+            M.MAV_CMD_SET_MESSAGE_INTERVAL,
+            (float(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT), interval_us),
+            "position stream rate",
+        )
+        await self.command(
+            M.MAV_CMD_SET_MESSAGE_INTERVAL,
+            (float(M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE), 2e5),
+            "landed-state stream rate",
+        )
+        await self.wait(
+            lambda: self.pos_n_e_m is not None and self.custom_mode is not None,
+            5.0,
+            "first position and heartbeat",
+        )
+        if s.controller == "auto" or s.upload:
+            job = VehicleJob(self.plan.sysid, self.plan.name, self.plan.flavour, self.plan.items)
+            report = await upload_and_verify(self.link, job)
+            if not report.ok:
+                raise _Abort("failed", f"mission upload: {report.error}")
+            self.note(f"mission uploaded and verified ({report.items} items)")
+        if s.controller == "auto":
+            await self._fly_auto()
+        else:
+            await self._fly_offboard()
+
+    async def _takeoff(self) -> None:
+        s = self.settings
+        self.takeoff_t_s = self.t_s
+        if self.flavour == "ardupilot":
+            await self.set_mode((0, 0), _AP_GUIDED, "GUIDED mode")
+            await self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), "arm")
+            await self.command(
+                M.MAV_CMD_NAV_TAKEOFF,
+                (0.0, 0.0, 0.0, math.nan, math.nan, math.nan, self.plan.alt_m),
+                "take-off",
+            )
+        else:
+            await self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), "arm")
+            # PX4 takes param7 as AMSL: home AMSL + the plan's height above home.
+            amsl = self.amsl_m - self.alt_m + self.plan.alt_m
+            await self.command(
+                M.MAV_CMD_NAV_TAKEOFF,
+                (0.0, 0.0, 0.0, math.nan, math.nan, math.nan, amsl),
+                "take-off",
+            )
+        self.note(f"taking off to {self.plan.alt_m:g} m")
+        await self.wait(
+            lambda: self.alt_m >= self.plan.alt_m - s.alt_tolerance_m,
+            s.takeoff_timeout_s,
+            "take-off altitude",
+        )
+
+    def _build_controller(self, start: Vec2) -> None:
+        s, plan = self.settings, self.plan
+        acc = s.reference.acceptance_m
+        pts = list(plan.waypoints_n_e_m)
+        kinds = list(plan.kinds)
+        self.n_prefix = 0
+        if math.hypot(start[0] - pts[0][0], start[1] - pts[0][1]) > acc:
+            pts.insert(0, start)
+            kinds.insert(0, "main")
+            self.n_prefix = 1
+        land = plan.land_n_e_m
+        if math.hypot(land[0] - pts[-1][0], land[1] - pts[-1][1]) > acc:
+            pts.append(land)
+            kinds.append("main")
+        self.n_way = len(plan.waypoints_n_e_m)
+        variant: Variant = (
+            "smc"
+            if s.controller == "smc"
+            else ("smc-fixed" if s.controller == "smc-fixed" else "p")
+        )
+        ref = replace(s.reference, cruise_m_s=plan.speed_m_s)
+        self.controller = PathController(ReferencePath.build(pts, kinds), s.gains, ref, variant)
+        self.state = self.controller.initial_state()
+
+    async def _fly_offboard(self) -> None:
+        s = self.settings
+        await self._takeoff()
+        assert self.pos_n_e_m is not None
+        self._build_controller(self.pos_n_e_m)
+        # Stream zero velocity for > 1 s of vehicle time before asking for OFFBOARD.
+        self.phase = "prestream"
+        start = self.t_s
+        assert start is not None
+        await self.wait(
+            lambda: self.t_s is not None and self.t_s - start >= s.prestream_s,
+            s.prestream_s + 5.0,
+            "setpoint pre-stream",
+        )
+        if self.flavour != "ardupilot":
+            await self.set_mode(_PX4_OFFBOARD, _AP_GUIDED, "OFFBOARD mode")
+        await self.wait(self.in_offboard, 5.0, "vehicle reports OFFBOARD")
+        self.tracking_t_s = self.t_s
+        self.phase = "track"
+        self.note(f"tracking with {s.controller}")
+        await self.wait(lambda: self.done, s.flight_timeout_s, "path tracking")
+        self.phase = "land"
+        assert self.pos_n_e_m is not None
+        self.note("path done: landing")
+        lat_lon = self.plan.georef.point_to_geo(self.pos_n_e_m[1], self.pos_n_e_m[0])
+        await self.command(
+            M.MAV_CMD_NAV_LAND, (0.0, 0.0, 0.0, math.nan, lat_lon[1], lat_lon[0], 0.0), "land"
+        )
+        await self._wait_landed()
+
+    async def _wait_landed(self) -> None:
+        s = self.settings
+        await self.wait(
+            lambda: self.landed_state == _ON_GROUND or (self.alt_m < 0.2 and not self.armed),
+            s.land_timeout_s,
+            "landing",
+        )
+        self.landed_t_s = self.t_s
+        if self.armed:
+            await self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,), "disarm")
+        await self.wait(lambda: not self.armed, 10.0, "disarmed")
+        self.note("landed and disarmed")
+
+    async def _fly_auto(self) -> None:
+        s = self.settings
+        self.takeoff_t_s = self.t_s
+        self.phase = "auto"
+        if self.flavour == "ardupilot":
+            await self.set_mode((0, 0), _AP_GUIDED, "GUIDED mode")
+        await self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), "arm")
+        await self.command(M.MAV_CMD_MISSION_START, (0.0, 0.0), "mission start")
+        self.tracking_t_s = self.t_s
+        self.note("flying the mission in AUTO")
+        n = len(self.plan.waypoints_n_e_m)
+        await self.wait(
+            lambda: len(self.auto_events) >= n or (self.alt_m < 0.2 and not self.armed),
+            s.flight_timeout_s,
+            "AUTO mission",
+        )
+        self.done = True
+        self.phase = "land"
+        await self.wait(
+            lambda: self.landed_state == _ON_GROUND and not self.armed,
+            s.land_timeout_s,
+            "mission landing",
+        )
+        self.landed_t_s = self.t_s
+        self.note("landed and disarmed")
+
+    async def hold_and_land(self) -> None:
+        """Ctrl-C: stop setpoints, hold, then land where it is (bounded, best effort)."""
+        self.phase = "stopped"
+        if not self.armed or self.alt_m < 0.2:
+            return
+        self.note("cancelled: holding, then landing")
+        for cmd in (
+            (
+                M.MAV_CMD_DO_SET_MODE,
+                (_CUSTOM, float(_AP_LOITER))
+                if self.flavour == "ardupilot"
+                else (_CUSTOM, float(_PX4_HOLD[0]), float(_PX4_HOLD[1])),
+            ),
+            (M.MAV_CMD_NAV_LAND, (0.0, 0.0, 0.0, math.nan, math.nan, math.nan, 0.0)),
+        ):
+            try:
+                await self.command(cmd[0], cmd[1], "hold/land", attempts=2)
+            except _Abort as exc:
+                log.warning("%s: %s", self.plan.name, exc.message)
+
+    def result(self, outcome: str, message: str) -> FlightResult:
+        return FlightResult(
+            self.plan.sysid,
+            self.plan.name,
+            self.settings.controller,
+            self.flavour,
+            outcome,
+            message,
+            self.plan.waypoints_n_e_m,
+            self.plan.kinds,
+            tuple(self.samples),
+            self.events(),
+            tuple(self.notices),
+            self.takeoff_t_s,
+            self.tracking_t_s,
+            self.landed_t_s,
+            self.sent,
+            self.late,
+            self.max_gap_s,
+        )
+
+
+async def fly(
+    link: MavlinkLink,
+    plan: FlyPlan,
+    settings: FlySettings | None = None,
+    *,
+    on_status: Callable[[FlyStatus], None] | None = None,
+) -> FlightResult:
+    """Fly one AUP's plan on `link` (see the module docstring); always returns a result."""
+    s = settings if settings is not None else FlySettings()
+    flight = _Flight(link, plan, s, on_status)
+    active = [True]
+
+    def on_event(event: LinkEvent) -> None:
+        # LinkCore has no remove_event_listener: this one goes quiet when the flight ends.
+        if active[0]:
+            flight.on_link_event(event)
+
+    link.core.add_listener(flight.on_message, plan.sysid)
+    link.core.add_event_listener(on_event)
+    try:
+        await flight.run()
+        return flight.result("landed", f"{plan.name}: flight done, landed and disarmed")
+    except _Abort as exc:
+        flight.phase = "stopped"
+        log.warning("%s (sysid %d): %s", plan.name, plan.sysid, exc.message)
+        return flight.result(exc.outcome, exc.message)
+    except asyncio.CancelledError:
+        await asyncio.shield(flight.hold_and_land())
+        raise
+    finally:
+        active[0] = False
+        link.core.remove_listener(flight.on_message, plan.sysid)
+
+
+async def fly_fleet(
+    link: MavlinkLink,
+    plans: Sequence[FlyPlan],
+    settings: FlySettings | Sequence[FlySettings] | None = None,
+    *,
+    on_status: Callable[[FlyStatus], None] | None = None,
+) -> tuple[FlightResult, ...]:
+    """Fly every plan at once on one link (one task each); results in the plans' order."""
+    if settings is None or isinstance(settings, FlySettings):
+        per: Sequence[FlySettings] = [settings or FlySettings()] * len(plans)
+    else:
+        per = settings
+        if len(per) != len(plans):
+            raise InputError(f"{len(per)} settings for {len(plans)} plans; give one each")
+    return tuple(
+        await asyncio.gather(
+            *(fly(link, p, s, on_status=on_status) for p, s in zip(plans, per, strict=True))
+        )
+    )

@@ -1,0 +1,314 @@
+"""`haucs fly` / gcs.fly against the simulator (a child process) over UDP on 127.0.0.1.
+
+Sim time runs SPEEDUP times faster than wall time; the loop runs on the vehicle's timestamps and
+the link's timers on the same scale, so the flight is the one a real vehicle would fly. Every run
+is bounded by WALL_LIMIT_S; nothing sleeps to wait for a state (one test stalls the event loop
+on purpose: that is the fault it injects).
+
+Gusts: the simulator's gusts are an unbounded Gauss-Markov process; sigma 2 m/s with 5 s
+correlation exceeds what any law holds to 2 m (the issue's bound assumes |dw| < K2). These tests
+use sigma 0.8 m/s, tau 2 s (GUST below) on top of an 8 m/s mean wind.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink2
+
+from gcs.cli import main
+from gcs.fly import FlightResult, FlyPlan, FlySettings, FlyStatus, fly, fly_fleet, load_fly_plans
+from gcs.link import MavlinkLink
+from gcs.report import flight_metrics, write_report
+from tests.sitl.sim_process import SimProcess, free_udp_port
+
+SPEEDUP = 20.0
+HOME = (27.535, -80.352)
+WALL_LIMIT_S = 90.0
+GUST = ("--gust-m-s", "0.8", "--gust-tau-s", "2")
+RATE_HZ = 25
+
+
+def _pond(tmp_path: Path, width_e_m: float, height_n_m: float) -> Path:
+    lat0, lon0 = HOME[0] + 0.0003, HOME[1] + 0.0003
+    dlat = height_n_m / 111_000
+    dlon = width_e_m / (111_000 * math.cos(math.radians(lat0)))
+    ring = [[lon0, lat0], [lon0 + dlon, lat0], [lon0 + dlon, lat0 + dlat], [lon0, lat0 + dlat],
+            [lon0, lat0]]
+    farm = tmp_path / f"farm-{width_e_m:g}x{height_n_m:g}.geojson"
+    farm.write_text(json.dumps({"type": "FeatureCollection", "features": [{
+        "type": "Feature", "properties": {"name": "P1"},
+        "geometry": {"type": "Polygon", "coordinates": [ring]}}]}))
+    out = tmp_path / f"plan-{width_e_m:g}x{height_n_m:g}"
+    assert main(["plan", str(farm), "--swath-m", "10", "--speed-m-s", "5", "--alt-m", "7",
+                 "--home", f"{HOME[0]},{HOME[1]}", "--out", str(out)]) == 0
+    return out / "plan.json"
+
+
+@pytest.fixture
+def sim_factory(tmp_path: Path) -> Iterator[Callable[..., tuple[SimProcess, int]]]:
+    sims: list[SimProcess] = []
+
+    def make(*args: str, speedup: float = SPEEDUP) -> tuple[SimProcess, int]:
+        port = free_udp_port()
+        sims.append(SimProcess(
+            "--home", f"{HOME[0]},{HOME[1]}", "--listen-base", "0",
+            "--gcs", f"udpout:127.0.0.1:{port}", "--speedup", str(speedup),
+            "--gcs-loss-action", "none", "--position-rate-hz", str(RATE_HZ), "--seed", "7",
+            *args, cwd=tmp_path))
+        return sims[-1], port
+
+    yield make
+    for sim in sims:
+        sim.stop()
+
+
+def _run(coro: Any) -> Any:
+    async def bounded() -> Any:
+        return await asyncio.wait_for(coro, WALL_LIMIT_S)
+
+    return asyncio.run(bounded())
+
+
+async def _fly(port: int, plans: list[FlyPlan], settings: list[FlySettings],
+               on_status: Callable[[FlyStatus], None] | None = None, speedup: float = SPEEDUP
+               ) -> tuple[FlightResult, ...]:
+    async with MavlinkLink(f"udpin:127.0.0.1:{port}", time_scale=speedup) as link:
+        return await fly_fleet(link, plans, settings, on_status=on_status)
+
+
+def _main_seq(plan: FlyPlan, k: int) -> int:
+    """Mission seq of the k-th (1-based) main way-point."""
+    mains = [s for s, kind in zip(plan.seqs, plan.kinds, strict=True) if kind == "main"]
+    return mains[k - 1]
+
+
+# ---- tracking in wind, through the CLI ---------------------------------------------------------
+
+
+@pytest.mark.parametrize(("wind_n", "wind_e"), [(0.0, 8.0), (-5.657, -5.657)],
+                         ids=["8-towards-east", "8-towards-south-west"])
+def test_smc_holds_the_lines_in_wind_and_gusts(
+        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]],
+        capsys: pytest.CaptureFixture[str], wind_n: float, wind_e: float) -> None:
+    plan_path = _pond(tmp_path, 60, 40)
+    _, port = sim_factory("--wind-n-m-s", str(wind_n), "--wind-e-m-s", str(wind_e), *GUST)
+    report = tmp_path / "report"
+    capsys.readouterr()  # the plan's own output
+    t0 = time.monotonic()
+    code = main(["fly", str(plan_path), "--connect", f"udpin:127.0.0.1:{port}", "--speedup",
+                 str(SPEEDUP), "--rate-hz", str(RATE_HZ), "--report", str(report), "--json"])
+    wall_s = time.monotonic() - t0
+    out = capsys.readouterr()
+    assert code == 0, out.err
+    doc = json.loads(out.out)
+    assert doc["ok"] is True
+    m = doc["aups"][0]
+    print(f"wind ({wind_n}, {wind_e}) gust 0.8/2s: rms {m['rms_cross_track_m']} m max "
+          f"{m['max_cross_track_m']} m wind est ({m['wind_estimate_n_m_s']}, "
+          f"{m['wind_estimate_e_m_s']}) flight {m['flight_time_s']} s wall {wall_s:.1f} s "
+          f"late {m['setpoints_late']}/{m['setpoints_sent']}")
+    assert m["rms_cross_track_m"] < 0.5
+    assert m["max_cross_track_m"] < 2.0
+    assert abs(m["wind_estimate_n_m_s"] - wind_n) < 0.5
+    assert abs(m["wind_estimate_e_m_s"] - wind_e) < 0.5
+    assert m["waypoints_reached"] == m["waypoints_total"] > 10
+    assert m["in_order"] is True
+    on_disk = json.loads((report / "metrics.json").read_text())
+    assert on_disk["aups"][0]["rms_cross_track_m"] == m["rms_cross_track_m"]
+    for name in ("aup-1-path.png", "aup-1-errors.png"):
+        assert (report / name).stat().st_size > 10_000
+
+
+# ---- the paper's drifts ------------------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_drift_15m_at_main_waypoints_4_and_10_is_recovered(
+        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]) -> None:
+    plan = load_fly_plans(_pond(tmp_path, 60, 60))[0]
+    # In offboard the simulator fires a drift when the vehicle first comes within its acceptance
+    # radius of that mission item, so the mission is uploaded (upload=True) for it to know.
+    seq4, seq10 = _main_seq(plan, 4), _main_seq(plan, 10)
+    _, port = sim_factory("--wind-e-m-s", "5", *GUST,
+                          "--drift", f"{seq4}:15:180", "--drift", f"{seq10}:15:0")
+    (r,) = _run(_fly(port, [plan], [FlySettings(position_rate_hz=RATE_HZ, upload=True)]))
+    m = flight_metrics(r)
+    print("drift recoveries:", m["recoveries"], "rms", m["rms_cross_track_m"])
+    assert r.ok, r.message
+    assert len(m["recoveries"]) == 2
+    for rec in m["recoveries"]:
+        # Really blown off: the push is 15 m in 2 s, the law fights it at up to v_max meanwhile.
+        assert rec["peak_m"] > 5.0
+        assert rec["back_within_1m_s"] is not None and rec["back_within_1m_s"] < 20.0
+    assert m["waypoints_reached"] == m["waypoints_total"]
+    assert [e.index for e in r.events] == list(range(m["waypoints_total"]))
+    assert all(e.reached for e in r.events)  # none skipped (missed) on the way back
+    write_report(tmp_path / "drift-report", [r])
+
+
+# ---- side by side ------------------------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_adaptive_smc_has_the_lowest_rms_in_cross_wind(
+        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]) -> None:
+    plan = load_fly_plans(_pond(tmp_path, 60, 40))[0]
+    controllers = ("smc", "smc-fixed", "p", "auto")
+    # Lines run east-west; 8 m/s towards the north is a pure cross wind. Four vehicles at the
+    # same home in the same run: the same mean wind (gusts are seeded per vehicle).
+    # Four loops at 25 Hz: a lower speed-up, so that neither process falls behind on 2 cores.
+    speedup = 8.0
+    _, port = sim_factory("--vehicles", "4", "--home-spacing-m", "0", "--wind-n-m-s", "8",
+                          *GUST, speedup=speedup)
+    plans = [plan.with_sysid(i + 1) for i in range(4)]
+    # p and smc-fixed have no wind compensation: a standing error, and the reference waits at
+    # way-points; their flights are bounded (they end "failed" on the timeout, their error on
+    # the lines flown so far is still measured).
+    settings = [FlySettings(controller=c, position_rate_hz=RATE_HZ, flight_timeout_s=240.0)
+                for c in controllers]
+    results = _run(_fly(port, plans, settings, speedup=speedup))
+    rows = [flight_metrics(r) for r in results]
+    print("\n| controller | RMS cross-track (m) | max (m) | way-points | flight (s) | outcome |")
+    print("|---|---|---|---|---|---|")
+    for m in rows:
+        print(f"| {m['controller']} | {m['rms_cross_track_m']} | {m['max_cross_track_m']} | "
+              f"{m['waypoints_reached']}/{m['waypoints_total']} | {m['flight_time_s']} | "
+              f"{m['outcome']} |")
+    rms = {m["controller"]: m["rms_cross_track_m"] for m in rows}
+    assert results[0].ok and results[3].ok
+    assert all(v is not None for v in rms.values()), rms
+    assert rms["smc"] == min(rms.values()), rms
+    assert rms["smc"] < 0.5
+
+
+# ---- failures ----------------------------------------------------------------------------------
+
+
+def test_stalled_loop_trips_the_vehicle_failsafe_and_is_reported(
+        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]) -> None:
+    plan = load_fly_plans(_pond(tmp_path, 60, 40))[0]
+    _, port = sim_factory("--wind-e-m-s", "3")
+    stalled: list[float] = []
+
+    def on_status(st: FlyStatus) -> None:
+        # The whole process pauses (the event loop blocks) for 2 s of vehicle time.
+        if st.phase == "track" and st.t_s > 15.0 and not stalled:
+            stalled.append(st.t_s)
+            time.sleep(2.0 / SPEEDUP)
+
+    (r,) = _run(_fly(port, [plan], [FlySettings(position_rate_hz=RATE_HZ)], on_status))
+    assert stalled
+    assert r.outcome == "failsafe", (r.outcome, r.message)
+    assert "setpoint gap" in r.message
+    hold = next(n for n in r.notices if "Offboard lost" in n.text)
+    # The last setpoint before the stall answered the position stamped stalled[0] (the status
+    # callback runs after the send); the hold is stamped with the last position before the
+    # vehicle's STATUSTEXT, so within one period of when it happened.
+    gap_s = hold.t_s - stalled[0]
+    print(f"vehicle held {gap_s:.2f} s after the last setpoint")
+    assert 1.0 - 1.0 / RATE_HZ <= gap_s <= 1.0 + 2.0 / RATE_HZ
+    assert r.samples[-1].t_s < hold.t_s + 1.0  # commanding stopped on return
+
+
+def test_pilot_mode_change_stops_commanding(
+        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]) -> None:
+    plan = load_fly_plans(_pond(tmp_path, 60, 40))[0]
+    sim, port = sim_factory()
+    host, vport = sim.vehicles[1]
+
+    async def scenario() -> FlightResult:
+        async with MavlinkLink(f"udpout:{host}:{vport}", time_scale=SPEEDUP) as pilot:
+            sent: list[float] = []
+
+            def on_status(st: FlyStatus) -> None:
+                if st.phase == "track" and st.t_s > 12.0 and not sent:
+                    sent.append(st.t_s)  # a second GCS switches to POSCTL (3, 0)
+                    pilot.send(mavlink2.MAVLink_command_long_message(
+                        1, 1, mavlink2.MAV_CMD_DO_SET_MODE, 0, 1.0, 3.0, 0.0, 0, 0, 0, 0))
+
+            (r,) = await _fly(port, [plan], [FlySettings(position_rate_hz=RATE_HZ)], on_status)
+            return r
+
+    r = _run(scenario())
+    assert r.outcome == "operator", (r.outcome, r.message)
+    assert "operator has taken over" in r.message
+    assert not r.ok
+
+
+def test_cancel_holds_then_lands(
+        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]) -> None:
+    plan = load_fly_plans(_pond(tmp_path, 60, 40))[0]
+    _, port = sim_factory()
+
+    async def scenario() -> tuple[MavlinkLink, list[int]]:
+        async with MavlinkLink(f"udpin:127.0.0.1:{port}", time_scale=SPEEDUP) as link:
+            tracking = asyncio.Event()
+
+            def on_status(st: FlyStatus) -> None:
+                if st.phase == "track" and st.t_s > 12.0:
+                    tracking.set()
+
+            task = asyncio.create_task(fly(link, plan, FlySettings(position_rate_hz=RATE_HZ),
+                                           on_status=on_status))
+            await asyncio.wait_for(tracking.wait(), 30.0)
+            modes: list[int] = []
+            link.core.add_listener(
+                lambda m, _t: modes.append(int(m.custom_mode)) if m.get_type() == "HEARTBEAT"
+                else None, 1)
+            task.cancel()
+            with pytest.raises(asyncio.CancelledError):
+                await task
+            return link, modes
+
+    link, modes = _run(scenario())
+    sent = link.counters.sent_by_type
+    assert sent.get("COMMAND_LONG", 0) > 0
+    # AUTO.LOITER (4, 3) then AUTO.LAND (4, 6), in that order.
+    loiter, land = (4 << 16) | (3 << 24), (4 << 16) | (6 << 24)
+    assert loiter in modes and land in modes
+    assert modes.index(loiter) < modes.index(land)
+
+
+# ---- CLI ---------------------------------------------------------------------------------------
+
+
+def test_cli_bad_plan_is_one_line_exit_2(tmp_path: Path,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / "plan.json"
+    bad.write_text("{not json")
+    assert main(["fly", str(bad), "--connect", "udpin:127.0.0.1:1"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("haucs: error: ") and err.count("\n") == 1 and "not valid JSON" in err
+
+
+def test_cli_bad_arguments_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    plan = _pond(tmp_path, 60, 40)
+    capsys.readouterr()
+    for argv in (["--controller", "pid"], ["--connect", "bogus:1"]):
+        with pytest.raises(SystemExit) as exc:
+            main(["fly", str(plan), "--connect", "udpin:127.0.0.1:1", *argv])
+        assert exc.value.code == 2
+        err = capsys.readouterr().err
+        assert err.startswith("haucs: error: ") and err.count("\n") == 1, (argv, err)
+    assert main(["fly", str(plan), "--connect", "udpin:127.0.0.1:1", "--rate-hz", "80"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("haucs: error: --rate-hz 80") and err.count("\n") == 1
+
+
+def test_cli_no_vehicle_is_exit_1(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    plan = _pond(tmp_path, 60, 40)
+    capsys.readouterr()
+    port = free_udp_port()
+    assert main(["fly", str(plan), "--connect", f"udpin:127.0.0.1:{port}", "--timeout-s",
+                 "0.5"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("haucs: error: aup-1 (sysid 1): failed: no HEARTBEAT")
+    assert err.count("\n") == 1
