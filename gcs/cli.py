@@ -165,12 +165,81 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_plan)
     _add_upload_parsers(sub)
     _add_fly_parser(sub)
+    _add_demo_parser(sub)
     sub.add_parser(
         "sim",
         help="run simulated AUPs that speak MAVLink over UDP (same as python -m sitl_harness)",
         add_help=False,
     )
     return parser
+
+
+def _add_demo_parser(sub: Any) -> None:
+    from gcs.demo import DemoSettings
+
+    d = DemoSettings()
+    p = sub.add_parser(
+        "demo",
+        help="the whole job on the bundled example farm, against simulated AUPs",
+        description=(
+            "Plan the paper's wind-case farm (or --farm) for several AUPs, start simulated AUPs "
+            "in wind with gusts, upload and verify every mission, fly all AUPs at once with the "
+            "adaptive sliding-mode loop, and write a report folder (plan files, metrics.json, "
+            "pictures, fleet map, summary.json)."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("--farm", type=Path, help="GeoJSON farm (default: the bundled wind-case farm)")
+    p.add_argument("--out", type=Path, default=d.out, help="report folder")
+    p.add_argument("--aups", type=int, default=d.aups, help="number of simulated AUPs (1-10)")
+    p.add_argument("--swath-m", type=_positive, default=d.swath_m, help="coverage swath, metres")
+    p.add_argument("--speed-m-s", type=_positive, default=d.speed_m_s, help="cruise speed, m/s")
+    p.add_argument("--wind-n-m-s", type=float, default=d.wind_n_m_s, help="wind towards north")
+    p.add_argument("--wind-e-m-s", type=float, default=d.wind_e_m_s, help="wind towards east")
+    p.add_argument("--gust-m-s", type=_non_negative, default=d.gust_m_s, help="gust intensity")
+    p.add_argument("--speedup", type=_positive, default=d.speedup,
+                   help="simulated time runs this many times faster than real time")
+    p.add_argument("--seed", type=int, default=d.seed, help="seed of wind and gusts")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.set_defaults(func=_cmd_demo)
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    import math
+
+    from gcs.demo import DemoSettings, run_demo
+
+    if not 1 <= args.aups <= 10:
+        raise InputError(f"--aups {args.aups} must be within 1..10 for the demo")
+    for name in ("wind_n_m_s", "wind_e_m_s"):
+        if not math.isfinite(getattr(args, name)) or abs(getattr(args, name)) > 10:
+            raise InputError(f"--{name.replace('_', '-')} {getattr(args, name)} must be in -10..10")
+    settings = DemoSettings(
+        farm=args.farm, out=args.out, aups=args.aups, swath_m=args.swath_m,
+        speed_m_s=args.speed_m_s, wind_n_m_s=args.wind_n_m_s, wind_e_m_s=args.wind_e_m_s,
+        gust_m_s=args.gust_m_s, speedup=args.speedup, seed=args.seed,
+    )
+    _configure_logging(0)
+    if not args.json:
+        print(f"haucs demo: planning, simulating {args.aups} AUP(s), uploading and flying ...",
+              flush=True)
+    summary = run_demo(settings)
+    if args.json:
+        sys.stdout.write(json.dumps(summary, allow_nan=False) + "\n")
+    else:
+        for u in summary["uploads"]:
+            print(f"{u['name']} (sysid {u['sysid']}): {u['items']} items uploaded, "
+                  f"verified={u['verified']}")
+        for m in summary["flights"]:
+            print(f"{m['name']}: {m['waypoints_reached']}/{m['waypoints_total']} way-points, "
+                  f"RMS cross-track {m['rms_cross_track_m']} m, max {m['max_cross_track_m']} m, "
+                  f"wind estimate ({m['wind_estimate_n_m_s']}, {m['wind_estimate_e_m_s']}) m/s, "
+                  f"flight {m['flight_time_s']} s")
+        verdict = "all checks passed" if summary["ok"] else "; ".join(summary["problems"])
+        print(f"report in {summary['out']}/ ({summary['wall_s']} s): {verdict}")
+    for problem in summary["problems"]:
+        sys.stderr.write(f"haucs: error: {problem}\n")
+    return 0 if summary["ok"] else 1
 
 
 def _sysid(text: str) -> int:

@@ -1,0 +1,225 @@
+"""``haucs demo``: the whole job on the bundled example farm, against simulated AUPs.
+
+Plans the paper's wind-case farm (or ``--farm``) for several AUPs, starts the simulator in a
+child process (one vehicle per AUP, wind and gusts, faster than real time), uploads every mission
+with read-back verification, flies all AUPs at once with the adaptive sliding-mode loop, and
+writes a report folder: the plan files, ``metrics.json`` per AUP, the per-AUP pictures and a
+fleet map. The demo checks its own report (every AUP landed with every main way-point reached,
+tracking within the corridor) and says so; the simulator is always stopped, whatever happens.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import os
+import selectors
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from gcs.errors import OperationError
+
+log = logging.getLogger(__name__)
+
+BUNDLED_FARM = "paper_wind_case_farm.geojson"
+
+
+@dataclass(frozen=True, slots=True)
+class DemoSettings:
+    """What the demo flies, with units. Defaults finish in about two minutes on two cores."""
+
+    farm: Path | None = None  # None: the bundled paper wind-case farm
+    out: Path = Path("haucs-demo")
+    aups: int = 3
+    swath_m: float = 60.0  # a wide demo sensor, so the 1320 x 745 m farm flies in minutes
+    speed_m_s: float = 9.0
+    alt_m: float = 7.0
+    wind_n_m_s: float = 2.0
+    wind_e_m_s: float = -3.0
+    gust_m_s: float = 0.8
+    gust_tau_s: float = 2.0
+    speedup: float = 8.0
+    rate_hz: float = 20.0
+    seed: int = 7
+    max_rms_cross_track_m: float = 1.0  # the demo's own check of its report
+
+
+def bundled_farm() -> Path:
+    """The example farm shipped inside the package."""
+    return Path(str(resources.files("gcs") / "data" / BUNDLED_FARM))
+
+
+class _Simulator:
+    """``python -m sitl_harness`` as a child process; stopped on exit, whatever happens."""
+
+    def __init__(self, args: Sequence[str], log_path: Path, timeout_s: float = 20.0) -> None:
+        self._log = log_path.open("w")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "sitl_harness", *args],
+            stdout=subprocess.PIPE,
+            stderr=self._log,
+            env=dict(os.environ, PYTHONUNBUFFERED="1"),
+        )
+        assert self.proc.stdout is not None
+        sel = selectors.DefaultSelector()
+        sel.register(self.proc.stdout, selectors.EVENT_READ)
+        buf = b""
+        deadline = time.monotonic() + timeout_s
+        try:
+            while b"running" not in buf:
+                if time.monotonic() > deadline or self.proc.poll() is not None:
+                    raise OperationError(
+                        f"the simulator did not start (see {log_path}); fix: run "
+                        "'haucs sim --help' to check it works here"
+                    )
+                if sel.select(timeout=0.2):
+                    buf += os.read(self.proc.stdout.fileno(), 65536)
+        except BaseException:
+            self.stop()
+            raise
+        finally:
+            sel.close()
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+        if self.proc.stdout is not None:
+            self.proc.stdout.close()
+        self._log.close()
+
+
+def _free_udp_port() -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def run_demo(settings: DemoSettings) -> dict[str, Any]:
+    """Plan, simulate, upload, fly and report; returns the summary (also in summary.json)."""
+    from gcs.export import plan_document, render_files, write_files
+    from gcs.farm import load_farm
+    from gcs.fly import FlySettings, fly_fleet, load_fly_plans
+    from gcs.link import MavlinkLink
+    from gcs.planner import PlanParams, plan_farm
+    from gcs.plot import plan_png
+    from gcs.report import flight_metrics, write_report
+    from gcs.upload import load_plan, upload_fleet
+
+    t0 = time.monotonic()
+    out = settings.out
+    farm = load_farm(settings.farm or bundled_farm())
+    params = PlanParams(
+        swath_m=settings.swath_m, speed_m_s=settings.speed_m_s, alt_m=settings.alt_m,
+        aups=settings.aups,
+    )
+    plan = plan_farm(farm, params)
+    doc = plan_document(plan)
+    files = render_files(plan, doc)
+    files["plan.png"] = plan_png(plan)
+    write_files(out / "plan", files)
+    plan_path = out / "plan" / "plan.json"
+    home = doc["aups"][0]["home"]
+    port = _free_udp_port()
+    sim = _Simulator(
+        [
+            "--vehicles", str(settings.aups), "--home", f"{home['lat_deg']},{home['lon_deg']}",
+            "--home-spacing-m", "0", "--listen-base", "0",
+            "--gcs", f"udpout:127.0.0.1:{port}", "--speedup", f"{settings.speedup:g}",
+            "--wind-n-m-s", f"{settings.wind_n_m_s:g}", "--wind-e-m-s", f"{settings.wind_e_m_s:g}",
+            "--gust-m-s", f"{settings.gust_m_s:g}", "--gust-tau-s", f"{settings.gust_tau_s:g}",
+            "--position-rate-hz", f"{settings.rate_hz:g}", "--gcs-loss-action", "none",
+            "--seed", str(settings.seed),
+        ],
+        out / "simulator.log",
+    )
+    try:
+        jobs = load_plan(plan_path)
+        fly_plans = load_fly_plans(plan_path)
+        fly_settings = FlySettings(controller="smc", position_rate_hz=settings.rate_hz)
+
+        async def mission() -> tuple[Any, Any]:
+            async with MavlinkLink(f"udpin:127.0.0.1:{port}", time_scale=settings.speedup) as link:
+                uploads = await upload_fleet(link, jobs)
+                if not all(u.ok for u in uploads):
+                    return uploads, ()
+                return uploads, await fly_fleet(link, fly_plans, fly_settings)
+
+        uploads, flights = asyncio.run(mission())
+    finally:
+        sim.stop()
+    metrics = [flight_metrics(r) for r in flights]
+    if flights:
+        write_report(out / "report", flights)
+        _fleet_map(out / "report" / "fleet.png", flights)
+    problems = [f"{u.name}: upload {u.stage}: {u.error}" for u in uploads if not u.ok]
+    for m, r in zip(metrics, flights, strict=True):
+        if not r.ok:
+            problems.append(f"{r.name}: {r.outcome}: {r.message}")
+        elif m["waypoints_reached"] != m["waypoints_total"]:
+            problems.append(
+                f"{r.name}: reached {m['waypoints_reached']} of {m['waypoints_total']} way-points"
+            )
+        elif (m["rms_cross_track_m"] or 0.0) > settings.max_rms_cross_track_m:
+            problems.append(f"{r.name}: RMS cross-track {m['rms_cross_track_m']} m")
+    summary = {
+        "ok": not problems,
+        "problems": problems,
+        "farm": str(settings.farm or BUNDLED_FARM),
+        "aups": settings.aups,
+        "wind_n_e_m_s": [settings.wind_n_m_s, settings.wind_e_m_s],
+        "gust_m_s": settings.gust_m_s,
+        "speedup": settings.speedup,
+        "imbalance": doc["fleet"]["imbalance"],
+        "uploads": [
+            {"name": u.name, "sysid": u.sysid, "items": u.items, "verified": u.verified}
+            for u in uploads
+        ],
+        "flights": metrics,
+        "wall_s": round(time.monotonic() - t0, 1),
+        "out": str(out),
+    }
+    write_files(out, {"summary.json": (json.dumps(summary, indent=1) + "\n").encode()})
+    return summary
+
+
+def _fleet_map(path: Path, flights: Sequence[Any]) -> None:
+    """Every AUP's planned and flown path on one map (east right, north up)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(10, 6.5), dpi=110)
+    try:
+        colours = ("tab:red", "tab:purple", "tab:orange", "tab:green", "tab:brown", "tab:pink")
+        for k, r in enumerate(flights):
+            c = colours[k % len(colours)]
+            n, e = zip(*r.waypoints_n_e_m, strict=True)
+            ax.plot(e, n, "--", color=c, lw=0.8, alpha=0.7, label=f"{r.name} planned")
+            track = [s for s in r.samples if s.phase == "track"]
+            if track:
+                ax.plot([s.east_m for s in track], [s.north_m for s in track], "-", color=c,
+                        lw=1.2, label=f"{r.name} flown")
+        ax.set_aspect("equal")
+        ax.set_xlabel("east (m)")
+        ax.set_ylabel("north (m)")
+        ax.set_title("haucs demo: planned (dashed) and flown paths of every AUP")
+        ax.grid(True, lw=0.3, alpha=0.5)
+        ax.legend(fontsize=7, loc="upper left")
+        fig.savefig(path, bbox_inches="tight")
+    finally:
+        plt.close(fig)
