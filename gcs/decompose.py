@@ -29,6 +29,7 @@ from gcs.coverage import (
     allowed_area,
     boustrophedon,
     convex_hull,
+    coverage_ratio,
     line_count,
     min_width,
 )
@@ -39,6 +40,8 @@ from gcs.visibility import SafePaths
 Line = tuple[XY, XY]
 #: At most this many sweep directions are tried per pond.
 MAX_DIRECTIONS = 10
+#: A plan covering less than this share of the pond is taken only if none covers more.
+MIN_COVERAGE = 0.995
 
 
 @dataclass(frozen=True, slots=True)
@@ -214,7 +217,7 @@ def cell_routes(
     safe = SafePaths(allowed)
     x0, y0, x1, y1 = region.bounds
     corners = [_nearest_inside(allowed, c) for c in ((x0, y0), (x1, y1), (x0, y1), (x1, y0))]
-    best: tuple[float, tuple[AreaRoute, ...]] | None = None
+    best: tuple[tuple[bool, float], tuple[AreaRoute, ...]] | None = None
     for az in _directions(region):
         spacing, cells, rows = sweep_cells(region, allowed, az, swath_m)
         # The cells flown one after the other, each at this direction or its own minimum-width
@@ -235,8 +238,12 @@ def cell_routes(
                 candidates.append([route, route.reversed()])
         for routes in candidates:
             cost = min(r.length_m + u_turn_cost_m * r.turning_rad / math.pi for r in routes)
-            if best is None or cost < best[0]:
-                best = (cost, tuple(routes))
+            # A decomposition that leaves more than half a percent uncovered (cells ending on a
+            # hole's edge can) only wins when nothing better covers: coverage before length.
+            covered = coverage_ratio(region, routes[0].legs, swath_m)
+            key = (covered < MIN_COVERAGE, cost)
+            if best is None or key < best[0]:
+                best = (key, tuple(routes))
     assert best is not None
     return best[1]
 

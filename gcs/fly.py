@@ -943,15 +943,8 @@ async def fly(
     """Fly one AUP's plan on `link` (see the module docstring); always returns a result."""
     s = settings if settings is not None else FlySettings()
     flight = _Flight(link, plan, s, on_status)
-    active = [True]
-
-    def on_event(event: LinkEvent) -> None:
-        # LinkCore has no remove_event_listener: this one goes quiet when the flight ends.
-        if active[0]:
-            flight.on_link_event(event)
-
     link.core.add_listener(flight.on_message, plan.sysid)
-    link.core.add_event_listener(on_event)
+    link.core.add_event_listener(flight.on_link_event)
     try:
         await flight.run()
         return flight.result("landed", f"{plan.name}: flight done, landed and disarmed")
@@ -963,7 +956,7 @@ async def fly(
         await asyncio.shield(flight.hold_and_land())
         raise
     finally:
-        active[0] = False
+        link.core.remove_event_listener(flight.on_link_event)
         link.core.remove_listener(flight.on_message, plan.sysid)
 
 

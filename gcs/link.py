@@ -359,6 +359,11 @@ class LinkCore:
         """Call `listener(event)` for every `LinkEvent`."""
         self._event_listeners.append(listener)
 
+    def remove_event_listener(self, listener: Callable[[LinkEvent], None]) -> None:
+        """Undo `add_event_listener` (unknown listeners are ignored)."""
+        with contextlib.suppress(ValueError):
+            self._event_listeners.remove(listener)
+
     # ---- vehicles ----------------------------------------------------------------------------
 
     def vehicles(self) -> tuple[VehicleInfo, ...]:

@@ -72,6 +72,14 @@ def test_coverage_of_strips_that_abut_exactly_is_not_lost() -> None:
         assert coverage_ratio(pond, route.legs, 5.0) >= 0.9999
 
 
+def test_cells_that_end_on_a_square_holes_edge_do_not_leave_it_uncovered() -> None:
+    # The four-cell decomposition around this hole covered only 98.4 %; the planner now puts
+    # coverage before length when it chooses.
+    pond = Polygon(box(0, 0, 60, 40).exterior, [box(18, 12, 30, 24).exterior.coords])
+    for route in cell_routes(pond, 5.0, 0.0, 20.0):
+        assert coverage_ratio(pond, route.legs, 5.0) >= 0.995
+
+
 def test_lines_are_cut_at_a_hole_and_grouped_into_cells() -> None:
     pond = Polygon(box(0, 0, 100, 60).exterior, [box(40, 20, 60, 40).exterior.coords])
     allowed = allowed_area(pond, 10.0)

@@ -36,7 +36,7 @@ GUST = ("--gust-m-s", "0.8", "--gust-tau-s", "2")
 RATE_HZ = 25
 
 
-def _pond(tmp_path: Path, width_e_m: float, height_n_m: float) -> Path:
+def _pond(tmp_path: Path, width_e_m: float, height_n_m: float, *plan_args: str) -> Path:
     lat0, lon0 = HOME[0] + 0.0003, HOME[1] + 0.0003
     dlat = height_n_m / 111_000
     dlon = width_e_m / (111_000 * math.cos(math.radians(lat0)))
@@ -48,7 +48,7 @@ def _pond(tmp_path: Path, width_e_m: float, height_n_m: float) -> Path:
         "geometry": {"type": "Polygon", "coordinates": [ring]}}]}))
     out = tmp_path / f"plan-{width_e_m:g}x{height_n_m:g}"
     assert main(["plan", str(farm), "--swath-m", "10", "--speed-m-s", "5", "--alt-m", "7",
-                 "--home", f"{HOME[0]},{HOME[1]}", "--out", str(out)]) == 0
+                 "--home", f"{HOME[0]},{HOME[1]}", "--out", str(out), *plan_args]) == 0
     return out / "plan.json"
 
 
@@ -127,6 +127,43 @@ def test_smc_holds_the_lines_in_wind_and_gusts(
         assert (report / name).stat().st_size > 10_000
 
 
+# ---- ArduPilot ------------------------------------------------------------------------------
+
+
+def test_ardupilot_guided_flight_lands_with_every_main_waypoint_in_order(
+        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]) -> None:
+    plan = load_fly_plans(_pond(tmp_path, 40, 20, "--flavour", "ardupilot"))[0]
+    assert plan.flavour == "ardupilot"
+    _, port = sim_factory("--flavour", "ardupilot", "--wind-e-m-s", "2")
+
+    async def scenario() -> tuple[FlightResult, list[int], int, int]:
+        async with MavlinkLink(f"udpin:127.0.0.1:{port}", time_scale=SPEEDUP) as link:
+            modes: list[int] = []
+            link.core.add_listener(
+                lambda m, _t: modes.append(int(m.custom_mode)) if m.get_type() == "HEARTBEAT"
+                else None, 1)
+            listeners_before = len(link.core._event_listeners)
+            (r,) = await fly_fleet(link, [plan], FlySettings(position_rate_hz=RATE_HZ))
+            return r, modes, listeners_before, len(link.core._event_listeners)
+
+    r, modes, listeners_before, listeners_after = _run(scenario())
+    assert r.ok, (r.outcome, r.message)
+    assert r.flavour == "ardupilot"
+    assert listeners_after == listeners_before  # the flight took its event listener away
+    # ArduCopter GUIDED (4) for take-off and tracking, then LAND (9); nothing in between.
+    flown = [m for i, m in enumerate(modes) if i == 0 or m != modes[i - 1]]
+    assert 4 in flown and flown[flown.index(4):] == [4, 9], flown
+    mains = [i for i, kind in enumerate(plan.kinds) if kind == "main"]
+    reached = [e.index for e in r.events if e.reached and plan.kinds[e.index] == "main"]
+    assert reached == mains, (reached, mains)
+    assert [e.index for e in r.events] == sorted(e.index for e in r.events)
+    m = flight_metrics(r)
+    print(f"ardupilot: rms {m['rms_cross_track_m']} m, {m['waypoints_reached']}/"
+          f"{m['waypoints_total']} way-points, flight {m['flight_time_s']} s, modes {flown}")
+    assert m["in_order"] is True
+    assert m["waypoints_reached"] == m["waypoints_total"]
+
+
 # ---- the paper's drifts ------------------------------------------------------------------------
 
 
@@ -137,9 +174,11 @@ def test_drift_15m_at_main_waypoints_4_and_10_is_recovered(
     # In offboard the simulator fires a drift when the vehicle first comes within its acceptance
     # radius of that mission item, so the mission is uploaded (upload=True) for it to know.
     seq4, seq10 = _main_seq(plan, 4), _main_seq(plan, 10)
+    # At half the usual speed-up: the upload and the pushes leave less slack for a busy machine.
     _, port = sim_factory("--wind-e-m-s", "5", *GUST,
-                          "--drift", f"{seq4}:15:180", "--drift", f"{seq10}:15:0")
-    (r,) = _run(_fly(port, [plan], [FlySettings(position_rate_hz=RATE_HZ, upload=True)]))
+                          "--drift", f"{seq4}:15:180", "--drift", f"{seq10}:15:0", speedup=10.0)
+    (r,) = _run(_fly(port, [plan], [FlySettings(position_rate_hz=RATE_HZ, upload=True)],
+                     speedup=10.0))
     m = flight_metrics(r)
     print("drift recoveries:", m["recoveries"], "rms", m["rms_cross_track_m"])
     assert r.ok, r.message

@@ -197,6 +197,23 @@ def test_a_vehicle_is_lost_after_3_s_without_heartbeat_and_recovers_on_the_next(
         ("found", 3, 10.0), ("lost", 3, 13.0), ("recovered", 3, 21.0)]
 
 
+def test_a_removed_event_listener_gets_no_more_events() -> None:
+    link, _, events = core()
+    mine: list[LinkEvent] = []
+    link.add_event_listener(mine.append)
+    link.kick(0.0)
+    link.receive(frame(heartbeat(), 3), A1, 10.0)  # found
+    link.remove_event_listener(mine.append)
+    link.remove_event_listener(mine.append)  # a second removal is ignored
+    link.remove_event_listener(lambda _e: None)  # so is one never added
+    link.kick(13.0)
+    link.poll(13.0)  # lost
+    link.receive(frame(heartbeat(), 3), A1, 14.0)  # recovered
+    assert [e.kind for e in mine] == ["found"]
+    # The other listener still hears everything.
+    assert [e.kind for e in events] == ["found", "lost", "recovered"]
+
+
 # ---- robust parsing --------------------------------------------------------------------------
 
 
