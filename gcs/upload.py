@@ -63,7 +63,9 @@ Progress = Callable[[int, str, float], None]
 # fails 36 % of the time: six failures in a row happen once in ~460 steps, i.e. most
 # 500-item transfers. The vehicle keeps re-requesting for 5 s (PX4) / 8 s (ArduPilot), so
 # waiting longer than MAVSDK costs nothing on a good link and saves the transfer on a bad one.
-LOSSY_LINK_POLICY = TimeoutPolicy(max_retries=12)
+# The backoff stops at 0.5 s: a vehicle drops a download after 5 s without a request, and with
+# 1.5 s steps a few lost requests in a row were enough for that at 20 % loss (seen in CI).
+LOSSY_LINK_POLICY = TimeoutPolicy(max_retries=12, max_timeout_s=0.5)
 
 _ITEM_INT_FIELDS = ("seq", "frame", "command", "current", "autocontinue", "x", "y")
 _ITEM_FLOAT_FIELDS = ("param1", "param2", "param3", "param4", "z")
