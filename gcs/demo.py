@@ -13,10 +13,6 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
-import os
-import selectors
-import subprocess
-import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -25,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from gcs.errors import OperationError
+from sitl_harness.process import SimulatorProcess, SimulatorStartError
 
 log = logging.getLogger(__name__)
 
@@ -56,50 +53,6 @@ def bundled_farm() -> Path:
     return Path(str(resources.files("gcs") / "data" / BUNDLED_FARM))
 
 
-class _Simulator:
-    """``python -m sitl_harness`` as a child process; stopped on exit, whatever happens."""
-
-    def __init__(self, args: Sequence[str], log_path: Path, timeout_s: float = 20.0) -> None:
-        self._log = log_path.open("w")
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "sitl_harness", *args],
-            stdout=subprocess.PIPE,
-            stderr=self._log,
-            env=dict(os.environ, PYTHONUNBUFFERED="1"),
-        )
-        assert self.proc.stdout is not None
-        sel = selectors.DefaultSelector()
-        sel.register(self.proc.stdout, selectors.EVENT_READ)
-        buf = b""
-        deadline = time.monotonic() + timeout_s
-        try:
-            while b"running" not in buf:
-                if time.monotonic() > deadline or self.proc.poll() is not None:
-                    raise OperationError(
-                        f"the simulator did not start (see {log_path}); fix: run "
-                        "'haucs sim --help' to check it works here"
-                    )
-                if sel.select(timeout=0.2):
-                    buf += os.read(self.proc.stdout.fileno(), 65536)
-        except BaseException:
-            self.stop()
-            raise
-        finally:
-            sel.close()
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
-        if self.proc.stdout is not None:
-            self.proc.stdout.close()
-        self._log.close()
-
-
 def _free_udp_port() -> int:
     import socket
 
@@ -123,7 +76,9 @@ def run_demo(settings: DemoSettings) -> dict[str, Any]:
     out = settings.out
     farm = load_farm(settings.farm or bundled_farm())
     params = PlanParams(
-        swath_m=settings.swath_m, speed_m_s=settings.speed_m_s, alt_m=settings.alt_m,
+        swath_m=settings.swath_m,
+        speed_m_s=settings.speed_m_s,
+        alt_m=settings.alt_m,
         aups=settings.aups,
     )
     plan = plan_farm(farm, params)
@@ -134,18 +89,40 @@ def run_demo(settings: DemoSettings) -> dict[str, Any]:
     plan_path = out / "plan" / "plan.json"
     home = doc["aups"][0]["home"]
     port = _free_udp_port()
-    sim = _Simulator(
-        [
-            "--vehicles", str(settings.aups), "--home", f"{home['lat_deg']},{home['lon_deg']}",
-            "--home-spacing-m", "0", "--listen-base", "0",
-            "--gcs", f"udpout:127.0.0.1:{port}", "--speedup", f"{settings.speedup:g}",
-            "--wind-n-m-s", f"{settings.wind_n_m_s:g}", "--wind-e-m-s", f"{settings.wind_e_m_s:g}",
-            "--gust-m-s", f"{settings.gust_m_s:g}", "--gust-tau-s", f"{settings.gust_tau_s:g}",
-            "--position-rate-hz", f"{settings.rate_hz:g}", "--gcs-loss-action", "none",
-            "--seed", str(settings.seed),
-        ],
-        out / "simulator.log",
-    )
+    try:
+        sim = SimulatorProcess(
+            [
+                "--vehicles",
+                str(settings.aups),
+                "--home",
+                f"{home['lat_deg']},{home['lon_deg']}",
+                "--home-spacing-m",
+                "0",
+                "--listen-base",
+                "0",
+                "--gcs",
+                f"udpout:127.0.0.1:{port}",
+                "--speedup",
+                f"{settings.speedup:g}",
+                "--wind-n-m-s",
+                f"{settings.wind_n_m_s:g}",
+                "--wind-e-m-s",
+                f"{settings.wind_e_m_s:g}",
+                "--gust-m-s",
+                f"{settings.gust_m_s:g}",
+                "--gust-tau-s",
+                f"{settings.gust_tau_s:g}",
+                "--position-rate-hz",
+                f"{settings.rate_hz:g}",
+                "--gcs-loss-action",
+                "none",
+                "--seed",
+                str(settings.seed),
+            ],
+            stderr_path=out / "simulator.log",
+        )
+    except SimulatorStartError as exc:
+        raise OperationError(f"{exc}; fix: check that 'haucs sim --help' runs here") from None
     try:
         jobs = load_plan(plan_path)
         fly_plans = load_fly_plans(plan_path)
@@ -212,8 +189,14 @@ def _fleet_map(path: Path, flights: Sequence[Any]) -> None:
             ax.plot(e, n, "--", color=c, lw=0.8, alpha=0.7, label=f"{r.name} planned")
             track = [s for s in r.samples if s.phase == "track"]
             if track:
-                ax.plot([s.east_m for s in track], [s.north_m for s in track], "-", color=c,
-                        lw=1.2, label=f"{r.name} flown")
+                ax.plot(
+                    [s.east_m for s in track],
+                    [s.north_m for s in track],
+                    "-",
+                    color=c,
+                    lw=1.2,
+                    label=f"{r.name} flown",
+                )
         ax.set_aspect("equal")
         ax.set_xlabel("east (m)")
         ax.set_ylabel("north (m)")

@@ -33,16 +33,13 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
-import ctypes
 import json
 import math
 import os
 import platform
 import re
-import selectors
 import signal
 import socket
-import subprocess
 import sys
 import tempfile
 import time
@@ -55,66 +52,12 @@ from control_bench import bench as step_bench  # this script's sibling (tests/be
 from gcs.cli import main as haucs
 from gcs.fly import FlightResult, FlyPlan, FlySettings, fly_fleet, load_fly_plans
 from gcs.link import MavlinkLink
+from sitl_harness.process import SimulatorProcess
 
 HOME = (27.535, -80.352)
 RATE_HZ = 50.0
 LATE_LIMIT = 0.05
 _READY = re.compile(r"vehicle \d+ sysid=(\d+) compid=1 flavour=\w+ listen=udpin:([\d.]+):(\d+)")
-
-
-def _die_with_parent() -> None:
-    """In the child before exec: SIGTERM it when this process dies (Linux only)."""
-    with contextlib.suppress(Exception):
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-
-
-class Sim:
-    """The simulator as a child process, stopped by `stop` (idempotent)."""
-
-    def __init__(self, *args: str, cwd: Path) -> None:
-        self.err = (cwd / f"sim-{time.monotonic_ns()}.err").open("w")
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "sitl_harness", *args],
-            cwd=cwd, env=dict(os.environ, PYTHONUNBUFFERED="1"),
-            stdout=subprocess.PIPE, stderr=self.err,
-            preexec_fn=_die_with_parent if sys.platform == "linux" else None)
-        assert self.proc.stdout is not None
-        sel = selectors.DefaultSelector()
-        sel.register(self.proc.stdout.fileno(), selectors.EVENT_READ)
-        buf, deadline = b"", time.monotonic() + 20
-        try:
-            while time.monotonic() < deadline:
-                if sel.select(timeout=0.2):
-                    chunk = os.read(self.proc.stdout.fileno(), 65536)
-                    if not chunk:
-                        break
-                    buf += chunk
-                    if b"running" in buf:
-                        return
-        finally:
-            sel.close()
-        self.stop()
-        raise RuntimeError(f"simulator did not start: {buf!r}")
-
-    def cpu_s(self) -> float | None:
-        """User + system CPU seconds of the simulator so far (Linux /proc), else None."""
-        try:
-            fields = Path(f"/proc/{self.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            return None
-        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
-        if self.proc.stdout is not None:
-            self.proc.stdout.close()
-        self.err.close()
 
 
 def _free_port() -> int:
@@ -155,9 +98,11 @@ def small_plan(folder: Path, width_e_m: float = 30.0, height_n_m: float = 10.0) 
 def fleet_run(n: int, plan: FlyPlan, track_timeout_s: float, cwd: Path) -> dict[str, Any]:
     """Fly N copies of `plan` at once against a fresh simulator; the figures for N."""
     port = _free_port()
-    sim = Sim("--vehicles", str(n), "--home", f"{HOME[0]},{HOME[1]}", "--home-spacing-m", "0",
-              "--listen-base", "0", "--gcs", f"udpout:127.0.0.1:{port}", "--speedup", "1",
-              "--gcs-loss-action", "none", "--seed", "7", cwd=cwd)
+    sim = SimulatorProcess(
+        ["--vehicles", str(n), "--home", f"{HOME[0]},{HOME[1]}", "--home-spacing-m", "0",
+         "--listen-base", "0", "--gcs", f"udpout:127.0.0.1:{port}", "--speedup", "1",
+         "--gcs-loss-action", "none", "--seed", "7"],
+        stderr_path=cwd / f"sim-{n}.err")
     try:
         settings = FlySettings(position_rate_hz=RATE_HZ, flight_timeout_s=track_timeout_s,
                                discovery_timeout_s=20.0)

@@ -20,57 +20,19 @@ import argparse
 import asyncio
 import json
 import math
-import os
 import re
-import selectors
 import socket
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
+from sitl_harness.process import SimulatorProcess
+
 ROOT = Path(__file__).resolve().parents[2]
 HOME = (27.535, -80.352)
 _READY = re.compile(r"vehicle \d+ sysid=(\d+) compid=1 flavour=\w+ listen=udpin:([\d.]+):(\d+)")
-
-
-class Sim:
-    """The simulator as a child process."""
-
-    def __init__(self, *args: str, cwd: Path) -> None:
-        self.err = (cwd / f"sim-{time.monotonic_ns()}.err").open("w")
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "sitl_harness", "--mission-capacity", "65535", *args],
-            cwd=cwd, env=dict(os.environ, PYTHONUNBUFFERED="1"),
-            stdout=subprocess.PIPE, stderr=self.err)
-        assert self.proc.stdout is not None
-        sel = selectors.DefaultSelector()
-        sel.register(self.proc.stdout.fileno(), selectors.EVENT_READ)
-        buf, deadline = b"", time.monotonic() + 15
-        while time.monotonic() < deadline:
-            if sel.select(timeout=0.2):
-                chunk = os.read(self.proc.stdout.fileno(), 65536)
-                if not chunk:
-                    break
-                buf += chunk
-                if b"running" in buf:
-                    sel.close()
-                    return
-        sel.close()
-        self.stop()
-        raise RuntimeError(f"simulator did not start: {buf!r}")
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
-        self.err.close()
 
 
 def _free_port() -> int:
@@ -104,7 +66,10 @@ def bench_ours(n: int, loss: float, speedup: float, seed: int, cwd: Path) -> dic
 
     items = tuple(MissionItem(**r) for r in _raw_items(n))
     port = _free_port()
-    sim = Sim(*_sim_args(port, loss, speedup, seed), cwd=cwd)
+    sim = SimulatorProcess(
+        ["--mission-capacity", "65535", *_sim_args(port, loss, speedup, seed)],
+        stderr_path=cwd / f"sim-{time.monotonic_ns()}.err",
+    )
     try:
         async def run() -> dict[str, Any]:
             async with MavlinkLink(f"udpin:127.0.0.1:{port}") as link:
@@ -128,7 +93,10 @@ def bench_mavsdk(n: int, loss: float, speedup: float, seed: int, cwd: Path) -> d
 
     items = [MissionItem(**r) for r in _raw_items(n)]
     port = _free_port()
-    sim = Sim(*_sim_args(port, loss, speedup, seed), cwd=cwd)
+    sim = SimulatorProcess(
+        ["--mission-capacity", "65535", *_sim_args(port, loss, speedup, seed)],
+        stderr_path=cwd / f"sim-{time.monotonic_ns()}.err",
+    )
     cfg = mavsdk.Configuration.create_with_component_type(mavsdk.ComponentType.GROUND_STATION)
     m = mavsdk.Mavsdk(cfg)
     try:
