@@ -695,6 +695,8 @@ class _Transfer:
     operation: ClassVar[str] = ""
     # Received message types this operation reacts to -> handler method name.
     _handled: ClassVar[Mapping[str, str]] = {}
+    # The mission types this operation accepts.
+    _mission_types: ClassVar[tuple[int, ...]] = MISSION_TYPES
 
     def __init__(
         self,
@@ -702,13 +704,19 @@ class _Transfer:
         target_component: int,
         mission_type: int,
         send: Send,
-        policy: TimeoutPolicy | None,
+        policy: TimeoutPolicy | None = None,
         *,
-        rtt: RttEstimator | None,
-        source_system: int | None,
-        source_component: int | None,
-        on_done: Callable[[TransferResult], None] | None,
+        rtt: RttEstimator | None = None,
+        source_system: int | None = None,
+        source_component: int | None = None,
+        on_done: Callable[[TransferResult], None] | None = None,
     ) -> None:
+        if mission_type not in self._mission_types:
+            raise MissionValidationError(
+                f"mission_type={mission_type} must be one of {self._mission_types} to "
+                f"{self.operation}",
+                field="mission_type",
+            )
         for name, value in (
             ("target_system", target_system),
             ("target_component", target_component),
@@ -732,6 +740,10 @@ class _Transfer:
         # When the current step's message went out, while it went out only once: Karn's rule
         # takes RTT samples only from messages that were not re-sent.
         self._sent_once_at_s: float | None = None
+        self._init_state()
+
+    def _init_state(self) -> None:
+        """The operation's own starting state (its step, buffers)."""
 
     # ---- public API ---------------------------------------------------------------------------
 
@@ -1173,36 +1185,8 @@ class Download(_Transfer):
         "MISSION_ACK": "_handle_mission_ack",
     }
 
-    def __init__(
-        self,
-        target_system: int,
-        target_component: int,
-        mission_type: int,
-        send: Send,
-        policy: TimeoutPolicy | None = None,
-        *,
-        rtt: RttEstimator | None = None,
-        source_system: int | None = None,
-        source_component: int | None = None,
-        on_done: Callable[[TransferResult], None] | None = None,
-    ) -> None:
+    def _init_state(self) -> None:
         """`start` sends MISSION_REQUEST_LIST; `result.items` holds the mission when done."""
-        if mission_type not in MISSION_TYPES:
-            raise MissionValidationError(
-                f"mission_type={mission_type} must be one of {MISSION_TYPES} to download",
-                field="mission_type",
-            )
-        super().__init__(
-            target_system,
-            target_component,
-            mission_type,
-            send,
-            policy,
-            rtt=rtt,
-            source_system=source_system,
-            source_component=source_component,
-            on_done=on_done,
-        )
         self.step = DownloadStep.IDLE
         self._count: int | None = None
         self._items: list[MissionItem] = []
@@ -1345,37 +1329,10 @@ class Clear(_Transfer):
 
     operation = "clear"
     _handled: ClassVar[Mapping[str, str]] = {"MISSION_ACK": "_handle_mission_ack"}
+    _mission_types: ClassVar[tuple[int, ...]] = (*MISSION_TYPES, ALL)
 
-    def __init__(
-        self,
-        target_system: int,
-        target_component: int,
-        mission_type: int,
-        send: Send,
-        policy: TimeoutPolicy | None = None,
-        *,
-        rtt: RttEstimator | None = None,
-        source_system: int | None = None,
-        source_component: int | None = None,
-        on_done: Callable[[TransferResult], None] | None = None,
-    ) -> None:
+    def _init_state(self) -> None:
         """`start` sends MISSION_CLEAR_ALL."""
-        if mission_type not in (*MISSION_TYPES, ALL):
-            raise MissionValidationError(
-                f"mission_type={mission_type} must be one of {(*MISSION_TYPES, ALL)} to clear",
-                field="mission_type",
-            )
-        super().__init__(
-            target_system,
-            target_component,
-            mission_type,
-            send,
-            policy,
-            rtt=rtt,
-            source_system=source_system,
-            source_component=source_component,
-            on_done=on_done,
-        )
         self.step = ClearStep.IDLE
 
     @property
