@@ -14,7 +14,9 @@ of the calling task propagates, after the vehicle was told to hold and land). In
    (MAV_CMD_SET_MESSAGE_INTERVAL); optionally (``upload``, always for ``auto``) upload the
    mission with `gcs.upload.upload_and_verify` and refuse to go on unless it verified;
 2. offboard controllers (smc, smc-fixed, p): (ArduPilot: GUIDED first) arm, MAV_CMD_NAV_TAKEOFF
-   to the plan's altitude (PX4 takes param7 as AMSL), wait until within ``alt_tolerance_m``;
+   to the plan's altitude (PX4 takes param7 as AMSL), wait until within ``alt_tolerance_m``
+   (a vehicle already armed in the air, e.g. holding after a ground station restart, is taken
+   over where it is: no take-off);
    stream zero-velocity setpoints for ``prestream_s`` (> 1 s) of *vehicle* time, then switch to
    OFFBOARD (PX4 custom mode 393216; ArduPilot is in GUIDED already);
 3. on every GLOBAL_POSITION_INT of that vehicle (vehicle time from ``time_boot_ms``, so the loop
@@ -30,14 +32,20 @@ own mission; positions are logged the same way (MISSION_ITEM_REACHED gives the w
 
 Failures, each ends commanding at once and is reported in `FlightResult.outcome`:
 
-- ``operator``: the vehicle left OFFBOARD / GUIDED (or AUTO) while we were commanding and the
-  loop was running: a pilot took over; we send nothing more.
-- ``failsafe``: it left OFFBOARD after our setpoints paused longer than ``stall_s`` (the
-  vehicle's COM_OF_LOSS_T, 1.0 s): its offboard-loss failsafe acted; reported when the loop
-  resumes, with the gap and the mode the vehicle chose. We send nothing more.
-- ``link-lost``: the link declared the vehicle lost: we stop commanding and let its failsafe
-  act; if it comes back still in OFFBOARD the loop resumes (the controller clamps the gap), else
-  the flight ends here.
+- ``operator``: the vehicle left OFFBOARD / GUIDED (or AUTO) while we were commanding, the
+  loop was running and the link was up: a pilot took over; we send nothing more.
+- a failsafe: the vehicle left OFFBOARD during a link outage (the link declared it lost, or its
+  heartbeats paused for more than ``outage_s``) or after our setpoints paused longer than
+  ``stall_s`` (the vehicle's COM_OF_LOSS_T, 1.0 s, e.g. this process was paused). We stop
+  commanding and let the vehicle's failsafe act (hold, RTL or land); it is reported with the
+  gap and the mode the vehicle chose. With ``resume`` (the default), once the link is back and
+  the vehicle is still armed in the air, the loop streams setpoints again for ``prestream_s``,
+  switches back to OFFBOARD / GUIDED and goes on along the path from where the controller's
+  reference stood (nothing is skipped). It ends the flight as ``link-lost`` (or ``failsafe``
+  after a stall) when the link stays away for ``resume_timeout_s``, the vehicle landed or
+  disarmed meanwhile, or ``resume`` is off.
+- ``diverted``: the owner asked (`FlightControl.divert`) to leave the path for a point, e.g. a
+  protective way-point on the water in high wind: the vehicle flew there, landed and disarmed.
 - ``failed``: a command was refused or timed out, or a phase exceeded its deadline.
 - ``cancelled``: the task was cancelled (Ctrl-C): setpoints stop, the vehicle is switched to
   hold (AUTO.LOITER / LOITER), then told to land where it is; the cancellation re-raises.
@@ -80,6 +88,7 @@ log = logging.getLogger(__name__)
 
 __all__ = [
     "CONTROLLERS",
+    "FlightControl",
     "FlightResult",
     "FlightSample",
     "FlyPlan",
@@ -246,6 +255,9 @@ class FlySettings:
     alt_gain_1_s: float = 1.0  # vz = -gain (alt_target - alt), clipped to max_vz_m_s
     max_vz_m_s: float = 1.0
     stall_s: float = 1.0  # a setpoint gap longer than this trips the vehicle (COM_OF_LOSS_T)
+    outage_s: float = 2.0  # a heartbeat gap longer than this (1 Hz beats) was a link outage
+    resume: bool = True  # after a failsafe, take the vehicle back and go on along the path
+    resume_timeout_s: float = 60.0  # how long to wait for the link to come back
     flight_timeout_s: float = 1800.0
     land_timeout_s: float = 120.0
     gains: SmcGains = field(default_factory=SmcGains)
@@ -276,6 +288,8 @@ class FlySettings:
             "alt_gain_1_s",
             "max_vz_m_s",
             "stall_s",
+            "outage_s",
+            "resume_timeout_s",
             "flight_timeout_s",
             "land_timeout_s",
         ):
@@ -320,6 +334,23 @@ class FlyStatus:
     waypoints_total: int
     cross_track_m: float
     w_hat_n_e_m_s: Vec2
+    position_n_e_m: Vec2 | None = None  # last position in the plan's frame
+    alt_m: float = math.nan  # above home
+
+
+class FlightControl:
+    """Requests from the owner of a running `fly` (e.g. the ground station) to the flight."""
+
+    def __init__(self) -> None:
+        self.divert_n_e_m: Vec2 | None = None
+        self._wake: Callable[[], None] | None = None
+
+    def divert(self, point_n_e_m: Vec2) -> None:
+        """Leave the path for ``point_n_e_m`` (plan frame) as soon as the loop is tracking,
+        then land there and disarm; the flight ends as ``diverted``."""
+        self.divert_n_e_m = point_n_e_m
+        if self._wake is not None:
+            self._wake()
 
 
 @dataclass(frozen=True, slots=True)
@@ -330,7 +361,7 @@ class FlightResult:
     name: str
     controller: str
     flavour: str | None
-    outcome: str  # landed | operator | failsafe | link-lost | failed | cancelled
+    outcome: str  # landed | diverted | operator | failsafe | link-lost | failed | cancelled
     message: str
     waypoints_n_e_m: tuple[Vec2, ...]
     kinds: tuple[str, ...]
@@ -366,6 +397,7 @@ class _Flight:
     plan: FlyPlan
     settings: FlySettings
     on_status: Callable[[FlyStatus], None] | None
+    control: FlightControl | None = None
     compid: int = 1
     flavour: str = "px4"
     custom_mode: int | None = None
@@ -375,9 +407,20 @@ class _Flight:
     pos_n_e_m: Vec2 | None = None
     alt_m: float = 0.0
     amsl_m: float = 0.0
-    phase: str = "idle"  # idle | prestream | track | auto | land | stopped
+    phase: str = "idle"  # idle | prestream | track | suspended | auto | land | stopped
     lost: bool = False
     stop: _Abort | None = None
+    suspended: _Abort | None = None  # the failsafe that interrupted tracking (to resume)
+    heartbeats: int = 0
+    heartbeats_at_suspend: int = 0
+    last_heartbeat_clock_s: float | None = None
+    heartbeat_gap_s: float = 0.0
+    position_step_s: float = 0.0  # vehicle time between the last two positions
+    outage_gap_s: float = 0.0  # the last setpoint gap caused by positions not arriving
+    outage_gap_clock_s: float | None = None
+    resumes: int = 0
+    diverted: bool = False
+    plan_events: tuple[WaypointEvent, ...] | None = None  # frozen when diverted
     controller: PathController | None = None
     state: ControlState | None = None
     n_prefix: int = 0  # 1 when a start point was put before the plan's way-points
@@ -445,6 +488,11 @@ class _Flight:
         elif kind == "HEARTBEAT":
             if msg.get_srcComponent() != self.compid:
                 return
+            clock = self.link.clock()
+            if self.last_heartbeat_clock_s is not None:
+                self.heartbeat_gap_s = clock - self.last_heartbeat_clock_s
+            self.last_heartbeat_clock_s = clock
+            self.heartbeats += 1
             self.custom_mode = int(msg.custom_mode)
             self.armed = bool(int(msg.base_mode) & _ARMED)
             self._check_mode()
@@ -485,19 +533,32 @@ class _Flight:
         if self.stop is not None:
             return
         if self.phase == "track" and not self.in_offboard():
-            if self.lost or self._recent_stall():
-                how = (
-                    "link loss"
-                    if self.lost
-                    else (f"a {self.last_gap_s:.2f} s setpoint gap (> {self.settings.stall_s:g} s)")
+            s = self.settings
+            recent_outage_s = self.outage_gap_s if self._recent(self.outage_gap_clock_s) else 0.0
+            outage_s = max(self.heartbeat_gap_s, recent_outage_s)
+            outage = self.lost or self.heartbeat_gap_s > s.outage_s or recent_outage_s > s.stall_s
+            if self._recent_stall() or outage:
+                if self._recent_stall():
+                    how = f"a {self.last_gap_s:.2f} s setpoint gap (> {s.stall_s:g} s)"
+                    outcome = "failsafe"
+                else:
+                    how = (
+                        "link loss"
+                        if self.lost
+                        else f"a {outage_s:.1f} s link outage"
+                    )
+                    outcome = "link-lost"
+                what = (
+                    f"the vehicle left offboard for {self.mode_name()} after {how}: its "
+                    "failsafe acted"
                 )
-                self.stop = _Abort(
-                    "failsafe" if not self.lost else "link-lost",
-                    (
-                        f"the vehicle left offboard for {self.mode_name()} after {how}: its "
-                        "offboard-loss failsafe acted; no longer commanding"
-                    ),
-                )
+                if s.resume:
+                    self.suspended = _Abort(outcome, what)
+                    self.heartbeats_at_suspend = self.heartbeats
+                    self.phase = "suspended"
+                    self.note(f"{what}; not commanding until the link is back, then resuming")
+                    return
+                self.stop = _Abort(outcome, f"{what}; no longer commanding")
             else:
                 self.stop = _Abort(
                     "operator",
@@ -519,18 +580,17 @@ class _Flight:
             self.phase = "stopped"
             self.note(self.stop.message)
 
+    def _recent(self, clock_s: float | None) -> bool:
+        return clock_s is not None and self.link.clock() - clock_s < 5.0
+
     def _recent_stall(self) -> bool:
-        now = self.link.clock()
-        return (
-            self.last_gap_s > self.settings.stall_s
-            and self.last_gap_clock_s is not None
-            and now - self.last_gap_clock_s < 5.0
-        )
+        return self.last_gap_s > self.settings.stall_s and self._recent(self.last_gap_clock_s)
 
     def _on_position(self, msg: Any, now_s: float) -> None:
         t = int(msg.time_boot_ms) / 1000.0
         if self.t_s is not None and t <= self.t_s:
             return  # duplicate or reordered
+        self.position_step_s = t - self.t_s if self.t_s is not None else 0.0
         self.t_s = t
         pos = self.plan.to_local(msg.lat / 1e7, msg.lon / 1e7)
         self.pos_n_e_m = pos
@@ -560,6 +620,8 @@ class _Flight:
 
     def _track(self, t: float, pos: Vec2, now_s: float) -> None:
         assert self.controller is not None and self.state is not None
+        if self.control is not None and self.control.divert_n_e_m is not None and not self.diverted:
+            self._divert(pos, self.control.divert_n_e_m)
         cmd, self.state, d = self.controller.step(t, pos, self.state)
         self._send_velocity(t, cmd, now_s)
         self.samples.append(
@@ -579,6 +641,20 @@ class _Flight:
         if d.done and not self.done:
             self.done = True
             self._wake()
+
+    def _divert(self, pos: Vec2, point: Vec2) -> None:
+        """Replace the rest of the path by a leg to `point`, keeping the wind estimate."""
+        assert self.controller is not None and self.state is not None
+        self.plan_events = self.events()
+        self.diverted = True
+        self.done = False
+        pts = [pos, point] if math.hypot(point[0] - pos[0], point[1] - pos[1]) > 0.5 else [
+            pos,
+            (pos[0] + 0.5, pos[1]),
+        ]
+        self.controller = replace(self.controller, path=ReferencePath.build(pts, ["main", "main"]))
+        self.state = self.controller.initial_state(w_hat_n_e_m_s=self.state.w_hat_n_e_m_s)
+        self.note(f"diverted to ({point[0]:.1f}, {point[1]:.1f}) m north/east: landing there")
 
     def _send_velocity(self, t: float, v_n_e: Vec2, now_s: float) -> None:
         s = self.settings
@@ -611,7 +687,12 @@ class _Flight:
             gap = clock - self.last_send_clock_s
             self.max_gap_s = max(self.max_gap_s, gap)
             if gap > s.stall_s:
-                self.last_gap_s, self.last_gap_clock_s = gap, clock
+                # Positions that waited for us (small vehicle-time step): this loop stalled.
+                # Positions that did not arrive (a step as long as the gap): the link did.
+                if self.position_step_s < s.stall_s:
+                    self.last_gap_s, self.last_gap_clock_s = gap, clock
+                else:
+                    self.outage_gap_s, self.outage_gap_clock_s = gap, clock
                 self.note(
                     f"setpoints paused for {gap:.2f} s (vehicle failsafe after {s.stall_s:g} s)"
                 )
@@ -637,10 +718,14 @@ class _Flight:
                 len(self.plan.waypoints_n_e_m),
                 last.cross_track_m if last is not None else math.nan,
                 (last.w_hat_n_m_s, last.w_hat_e_m_s) if last is not None else (math.nan, math.nan),
+                self.pos_n_e_m,
+                self.alt_m,
             )
         )
 
     def events(self) -> tuple[WaypointEvent, ...]:
+        if self.plan_events is not None:
+            return self.plan_events
         if self.state is None:
             return tuple(self.auto_events)
         out = []
@@ -771,9 +856,17 @@ class _Flight:
         else:
             await self._fly_offboard()
 
+    def airborne(self) -> bool:
+        return self.armed and self.alt_m > self.settings.alt_tolerance_m and (
+            self.landed_state != _ON_GROUND
+        )
+
     async def _takeoff(self) -> None:
         s = self.settings
         self.takeoff_t_s = self.t_s
+        if self.airborne():
+            self.note(f"already in the air at {self.alt_m:.1f} m ({self.mode_name()}): taking over")
+            return
         if self.flavour == "ardupilot":
             await self.set_mode((0, 0), _AP_GUIDED, "GUIDED mode")
             await self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), "arm")
@@ -822,12 +915,9 @@ class _Flight:
         self.controller = PathController(ReferencePath.build(pts, kinds), s.gains, ref, variant)
         self.state = self.controller.initial_state()
 
-    async def _fly_offboard(self) -> None:
+    async def _engage(self) -> None:
+        """Stream zero velocity for > 1 s of vehicle time, then switch to OFFBOARD / GUIDED."""
         s = self.settings
-        await self._takeoff()
-        assert self.pos_n_e_m is not None
-        self._build_controller(self.pos_n_e_m)
-        # Stream zero velocity for > 1 s of vehicle time before asking for OFFBOARD.
         self.phase = "prestream"
         start = self.t_s
         assert start is not None
@@ -836,16 +926,57 @@ class _Flight:
             s.prestream_s + 5.0,
             "setpoint pre-stream",
         )
-        if self.flavour != "ardupilot":
+        if not self.in_offboard():  # ArduPilot is in GUIDED from the take-off
             await self.set_mode(_PX4_OFFBOARD, _AP_GUIDED, "OFFBOARD mode")
         await self.wait(self.in_offboard, 5.0, "vehicle reports OFFBOARD")
-        self.tracking_t_s = self.t_s
+        if self.tracking_t_s is None:
+            self.tracking_t_s = self.t_s
         self.phase = "track"
+
+    async def _await_resume(self) -> None:
+        """After a failsafe: wait for the link and a fresh heartbeat; the vehicle must still be
+        armed in the air. Raises the failsafe's `_Abort` when it cannot go on."""
+        s = self.settings
+        why = self.suspended
+        assert why is not None
+        try:
+            await self.wait(
+                lambda: not self.lost and self.heartbeats > self.heartbeats_at_suspend,
+                s.resume_timeout_s,
+                "link back",
+            )
+        except _Abort as exc:
+            if exc.outcome != "failed":
+                raise
+            raise _Abort(
+                why.outcome, f"{why.message}; the link stayed away for {s.resume_timeout_s:g} s"
+            ) from None
+        if not self.airborne():
+            raise _Abort(
+                why.outcome,
+                f"{why.message}; it is on the ground ({self.mode_name()}): not resuming",
+            )
+        self.suspended = None
+        self.resumes += 1
+        self.note(f"link back, vehicle in {self.mode_name()} at {self.alt_m:.1f} m: resuming")
+
+    async def _fly_offboard(self) -> None:
+        s = self.settings
+        await self._takeoff()
+        assert self.pos_n_e_m is not None
+        self._build_controller(self.pos_n_e_m)
         self.note(f"tracking with {s.controller}")
-        await self.wait(lambda: self.done, s.flight_timeout_s, "path tracking")
+        while True:
+            await self._engage()
+            await self.wait(
+                lambda: self.done or self.phase == "suspended", s.flight_timeout_s, "path tracking"
+            )
+            if self.done:
+                break
+            await self._await_resume()
         self.phase = "land"
         assert self.pos_n_e_m is not None
-        self.note("path done: landing")
+        self.note("diverted point reached: landing" if self.diverted else "path done: landing")
         lat_lon = self.plan.georef.point_to_geo(self.pos_n_e_m[1], self.pos_n_e_m[0])
         await self.command(
             M.MAV_CMD_NAV_LAND, (0.0, 0.0, 0.0, math.nan, lat_lon[1], lat_lon[0], 0.0), "land"
@@ -939,14 +1070,20 @@ async def fly(
     settings: FlySettings | None = None,
     *,
     on_status: Callable[[FlyStatus], None] | None = None,
+    control: FlightControl | None = None,
 ) -> FlightResult:
-    """Fly one AUP's plan on `link` (see the module docstring); always returns a result."""
+    """Fly one AUP's plan on `link` (see the module docstring); always returns a result.
+    `control` lets the caller divert the flight while it runs."""
     s = settings if settings is not None else FlySettings()
-    flight = _Flight(link, plan, s, on_status)
+    flight = _Flight(link, plan, s, on_status, control)
+    if control is not None:
+        control._wake = flight._wake
     link.core.add_listener(flight.on_message, plan.sysid)
     link.core.add_event_listener(flight.on_link_event)
     try:
         await flight.run()
+        if flight.diverted:
+            return flight.result("diverted", f"{plan.name}: diverted, landed and disarmed there")
         return flight.result("landed", f"{plan.name}: flight done, landed and disarmed")
     except _Abort as exc:
         flight.phase = "stopped"

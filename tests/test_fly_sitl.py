@@ -231,8 +231,14 @@ def test_adaptive_smc_has_the_lowest_rms_in_cross_wind(
 # ---- failures ----------------------------------------------------------------------------------
 
 
+def _mains_in_order(plan: FlyPlan, r: FlightResult) -> list[int]:
+    """Indices of the main way-points the flight reached, in the order it reached them."""
+    return [e.index for e in r.events if e.reached and plan.kinds[e.index] == "main"]
+
+
+@pytest.mark.parametrize("resume", [True, False], ids=["resumes", "stops"])
 def test_stalled_loop_trips_the_vehicle_failsafe_and_is_reported(
-        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]) -> None:
+        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]], resume: bool) -> None:
     plan = load_fly_plans(_pond(tmp_path, 60, 40))[0]
     _, port = sim_factory("--wind-e-m-s", "3")
     stalled: list[float] = []
@@ -243,10 +249,9 @@ def test_stalled_loop_trips_the_vehicle_failsafe_and_is_reported(
             stalled.append(st.t_s)
             time.sleep(2.0 / SPEEDUP)
 
-    (r,) = _run(_fly(port, [plan], [FlySettings(position_rate_hz=RATE_HZ)], on_status))
+    settings = FlySettings(position_rate_hz=RATE_HZ, resume=resume)
+    (r,) = _run(_fly(port, [plan], [settings], on_status))
     assert stalled
-    assert r.outcome == "failsafe", (r.outcome, r.message)
-    assert "setpoint gap" in r.message
     hold = next(n for n in r.notices if "Offboard lost" in n.text)
     # The last setpoint before the stall answered the position stamped stalled[0] (the status
     # callback runs after the send); the hold is stamped with the last position before the
@@ -254,7 +259,72 @@ def test_stalled_loop_trips_the_vehicle_failsafe_and_is_reported(
     gap_s = hold.t_s - stalled[0]
     print(f"vehicle held {gap_s:.2f} s after the last setpoint")
     assert 1.0 - 1.0 / RATE_HZ <= gap_s <= 1.0 + 2.0 / RATE_HZ
-    assert r.samples[-1].t_s < hold.t_s + 1.0  # commanding stopped on return
+    failsafe = next(n for n in r.notices if "failsafe acted" in n.text)
+    assert "setpoint gap" in failsafe.text
+    if resume:
+        assert r.outcome == "landed", (r.outcome, r.message)
+        assert any("resuming" in n.text for n in r.notices)
+        n_main = plan.kinds.count("main")
+        assert _mains_in_order(plan, r) == sorted(_mains_in_order(plan, r))
+        assert len(_mains_in_order(plan, r)) == n_main
+    else:
+        assert r.outcome == "failsafe", (r.outcome, r.message)
+        assert "setpoint gap" in r.message
+        assert r.samples[-1].t_s < hold.t_s + 1.0  # commanding stopped on return
+
+
+@pytest.mark.parametrize("outage_s", [2.5, 8.0], ids=["short", "long-rtl"])
+def test_link_outage_lets_the_failsafe_act_then_resumes_the_path(
+        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]],
+        outage_s: float) -> None:
+    """A radio outage at the ground station (both directions) of `outage_s` vehicle seconds,
+    in 3 m/s cross wind: the vehicle holds after 1 s without setpoints. Short: shorter than the
+    link's 3 s loss detection, found by the heartbeat gap. Long: the link declares the vehicle
+    lost after 3 s, and it goes RTL after 5 s without our heartbeat. When the link is back the
+    loop takes it back to OFFBOARD and flies on, skipping no way-point."""
+    plan = load_fly_plans(_pond(tmp_path, 60, 40))[0]
+    _, port = sim_factory("--wind-e-m-s", "3", "--gcs-loss-action", "rtl",
+                          "--gcs-loss-timeout-s", "5")
+
+    async def scenario() -> tuple[FlightResult, float]:
+        async with MavlinkLink(f"udpin:127.0.0.1:{port}", time_scale=SPEEDUP) as link:
+            core = link.core
+            window: list[float] = []  # [start, end] on the link's clock
+            receive, send_bytes = core.receive, core._send_bytes
+
+            def cut() -> bool:
+                return bool(window) and window[0] <= link.clock() < window[1]
+
+            # The outage: what the antenna would neither hear nor send.
+            core.receive = lambda data, addr, now: [] if cut() else receive(data, addr, now)
+            core._send_bytes = lambda data, addr: None if cut() else send_bytes(data, addr)
+
+            def on_status(st: FlyStatus) -> None:
+                if st.phase == "track" and st.t_s > 15.0 and not window:
+                    window.extend((link.clock(), link.clock() + outage_s))
+
+            (r,) = await fly_fleet(link, [plan], FlySettings(position_rate_hz=RATE_HZ),
+                                   on_status=on_status)
+            assert window
+            return r, window[1]
+
+    r, _end = _run(scenario())
+    texts = [n.text for n in r.notices]
+    print("\n".join(f"{n.t_s:7.2f} {n.text}" for n in r.notices))
+    assert r.outcome == "landed", (r.outcome, r.message)
+    assert any("link lost" in t for t in texts) == (outage_s > 3.0)
+    failsafe = next(t for t in texts if "failsafe acted" in t)
+    assert ("link loss" if outage_s > 3.0 else "link outage") in failsafe
+    assert not any("operator" in t for t in texts)
+    resumed = next(n for n in r.notices if "resuming" in n.text)
+    mains = _mains_in_order(plan, r)
+    assert mains == sorted(mains) and len(mains) == plan.kinds.count("main")
+    # Back on the path: within 1 m of the line, some time after the resume (reported).
+    after = [smp for smp in r.samples if smp.phase == "track" and smp.t_s > resumed.t_s]
+    back = next(smp.t_s for smp in after if abs(smp.cross_track_m) < 1.0)
+    print(f"outage {outage_s:g} s: back within 1 m of the path {back - resumed.t_s:.2f} s "
+          "after the resume")
+    assert back - resumed.t_s < 15.0
 
 
 def test_pilot_mode_change_stops_commanding(
