@@ -22,8 +22,8 @@ from typing import NoReturn
 from pymavlink.dialects.v20 import common as mavlink2
 
 from sitl_harness.faults import FaultSettings
-from sitl_harness.physics import DriftEvent, VehicleLimits, WindSettings
-from sitl_harness.sim import SimSettings, Simulation, VehicleAddress, serve
+from sitl_harness.physics import DriftEvent, VehicleLimits, WindSettings, WindStep
+from sitl_harness.sim import SimSettings, Simulation, VehicleAddress, VehicleFailure, serve
 from sitl_harness.transport import Address
 
 __all__ = ["main"]
@@ -41,11 +41,12 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _float(name: str, text: str, *, lo: float | None = None, hi: float | None = None,
-           lo_open: bool = False) -> float:
+           lo_open: bool = False, example: str | None = None) -> float:
     try:
         value = float(text)
     except ValueError:
-        raise UsageError(f"{name}={text!r} is not a number; give e.g. {name} 1.5") from None
+        raise UsageError(f"{name}={text!r} is not a number; give e.g. "
+                         f"{example or f'{name} 1.5'}") from None
     if not math.isfinite(value):
         raise UsageError(f"{name}={text!r} must be a finite number")
     if lo is not None and (value <= lo if lo_open else value < lo):
@@ -105,6 +106,44 @@ def _parse_drift(text: str) -> DriftEvent:
     return DriftEvent(seq, dist, az, dur)
 
 
+def _parse_wind_steps(texts: Sequence[str]) -> tuple[WindStep, ...]:
+    """Every ``--wind-step T_S:N_M_S,E_M_S``, checked to be in increasing time order."""
+    example = "--wind-step 60:3,-1"
+    steps: list[WindStep] = []
+    for text in texts:
+        t_text, sep, wind_text = text.partition(":")
+        n_text, comma, e_text = wind_text.partition(",")
+        if not (sep and comma):
+            raise UsageError(f"--wind-step={text!r} must be T_S:N_M_S,E_M_S (e.g. {example}: "
+                             "from 60 s the mean wind is 3 m/s towards north, 1 m/s towards west)")
+        step = WindStep(_float("--wind-step time", t_text, lo=0.0, example=example),
+                        _float("--wind-step north", n_text, example=example),
+                        _float("--wind-step east", e_text, example=example))
+        if steps and step.t_s <= steps[-1].t_s:
+            raise UsageError(f"--wind-step={text!r} comes after a step at {steps[-1].t_s:g} s; "
+                             "give the steps in increasing time order")
+        steps.append(step)
+    return tuple(steps)
+
+
+def _parse_failure(text: str, vehicles: int) -> VehicleFailure:
+    """One ``--fail INDEX:T_S``, INDEX within the ``vehicles`` simulated."""
+    example = "--fail 1:30"
+    index_text, sep, t_text = text.partition(":")
+    if not sep:
+        raise UsageError(f"--fail={text!r} must be INDEX:T_S (e.g. {example}: vehicle 1 fails "
+                         "30 s after the start)")
+    try:
+        index = int(index_text)
+    except ValueError:
+        raise UsageError(f"--fail={text!r}: vehicle index {index_text!r} is not an integer; "
+                         f"give INDEX:T_S (e.g. {example})") from None
+    if not 0 <= index < vehicles:
+        raise UsageError(f"--fail={text!r}: vehicle index {index} must be within "
+                         f"0..{vehicles - 1} (0-based, below --vehicles={vehicles})")
+    return VehicleFailure(index, _float("--fail time", t_text, lo=0.0, example=example))
+
+
 def _parse_key(text: str) -> bytes:
     try:
         key = bytes.fromhex(text)
@@ -134,10 +173,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--wind-e-m-s", default="0", help="mean wind towards east (m/s)")
     p.add_argument("--gust-m-s", default="0", help="gust intensity (std dev, m/s)")
     p.add_argument("--gust-tau-s", default="5", help="gust correlation time (s)")
+    p.add_argument("--wind-step", action="append", default=[],
+                   help="T_S:N_M_S,E_M_S: from sim time T_S (s since start) the mean wind is "
+                        "(N, E) m/s, gusts on top; repeatable, in increasing time order")
     p.add_argument("--gps-noise-m", default="0", help="std dev of reported position noise (m)")
     p.add_argument("--max-speed-m-s", default="12", help="vehicle airspeed limit (m/s)")
     p.add_argument("--drift", action="append", default=[],
                    help="SEQ:DISTANCE_M:AZIMUTH_DEG[:DURATION_S], repeatable")
+    p.add_argument("--fail", action="append", default=[],
+                   help="INDEX:T_S: vehicle INDEX (0-based) dies at sim time T_S and goes "
+                        "silent (its port stays bound); repeatable")
     p.add_argument("--loss", default="0", help="packet loss probability, each direction")
     p.add_argument("--duplicate", default="0", help="packet duplication probability")
     p.add_argument("--reorder", default="0", help="packet reordering probability")
@@ -224,7 +269,9 @@ def parse_settings(argv: Sequence[str]) -> tuple[SimSettings, dict[str, object]]
                                   lo_open=True),
         drift_events=tuple(_parse_drift(d) for d in a.drift),
         stream_overrides_s=overrides,
-        mission_capacity_items=_int("--mission-capacity", a.mission_capacity, 1, 65535))
+        mission_capacity_items=_int("--mission-capacity", a.mission_capacity, 1, 65535),
+        wind_steps=_parse_wind_steps(a.wind_step),
+        failures=tuple(_parse_failure(f, vehicles) for f in a.fail))
     shell: dict[str, object] = {
         "listen_host": a.listen_host, "listen_base": listen_base,
         "gcs": _parse_address(a.gcs),

@@ -5,6 +5,8 @@ velocity (relative to the air); it follows the commanded velocity through a firs
 speed, climb/descent and acceleration limits. Gusts are a seeded first-order Gauss-Markov process
 per axis, discretised exactly (so their statistics do not depend on ``dt``). A scripted drift
 (``push``) displaces the vehicle by exactly D metres over a short time, on top of everything else.
+The mean wind can change mid-flight (``set_mean_wind``, for scripted ``WindStep`` events); the
+gusts carry on unchanged on top of it.
 Wind only acts while airborne; reaching altitude 0 while descending is a landing (on ground or on
 water alike). Positions are metres in a local NED frame around home; ``LocalTangentPlane``
 converts to latitude/longitude.
@@ -12,6 +14,7 @@ converts to latitude/longitude.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import random
 from dataclasses import dataclass
@@ -23,11 +26,19 @@ __all__ = [
     "LocalTangentPlane",
     "VehicleLimits",
     "WindSettings",
+    "WindStep",
 ]
 
 # WGS84 ellipsoid, for the radii of curvature of the tangent plane.
 _WGS84_A_M = 6378137.0
 _WGS84_E2 = 6.69437999014e-3
+
+
+def _require_finite(obj: object, *names: str) -> None:
+    """ValueError naming the first of ``obj``'s fields ``names`` that is NaN or infinite."""
+    for name in names:
+        if not math.isfinite(getattr(obj, name)):
+            raise ValueError(f"{name}={getattr(obj, name)} must be a finite number")
 
 
 @dataclass(frozen=True, slots=True)
@@ -40,13 +51,27 @@ class WindSettings:
     gust_tau_s: float = 5.0
 
     def __post_init__(self) -> None:
-        for name in ("w0_n_m_s", "w0_e_m_s", "gust_sigma_m_s", "gust_tau_s"):
-            if not math.isfinite(getattr(self, name)):
-                raise ValueError(f"{name}={getattr(self, name)} must be a finite number")
+        _require_finite(self, "w0_n_m_s", "w0_e_m_s", "gust_sigma_m_s", "gust_tau_s")
         if self.gust_sigma_m_s < 0:
             raise ValueError(f"gust_sigma_m_s={self.gust_sigma_m_s} must be >= 0")
         if self.gust_tau_s <= 0:
             raise ValueError(f"gust_tau_s={self.gust_tau_s} must be > 0")
+
+
+@dataclass(frozen=True, slots=True)
+class WindStep:
+    """From sim time ``t_s`` (seconds since the simulator started) on, the mean wind is
+    (``w0_n_m_s``, ``w0_e_m_s``) m/s towards north/east; gusts continue on top (like changing
+    ArduPilot SITL's SIM_WIND_* parameters mid-flight)."""
+
+    t_s: float
+    w0_n_m_s: float
+    w0_e_m_s: float
+
+    def __post_init__(self) -> None:
+        _require_finite(self, "t_s", "w0_n_m_s", "w0_e_m_s")
+        if self.t_s < 0:
+            raise ValueError(f"t_s={self.t_s} must be >= 0 (seconds since the simulator started)")
 
 
 @dataclass(frozen=True, slots=True)
@@ -194,6 +219,10 @@ class Kinematics:
     def wind_n_e(self) -> tuple[float, float]:
         """Current total wind W = w0 + gust (m/s, towards north/east)."""
         return (self.wind.w0_n_m_s + self._gust_n.value, self.wind.w0_e_m_s + self._gust_e.value)
+
+    def set_mean_wind(self, w0_n_m_s: float, w0_e_m_s: float) -> None:
+        """From now on the mean wind is (w0_n_m_s, w0_e_m_s) m/s; the gusts are unchanged."""
+        self.wind = dataclasses.replace(self.wind, w0_n_m_s=w0_n_m_s, w0_e_m_s=w0_e_m_s)
 
     def ground_velocity(self) -> tuple[float, float, float]:
         """Velocity over ground (m/s, NED), excluding scripted pushes."""

@@ -8,6 +8,13 @@ injector). Sim time is ``steps / physics_hz`` exactly; nothing in here reads a w
 test can run minutes of flight in milliseconds. Vehicle i has sysid ``sysid_base + i``, compid 1,
 home ``home_spacing_m * i`` metres east of the given home, and its own gust and fault seeds.
 
+Scripted events run on the same clock; one at ``t_s`` takes effect in the first physics step
+whose time is >= ``t_s`` (the wind of a step, like its gusts, is the wind at the step's end). A
+``WindStep`` sets the mean wind of every vehicle. A ``VehicleFailure`` kills one vehicle (dead
+battery, crash): from then on it neither steps, nor sends, nor takes input (datagrams it sent
+before and the fault injector still holds back are in flight and still arrive); the shell keeps
+its socket bound, and the other vehicles carry on.
+
 ``serve()`` is the thin shell: one UDP endpoint per vehicle, a single asyncio loop that keeps sim
 time at ``speedup`` times wall time (falling behind rather than skipping physics when the CPU
 cannot keep up), flushing outgoing datagrams after every step and every received datagram.
@@ -16,9 +23,12 @@ cannot keep up), flushing outgoing datagrams after every step and every received
 from __future__ import annotations
 
 import asyncio
+import itertools
 import logging
+import math
 import random
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,13 +42,32 @@ from sitl_harness.physics import (
     LocalTangentPlane,
     VehicleLimits,
     WindSettings,
+    WindStep,
 )
 from sitl_harness.signing import TimestampStore
 from sitl_harness.transport import Address, MavlinkCodec, UdpEndpoint
 
-__all__ = ["SimSettings", "SimVehicle", "Simulation", "VehicleAddress", "serve"]
+__all__ = ["SimSettings", "SimVehicle", "Simulation", "VehicleAddress", "VehicleFailure", "serve"]
 
 _log = logging.getLogger(__name__)
+
+# Sim times are sums of float steps: an event or a wake-up this close to a step counts as due.
+_TIME_EPS_S = 1e-9
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleFailure:
+    """Vehicle ``index`` (0-based) fails at sim time ``t_s`` (seconds since the start)."""
+
+    index: int
+    t_s: float
+
+    def __post_init__(self) -> None:
+        if self.index < 0:
+            raise ValueError(f"index={self.index} must be >= 0 (vehicles are numbered from 0)")
+        if not (math.isfinite(self.t_s) and self.t_s >= 0):
+            raise ValueError(f"t_s={self.t_s} must be a finite number >= 0 (seconds since the "
+                             "simulator started)")
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,6 +94,8 @@ class SimSettings:
     drift_events: tuple[DriftEvent, ...] = ()
     stream_overrides_s: tuple[tuple[int, float | None], ...] = ()
     mission_capacity_items: int = 1000
+    wind_steps: tuple[WindStep, ...] = ()  # in increasing time order
+    failures: tuple[VehicleFailure, ...] = ()
 
     def __post_init__(self) -> None:
         if not 1 <= self.vehicles <= 250:
@@ -74,6 +105,13 @@ class SimSettings:
                 f"sysid_base={self.sysid_base} with {self.vehicles} vehicles leaves 1..255")
         if not 1.0 <= self.physics_hz <= 1000.0:
             raise ValueError(f"physics_hz={self.physics_hz} must be within 1..1000")
+        for a, b in itertools.pairwise(self.wind_steps):
+            if b.t_s <= a.t_s:
+                raise ValueError(f"wind_steps: t_s={b.t_s} follows t_s={a.t_s}; give the steps "
+                                 "in increasing time order")
+        for f in self.failures:
+            if f.index >= self.vehicles:
+                raise ValueError(f"failures: index={f.index} must be < vehicles={self.vehicles}")
 
     def autopilot_settings(self, index: int) -> AutopilotSettings:
         """Autopilot settings of vehicle ``index``."""
@@ -93,6 +131,7 @@ class SimVehicle:
         self.sysid = settings.sysid_base + index
         self.now_s = 0.0
         self.errors = 0  # unexpected exceptions caught (should stay 0)
+        self.failed = False  # a scripted failure: silent and deaf from then on
         base = LocalTangentPlane(settings.home_lat_deg, settings.home_lon_deg,
                                  settings.home_alt_m)
         lat, lon = base.to_lat_lon(0.0, settings.home_spacing_m * index)
@@ -125,8 +164,17 @@ class SimVehicle:
             return
         self.fault_out.push(data, self.now_s)
 
+    def fail(self, now_s: float) -> None:
+        """Die at sim time now_s (scripted failure): no more steps, messages or input."""
+        if not self.failed:
+            self.failed = True
+            _log.info("sysid %d: failed at %.3f s (scripted), silent from now on", self.sysid,
+                      now_s)
+
     def step(self, dt_s: float) -> None:
         """Process due input and advance the autopilot by one physics step."""
+        if self.failed:
+            return
         try:
             self.process_incoming()
             self.autopilot.step(self.now_s, dt_s)
@@ -142,7 +190,9 @@ class SimVehicle:
                 self.autopilot.handle(msg, self.now_s)
 
     def deliver(self, data: bytes) -> None:
-        """A datagram arrived now (sim time)."""
+        """A datagram arrived now (sim time); a failed vehicle ignores it."""
+        if self.failed:
+            return
         self.fault_in.push(data, self.now_s)
         self.process_incoming()
 
@@ -161,6 +211,8 @@ class Simulation:
         self.steps = 0
         self.vehicles = [SimVehicle(settings, i, wall_clock_s=wall_clock_s)
                          for i in range(settings.vehicles)]
+        self._wind_steps = deque(settings.wind_steps)
+        self._failures = deque(sorted(settings.failures, key=lambda f: f.t_s))
 
     @property
     def now_s(self) -> float:
@@ -171,9 +223,22 @@ class Simulation:
         """Advance every vehicle by one physics step."""
         self.steps += 1
         now = self.now_s
+        self._apply_due_events(now)
         for v in self.vehicles:
             v.now_s = now
             v.step(self.dt_s)
+
+    def _apply_due_events(self, now_s: float) -> None:
+        """Wind steps and failures due by now_s take effect (before this step's physics)."""
+        due_s = now_s + _TIME_EPS_S
+        while self._wind_steps and self._wind_steps[0].t_s <= due_s:
+            w = self._wind_steps.popleft()
+            for v in self.vehicles:
+                v.kin.set_mean_wind(w.w0_n_m_s, w.w0_e_m_s)
+            _log.info("mean wind %.1f m/s north, %.1f m/s east from %.3f s (scripted)",
+                      w.w0_n_m_s, w.w0_e_m_s, now_s)
+        while self._failures and self._failures[0].t_s <= due_s:
+            self.vehicles[self._failures.popleft().index].fail(now_s)
 
     def run_for(self, seconds: float) -> None:
         """Advance sim time by ``seconds`` (rounded to whole steps)."""
@@ -255,7 +320,7 @@ async def serve(sim: Simulation, *, listen_host: str = "127.0.0.1", listen_base:
         while not stop.is_set():
             target = sim0 + (loop.time() - t0) * speedup
             n = 0
-            while sim.now_s + sim.dt_s <= target + 1e-9 and n < max_steps_per_wakeup:
+            while sim.now_s + sim.dt_s <= target + _TIME_EPS_S and n < max_steps_per_wakeup:
                 sim.step()
                 for i in range(n_vehicles):
                     flush(i)

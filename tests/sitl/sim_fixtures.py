@@ -195,8 +195,23 @@ class MemoryGcs:
 
 
 def make_sim(**changes: Any) -> Simulation:
-    """A one-vehicle simulation (px4, no wind) with settings changed by keyword."""
+    """A simulation (by default one px4 vehicle, no wind) with settings changed by keyword."""
     return Simulation(SimSettings(**changes), wall_clock_s=lambda: 1_700_000_000.0)
+
+
+def flying(flavour: str = "px4", **changes: Any) -> MemoryGcs:
+    """A vehicle armed and hovering at 10 m, with a 1 Hz GCS heartbeat."""
+    g = MemoryGcs(make_sim(flavour=flavour, **changes))
+    g.heartbeat_hz = 1.0
+    g.step()
+    if flavour == "ardupilot":
+        assert g.set_mode_ap(4) == mavlink2.MAV_RESULT_ACCEPTED
+    assert g.arm() == mavlink2.MAV_RESULT_ACCEPTED
+    alt = 10.0 if flavour == "ardupilot" else NAN  # PX4: NaN = default take-off altitude
+    assert g.command(mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, alt) == 0
+    assert g.advance_until(lambda: g.vehicle.kin.alt_m > 9.5, 20)
+    g.advance(1.0)
+    return g
 
 
 def waypoint(seq: int, plane: Any, north_m: float, east_m: float, alt_m: float,

@@ -13,7 +13,7 @@ import struct
 
 import pytest
 from pymavlink.dialects.v20 import common as M
-from sim_fixtures import NAN, MemoryGcs, make_sim, waypoint
+from sim_fixtures import NAN, MemoryGcs, flying, make_sim, waypoint
 
 from sitl_harness.autopilot import px4_custom_mode
 from sitl_harness.faults import FaultSettings
@@ -23,21 +23,6 @@ OFFBOARD = 393216
 MISSION = 67371008
 LOITER = 50593792
 RTL_PX4 = px4_custom_mode(4, 5)
-
-
-def flying(flavour: str = "px4", **changes: object) -> MemoryGcs:
-    """A vehicle armed and hovering at 10 m, with a 1 Hz GCS heartbeat."""
-    g = MemoryGcs(make_sim(flavour=flavour, **changes))
-    g.heartbeat_hz = 1.0
-    g.step()
-    if flavour == "ardupilot":
-        assert g.set_mode_ap(4) == M.MAV_RESULT_ACCEPTED
-    assert g.arm() == M.MAV_RESULT_ACCEPTED
-    alt = 10.0 if flavour == "ardupilot" else NAN  # PX4: NaN = default take-off altitude
-    assert g.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, alt) == 0
-    assert g.advance_until(lambda: g.vehicle.kin.alt_m > 9.5, 20)
-    g.advance(1.0)
-    return g
 
 
 def heartbeat_mode(g: MemoryGcs) -> int:

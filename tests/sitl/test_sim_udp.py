@@ -114,6 +114,18 @@ def test_fixed_listen_port_and_gcs_none(tmp_path: Path) -> None:
     (["--home", "27,-80", "--drift", "5:20"], "SEQ:DISTANCE_M:AZIMUTH_DEG"),
     (["--home", "27,-80", "--wind-n-m-s", "nan"], "finite"),
     (["--home", "27,-80", "--mission-capacity", "0"], "--mission-capacity=0"),
+    (["--home", "27,-80", "--wind-step", "60"], "T_S:N_M_S,E_M_S"),
+    (["--home", "27,-80", "--wind-step=-1:3,0"], "--wind-step time=-1 must be >= 0"),
+    (["--home", "27,-80", "--wind-step", "60:inf,0"], "--wind-step north='inf' must be a finite"),
+    (["--home", "27,-80", "--wind-step", "60:3,x"], "--wind-step east='x' is not a number"),
+    (["--home", "27,-80", "--wind-step", "60:3,0", "--wind-step", "30:0,0"],
+     "--wind-step='30:0,0' comes after a step at 60 s; give the steps in increasing time"),
+    (["--home", "27,-80", "--fail", "1"], "--fail='1' must be INDEX:T_S"),
+    (["--home", "27,-80", "--fail", "one:5"], "--fail='one:5': vehicle index 'one' is not"),
+    (["--home", "27,-80", "--vehicles", "2", "--fail", "2:5"],
+     "--fail='2:5': vehicle index 2 must be within 0..1"),
+    (["--home", "27,-80", "--fail=0:-5"], "--fail time=-5 must be >= 0"),
+    (["--home", "27,-80", "--fail", "0:nan"], "--fail time='nan' must be a finite"),
     (["--home", "27,-80", "--bogus"], "unrecognized"),
 ])
 def test_bad_arguments_give_one_line_and_exit_2(argv: list[str], needle: str,
@@ -123,6 +135,32 @@ def test_bad_arguments_give_one_line_and_exit_2(argv: list[str], needle: str,
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("sitl_harness: error: "), err
     assert needle in lines[0]
+
+
+def test_failed_vehicle_falls_silent_but_keeps_its_port_and_the_process_runs(
+        tmp_path: Path) -> None:
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", 0))
+    mav = M.MAVLink(None, 255, 190)
+    mav.robust_parsing = True
+    with SimProcess("--vehicles", "2", "--home", "27.5,-80.3", "--listen-base", "0",
+                    "--gcs", f"udpout:127.0.0.1:{gcs.getsockname()[1]}", "--speedup", "10",
+                    "--fail", "1:2", cwd=tmp_path) as sim:
+        # The first 0.5 s of wall time is 5 s of sim time: vehicle 1 (sysid 2) dies at 2 s.
+        early = _recv_msgs(gcs, mav, time.monotonic() + 0.5)
+        late = _recv_msgs(gcs, mav, time.monotonic() + 0.5)
+        assert {m.get_srcSystem() for m, _ in early if m.get_type() == "HEARTBEAT"} == {1, 2}
+        assert {m.get_srcSystem() for m, _ in late if m.get_type() == "HEARTBEAT"} == {1}
+        # Its port is still bound (no ICMP error), but it answers nothing.
+        cmd = M.MAVLink_command_long_message(2, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
+                                             M.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0)
+        gcs.sendto(cmd.pack(mav), sim.vehicles[2])
+        after = _recv_msgs(gcs, mav, time.monotonic() + 0.5)
+        assert after and {m.get_srcSystem() for m, _ in after} == {1}
+        assert sim.proc.poll() is None
+        assert sim.stop() == 0
+        assert "Traceback" not in sim.stderr_text()
+    gcs.close()
 
 
 def test_port_in_use_is_a_clean_error(tmp_path: Path) -> None:
