@@ -17,7 +17,8 @@ from gcs import __version__
 from gcs.coverage import XY
 from gcs.geo import GeoReference
 from gcs.mission import MAV_CMD_NAV_WAYPOINT, MAV_FRAME_GLOBAL, MissionItem, mission_items
-from gcs.planner import FarmPlan
+from gcs.planner import AupPlan, FarmPlan, LatLon, PlanParams
+from gcs.sampling import SAMPLE_TOLERANCE_M
 
 PLAN_FORMAT = "haucs-plan/1"
 #: QGroundControl firmware and vehicle types (MAV_AUTOPILOT, MAV_TYPE) for the .plan header.
@@ -93,16 +94,10 @@ def plan_document(plan: FarmPlan) -> dict[str, Any]:
                     "coverage_ratio": round(area.coverage_ratio, 6),
                     "outside_length_m": round(area.outside_length_m, 2),
                     "warnings": list(area.warnings),
-                    "waypoints": [
-                        {"lat_deg": lat, "lon_deg": lon, "alt_m": aup.alt_m, "kind": kind}
-                        for (lon, lat), (_, kind) in zip(
-                            _lon_lat_list(geo, [xy for xy, _ in area.waypoints]),
-                            area.waypoints,
-                            strict=True,
-                        )
-                    ],
+                    "waypoints": _waypoint_list(geo, area.waypoints, aup.alt_m),
                 }
             )
+        areas.extend(_sample_areas(plan, aup))
         home_lat, home_lon = _lat_lon(geo, aup.home_m)
         land_lat, land_lon = _lat_lon(geo, aup.land_m)
         aups.append(
@@ -112,14 +107,14 @@ def plan_document(plan: FarmPlan) -> dict[str, Any]:
                 "flavour": p.flavour,
                 "home": {"lat_deg": home_lat, "lon_deg": home_lon},
                 "land": {"lat_deg": land_lat, "lon_deg": land_lon},
-                "areas": [a.area_id for a in aup.areas],
+                "areas": [a.area_id for a in aup.areas] + [v.area_id for v in aup.visits],
                 "alt_m": aup.alt_m,
                 "path_length_m": round(aup.path_length_m, 2),
                 "duration_s": round(aup.duration_s, 1),
                 "items": [item_dict(i) for i in items],
             }
         )
-    return {
+    doc: dict[str, Any] = {
         "format": PLAN_FORMAT,
         "generator": f"haucs {__version__}",
         "farm": plan.farm.source,
@@ -136,8 +131,13 @@ def plan_document(plan: FarmPlan) -> dict[str, Any]:
             "layer_m": p.layer_m,
             "aups": p.aups,
             "flavour": p.flavour,
-            "home_lat_lon_deg": list(p.home_lat_lon_deg) if p.home_lat_lon_deg else None,
-            "land_lat_lon_deg": list(p.land_lat_lon_deg) if p.land_lat_lon_deg else None,
+            # One point shared by every AUP (else null); every given point in the list.
+            "home_lat_lon_deg": _shared(p.homes_lat_lon_deg),
+            "land_lat_lon_deg": _shared(p.lands_lat_lon_deg),
+            "homes_lat_lon_deg": [list(ll) for ll in p.homes_lat_lon_deg],
+            "lands_lat_lon_deg": [list(ll) for ll in p.lands_lat_lon_deg],
+            "mode": p.mode,
+            **(_sampling_params(p) if plan.sampling is not None else {}),
         },
         "warnings": list(plan.warnings),
         "fleet": {
@@ -152,6 +152,75 @@ def plan_document(plan: FarmPlan) -> dict[str, Any]:
         "areas": areas,
         "aups": aups,
     }
+    if plan.sampling is not None:
+        s = plan.sampling
+        doc["sampling"] = {
+            **_sampling_params(p),
+            "vertical_m_s": p.climb_m_s,
+            "clearance_tolerance_m": SAMPLE_TOLERANCE_M,
+            "round_s": round(s.round_s, 1),
+            "aups": [
+                {"name": a.name, "round_s": round(a.duration_s, 1), "ponds": len(a.visits)}
+                for a in plan.aups
+            ],
+            "met": s.met,
+            "aups_needed": s.aups_needed,
+            "max_aups": s.max_aups,
+            "round_s_by_aups": [round(t, 1) for t in s.round_s_by_aups],
+        }
+    return doc
+
+
+def _shared(points: tuple[LatLon, ...]) -> list[float] | None:
+    return list(points[0]) if len(points) == 1 else None
+
+
+def _waypoint_list(
+    georef: GeoReference, waypoints: tuple[tuple[XY, str], ...], alt_m: float
+) -> list[dict[str, Any]]:
+    coords = _lon_lat_list(georef, [xy for xy, _ in waypoints])
+    return [
+        {"lat_deg": lat, "lon_deg": lon, "alt_m": alt_m, "kind": kind}
+        for (lon, lat), (_, kind) in zip(coords, waypoints, strict=True)
+    ]
+
+
+def _sampling_params(p: PlanParams) -> dict[str, Any]:
+    return {
+        "mode": p.mode,
+        "sample": p.sample,
+        "dwell_s": p.dwell_s,
+        "revisit_s": p.revisit_s,
+        "sample_alt_m": p.sample_at_m,
+    }
+
+
+def _sample_areas(plan: FarmPlan, aup: AupPlan) -> list[dict[str, Any]]:
+    """The areas of a sampling plan: each pond with its sample point (kind "sample"), at the
+    altitude it is sampled at (0 when landing on the water). There are no lines to fly."""
+    alt_m = plan.params.sample_at_m
+    return [
+        {
+            "id": v.area_id,
+            "name": v.pond.name,
+            "pond": v.pond.name,
+            "feature_index": v.pond.feature_index,
+            "part_index": v.pond.part_index,
+            "aup": aup.name,
+            "method": "sample",
+            "method_reason": (
+                f"pole of inaccessibility: {v.clearance_m:.2f} m from the nearest edge, within "
+                f"{SAMPLE_TOLERANCE_M:g} m of the most any point of the pond has"
+            ),
+            "area_m2": round(v.pond.area_m2, 3),
+            "clearance_m": round(v.clearance_m, 3),
+            "lines": 0,
+            "path_length_m": 0.0,
+            "warnings": [],
+            "waypoints": _waypoint_list(plan.farm.georef, ((v.point_m, "sample"),), alt_m),
+        }
+        for v in aup.visits
+    ]
 
 
 def qgc_plan(doc_aup: dict[str, Any], params: dict[str, Any]) -> dict[str, Any]:
@@ -269,7 +338,7 @@ def plan_geojson(plan: FarmPlan) -> dict[str, Any]:
             }
         )
     for aup in plan.aups:
-        path = [aup.home_m] + [xy for a in aup.areas for xy, _ in a.waypoints] + [aup.land_m]
+        path = [aup.home_m] + [xy for xy, _ in aup.waypoints] + [aup.land_m]
         features.append(
             {
                 "type": "Feature",
@@ -281,7 +350,7 @@ def plan_geojson(plan: FarmPlan) -> dict[str, Any]:
             }
         )
         points = [(aup.home_m, "takeoff")]
-        points += [(xy, k) for a in aup.areas for xy, k in a.waypoints]
+        points += list(aup.waypoints)
         points += [(aup.land_m, "land")]
         coords = _lon_lat_list(geo, [xy for xy, _ in points])
         for (_, kind), lon_lat in zip(points, coords, strict=True):

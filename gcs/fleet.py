@@ -1,13 +1,16 @@
 """Splitting a farm among several AUPs with balanced flight time.
 
-Many ponds: the single-AUP tour through all areas (``gcs.routing``) is cut into K contiguous
-runs by an exact dynamic programme that minimises the longest run's estimated time (transit from
-take-off, the areas, transit to landing). Contiguous runs of a short tour are compact groups of
-neighbouring ponds, so the AUPs' areas stay apart. Fewer areas than AUPs: the largest areas are cut
-into equal-area strips by parallel cuts (across or along their minimum-width direction, whichever
-plans quicker), each strip then planned at its own minimum-width direction (the paper's Fig. 6,
-done automatically). Different AUPs fly at different altitudes (layers ``layer_m`` apart), so
-transits that cross another AUP's path are separated vertically.
+Many ponds: one short tour through all areas (``gcs.routing``) is cut into K contiguous runs by
+an exact dynamic programme that minimises the longest run's estimated time (transit from the
+AUP's own take-off point, the areas, transit to its own landing point). The AUPs are put in an
+order in which neighbouring ones have neighbouring bases, and the tour runs from the first one's
+take-off to the last one's landing, so each run lies next to the base of the AUP that flies it.
+Contiguous runs of a short tour are compact groups of neighbouring ponds, so the AUPs' areas stay
+apart. Fewer areas than AUPs: the largest areas are cut into equal-area strips by parallel cuts
+(across or along their minimum-width direction, whichever plans quicker), each strip then planned
+at its own minimum-width direction (the paper's Fig. 6, done automatically). Different AUPs fly
+at different altitudes (layers ``layer_m`` apart), so transits that cross another AUP's path are
+separated vertically.
 """
 
 from __future__ import annotations
@@ -20,9 +23,11 @@ import shapely
 from shapely.geometry import MultiPolygon, Polygon
 from shapely.geometry.base import BaseGeometry
 
-from gcs.coverage import convex_hull, min_width
+from gcs.coverage import convex_hull, distance_m, min_width
+from gcs.routing import visit_order
 
 XY = tuple[float, float]
+Base = tuple[XY, XY]  # an AUP's take-off and landing points
 
 
 def split_polygon(
@@ -89,9 +94,12 @@ def split_directions(poly: Polygon) -> tuple[float, float]:
     return az, (az + 90.0) % 180.0
 
 
-def partition_run(cost: Callable[[int, int], float], n: int, k: int) -> list[tuple[int, int]]:
+def partition_run(
+    cost: Callable[[int, int, int], float], n: int, k: int
+) -> list[tuple[int, int]]:
     """Cut items 0..n-1 (in tour order) into ``k`` contiguous runs minimising the largest
-    ``cost(i, j)`` (the estimated time of flying items i..j-1 as one run). Exact DP, O(k n^2)."""
+    ``cost(r, i, j)``: the estimated time of run ``r`` (0..k-1, in order) flying items i..j-1.
+    Exact DP, O(k n^2)."""
     if not 1 <= k <= n:
         raise ValueError(f"cannot cut {n} areas into {k} runs")
     inf = math.inf
@@ -103,7 +111,7 @@ def partition_run(cost: Callable[[int, int], float], n: int, k: int) -> list[tup
             for i in range(r - 1, j):
                 if best[r - 1][i] == inf:
                     continue
-                v = max(best[r - 1][i], cost(i, j))
+                v = max(best[r - 1][i], cost(r - 1, i, j))
                 if v < best[r][j]:
                     best[r][j], cut[r][j] = v, i
     runs = []
@@ -113,6 +121,54 @@ def partition_run(cost: Callable[[int, int], float], n: int, k: int) -> list[tup
         runs.append((i, j))
         j = i
     return runs[::-1]
+
+
+def base_order(bases: Sequence[Base]) -> list[int]:
+    """The AUPs in an order in which neighbours have neighbouring bases: a short closed tour
+    through the bases (each the midpoint of take-off and landing), opened at its longest gap.
+    AUPs that share one base keep their numbering."""
+    k = len(bases)
+    mids = [((h[0] + d[0]) / 2, (h[1] + d[1]) / 2) for h, d in bases]
+    cycle = [0] + [m + 1 for m in visit_order(mids[1:], mids[0], mids[0])]
+    gaps = [distance_m(mids[cycle[i]], mids[cycle[(i + 1) % k]]) for i in range(k)]
+    # On a tie (e.g. one shared base) the closing gap wins, which keeps the order as it is.
+    cut = max(range(k), key=lambda i: (gaps[i], i == k - 1))
+    return cycle[cut + 1 :] + cycle[: cut + 1]
+
+
+def split_tour(
+    points: Sequence[XY],
+    work_s: Sequence[Sequence[float]],
+    bases: Sequence[Base],
+    speed_m_s: float,
+    fixed_s: Sequence[float] | None = None,
+) -> list[list[int]]:
+    """The points each AUP visits (list ``a`` for the AUP with base ``bases[a]``, in tour order),
+    balancing estimated time: transit at ``speed_m_s`` from the AUP's own take-off point, between
+    its points and to its own landing point, the time ``work_s[a][p]`` AUP ``a`` spends at each of
+    its points ``p``, and its ``fixed_s[a]`` (e.g. take-off and landing; default 0). One short
+    tour from the first AUP's take-off to the last one's landing (AUPs in `base_order`) is cut
+    into one contiguous run per AUP by `partition_run`, so the longest AUP's time is smallest."""
+    order = base_order(bases)
+    tour = visit_order(points, bases[order[0]][0], bases[order[-1]][1])
+    pts = [points[t] for t in tour]
+    prefix_w = [list(itertools.accumulate((w[t] for t in tour), initial=0.0)) for w in work_s]
+    hop = [0.0] + [distance_m(a, b) for a, b in itertools.pairwise(pts)]
+    prefix_h = list(itertools.accumulate(hop))
+    fixed = [0.0] * len(bases) if fixed_s is None else fixed_s
+
+    def cost(r: int, i: int, j: int) -> float:
+        a = order[r]
+        home, land = bases[a]
+        transit = distance_m(home, pts[i]) + prefix_h[j - 1] - prefix_h[i]
+        transit += distance_m(pts[j - 1], land)
+        return fixed[a] + prefix_w[a][j] - prefix_w[a][i] + transit / speed_m_s
+
+    runs = partition_run(cost, len(points), len(bases))
+    members: list[list[int]] = [[] for _ in bases]
+    for r, (i, j) in enumerate(runs):
+        members[order[r]] = tour[i:j]
+    return members
 
 
 def imbalance(durations_s: Sequence[float]) -> float:

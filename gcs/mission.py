@@ -4,6 +4,21 @@ PX4: seq 0 is NAV_TAKEOFF; positions in MAV_FRAME_GLOBAL_RELATIVE_ALT_INT. ArduP
 home position (MAV_FRAME_GLOBAL, overwritten by the vehicle when it arms), then the same items in
 MAV_FRAME_GLOBAL_RELATIVE_ALT, which is what ArduPilot reports back. Coordinates are
 ``round(deg * 1e7)`` (MAVLink's MISSION_ITEM_INT).
+
+Pond sampling (`mission_items` on a sampling plan): each pond is ``approach`` (NAV_WAYPOINT at
+the AUP's altitude above the sample point), then ``sample``, then ``climb`` back to that altitude
+above the point, so the AUP goes down and up vertically, clear of the levees. To hover, both
+flavours fly NAV_WAYPOINT with param1 = hold time: ``sample`` is a way-point at ``sample_alt_m``
+held ``dwell_s`` seconds. To land on the water, ``sample`` is NAV_LAND, ``dwell`` NAV_DELAY
+(param1 = ``dwell_s``, waiting on the water) and ``climb`` NAV_TAKEOFF. Only ArduPilot (ArduCopter)
+takes off again within a mission: with MIS_OPTIONS bit 2 (ContinueAfterLand) set, a NAV_LAND whose
+next NAV command is a NAV_TAKEOFF (NAV_DELAY in between is skipped by that check) leaves it armed
+and the mission goes on (``ModeAuto::verify_land``, ``AP_Mission::
+continue_after_land_check_for_takeoff``); DISARM_DELAY must be 0 or longer than the dwell, or it
+disarms on the water. PX4 disarms after a landing (COM_DISARM_LAND) and resets its mission on
+disarming; landing and taking off again within one mission is not supported there (PX4's
+maintainers in MAVSDK-Python #548), so landing to sample is refused for PX4
+(`gcs.planner.PlanParams`).
 """
 
 from __future__ import annotations
@@ -25,6 +40,7 @@ MAV_CMD_NAV_WAYPOINT = 16
 MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
 MAV_CMD_NAV_LAND = 21
 MAV_CMD_NAV_TAKEOFF = 22
+MAV_CMD_NAV_DELAY = 93
 MAV_CMD_DO_CHANGE_SPEED = 178
 MAV_MISSION_TYPE_MISSION = 0
 #: DO_CHANGE_SPEED param1: 1 = ground speed (MAVLink SPEED_TYPE_GROUNDSPEED).
@@ -48,7 +64,9 @@ class MissionItem:
     y: int  # longitude * 1e7
     z: float  # altitude, metres (relative to home in the relative frames)
     mission_type: int = MAV_MISSION_TYPE_MISSION
-    kind: str = ""  # takeoff | speed | main | observation | land | home (not sent over MAVLink)
+    # takeoff | speed | main | observation | land | home, and for sampling approach | sample |
+    # dwell | climb (not sent over MAVLink)
+    kind: str = ""
 
     @property
     def lat_deg(self) -> float:
@@ -98,6 +116,8 @@ def mission_items(
     for area in aup.areas:
         for point, kind in area.waypoints:
             steps.append(_Step(frame, MAV_CMD_NAV_WAYPOINT, nav, point, aup.alt_m, kind))
+    for visit in aup.visits:
+        steps.extend(_sample_steps(visit.point_m, aup.alt_m, params, frame, nav))
     steps.append(_Step(frame, MAV_CMD_NAV_LAND, (0, 0, 0, yaw), aup.land_m, 0.0, "land"))
     lat_lon = iter(georef.points_to_lat_lon([s.point_m for s in steps if s.point_m is not None]))
     items = []
@@ -126,3 +146,30 @@ def mission_items(
             )
         )
     return tuple(items)
+
+
+def _sample_steps(
+    point_m: XY,
+    alt_m: float,
+    params: PlanParams,
+    frame: int,
+    nav: tuple[float, float, float, float],
+) -> list[_Step]:
+    """One pond's sample: approach, sample (hover or land), [dwell,] climb (see the module doc)."""
+    steps = [_Step(frame, MAV_CMD_NAV_WAYPOINT, nav, point_m, alt_m, "approach")]
+    if params.sample == "hover":
+        hold = (params.dwell_s, nav[1], nav[2], nav[3])
+        steps.append(
+            _Step(frame, MAV_CMD_NAV_WAYPOINT, hold, point_m, params.sample_alt_m, "sample")
+        )
+        steps.append(_Step(frame, MAV_CMD_NAV_WAYPOINT, nav, point_m, alt_m, "climb"))
+        return steps
+    yaw = nav[3]
+    # NAV_DELAY: param1 seconds; hour, minute, second -1 (not a time of day).
+    delay = (params.dwell_s, -1.0, -1.0, -1.0)
+    steps += [
+        _Step(frame, MAV_CMD_NAV_LAND, (0, 0, 0, yaw), point_m, 0.0, "sample"),
+        _Step(MAV_FRAME_MISSION, MAV_CMD_NAV_DELAY, delay, None, 0.0, "dwell"),
+        _Step(frame, MAV_CMD_NAV_TAKEOFF, (0, 0, 0, yaw), point_m, alt_m, "climb"),
+    ]
+    return steps

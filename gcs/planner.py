@@ -6,7 +6,9 @@ a non-convex pond or one with holes by a cell decomposition that never leaves it
 its reason go into the plan. The AUP visits the areas in a short order from take-off to landing
 (``gcs.routing``): nearest neighbour and 2-opt over the area centres, then an exact dynamic
 programme over every area's route options (tied directions x entries) that minimises the whole
-flight (the paper's Algorithm 1 cost, lines first).
+flight (the paper's Algorithm 1 cost, lines first). Several AUPs, each with its own take-off and
+landing point, share the farm by `gcs.fleet.split_tour`. ``mode="sampling"`` plans pond sampling
+instead of coverage (`gcs.sampling`).
 """
 
 from __future__ import annotations
@@ -34,15 +36,33 @@ from gcs.coverage import (
 from gcs.decompose import cell_routes
 from gcs.errors import PlanError
 from gcs.farm import Farm, Pond
-from gcs.fleet import imbalance, min_separation_m, partition_run, split_directions, split_polygon
+from gcs.fleet import (
+    Base,
+    imbalance,
+    min_separation_m,
+    split_directions,
+    split_polygon,
+    split_tour,
+)
 from gcs.routing import best_routes, visit_order
 
 log = logging.getLogger(__name__)
 
+LatLon = tuple[float, float]
+MODES = ("coverage", "sampling")
+SAMPLE_KINDS = ("hover", "land")
+
 
 @dataclass(frozen=True, slots=True)
 class PlanParams:
-    """Planning inputs, with units. Defaults suit a HAUCS-class AUP (7 m, 5 m/s, 10 m swath)."""
+    """Planning inputs, with units. Defaults suit a HAUCS-class AUP (7 m, 5 m/s, 10 m swath).
+
+    Take-off points ``homes_lat_lon_deg``: none (the first corner of the first pond), one (every
+    AUP's) or one per AUP; landing points ``lands_lat_lon_deg`` likewise, none meaning each AUP
+    lands where it took off. ``home_lat_lon_deg`` / ``land_lat_lon_deg`` are shorthands for one
+    shared point. The sampling inputs (``dwell_s``, ``revisit_s``, ``sample``, ``sample_alt_m``)
+    apply to ``mode="sampling"``.
+    """
 
     swath_m: float = 10.0
     margin_m: float = 0.0
@@ -52,11 +72,20 @@ class PlanParams:
     observation_points: int = 4
     aups: int = 1
     flavour: str = "px4"
-    home_lat_lon_deg: tuple[float, float] | None = None
-    land_lat_lon_deg: tuple[float, float] | None = None
+    home_lat_lon_deg: LatLon | None = None
+    land_lat_lon_deg: LatLon | None = None
     acceptance_radius_m: float = 1.0
     turn_s: float = 4.0  # time lost in a U-turn (stop, turn, speed up), less for gentler turns
     layer_m: float = 3.0  # altitude step between AUPs whose paths come close
+    homes_lat_lon_deg: tuple[LatLon, ...] = ()
+    lands_lat_lon_deg: tuple[LatLon, ...] = ()
+    mode: str = "coverage"  # coverage | sampling
+    dwell_s: float = 60.0  # sampling: time on the water or hovering at each pond (a winch cast)
+    revisit_s: float = 3600.0  # sampling: every pond sampled at least this often
+    sample: str = "hover"  # sampling: hover at sample_alt_m, or land on the water
+    # sampling: hover altitude, relative to home like every altitude (a levee home stands a
+    # little above the water, so the AUP hovers that much higher above the water)
+    sample_alt_m: float = 1.0
 
     def __post_init__(self) -> None:
         checks: list[tuple[str, float, bool, str]] = [
@@ -79,12 +108,64 @@ class PlanParams:
             raise PlanError(f"layer_m={self.layer_m:g} must be in [0, 20] m")
         if self.flavour not in ("px4", "ardupilot"):
             raise PlanError(f"flavour={self.flavour!r} must be 'px4' or 'ardupilot'")
-        for name, ll in (("home", self.home_lat_lon_deg), ("land", self.land_lat_lon_deg)):
-            if ll is not None and not (abs(ll[0]) <= 90 and abs(ll[1]) <= 180):
+        for name in ("home", "land"):
+            self._merge_points(name)
+        if self.mode not in MODES:
+            raise PlanError(f"mode={self.mode!r} must be 'coverage' or 'sampling'")
+        if self.mode == "sampling":
+            self._check_sampling()
+
+    @property
+    def sample_at_m(self) -> float:
+        """The altitude a sample is taken at, relative to home: ``sample_alt_m`` hovering, 0 on
+        the water."""
+        return self.sample_alt_m if self.sample == "hover" else 0.0
+
+    def _merge_points(self, name: str) -> None:
+        """Fold the one-point shorthand into the list and check every point and the count."""
+        one: LatLon | None = getattr(self, f"{name}_lat_lon_deg")
+        many: tuple[LatLon, ...] = getattr(self, f"{name}s_lat_lon_deg")
+        if one is not None and many and tuple(many) != (one,):  # equal: dataclasses.replace
+            raise PlanError(
+                f"{name}_lat_lon_deg and {name}s_lat_lon_deg are both given; fix: give one"
+            )
+        points = (one,) if one is not None else tuple(many)
+        for ll in points:
+            if not (abs(ll[0]) <= 90 and abs(ll[1]) <= 180):
                 raise PlanError(
                     f"{name}={ll[0]:g},{ll[1]:g} is not LAT,LON in degrees; "
                     f"fix: give --{name} LAT,LON with latitude first"
                 )
+        if len(points) not in (0, 1, self.aups):
+            raise PlanError(
+                f"--{name} is given {len(points)} times for aups={self.aups}; fix: give --{name} "
+                f"once (every AUP's) or {self.aups} times (one per AUP, in AUP order)"
+            )
+        object.__setattr__(self, f"{name}s_lat_lon_deg", points)
+
+    def _check_sampling(self) -> None:
+        if self.sample not in SAMPLE_KINDS:
+            raise PlanError(f"sample={self.sample!r} must be 'hover' or 'land'")
+        checks: list[tuple[str, float, bool, str]] = [
+            ("dwell_s", self.dwell_s, 0 <= self.dwell_s <= 3600, "must be in [0, 3600] s"),
+            ("revisit_s", self.revisit_s, self.revisit_s > 0, "must be > 0 s"),
+            ("sample_alt_m", self.sample_alt_m, self.sample_alt_m > 0, "must be > 0 m"),
+        ]
+        for name, value, ok, rule in checks:
+            if not (math.isfinite(value) and ok):
+                raise PlanError(f"{name}={value:g} {rule}")
+        if self.sample == "hover" and self.sample_alt_m >= self.alt_m:
+            raise PlanError(
+                f"sample_alt_m={self.sample_alt_m:g} must be below alt_m={self.alt_m:g} (the "
+                "transit altitude); fix: lower --sample-alt-m or raise --alt-m"
+            )
+        if self.sample == "land" and self.flavour == "px4":
+            # See gcs.mission.mission_items: PX4 has no take-off again within a mission.
+            raise PlanError(
+                "sample='land' with flavour='px4': PX4 disarms after a mission landing and does "
+                "not take off again within the mission; fix: --sample hover, or --flavour "
+                "ardupilot (ArduCopter with MIS_OPTIONS ContinueAfterLand)"
+            )
 
 
 @dataclass(frozen=True, slots=True)
@@ -106,8 +187,18 @@ class AreaPlan:
 
 
 @dataclass(frozen=True, slots=True)
+class SampleVisit:
+    """One pond's water sample: the point well inside it, and how far that is from its edge."""
+
+    area_id: str
+    pond: Pond
+    point_m: XY
+    clearance_m: float  # to the nearest edge, the outline's or a hole's
+
+
+@dataclass(frozen=True, slots=True)
 class AupPlan:
-    """The plan of one AUP: take-off, areas in order, landing."""
+    """The plan of one AUP: take-off, areas (coverage) or visits (sampling) in order, landing."""
 
     name: str
     sysid: int
@@ -117,6 +208,32 @@ class AupPlan:
     path_length_m: float
     duration_s: float
     alt_m: float
+    visits: tuple[SampleVisit, ...] = ()
+
+    @property
+    def waypoints(self) -> tuple[tuple[XY, str], ...]:
+        """Every way-point between take-off and landing, with its kind, in flight order."""
+        if self.visits:
+            return tuple((v.point_m, "sample") for v in self.visits)
+        return tuple(w for a in self.areas for w in a.waypoints)
+
+    @property
+    def path_m(self) -> list[XY]:
+        """The horizontal path: take-off, the main way-points (or sample points), landing."""
+        inner = [v.point_m for v in self.visits]
+        inner += [p for a in self.areas for p in a.route.waypoints]
+        return [self.home_m, *inner, self.land_m]
+
+
+@dataclass(frozen=True, slots=True)
+class SamplingSummary:
+    """How often the fleet samples every pond: one round's time and the fleet it takes."""
+
+    round_s: float  # the longest AUP's round (take-off, every pond of its own, landing)
+    met: bool  # round_s <= revisit_s
+    aups_needed: int | None  # the fewest AUPs in 1..max_aups whose round meets revisit_s
+    max_aups: int  # the largest fleet tried: 50, or one AUP per pond if there are fewer
+    round_s_by_aups: tuple[float, ...]  # the round with 1, 2, ... AUPs, as far as was tried
 
 
 @dataclass(frozen=True, slots=True)
@@ -130,38 +247,33 @@ class FarmPlan:
     imbalance: float = 0.0  # (longest - shortest) / longest flight time
     min_separation_m: float = math.inf  # horizontal, between different AUPs' paths
     layered: bool = False  # True when AUPs fly at different altitudes
+    sampling: SamplingSummary | None = None  # mode="sampling" only
 
 
 def plan_farm(farm: Farm, params: PlanParams) -> FarmPlan:
-    """Plan coverage of every pond, split among ``params.aups`` AUPs, take-off to landing."""
-    geo = farm.georef
-    if params.home_lat_lon_deg is None:
-        home = farm.ponds[0].polygon_m.exterior.coords[0]
-        home_m: XY = (float(home[0]), float(home[1]))
-    else:
-        home_m = geo.point_to_local(params.home_lat_lon_deg[1], params.home_lat_lon_deg[0])
-    land_m = (
-        home_m
-        if params.land_lat_lon_deg is None
-        else geo.point_to_local(params.land_lat_lon_deg[1], params.land_lat_lon_deg[0])
-    )
-    _check_near_farm(farm, "home", home_m)
-    _check_near_farm(farm, "land", land_m)
+    """Plan coverage of every pond, split among ``params.aups`` AUPs, take-off to landing (or,
+    with ``params.mode == "sampling"``, one water sample per pond: `gcs.sampling.plan_sampling`)."""
+    if params.mode == "sampling":
+        from gcs.sampling import plan_sampling  # it builds on this module's types
+
+        return plan_sampling(farm, params)
+    bases = aup_bases(farm, params, params.aups)
     pieces = [_Piece(p, p.polygon_m, p.name, 1.0) for p in farm.ponds]
     coverages = [_cover(piece, params) for piece in pieces]
     while len(pieces) < params.aups:
         big = max(range(len(pieces)), key=lambda i: _best_time_s(coverages[i], params))
         parts = params.aups - len(pieces) + 1
-        split = _split(pieces[big], parts, params, home_m, land_m)
+        split = _split(pieces[big], parts, params, bases)
         pieces[big : big + 1] = [s for s, _ in split]
         coverages[big : big + 1] = [c for _, c in split]
-    order = visit_order([_centre(c) for c in coverages], home_m, land_m)
-    runs = _balanced_runs([coverages[i] for i in order], home_m, land_m, params)
+    times_s = [_best_time_s(c, params) for c in coverages]
+    shares = split_tour(
+        [_centre(c) for c in coverages], [times_s] * len(bases), bases, params.speed_m_s
+    )
     aups = []
     warnings: list[str] = []
     n_area = 0
-    for k, (i, j) in enumerate(runs):
-        members = order[i:j]
+    for k, (members, (home_m, land_m)) in enumerate(zip(shares, bases, strict=True)):
         sub_order = visit_order([_centre(coverages[m]) for m in members], home_m, land_m)
         chosen = [members[m] for m in sub_order]
         options = [[r for group in coverages[m].candidates for r in group] for m in chosen]
@@ -184,21 +296,49 @@ def plan_farm(farm: Farm, params: PlanParams) -> FarmPlan:
                 f"aup-{k + 1}", k + 1, home_m, land_m, tuple(areas), length, duration, params.alt_m
             )
         )
-    paths = [[a.home_m, *(p for ar in a.areas for p in ar.route.waypoints), a.land_m] for a in aups]
-    separation = min_separation_m(paths) if len(aups) > 1 else math.inf
-    # Paths that come within two swaths of each other are put on separate altitude layers.
-    layered = len(aups) > 1 and separation < 2.0 * params.swath_m and params.layer_m > 0
-    if layered:
-        aups = [replace(a, alt_m=params.alt_m + k * params.layer_m) for k, a in enumerate(aups)]
+    alts, separation = fleet_altitudes_m(params, [a.path_m for a in aups])
     return FarmPlan(
         farm,
         params,
-        tuple(aups),
+        tuple(replace(a, alt_m=alt) for a, alt in zip(aups, alts, strict=True)),
         tuple(warnings),
         imbalance=imbalance([a.duration_s for a in aups]),
         min_separation_m=separation,
-        layered=layered,
+        layered=len(set(alts)) > 1,
     )
+
+
+def aup_bases(farm: Farm, params: PlanParams, aups: int) -> list[Base]:
+    """Each of ``aups`` AUPs' take-off and landing points in the farm's frame. AUP i takes the
+    i-th given point (counting round again when there are more AUPs than points); without any,
+    all take off from the first corner of the first pond; without landing points, each lands
+    where it took off. Points more than 5 km from the farm are refused."""
+    geo = farm.georef
+    corner = farm.ponds[0].polygon_m.exterior.coords[0]
+    homes = [geo.point_to_local(lon, lat) for lat, lon in params.homes_lat_lon_deg]
+    lands = [geo.point_to_local(lon, lat) for lat, lon in params.lands_lat_lon_deg]
+    for what, points in (("home", homes), ("land", lands)):
+        for point in points:
+            _check_near_farm(farm, what, point)
+    if not homes:
+        homes = [(float(corner[0]), float(corner[1]))]
+    bases = []
+    for i in range(aups):
+        home_m = homes[i % len(homes)]
+        bases.append((home_m, lands[i % len(lands)] if lands else home_m))
+    return bases
+
+
+def fleet_altitudes_m(
+    params: PlanParams, paths: Sequence[Sequence[XY]]
+) -> tuple[list[float], float]:
+    """Each AUP's flight altitude, and the smallest horizontal distance between two AUPs' paths.
+    AUPs whose paths come within two swaths of each other (always so when they share a take-off
+    point) fly on altitude layers ``layer_m`` apart: AUP k at ``alt_m + k * layer_m``."""
+    separation = min_separation_m(paths) if len(paths) > 1 else math.inf
+    layered = len(paths) > 1 and separation < 2.0 * params.swath_m and params.layer_m > 0
+    step_m = params.layer_m if layered else 0.0
+    return [params.alt_m + k * step_m for k in range(len(paths))], separation
 
 
 @dataclass(frozen=True, slots=True)
@@ -221,11 +361,12 @@ def _best_time_s(cov: AreaCoverage, params: PlanParams) -> float:
 
 
 def _split(
-    piece: _Piece, parts: int, params: PlanParams, home_m: XY, land_m: XY
+    piece: _Piece, parts: int, params: PlanParams, bases: Sequence[Base]
 ) -> list[tuple[_Piece, AreaCoverage]]:
     """The piece cut into ``parts``, along whichever direction plans quicker, with the cuts then
     moved (up to three times) so the AUPs' jobs, transit included, even out: equal areas are not
-    equal times where a part holds a notch or a hole, or lies farther from take-off."""
+    equal times where a part holds a notch or a hole, or lies farther from take-off. A part's
+    transit is counted from and to the base it is nearest (the AUP likely to fly it)."""
 
     def cut(az: float, shares: Sequence[float] | None) -> list[tuple[_Piece, AreaCoverage]]:
         polys = split_polygon(piece.polygon_m, parts, az, shares)
@@ -238,7 +379,8 @@ def _split(
 
     def transit_s(c: AreaCoverage) -> float:
         centre = _centre(c)
-        return (distance_m(home_m, centre) + distance_m(centre, land_m)) / params.speed_m_s
+        transit_m = min(distance_m(h, centre) + distance_m(centre, d) for h, d in bases)
+        return transit_m / params.speed_m_s
 
     def worst(out: list[tuple[_Piece, AreaCoverage]]) -> float:
         return max(_best_time_s(c, params) + transit_s(c) for _, c in out)
@@ -264,26 +406,6 @@ def _split(
             break
         best = trial
     return best
-
-
-def _balanced_runs(
-    covs: Sequence[AreaCoverage], home_m: XY, land_m: XY, params: PlanParams
-) -> list[tuple[int, int]]:
-    """Contiguous runs of the tour, one per AUP, with the longest estimated time smallest."""
-    if params.aups == 1:
-        return [(0, len(covs))]
-    times = [_best_time_s(c, params) for c in covs]
-    centres = [_centre(c) for c in covs]
-    hop = [0.0] + [distance_m(a, b) for a, b in itertools.pairwise(centres)]
-    prefix_t = list(itertools.accumulate(times, initial=0.0))
-    prefix_h = list(itertools.accumulate(hop))
-
-    def cost(i: int, j: int) -> float:
-        transit = distance_m(home_m, centres[i]) + prefix_h[j - 1] - prefix_h[i]
-        transit += distance_m(centres[j - 1], land_m)
-        return prefix_t[j] - prefix_t[i] + transit / params.speed_m_s
-
-    return partition_run(cost, len(covs), params.aups)
 
 
 def _check_near_farm(farm: Farm, what: str, point_m: XY) -> None:

@@ -1,4 +1,5 @@
-"""``plan.png``: ponds, lines, way-points, start and end, a scale bar and a north arrow."""
+"""``plan.png``: ponds, lines (or sample points), way-points, start and end, a scale bar and a
+north arrow."""
 
 from __future__ import annotations
 
@@ -41,7 +42,7 @@ def plan_png(plan: FarmPlan, *, dpi: int = 110) -> bytes:
             )
         for k, aup in enumerate(plan.aups):
             colour = AUP_COLOURS[k % len(AUP_COLOURS)]
-            path = [aup.home_m] + [p for a in aup.areas for p in a.route.waypoints] + [aup.land_m]
+            path = aup.path_m
             xs, ys = zip(*path, strict=True)
             ax.plot(xs, ys, "-", color=colour, lw=0.9, label=f"{aup.name} path", zorder=3)
             obs = [xy for a in aup.areas for xy, kind in a.waypoints if kind == "observation"]
@@ -49,12 +50,17 @@ def plan_png(plan: FarmPlan, *, dpi: int = 110) -> bytes:
                 ox, oy = zip(*obs, strict=True)
                 ax.plot(ox, oy, ".", color="0.35", ms=2, label="observation points", zorder=4)
             mx, my = zip(*path[1:-1], strict=True)
-            size = 2.5 if len(mx) < 400 else 1.2  # a big farm's way-points would hide its lines
-            ax.plot(mx, my, "o", color=colour, ms=size, label="main way-points", zorder=4)
+            if aup.visits:
+                ax.plot(mx, my, "*", color=colour, ms=8, label="sample points", zorder=4)
+            else:
+                size = 2.5 if len(mx) < 400 else 1.2  # a big farm's way-points would hide lines
+                ax.plot(mx, my, "o", color=colour, ms=size, label="main way-points", zorder=4)
             ax.plot(*aup.home_m, "^", color="green", ms=10, label="take-off", zorder=5)
             ax.plot(*aup.land_m, "v", color="black", ms=9, mfc="none", label="landing", zorder=5)
-            for area in aup.areas:
-                ax.annotate(area.area_id, area.route.entry, fontsize=7, color=colour, zorder=6)
+            tags = [(a.area_id, a.route.entry) for a in aup.areas]
+            tags += [(v.area_id, v.point_m) for v in aup.visits]
+            for text, xy in tags:
+                ax.annotate(text, xy, fontsize=7, color=colour, zorder=6)
         ax.set_aspect("equal")
         ax.autoscale_view()
         x0, x1 = ax.get_xlim()
@@ -88,13 +94,7 @@ def plan_png(plan: FarmPlan, *, dpi: int = 110) -> bytes:
             arrowprops={"arrowstyle": "-|>", "color": "black", "lw": 1.5},
             zorder=8,
         )
-        a0 = plan.aups[0]
-        ax.set_title(
-            f"{len(plan.farm.ponds)} pond(s), swath {plan.params.swath_m:g} m, "
-            f"{sum(len(a.route.lines) for a in a0.areas)} lines, "
-            f"{a0.path_length_m / 1000:.2f} km, ~{a0.duration_s / 60:.0f} min",
-            fontsize=10,
-        )
+        ax.set_title(_title(plan), fontsize=10)
         ax.set_xlabel("east (m)")
         ax.set_ylabel("north (m)")
         handles, labels = ax.get_legend_handles_labels()
@@ -106,3 +106,21 @@ def plan_png(plan: FarmPlan, *, dpi: int = 110) -> bytes:
         return buf.getvalue()
     finally:
         plt.close(fig)
+
+
+def _title(plan: FarmPlan) -> str:
+    ponds = len(plan.farm.ponds)
+    s = plan.sampling
+    if s is not None:
+        verdict = "met" if s.met else "not met"
+        return (
+            f"{ponds} pond(s) sampled ({plan.params.sample}, {plan.params.dwell_s:g} s) by "
+            f"{len(plan.aups)} AUP(s): round ~{s.round_s / 60:.0f} min, revisit "
+            f"{plan.params.revisit_s / 60:g} min {verdict}"
+        )
+    a0 = plan.aups[0]
+    return (
+        f"{ponds} pond(s), swath {plan.params.swath_m:g} m, "
+        f"{sum(len(a.route.lines) for a in a0.areas)} lines, "
+        f"{a0.path_length_m / 1000:.2f} km, ~{a0.duration_s / 60:.0f} min"
+    )

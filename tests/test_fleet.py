@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -13,12 +14,14 @@ from hypothesis import strategies as st
 from shapely import affinity
 from shapely.geometry import Polygon, box
 
-from gcs.coverage import convex_hull, min_width
+from gcs.coverage import convex_hull, distance_m, min_width
+from gcs.errors import PlanError
 from gcs.export import plan_document, render_files
-from gcs.farm import load_farm
-from gcs.fleet import imbalance, partition_run, split_polygon
+from gcs.farm import Farm, load_farm
+from gcs.fleet import base_order, imbalance, partition_run, split_polygon
+from gcs.mission import mission_items
 from gcs.planner import PlanParams, plan_farm
-from tests.conftest import MISSIONS
+from tests.conftest import MISSIONS, collection, feature, rect
 
 
 @st.composite
@@ -54,19 +57,31 @@ def test_split_areas_are_equal_or_as_asked() -> None:
 def test_partition_run_is_optimal() -> None:
     rng = np.random.default_rng(5)
     w = rng.uniform(1, 10, 9)
+    transit = rng.uniform(0, 20, 4)  # each run pays its own AUP's transit
 
-    def cost(i: int, j: int) -> float:
-        return float(w[i:j].sum()) + 3.0  # each run pays a transit
+    def cost(r: int, i: int, j: int) -> float:
+        return float(w[i:j].sum()) + float(transit[r])
 
     for k in (1, 2, 3, 4):
         runs = partition_run(cost, len(w), k)
         assert runs[0][0] == 0 and runs[-1][1] == len(w) and len(runs) == k
         assert all(a[1] == b[0] for a, b in itertools.pairwise(runs))
         best = min(
-            max(cost(i, j) for i, j in itertools.pairwise([0, *cuts, len(w)]))
+            max(cost(r, i, j) for r, (i, j) in enumerate(itertools.pairwise([0, *cuts, len(w)])))
             for cuts in itertools.combinations(range(1, len(w)), k - 1)
         )
-        assert max(cost(i, j) for i, j in runs) == pytest.approx(best)
+        assert max(cost(r, i, j) for r, (i, j) in enumerate(runs)) == pytest.approx(best)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.tuples(st.floats(-1e3, 1e3), st.floats(-1e3, 1e3)), min_size=1, max_size=8))
+def test_base_order_is_a_permutation_and_keeps_a_shared_base_in_order(
+    homes: list[tuple[float, float]],
+) -> None:
+    bases = [(h, h) for h in homes]
+    assert sorted(base_order(bases)) == list(range(len(homes)))
+    shared = [(homes[0], homes[0])] * len(homes)
+    assert base_order(shared) == list(range(len(homes)))
 
 
 def test_the_papers_farm_is_split_in_three_each_at_its_own_minimum_width() -> None:
@@ -110,3 +125,93 @@ def test_one_aup_is_unchanged_and_has_no_layers() -> None:
     plan = plan_farm(load_farm(MISSIONS / "fl_fort_pierce_single_pond.geojson"), PlanParams())
     assert len(plan.aups) == 1 and not plan.layered and math.isinf(plan.min_separation_m)
     assert plan.aups[0].alt_m == 7.0
+
+
+def _two_cluster_farm(write_geojson) -> tuple:  # type: ignore[no-untyped-def,type-arg]
+    """Two groups of four 60 x 45 m ponds, 1.1 km apart (south-west and north-east), and a
+    take-off point just outside each group's outer corner (the farm is symmetric under a half
+    turn, so the two AUPs' jobs are equal)."""
+    dlon, dlat = 60.0 / 98_750.0, 45.0 / 110_850.0
+    ponds = []
+    for group, cx, cy in (("SW", 0.0, 0.0), ("NE", 1000.0, 500.0)):
+        for i, j in itertools.product(range(2), range(2)):
+            lon = -80.35 + (cx + 80.0 * i) / 98_750.0
+            lat = 27.5 + (cy + 65.0 * j) / 110_850.0
+            ponds.append(feature(rect(lon, lat, dlon, dlat), name=f"{group}{i}{j}"))
+    farm = load_farm(write_geojson(collection(*ponds)))
+    sw = (27.5 - 20.0 / 110_850.0, -80.35 - 20.0 / 98_750.0)
+    ne = (27.5 + (500.0 + 110.0 + 20.0) / 110_850.0, -80.35 + (1000.0 + 140.0 + 20.0) / 98_750.0)
+    return farm, sw, ne
+
+
+def _local(farm: Farm, lat_lon: tuple[float, float]) -> tuple[float, float]:
+    return farm.georef.point_to_local(lat_lon[1], lat_lon[0])
+
+
+@pytest.mark.parametrize("mode", ["coverage", "sampling"])
+def test_each_aup_takes_the_ponds_next_to_its_own_home(mode: str, write_geojson) -> None:  # type: ignore[no-untyped-def]
+    farm, sw, ne = _two_cluster_farm(write_geojson)
+    # Given in the other order: AUP 1 starts north-east. Its ponds must follow its home.
+    plan = plan_farm(farm, PlanParams(aups=2, homes_lat_lon_deg=(ne, sw), mode=mode))
+    names = [sorted(a.pond.name for a in (aup.areas or aup.visits)) for aup in plan.aups]
+    assert names == [[f"NE{i}{j}" for i in range(2) for j in range(2)],
+                     [f"SW{i}{j}" for i in range(2) for j in range(2)]]
+    for aup, home in zip(plan.aups, (ne, sw), strict=True):
+        home_m = _local(farm, home)
+        assert distance_m(aup.home_m, home_m) < 1e-6 and distance_m(aup.land_m, home_m) < 1e-6
+        # The transit is flown from and to the AUP's own home: recompute the path length.
+        inner = [v.point_m for v in aup.visits] or [p for a in aup.areas for p in a.route.waypoints]
+        path = [home_m, *inner, home_m]
+        assert aup.path_length_m == pytest.approx(
+            sum(distance_m(a, b) for a, b in itertools.pairwise(path)), rel=1e-12
+        )
+    durations = [a.duration_s for a in plan.aups]
+    assert plan.imbalance == pytest.approx((max(durations) - min(durations)) / max(durations))
+    assert plan.imbalance < 0.02  # the farm is symmetric
+    doc = plan_document(plan)
+    assert doc["fleet"]["imbalance"] == round(plan.imbalance, 4)
+    for aup, home in zip(doc["aups"], (ne, sw), strict=True):
+        assert (aup["home"]["lat_deg"], aup["home"]["lon_deg"]) == pytest.approx(home, abs=1e-9)
+    assert doc["params"]["homes_lat_lon_deg"] == [list(ne), list(sw)]
+    assert doc["params"]["home_lat_lon_deg"] is None  # no single shared home
+
+
+def test_per_aup_landing_points_are_where_each_aup_lands(write_geojson) -> None:  # type: ignore[no-untyped-def]
+    farm, sw, ne = _two_cluster_farm(write_geojson)
+    params = PlanParams(aups=2, homes_lat_lon_deg=(sw,), lands_lat_lon_deg=(sw, ne))
+    plan = plan_farm(farm, params)
+    for aup, land in zip(plan.aups, (sw, ne), strict=True):
+        assert distance_m(aup.home_m, _local(farm, sw)) < 1e-6
+        assert distance_m(aup.land_m, _local(farm, land)) < 1e-6
+        last = mission_items(aup, params, farm.georef)[-1]
+        assert last.kind == "land"
+        assert abs(last.lat_deg - land[0]) <= 1e-7 and abs(last.lon_deg - land[1]) <= 1e-7
+
+
+def test_an_aup_from_a_far_home_is_given_less_work_so_times_balance() -> None:
+    farm = load_farm(MISSIONS / "lh_farm_60_ponds.geojson")
+    union = shapely.union_all([p.polygon_m for p in farm.ponds])
+    x0, y0, x1, _ = union.bounds
+    near = farm.georef.point_to_geo(x0 - 20.0, y0 - 20.0)
+    far = farm.georef.point_to_geo((x0 + x1) / 2, y0 - 2000.0)
+    params = PlanParams(aups=2, homes_lat_lon_deg=((near[1], near[0]), (far[1], far[0])))
+    plan = plan_farm(farm, params)
+    # Work = the coverage routes themselves, without the transit from and to home.
+    work = [sum(a.route.length_m for a in aup.areas) for aup in plan.aups]
+    transit = [aup.path_length_m - w for aup, w in zip(plan.aups, work, strict=True)]
+    assert transit[1] > transit[0] + 2 * 1500.0  # ~2 km each way farther
+    assert work[1] < work[0]
+    assert plan.imbalance < 0.10
+
+
+def test_a_wrong_count_of_homes_or_landings_is_refused() -> None:
+    home = (37.7, -89.46)
+    with pytest.raises(PlanError, match="--home is given 2 times for aups=3; fix: give --home"):
+        PlanParams(aups=3, homes_lat_lon_deg=(home, home))
+    with pytest.raises(PlanError, match=r"--land is given 3 times for aups=2"):
+        PlanParams(aups=2, lands_lat_lon_deg=(home, home, home))
+    with pytest.raises(PlanError, match="home_lat_lon_deg and homes_lat_lon_deg are both given"):
+        PlanParams(home_lat_lon_deg=home, homes_lat_lon_deg=((37.71, -89.45),))
+    shorthand = PlanParams(home_lat_lon_deg=home)
+    assert shorthand.homes_lat_lon_deg == (home,)
+    assert replace(shorthand, aups=2).homes_lat_lon_deg == (home,)
