@@ -21,10 +21,15 @@ it. Both raise `LinkEvent`s. `send(msg, sysid)` packs a message (MAVLink 2; sign
 when signing is on) and hands it to the transport addressed to that vehicle.
 
 Signing: outgoing frames are signed by pymavlink (timestamps in 10 us since 2015-01-01, from the
-wall clock, never going backwards within a run). Incoming frames are NOT verified by pymavlink:
-its `check_signature` stores a stream's timestamp before comparing the signature, so one forged
-frame with a future timestamp locks the genuine sender out (RELIABILITY.md item 18). `_Verifier`
-checks the signature first, then freshness. With a key set, unsigned frames are rejected.
+wall clock, strictly increasing). With `LinkSettings.signing_state` (a JSON file per key, named by
+`signing_key_id`; the CLI's default is `default_signing_state_path`) they also never go backwards
+across restarts, crashes or a clock set back (RELIABILITY.md item 18): a run starts above the
+persisted timestamp, and before sending past it, persists a mark 30 s ahead (every 10 s), so
+whatever was sent is always below the file's value; `close` writes the exact last one. Incoming
+frames are NOT verified by pymavlink: its `check_signature` stores a stream's timestamp before
+comparing the signature, so one forged frame with a future timestamp locks the genuine sender out
+(RELIABILITY.md item 18). `_Verifier` checks the signature first, then freshness. With a key
+set, unsigned frames are rejected.
 
 `MavlinkLink` is the asyncio shell: it opens the transport, runs the service task (kick + poll
 every `service_period_s`), and drives the sans-I/O transfer objects of `gcs.mavlink`
@@ -38,19 +43,24 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import hashlib
+import json
 import logging
 import math
+import os
 import re
+import socket
 import struct
+import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from pathlib import Path
+from typing import IO, Any, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs.errors import InputError, OperationError
-from gcs.mavlink import TransferResult
+from gcs.mavlink import TransferResult, decode_frame, encode_frame
 
 log = logging.getLogger(__name__)
 
@@ -68,8 +78,15 @@ SIGNING_EPOCH_UNIX_S = 1_420_070_400  # 2015-01-01T00:00:00Z (devguide, message 
 _NEW_STREAM_MAX_BEHIND_10US = 6_000_000  # one minute (devguide)
 _SIGNED_FLAG = 0x01
 _SIGNATURE_LEN = 13  # link_id (1) + timestamp (6) + signature (6)
+_STATE_FORMAT = "haucs-signing-state/1"
+_STATE_MARGIN_10US = 3_000_000  # 30 s: what a persisted mark claims beyond the timestamp sent
+_STATE_REFRESH_10US = 1_000_000  # 10 s of signing time between writes (< the margin)
+_STATE_FIX = "delete it (and check the system clock) or give --signing-state another file"
 DEFAULT_BAUD = 57600
 _MAX_PEERS = 64
+# Room for a loop stall with dozens of vehicles streaming at 50 Hz (the default ~208 KiB drops
+# datagrams beyond about 20); the OS caps it (Linux: net.core.rmem_max).
+_UDP_RCVBUF_BYTES = 4 << 20
 _URL_HELP = "udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or a serial device /dev/ttyX[,BAUD]"
 
 
@@ -164,6 +181,7 @@ class LinkSettings:
     service_period_s: float = 0.1
     signing_key: bytes | None = None
     signing_link_id: int = 0
+    signing_state: Path | None = None  # None: outgoing timestamps are not persisted
 
     def __post_init__(self) -> None:
         for name in ("sysid", "compid"):
@@ -176,6 +194,11 @@ class LinkSettings:
                 raise InputError(f"link {name}={value} must be a number of seconds > 0")
         if self.signing_key is not None and len(self.signing_key) != 32:
             raise InputError(f"signing key has {len(self.signing_key)} bytes; it must have 32")
+        if self.signing_state is not None and self.signing_key is None:
+            raise InputError(
+                f"signing state {self.signing_state} given without a signing key; give "
+                "--signing-key too, or drop --signing-state"
+            )
 
 
 @dataclass(slots=True)
@@ -256,6 +279,123 @@ def unix_to_signing_ts(unix_s: float) -> int:
     return max(0, int((unix_s - SIGNING_EPOCH_UNIX_S) * 100_000))
 
 
+def signing_key_id(key: bytes) -> str:
+    """A short public name of a signing key: 16 hex digits of its SHA-256 (never the key)."""
+    return hashlib.sha256(key).hexdigest()[:16]
+
+
+def default_signing_state_path(key: bytes, environ: Mapping[str, str] = os.environ) -> Path:
+    """The CLI's signing state file of `key`: ``$XDG_STATE_HOME/haucs/signing-<key id>.json``
+    (``~/.local/state/haucs/`` when XDG_STATE_HOME is unset or relative, as the XDG spec says)."""
+    base = environ.get("XDG_STATE_HOME", "")
+    root = Path(base) if os.path.isabs(base) else Path.home() / ".local" / "state"
+    return root / "haucs" / f"signing-{signing_key_id(key)}.json"
+
+
+def _try_lock(fd: int) -> bool:
+    """An exclusive advisory lock on the open file `fd`, without waiting (False: held)."""
+    try:
+        if sys.platform == "win32":
+            import msvcrt
+
+            msvcrt.locking(fd, msvcrt.LK_NBLCK, 1)
+        else:
+            import fcntl
+
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        return False
+    return True
+
+
+class _SigningState:
+    """The last outgoing signing timestamp of one key, in a small JSON file.
+
+    One process at a time: `hold` locks a ``.lock`` file next to it (a second ground station
+    on the same file would otherwise overwrite the first's reservation). Written atomically
+    (temp file + os.replace). No fsync: a crashed process loses nothing, and the reservation
+    margin outlasts the OS's write-back delay after a power cut (ext4 commits every 5 s)."""
+
+    def __init__(self, path: Path, key: bytes) -> None:
+        self.path = path
+        self._key_id = signing_key_id(key)
+        self._lock: IO[bytes] | None = None
+
+    def hold(self) -> None:
+        """Lock the file for this process (no-op when held); `InputError` if another has it."""
+        if self._lock is not None:
+            return
+        try:
+            self.path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
+            lock = open(self.path.with_name(self.path.name + ".lock"), "ab")  # noqa: SIM115
+        except OSError as exc:
+            raise self._unwritable(exc) from None
+        if not _try_lock(lock.fileno()):
+            lock.close()
+            raise InputError(
+                f"signing state {self.path} is in use by another running ground station; stop "
+                "it, or give this one --signing-state another file and another --gcs-sysid"
+            )
+        self._lock = lock
+
+    @property
+    def held(self) -> bool:
+        """Whether this process holds the file."""
+        return self._lock is not None
+
+    def release(self) -> None:
+        """Unlock the file (idempotent)."""
+        if self._lock is not None:
+            self._lock.close()
+            self._lock = None
+
+    def read(self) -> int:
+        """The persisted last timestamp (0 when there is no file yet); `InputError` if bad."""
+        try:
+            text = self.path.read_text(encoding="utf-8")
+        except FileNotFoundError:
+            return 0
+        except (OSError, UnicodeDecodeError) as exc:
+            raise InputError(
+                f"signing state {self.path} is unreadable ({getattr(exc, 'strerror', exc)}); "
+                f"fix its permissions, or {_STATE_FIX}"
+            ) from None
+        try:
+            doc = json.loads(text)
+            ts, key_id = doc["last_timestamp_10us"], doc["key_id"]
+            valid = doc["format"] == _STATE_FORMAT and type(ts) is int and 0 <= ts < 1 << 48
+        except (ValueError, TypeError, KeyError):
+            valid = False
+        if not valid:
+            raise InputError(
+                f"signing state {self.path} is not a {_STATE_FORMAT} JSON document with "
+                f"last_timestamp_10us; {_STATE_FIX}"
+            )
+        if key_id != self._key_id:
+            raise InputError(
+                f"signing state {self.path} belongs to signing key {key_id}, not {self._key_id}; "
+                "give --signing-state a file of this key"
+            )
+        return int(ts)
+
+    def write(self, last_ts: int) -> None:
+        """Persist `last_ts` (at or above every timestamp sent); `InputError` on failure."""
+        self.hold()
+        doc = {"format": _STATE_FORMAT, "key_id": self._key_id, "last_timestamp_10us": last_ts}
+        tmp = self.path.with_name(f".{self.path.name}.tmp")
+        try:
+            tmp.write_text(json.dumps(doc) + "\n", encoding="utf-8")
+            os.replace(tmp, self.path)
+        except OSError as exc:
+            raise self._unwritable(exc) from None
+
+    def _unwritable(self, exc: OSError) -> InputError:
+        return InputError(
+            f"signing state {self.path} cannot be written ({exc.strerror}); give "
+            "--signing-state a file in a writable folder"
+        )
+
+
 class _Verifier:
     """Incoming signature checks: signature first, then the stream's freshness."""
 
@@ -328,18 +468,33 @@ class LinkCore:
         self._in = mavlink2.MAVLink(None)
         self._in.robust_parsing = True
         self._verifier: _Verifier | None = None
+        self._state: _SigningState | None = None
+        self._state_due_ts = 0  # the signing timestamp at which to persist a new reservation
         if settings.signing_key is not None:
             self._out.signing.secret_key = settings.signing_key
             self._out.signing.link_id = settings.signing_link_id
             self._out.signing.sign_outgoing = True
-            self._out.signing.timestamp = unix_to_signing_ts(wall_clock_s())
+            start_ts = unix_to_signing_ts(wall_clock_s())
+            if settings.signing_state is not None:
+                self._state = _SigningState(settings.signing_state, settings.signing_key)
+                self._state.hold()
+                try:
+                    start_ts = max(start_ts, self._state.read() + 1)
+                    self._reserve(start_ts)  # before anything is sent
+                except InputError:
+                    self._state.release()
+                    raise
+            self._out.signing.timestamp = start_ts
             self._verifier = _Verifier(settings.signing_key, self.counters, self._signing_now)
         self._vehicles: dict[tuple[int, int], _Vehicle] = {}
         self._by_sysid_addr: dict[int, Address] = {}
         self._peers: dict[Address, None] = {}
         self._homes: dict[int, tuple[int, int]] = {}
-        self._listeners: dict[int | None, list[Listener]] = {}
+        self._own_ids = (settings.sysid, settings.compid)
+        # Tuples, replaced on change: dispatch iterates them without a copy per message.
+        self._listeners: dict[int | None, tuple[Listener, ...]] = {}
         self._event_listeners: list[Callable[[LinkEvent], None]] = []
+        self._after_dispatch: list[LinkEvent] = []
         self._next_heartbeat_s: float | None = None
         self._last_kick_s: float | None = None
         self._withholding = False
@@ -348,12 +503,14 @@ class LinkCore:
 
     def add_listener(self, listener: Listener, sysid: int | None = None) -> None:
         """Call `listener(msg, now_s)` for messages from `sysid` (None: every message)."""
-        self._listeners.setdefault(sysid, []).append(listener)
+        self._listeners[sysid] = (*self._listeners.get(sysid, ()), listener)
 
     def remove_listener(self, listener: Listener, sysid: int | None = None) -> None:
         """Undo `add_listener` (unknown listeners are ignored)."""
-        with contextlib.suppress(KeyError, ValueError):
-            self._listeners[sysid].remove(listener)
+        listeners = list(self._listeners.get(sysid, ()))
+        with contextlib.suppress(ValueError):
+            listeners.remove(listener)
+            self._listeners[sysid] = tuple(listeners)
 
     def add_event_listener(self, listener: Callable[[LinkEvent], None]) -> None:
         """Call `listener(event)` for every `LinkEvent`."""
@@ -388,17 +545,49 @@ class LinkCore:
     def _signing_now(self) -> int:
         return max(int(self._out.signing.timestamp), unix_to_signing_ts(self._wall()))
 
+    def _reserve(self, ts: int) -> None:
+        """Persist a mark a margin beyond `ts` before `ts` is sent: a crash, restart and even a
+        clock set back then resume above anything sent. Writes every `_STATE_REFRESH_10US`."""
+        assert self._state is not None
+        self._state_due_ts = ts + _STATE_REFRESH_10US
+        self._state.write(ts + _STATE_MARGIN_10US)
+
     def encode(self, msg: Any) -> bytes:
         """Pack `msg` as our GCS (signed when signing is on)."""
-        if self._verifier is not None:
+        out = self._out
+        if self._verifier is None:
+            frame = encode_frame(msg, out.seq, out.srcSystem, out.srcComponent)
+            if frame is not None:
+                out.seq = (out.seq + 1) % 256
+                return frame
+        else:
             # Never behind the wall clock nor anything a peer signed (devguide).
-            self._out.signing.timestamp = max(
-                int(self._out.signing.timestamp),
+            ts = max(
+                int(out.signing.timestamp),
                 unix_to_signing_ts(self._wall()),
                 self._verifier.newest_ts + 1,
             )
-        self._out.send(msg)
+            out.signing.timestamp = ts
+            if self._state is not None and ts >= self._state_due_ts:
+                try:
+                    self._reserve(ts)
+                except InputError as exc:  # a full disk must not silence a flying vehicle
+                    log.warning("%s; a restart could reuse signing timestamps", exc)
+        out.send(msg)
         return self._sink.data
+
+    def close(self) -> None:
+        """Persist the last signing timestamp sent (a clean stop: the next run starts right
+        after it, not a margin later) and release the file. Idempotent; sending afterwards
+        takes the file again."""
+        if self._state is None or not self._state.held:
+            return
+        self._state_due_ts = 0
+        try:
+            self._state.write(int(self._out.signing.timestamp) - 1)
+        except InputError as exc:  # the last reservation written still stands
+            log.warning("%s", exc)
+        self._state.release()
 
     def send(self, msg: Any, sysid: int | None = None) -> None:
         """Send `msg` to vehicle `sysid` (its last address) or to every peer (None)."""
@@ -408,15 +597,16 @@ class LinkCore:
             self.counters.send_errors += 1
             log.warning("cannot encode %s: %s", msg.get_type(), exc)
             return
-        self.counters.frames_out += 1
-        kind = msg.get_type()
-        self.counters.sent_by_type[kind] = self.counters.sent_by_type.get(kind, 0) + 1
         address = self._by_sysid_addr.get(sysid) if sysid is not None else None
         try:
             self._send_bytes(data, address)
         except OSError as exc:
             self.counters.send_errors += 1
             log.debug("send failed: %s", exc)
+        # Counted after the send: a reply's round trip does not wait for the statistics.
+        self.counters.frames_out += 1
+        kind = msg.get_type()
+        self.counters.sent_by_type[kind] = self.counters.sent_by_type.get(kind, 0) + 1
 
     def home_e7(self, sysid: int) -> tuple[int, int] | None:
         """The last HOME_POSITION (lat, lon in degE7) of vehicle `sysid`, if any arrived."""
@@ -437,17 +627,9 @@ class LinkCore:
             if len(self._peers) >= _MAX_PEERS:
                 self._peers.pop(next(iter(self._peers)))
             self._peers[addr] = None
-        parser = self._in
-        if not self._stream:
-            # UDP keeps frames whole: a truncated frame must not swallow the next datagram.
-            parser.buf = bytearray()
-            parser.buf_index = 0
-            parser.expected_length = mavlink2.HEADER_LEN_V1 + 2
-            parser.have_prefix_error = False
         try:
-            msgs = self._single_frame(data)
-            if msgs is None:
-                msgs = parser.parse_buffer(data) or []
+            single = self._single_frame(data)
+            msgs = [single] if single is not None else self._parse(data)
         except Exception as exc:  # robust_parsing should prevent this; never let it out
             c.parser_errors += 1
             log.debug("parser error: %s", exc)
@@ -460,13 +642,13 @@ class LinkCore:
             except Exception:  # a malformed field in a CRC-valid frame
                 c.parser_errors += 1
                 log.debug("dropping a frame that could not be read", exc_info=True)
-        if not self._stream and parser.buf_len() > 0:
-            c.truncated += 1
         for msg in accepted:
             self._dispatch(msg, now_s)
+        while self._after_dispatch:
+            self._event(self._after_dispatch.pop(0))
         return accepted
 
-    def _single_frame(self, data: bytes) -> list[Any] | None:
+    def _single_frame(self, data: bytes) -> Any | None:
         """The common case fast: a datagram holding exactly one MAVLink 2 frame is decoded in
         one call (pymavlink's byte-wise parser costs more than the rest of a round trip).
         None: anything else, for the general parser."""
@@ -475,26 +657,44 @@ class LinkCore:
         signature = _SIGNATURE_LEN if data[2] & _SIGNED_FLAG else 0
         if len(data) != 10 + data[1] + 2 + signature:
             return None
-        try:
-            return [self._in.decode(bytearray(data))]
+        msg = decode_frame(data)
+        if msg is not None:
+            return msg
+        try:  # a message with arrays or strings
+            return self._in.decode(bytearray(data))
         except mavlink2.MAVError:
             return None  # bad CRC and the like: the general parser counts it
 
+    def _parse(self, data: bytes) -> list[Any]:
+        """pymavlink's byte-wise parser: streams, several frames in a datagram, bad data."""
+        parser = self._in
+        if self._stream:
+            return parser.parse_buffer(data) or []
+        # UDP keeps frames whole: a truncated frame must not swallow the next datagram.
+        parser.buf = bytearray()
+        parser.buf_index = 0
+        parser.expected_length = mavlink2.HEADER_LEN_V1 + 2
+        parser.have_prefix_error = False
+        msgs = parser.parse_buffer(data) or []
+        if parser.buf_len() > 0:
+            self.counters.truncated += 1
+        return msgs
+
     def _accept(self, msg: Any, addr: Address | None, now_s: float) -> bool:
         c = self.counters
-        if isinstance(msg, mavlink2.MAVLink_bad_data) or msg.get_type() == "BAD_DATA":
-            c.bad_data += 1
-            return False
-        if isinstance(msg, mavlink2.MAVLink_unknown) or msg.get_msgId() < 0:
-            c.unknown_msgid += 1
+        kind = msg.get_type()
+        if msg.get_msgId() < 0:  # pymavlink's BAD_DATA (-1) and UNKNOWN_<id> (-2)
+            if kind == "BAD_DATA":
+                c.bad_data += 1
+            else:
+                c.unknown_msgid += 1
             return False
         if self._verifier is not None and not self._verifier.verify(msg.get_msgbuf()):
             return False
         c.frames_ok += 1
         sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
-        if addr is not None and (sysid, compid) != (self.settings.sysid, self.settings.compid):
+        if addr is not None and (sysid, compid) != self._own_ids:
             self._by_sysid_addr[sysid] = addr
-        kind = msg.get_type()
         if kind == "HEARTBEAT":
             self._on_heartbeat(msg, sysid, compid, addr, now_s)
         elif kind == "HOME_POSITION":
@@ -529,11 +729,13 @@ class LinkCore:
         if vehicle.lost:
             vehicle.lost = False
             log.info("vehicle %d/%d recovered", sysid, compid)
-            self._event(LinkEvent("recovered", now_s, sysid, compid))
+            # After this heartbeat reached the listeners: they see the mode it reports (e.g. the
+            # failsafe's hold) as part of the outage, not as a change made after it.
+            self._after_dispatch.append(LinkEvent("recovered", now_s, sysid, compid))
 
     def _dispatch(self, msg: Any, now_s: float) -> None:
         for key in (msg.get_srcSystem(), None):
-            for listener in tuple(self._listeners.get(key, ())):
+            for listener in self._listeners.get(key, ()):
                 try:
                     listener(msg, now_s)
                 except Exception:  # a listener's bug must not stop the receive loop
@@ -612,11 +814,23 @@ class _Datagrams(asyncio.DatagramProtocol):
         self.errors = 0
 
     def datagram_received(self, data: bytes, addr: Any) -> None:
-        self._on_data(data, (str(addr[0]), int(addr[1])))
+        self._on_data(data, addr[:2])  # (host, port); IPv6 adds flow info and scope id
 
     def error_received(self, exc: Exception) -> None:
         self.errors += 1  # ICMP port unreachable while nobody listens: not fatal
         log.debug("udp error: %s", exc)
+
+
+def _raise_rcvbuf(sock: Any) -> None:
+    """Ask for `_UDP_RCVBUF_BYTES` of receive buffer on `sock`; log what the OS granted."""
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _UDP_RCVBUF_BYTES)
+        granted = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+    except OSError as exc:
+        log.debug("udp receive buffer unchanged: %s", exc)
+        return
+    # Linux reports twice what it grants (the doubling covers its bookkeeping).
+    log.debug("udp receive buffer %d bytes (asked for %d)", granted, _UDP_RCVBUF_BYTES)
 
 
 class _UdpTransport:
@@ -759,6 +973,7 @@ class MavlinkLink:
                     local_addr=(url.host, url.port) if remote is None else None,
                     remote_addr=remote,
                 )
+                _raise_rcvbuf(transport.get_extra_info("socket"))
                 self._transport = _UdpTransport(transport, remote, self.core.peers)
             elif url.kind == "tcp":
                 reader, writer = await asyncio.wait_for(
@@ -834,6 +1049,7 @@ class MavlinkLink:
         if self._transport is not None:
             self._transport.close()
             self._transport = None
+        self.core.close()
 
     def send(self, msg: Any, sysid: int | None = None) -> None:
         """Send one message (see `LinkCore.send`)."""
@@ -955,8 +1171,10 @@ __all__ = [
     "LinkUrl",
     "MavlinkLink",
     "VehicleInfo",
+    "default_signing_state_path",
     "flavour_of",
     "parse_signing_key",
     "parse_url",
+    "signing_key_id",
     "unix_to_signing_ts",
 ]

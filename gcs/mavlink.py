@@ -47,6 +47,9 @@ do not fit the current step are ignored and logged, never raised.
 `compare_items` is the read-back check (ints exact, lat/lon within 1e-7 deg, floats as float32,
 ArduPilot's home at seq 0 and its frame 6 -> 3 reporting understood). `item_to_message` and
 `item_from_message` convert between `gcs.mission.MissionItem` and the wire messages.
+`encode_frame` / `decode_frame` pack and parse one MAVLink 2 frame of any message without arrays
+or strings (all the mission protocol's) byte for byte as pymavlink does, in a fraction of its
+time; they return None for the rest, which pymavlink handles.
 """
 
 from __future__ import annotations
@@ -525,6 +528,111 @@ def item_from_message(msg: Any) -> MissionItem:
     )
 
 
+# ---- frames: a fast codec for the messages without arrays or strings --------------------------
+
+# A MAVLink 2 header after its 0xFD marker: payload length, incompat and compat flags, seq,
+# sysid, compid, msgid (24 bits: the low 16, then the high 8).
+_V2_HEADER = struct.Struct("<BBBBBBHB")
+_CRC = struct.Struct("<H")
+_MCRF4XX = getattr(mavlink2, "mcrf4xx", None)  # fastcrc's, when pymavlink found it
+
+
+def _x25crc(data: bytes) -> int:
+    """MAVLink's CRC-16/MCRF4XX of `data` (pymavlink's x25crc class costs an object a call)."""
+    if _MCRF4XX is not None:
+        return int(_MCRF4XX(data, 0xFFFF))
+    return int(mavlink2.x25crc(data).crc)
+
+
+@dataclass(frozen=True, slots=True)
+class _FrameCodec:
+    """One message type packed and unpacked in a few calls (pymavlink's general code loops
+    over fields and copies buffers, which costs more than the rest of a mission round trip)."""
+
+    cls: Any  # a pymavlink message class
+    unpacker: struct.Struct
+    values: Callable[[Any], tuple[Any, ...]]  # a message's field values, in wire order
+    names: tuple[str, ...]  # the fields in wire order
+    crc_extra: bytes
+    attributes: Mapping[str, Any]  # what pymavlink's constructor sets besides the fields
+
+
+def _frame_codec(cls: Any) -> _FrameCodec:
+    names = tuple(cls.ordered_fieldnames)
+    return _FrameCodec(
+        cls,
+        cls.unpacker,
+        operator.attrgetter(*names),
+        names,
+        bytes((cls.crc_extra,)),
+        {
+            "_fieldnames": cls.fieldnames,
+            "_type": cls.msgname,
+            "_signed": False,
+            "_link_id": None,
+            "_instances": None,
+            "_instance_field": cls.instance_field,
+            "_instance_offset": cls.instance_offset,
+        },
+    )
+
+
+# Messages with arrays or strings (AUTOPILOT_VERSION, HOME_POSITION, STATUSTEXT, ...) and the
+# one-field MISSION_ITEM_REACHED (attrgetter would not give a tuple) stay with pymavlink.
+_FRAME_CODECS = {
+    msgid: _frame_codec(cls)
+    for msgid, cls in mavlink2.mavlink_map.items()
+    if len(cls.ordered_fieldnames) >= 2
+    and all(n == 1 for n in cls.lengths)
+    and "s" not in cls.unpacker.format
+}
+
+
+def decode_frame(data: bytes) -> Any | None:
+    """The pymavlink message of `data`, one whole MAVLink 2 frame (signed or not: the caller
+    checks signatures), as pymavlink's `decode` makes it; None for the general parser when
+    the message has no fast codec or the CRC is wrong."""
+    mlen, incompat, compat, seq, sysid, compid, id_low, id_high = _V2_HEADER.unpack_from(data, 1)
+    msgid = id_low | id_high << 16
+    codec = _FRAME_CODECS.get(msgid)
+    if codec is None:
+        return None
+    end = 10 + mlen
+    crc = _x25crc(data[1:end] + codec.crc_extra)
+    if crc != data[end] | data[end + 1] << 8:
+        return None
+    size = codec.unpacker.size
+    if mlen >= size:
+        values = codec.unpacker.unpack_from(data, 10)
+    else:  # MAVLink 2 drops trailing zero bytes
+        values = codec.unpacker.unpack(data[10:end] + bytes(size - mlen))
+    msg = codec.cls.__new__(codec.cls)
+    attributes = msg.__dict__
+    attributes.update(codec.attributes)
+    attributes.update(zip(codec.names, values, strict=False))  # equal lengths: one Struct
+    attributes["_header"] = mavlink2.MAVLink_header(
+        msgid, incompat, compat, mlen, seq, sysid, compid
+    )
+    attributes["_msgbuf"] = bytearray(data)
+    attributes["_payload"] = data[10:end]
+    attributes["_crc"] = crc
+    return msg
+
+
+def encode_frame(msg: Any, seq: int, sysid: int, compid: int) -> bytes | None:
+    """`msg` as an unsigned MAVLink 2 frame, byte for byte as pymavlink packs it; None when the
+    message has no fast codec. Out-of-range values raise `struct.error`, as in pymavlink."""
+    msgid = msg.get_msgId()  # not msg.id: a field of that name shadows it (COLLISION)
+    codec = _FRAME_CODECS.get(msgid)
+    if codec is None:
+        return None
+    payload = codec.unpacker.pack(*codec.values(msg))
+    payload = payload.rstrip(b"\x00") or payload[:1]  # MAVLink 2 truncation, >= 1 byte
+    header = _V2_HEADER.pack(len(payload), 0, 0, seq, sysid, compid, msgid & 0xFFFF, msgid >> 16)
+    crc = _x25crc(header + payload + codec.crc_extra)
+    return b"\xfd" + header + payload + _CRC.pack(crc)
+
+
 # ---- validation before sending ----------------------------------------------------------------
 
 
@@ -740,6 +848,7 @@ class _Transfer:
         # When the current step's message went out, while it went out only once: Karn's rule
         # takes RTT samples only from messages that were not re-sent.
         self._sent_once_at_s: float | None = None
+        self._handlers = {kind: getattr(self, name) for kind, name in self._handled.items()}
         self._init_state()
 
     def _init_state(self) -> None:
@@ -795,8 +904,8 @@ class _Transfer:
         """Feed one received message; True when it belonged to this operation."""
         if self._started_s is None or self.done:
             return False
-        method = self._handled.get(msg.get_type())
-        if method is None or not self._from_target(msg) or not self._addressed_to_us(msg):
+        handler = self._handlers.get(msg.get_type())
+        if handler is None or not self._from_target(msg) or not self._addressed_to_us(msg):
             return False
         if not self._type_matches(getattr(msg, "mission_type", MISSION)):
             log.debug(
@@ -806,7 +915,7 @@ class _Transfer:
                 getattr(msg, "mission_type", None),
             )
             return False
-        getattr(self, method)(msg, now_s)
+        handler(msg, now_s)
         return True
 
     def tick(self, now_s: float) -> None:
@@ -1050,6 +1159,8 @@ class Upload(_Transfer):
         self._requested = bytearray(len(self.items))  # seqs requested at least once
         self._n_requested = 0
         self._seq = -1  # the highest seq requested so far: the item in flight
+        # The item the vehicle will most likely ask for next, built while it works on this one.
+        self._next: tuple[int, Any] | None = None
 
     @property
     def progress(self) -> float:
@@ -1071,7 +1182,14 @@ class Upload(_Transfer):
         )
 
     def _send_item(self, seq: int) -> None:
-        self._send(item_to_message(self.items[seq], self.target_system, self.target_component))
+        ready = self._next
+        if ready is not None and ready[0] == seq:
+            self._send(ready[1])
+        else:
+            self._send(self._item_message(seq))
+
+    def _item_message(self, seq: int) -> Any:
+        return item_to_message(self.items[seq], self.target_system, self.target_component)
 
     def _resend(self, now_s: float) -> None:
         if self.step is UploadStep.SEND_COUNT:
@@ -1115,6 +1233,8 @@ class Upload(_Transfer):
             self._requested[seq] = 1
             self._n_requested += 1
         if seq > self._seq:
+            # Answer first: the bookkeeping below overlaps with the vehicle's turn.
+            self._send_item(seq)
             if seq == self._seq + 1:
                 # MISSION_COUNT or item seq-1 -> this request. A request later than the
                 # vehicle's re-request interval may be its re-request after a lost one.
@@ -1130,8 +1250,9 @@ class Upload(_Transfer):
                 )
             self._seq = seq
             self.step = UploadStep.WAIT_ACK if seq == count - 1 else UploadStep.SEND_ITEMS
-            self._send_item(seq)
             self._sent_first(now_s)
+            if seq + 1 < count:
+                self._next = (seq + 1, self._item_message(seq + 1))
             return
         if seq == self._seq:
             # The vehicle did not get our item (or its request was duplicated): a retry.
@@ -1307,12 +1428,13 @@ class Download(_Transfer):
                 ack=MAV_MISSION_OPERATION_CANCELLED,
             )
             return
-        self._sample_rtt(now_s)
         self._items.append(item)
         if len(self._items) == self._count:
+            self._sample_rtt(now_s)
             self._succeed(now_s)
             return
-        self._request_next()
+        self._request_next()  # first: the bookkeeping below overlaps with the vehicle's turn
+        self._sample_rtt(now_s)
         self._sent_first(now_s)
 
     def _handle_mission_ack(self, msg: Any, now_s: float) -> None:
@@ -1511,6 +1633,8 @@ __all__ = [
     "Upload",
     "UploadStep",
     "compare_items",
+    "decode_frame",
+    "encode_frame",
     "item_from_message",
     "item_to_message",
     "result_info",

@@ -5,8 +5,16 @@ from __future__ import annotations
 
 import asyncio
 import hashlib
+import json
+import logging
+import math
 import random
+import re
+import socket
 import struct
+import subprocess
+import sys
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -21,10 +29,13 @@ from gcs.link import (
     LinkSettings,
     LinkUrl,
     MavlinkLink,
+    default_signing_state_path,
     parse_signing_key,
     parse_url,
+    signing_key_id,
     unix_to_signing_ts,
 )
+from gcs.mavlink import _FRAME_CODECS, decode_frame, encode_frame
 
 KEY = bytes(range(32))
 WALL_S = 1_700_000_000.0
@@ -262,6 +273,64 @@ def test_random_bytes_never_raise(data: bytes, seed: int) -> None:
     assert link.vehicle(2) is not None or link.counters.truncated or link.counters.bad_data
 
 
+# ---- the fast frame codec agrees with pymavlink ----------------------------------------------
+
+
+def _field(kind: str) -> st.SearchStrategy[Any]:
+    if kind == "float":
+        return st.floats(width=32)  # NaN and infinities included
+    unsigned = kind.startswith("u")
+    bits = int(kind[4 if unsigned else 3:-2])
+    low, high = (0, 2**bits - 1) if unsigned else (-(2 ** (bits - 1)), 2 ** (bits - 1) - 1)
+    return st.one_of(st.just(0), st.integers(low, high))  # zeros: MAVLink 2 truncation
+
+
+@st.composite
+def _messages(draw: st.DrawFn) -> Any:
+    cls = _FRAME_CODECS[draw(st.sampled_from(sorted(_FRAME_CODECS)))].cls
+    values = {name: draw(_field(kind)) for name, kind in zip(cls.fieldnames, cls.fieldtypes,
+                                                               strict=True)}
+    return cls(**values)
+
+
+def _comparable(msg: Any) -> dict[str, Any]:
+    fields = {k: "nan" if isinstance(v, float) and math.isnan(v) else v
+              for k, v in vars(msg).items() if k != "_payload"}  # pymavlink's is off by 4
+    fields["_header"] = vars(fields["_header"])
+    return fields
+
+
+@settings(max_examples=400, deadline=None)
+@given(_messages(), st.integers(0, 255), st.integers(1, 255), st.integers(0, 255), st.booleans())
+def test_the_fast_codec_packs_and_parses_exactly_as_pymavlink(
+    msg: Any, seq: int, sysid: int, compid: int, signed: bool
+) -> None:
+    mav = M.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+    mav.seq = seq
+    expected = bytes(msg.pack(mav))
+    assert encode_frame(msg, seq, sysid, compid) == expected
+    if signed:
+        mav.signing.secret_key, mav.signing.sign_outgoing = KEY, True
+        expected = bytes(msg.pack(mav))
+    fast = decode_frame(expected)
+    assert fast is not None
+    assert _comparable(fast) == _comparable(M.MAVLink(None).decode(bytearray(expected)))
+    corrupt = bytearray(expected)
+    corrupt[10] ^= 0x40
+    assert decode_frame(bytes(corrupt)) is None  # bad CRC: left to the general parser
+
+
+def test_messages_with_arrays_take_pymavlink_s_way() -> None:
+    home = M.MAVLink_home_position_message(1, 2, 3, 0, 0, 0, [1.0, 0, 0, 0], 0, 0, 0)
+    data = frame(home)
+    assert decode_frame(data) is None and encode_frame(home, 0, 1, 1) is None
+    link, wire, _ = core()
+    got = link.receive(data, A1, 0.0)
+    assert [m.get_type() for m in got] == ["HOME_POSITION"] and link.home_e7(1) == (1, 2)
+    link.send(home)
+    assert wire.messages()[0].q == [1.0, 0, 0, 0]
+
+
 # ---- signing ---------------------------------------------------------------------------------
 
 
@@ -312,6 +381,168 @@ def test_a_forged_future_timestamp_does_not_lock_out_the_genuine_stream() -> Non
     assert mav.parse_buffer(genuine)[0].get_type() == "BAD_DATA"
 
 
+# ---- signing timestamps persisted across runs (item 18) --------------------------------------
+
+
+class WallClock:
+    """An injected wall clock (unix seconds) the test moves, also backwards."""
+
+    def __init__(self, now_s: float) -> None:
+        self.now_s = now_s
+
+    def __call__(self) -> float:
+        return self.now_s
+
+
+def signed_core(state: Path, clock: WallClock) -> tuple[LinkCore, Wire]:
+    wire = Wire()
+    settings = LinkSettings(signing_key=KEY, signing_state=state)
+    return LinkCore(settings, wire, wall_clock_s=clock), wire
+
+
+def stamps(wire: Wire) -> list[int]:
+    out = []
+    for data, _ in wire.sent:
+        low, high = struct.unpack_from("<IH", data, len(data) - 12)
+        out.append(low | high << 32)
+    return out
+
+
+def persisted(state: Path) -> int:
+    return int(json.loads(state.read_text())["last_timestamp_10us"])
+
+
+def send_for(link: LinkCore, wire: Wire, clock: WallClock, seconds: int, state: Path) -> None:
+    """One frame per second of wall time; after each, the file is ahead of what was sent."""
+    for _ in range(seconds):
+        link.send(M.MAVLink_system_time_message(0, 0), 1)
+        clock.now_s += 1.0
+        assert persisted(state) >= stamps(wire)[-1]
+
+
+def test_signing_timestamps_never_go_backwards_across_a_clean_restart(tmp_path: Path) -> None:
+    state = tmp_path / "signing.json"
+    clock = WallClock(WALL_S)
+    first, wire1 = signed_core(state, clock)
+    send_for(first, wire1, clock, 25, state)  # across two scheduled writes
+    first.close()
+    assert persisted(state) == stamps(wire1)[-1]  # exact: a restart wastes no margin
+    clock.now_s = WALL_S - 3600.0  # the clock was set back an hour before the restart
+    second, wire2 = signed_core(state, clock)
+    send_for(second, wire2, clock, 3, state)
+    sent = stamps(wire1) + stamps(wire2)
+    assert sent == sorted(set(sent)) and sent[0] >= unix_to_signing_ts(WALL_S)
+    assert KEY.hex() not in state.read_text() and KEY.hex()[:16] not in state.read_text()
+
+
+_CRASHING_STATION = """
+import os, struct, sys
+from pathlib import Path
+from pymavlink.dialects.v20 import common as M
+from gcs.link import LinkCore, LinkSettings
+clock_s, sent = [float(sys.argv[2])], []
+settings = LinkSettings(signing_key=bytes(range(32)), signing_state=Path(sys.argv[1]))
+link = LinkCore(settings, lambda data, _a: sent.append(data), wall_clock_s=lambda: clock_s[0])
+for _ in range(25):
+    link.send(M.MAVLink_system_time_message(0, 0), 1)
+    clock_s[0] += 1.0
+low, high = struct.unpack_from("<IH", sent[-1], len(sent[-1]) - 12)
+print(low | high << 32, flush=True)
+os._exit(1)  # a crash: no close
+"""
+
+
+def test_a_crashed_station_s_timestamps_are_never_reused_even_with_the_clock_set_back(
+    tmp_path: Path,
+) -> None:
+    state = tmp_path / "signing.json"
+    crashed = subprocess.run(
+        [sys.executable, "-c", _CRASHING_STATION, str(state), str(WALL_S)],
+        capture_output=True, text=True, timeout=60, check=False,
+    )
+    assert crashed.returncode == 1, crashed.stderr
+    last_sent = int(crashed.stdout)
+    assert last_sent >= unix_to_signing_ts(WALL_S + 24)
+    clock = WallClock(WALL_S - 3600.0)
+    restarted, wire = signed_core(state, clock)
+    restarted.send(M.MAVLink_system_time_message(0, 0), 1)
+    assert stamps(wire)[0] > last_sent
+
+
+def test_signing_state_is_written_only_every_10_s_of_signing_time(tmp_path: Path) -> None:
+    state = tmp_path / "signing.json"
+    clock = WallClock(WALL_S)
+    link, _ = signed_core(state, clock)
+    writes = [persisted(state)]
+    for _ in range(250):  # 25 s at 10 Hz
+        link.send(M.MAVLink_system_time_message(0, 0), 1)
+        clock.now_s += 0.1
+        if persisted(state) != writes[-1]:
+            writes.append(persisted(state))
+    assert len(writes) == 3  # at the open, after 10 s and after 20 s
+
+
+def test_a_second_station_on_the_same_signing_state_is_refused(tmp_path: Path) -> None:
+    state = tmp_path / "signing.json"
+    clock = WallClock(WALL_S)
+    station, _ = signed_core(state, clock)
+    with pytest.raises(InputError, match="in use by another running ground station"):
+        signed_core(state, clock)  # it would overwrite the station's reservation
+    station.close()
+    station.close()  # idempotent
+    later, _ = signed_core(state, clock)
+    later.close()
+
+
+def test_signing_state_lives_under_xdg_state_home_by_default(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path / "state"))
+    path = default_signing_state_path(KEY)
+    assert path == tmp_path / "state" / "haucs" / f"signing-{signing_key_id(KEY)}.json"
+    monkeypatch.setenv("HOME", str(tmp_path))
+    for unusable in ("", "relative/dir"):  # the XDG spec ignores relative paths
+        monkeypatch.setenv("XDG_STATE_HOME", unusable)
+        assert default_signing_state_path(KEY).parent == tmp_path / ".local" / "state" / "haucs"
+    assert not (tmp_path / ".local").exists()  # naming the path writes nothing
+
+
+@pytest.mark.parametrize(
+    ("text", "says"),
+    [
+        ("{not json", "is not a haucs-signing-state/1 JSON document"),
+        ('{"format": "haucs-signing-state/1", "key_id": "x"}', "is not a haucs-signing-state/1"),
+        (json.dumps({"format": "haucs-signing-state/1", "key_id": signing_key_id(KEY),
+                     "last_timestamp_10us": -5}), "is not a haucs-signing-state/1"),
+        (json.dumps({"format": "haucs-signing-state/1", "key_id": "0123456789abcdef",
+                     "last_timestamp_10us": 5}), "belongs to signing key 0123456789abcdef"),
+        (b"\xff\xfe", "is unreadable"),
+    ],
+)
+def test_a_bad_signing_state_file_is_a_one_line_error_with_the_fix(
+    tmp_path: Path, text: str | bytes, says: str
+) -> None:
+    state = tmp_path / "signing.json"
+    if isinstance(text, bytes):
+        state.write_bytes(text)
+    else:
+        state.write_text(text)
+    with pytest.raises(InputError) as err:
+        signed_core(state, WallClock(WALL_S))
+    message = str(err.value)
+    assert str(state) in message and says in message and "\n" not in message
+    assert "--signing-state" in message
+
+
+def test_an_unwritable_signing_state_folder_is_an_error_at_open(tmp_path: Path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    with pytest.raises(InputError, match=r"cannot be written .+ writable folder"):
+        signed_core(blocker / "signing.json", WallClock(WALL_S))
+    with pytest.raises(InputError, match="without a signing key; give --signing-key"):
+        LinkSettings(signing_state=tmp_path / "signing.json")
+
+
 # ---- the asyncio shell over real sockets -----------------------------------------------------
 
 
@@ -345,6 +576,34 @@ def test_udpout_heartbeats_reach_the_vehicle_and_its_answer_is_demultiplexed() -
         finally:
             vehicle.close()
         assert got and got[0].get_type() == "HEARTBEAT" and got[0].type == M.MAV_TYPE_GCS
+
+    asyncio.run(main())
+
+
+def test_udp_sockets_ask_for_a_large_receive_buffer(caplog: pytest.LogCaptureFixture) -> None:
+    async def main() -> int:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as plain:
+            default = plain.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        async with MavlinkLink("udpout:127.0.0.1:9"):
+            pass
+        return default
+
+    with caplog.at_level(logging.DEBUG, logger="gcs.link"):
+        default = asyncio.run(main())
+    granted = [int(m[1]) for r in caplog.records
+               if (m := re.match(r"udp receive buffer (\d+) bytes", r.getMessage()))]
+    assert len(granted) == 1 and granted[0] > default
+
+
+def test_closing_the_link_persists_its_last_signing_timestamp(tmp_path: Path) -> None:
+    state = tmp_path / "signing.json"
+
+    async def main() -> None:
+        settings = LinkSettings(signing_key=KEY, signing_state=state)
+        async with MavlinkLink("udpout:127.0.0.1:9", settings) as link:  # nobody listens
+            reserved = persisted(state)
+            link.send(M.MAVLink_system_time_message(0, 0))
+        assert persisted(state) < reserved  # the exact last timestamp, not the reservation
 
     asyncio.run(main())
 

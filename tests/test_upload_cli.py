@@ -67,6 +67,8 @@ def one_error_line(stderr: str) -> str:
          "--flavour ardupilot contradicts"),
         (["--connect", "udpin:127.0.0.1:1", "--signing-key", "abc"], plan_doc(),
          "--signing-key"),
+        (["--connect", "udpin:127.0.0.1:1", "--signing-state", "s.json"], plan_doc(),
+         "signing state s.json given without a signing key; give --signing-key"),
         (["--connect", "udpin:127.0.0.1:1", "--timeout-s", "-1"], plan_doc(), "'-1'"),
         (["--connect", "udpin:127.0.0.1:1"], "{not json", "not valid JSON"),
         (["--connect", "udpin:127.0.0.1:1"], {"format": "other"}, "is not 'haucs-plan/1'"),
@@ -160,3 +162,21 @@ def test_download_without_a_vehicle_exits_1(tmp_path: Path) -> None:
                  "--timeout-s", "0.5")
     assert proc.returncode == 1
     assert "no HEARTBEAT from vehicle 3" in one_error_line(proc.stderr)
+
+
+def test_signing_state_defaults_to_xdg_state_home_and_a_corrupt_one_exits_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path))
+    key = bytes(range(32))
+    args = ["download", "--connect", f"udpin:127.0.0.1:{free_udp_port()}", "--sysid", "3",
+            "--timeout-s", "0.2", "--signing-key", key.hex()]
+    assert main(args) == 1  # nobody there, but the state was kept
+    (state,) = (tmp_path / "haucs").glob("signing-*.json")
+    assert json.loads(state.read_text())["last_timestamp_10us"] > 0
+    capsys.readouterr()
+    corrupt = write(tmp_path, "{", "corrupt.json")
+    assert main([*args, "--signing-state", str(corrupt)]) == 2
+    line = one_error_line(capsys.readouterr().err)
+    assert f"signing state {corrupt} is not a haucs-signing-state/1 JSON document" in line
+    assert "delete it" in line
