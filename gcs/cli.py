@@ -93,11 +93,12 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     p = sub.add_parser(
         "plan",
-        help="plan minimum-width back-and-forth coverage of a farm",
+        help="plan minimum-width back-and-forth coverage of a farm, or pond sampling",
         description=(
-            "Plan back-and-forth coverage of every pond along its minimum-width direction and "
-            "write plan.json, aup-N.plan (QGroundControl), aup-N.waypoints (QGC WPL 110), "
-            "plan.geojson and plan.png."
+            "Plan back-and-forth coverage of every pond along its minimum-width direction (or, "
+            "with --mode sampling, one water sample per pond and the fleet it takes to sample "
+            "every pond once per --revisit-s) and write plan.json, aup-N.plan (QGroundControl), "
+            "aup-N.waypoints (QGC WPL 110), plan.geojson and plan.png."
         ),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
@@ -126,18 +127,22 @@ def build_parser() -> argparse.ArgumentParser:
         default=PLAN_DEFAULTS["speed_m_s"],
         help="cruise ground speed, m/s",
     )
-    p.add_argument("--aups", type=int, default=1, help="number of AUPs (only 1 for now)")
+    p.add_argument("--aups", type=int, default=1, help="number of AUPs sharing the farm (1-50)")
     p.add_argument(
         "--home",
         type=_lat_lon,
+        action="append",
         metavar="LAT,LON",
-        help="take-off point (default: the first corner of the first pond, on its levee)",
+        help="take-off point: once (every AUP's) or once per AUP, in AUP order (default: the "
+        "first corner of the first pond, on its levee)",
     )
     p.add_argument(
         "--land",
         type=_lat_lon,
+        action="append",
         metavar="LAT,LON",
-        help="landing point (default: the take-off point)",
+        help="landing point: once (every AUP's) or once per AUP (default: each AUP's take-off "
+        "point)",
     )
     p.add_argument(
         "--observation-points",
@@ -153,6 +158,39 @@ def build_parser() -> argparse.ArgumentParser:
         help="autopilot the mission items are for",
     )
     p.add_argument(
+        "--mode",
+        choices=("coverage", "sampling"),
+        default="coverage",
+        help="coverage: back-and-forth lines over every pond; sampling: one sample per pond",
+    )
+    # The sampling options are absent unless given (so --mode coverage can refuse them); their
+    # defaults are PlanParams' and stated in the help.
+    p.add_argument(
+        "--dwell-s",
+        type=_non_negative,
+        help="sampling: time on the water or hovering at each pond, s (default 60)",
+        default=argparse.SUPPRESS,
+    )
+    p.add_argument(
+        "--revisit-s",
+        type=_positive,
+        help="sampling: sample every pond at least this often, s (default 3600)",
+        default=argparse.SUPPRESS,
+    )
+    p.add_argument(
+        "--sample",
+        choices=("hover", "land"),
+        help="sampling: hover at --sample-alt-m, or land on the water (ArduPilot only) "
+        "(default hover)",
+        default=argparse.SUPPRESS,
+    )
+    p.add_argument(
+        "--sample-alt-m",
+        type=_positive,
+        help="sampling: hover altitude above home, metres (default 1)",
+        default=argparse.SUPPRESS,
+    )
+    p.add_argument(
         "--max-extent-km",
         type=_positive,
         default=DEFAULT_MAX_EXTENT_M / 1000,
@@ -166,6 +204,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_upload_parsers(sub)
     _add_fly_parser(sub)
     _add_demo_parser(sub)
+    _add_station_parser(sub)
     sub.add_parser(
         "sim",
         help="run simulated AUPs that speak MAVLink over UDP (same as python -m sitl_harness)",
@@ -278,6 +317,13 @@ def _add_link_arguments(p: argparse.ArgumentParser) -> None:
         help="give up on a vehicle after this long (discovery + transfer + read-back)",
     )
     p.add_argument("--signing-key", metavar="HEX", help="MAVLink 2 signing key, 64 hex digits")
+    p.add_argument(
+        "--signing-state",
+        type=Path,
+        metavar="FILE",
+        help="where the last signing timestamp of the key is kept across runs (default: "
+        "$XDG_STATE_HOME/haucs/signing-<key id>.json, else ~/.local/state/haucs/)",
+    )
     p.add_argument("--gcs-sysid", type=_sysid, default=255, help="our own MAVLink sysid")
     p.add_argument(
         "--speedup",
@@ -339,10 +385,13 @@ def _add_upload_parsers(sub: Any) -> None:
 
 
 def _link_settings(args: argparse.Namespace) -> Any:
-    from gcs.link import LinkSettings, parse_signing_key
+    from gcs.link import LinkSettings, default_signing_state_path, parse_signing_key
 
     key = parse_signing_key(args.signing_key) if args.signing_key is not None else None
-    return LinkSettings(sysid=args.gcs_sysid, signing_key=key)
+    state = args.signing_state
+    if key is not None and state is None:
+        state = default_signing_state_path(key)
+    return LinkSettings(sysid=args.gcs_sysid, signing_key=key, signing_state=state)
 
 
 def _select_jobs(args: argparse.Namespace) -> Any:
@@ -625,6 +674,19 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     from gcs.planner import PlanParams, plan_farm
     from gcs.plot import plan_png
 
+    sampling = {
+        name: getattr(args, name)
+        for name in ("dwell_s", "revisit_s", "sample", "sample_alt_m")
+        if hasattr(args, name)
+    }
+    if sampling and args.mode != "sampling":
+        name, value = next(iter(sampling.items()))
+        flag = "--" + name.replace("_", "-")
+        shown = f"{value:g}" if isinstance(value, float) else value
+        raise InputError(
+            f"{flag} {shown} applies to --mode sampling only; fix: add --mode sampling or drop "
+            f"{flag}"
+        )
     params = PlanParams(
         swath_m=args.swath_m,
         margin_m=args.margin_m,
@@ -633,8 +695,10 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         observation_points=args.observation_points,
         aups=args.aups,
         flavour=args.flavour,
-        home_lat_lon_deg=args.home,
-        land_lat_lon_deg=args.land,
+        homes_lat_lon_deg=tuple(args.home or ()),
+        lands_lat_lon_deg=tuple(args.land or ()),
+        mode=args.mode,
+        **sampling,
     )
     farm = load_farm(args.farm, max_extent_m=args.max_extent_km * 1000.0)
     plan = plan_farm(farm, params)
@@ -650,15 +714,103 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     if args.json:
         sys.stdout.write(json.dumps(doc, allow_nan=False) + "\n")
         return 0
-    for aup in doc["aups"]:
-        lines = sum(a["lines"] for a in doc["areas"] if a["aup"] == aup["name"])
-        print(
-            f"{aup['name']}: {len(aup['areas'])} area(s), {lines} lines, "
-            f"{aup['path_length_m'] / 1000:.2f} km, ~{aup['duration_s'] / 60:.1f} min, "
-            f"{len(aup['items'])} mission items ({aup['flavour']})"
-        )
+    if "sampling" in doc:
+        _print_sampling(doc)
+    else:
+        for aup in doc["aups"]:
+            lines = sum(a["lines"] for a in doc["areas"] if a["aup"] == aup["name"])
+            print(
+                f"{aup['name']}: {len(aup['areas'])} area(s), {lines} lines, "
+                f"{aup['path_length_m'] / 1000:.2f} km, ~{aup['duration_s'] / 60:.1f} min, "
+                f"{len(aup['items'])} mission items ({aup['flavour']})"
+            )
     print(f"wrote {', '.join(sorted(files))} to {out_dir}/")
     return 0
+
+
+def _print_sampling(doc: dict[str, Any]) -> None:
+    """The sampling summary: each AUP's round, the whole round, the revisit verdict, the fleet."""
+    s = doc["sampling"]
+    for aup, timing in zip(doc["aups"], s["aups"], strict=True):
+        print(
+            f"{aup['name']}: {timing['ponds']} pond(s), {aup['path_length_m'] / 1000:.2f} km, "
+            f"round ~{timing['round_s'] / 60:.1f} min, {len(aup['items'])} mission items "
+            f"({aup['flavour']})"
+        )
+    ponds = sum(t["ponds"] for t in s["aups"])
+    verdict = "met" if s["met"] else "NOT met"
+    if s["aups_needed"] is not None:
+        needed = (
+            f"{s['aups_needed']} AUP(s) needed (round ~{s['round_s_by_aups'][-1] / 60:.1f} min)"
+        )
+    else:
+        needed = (
+            f"not met even with {s['max_aups']} AUPs (round ~{s['round_s_by_aups'][-1] / 60:.1f}"
+            f" min{', one AUP per pond' if s['max_aups'] == ponds else ''})"
+        )
+    print(
+        f"round of all {ponds} pond(s) with {len(doc['aups'])} AUP(s): ~{s['round_s'] / 60:.1f} "
+        f"min; revisit every {s['revisit_s'] / 60:g} min: {verdict}; {needed}"
+    )
+
+
+def _add_station_parser(sub: Any) -> None:
+    p = sub.add_parser(
+        "station",
+        help="the long-running ground station: plan, upload, fly and watch the whole fleet",
+        description=(
+            "Plan the farm of CONFIG (TOML) for its AUPs, upload and verify their missions, fly "
+            "them, land them on the water in high wind and resume after, share out a lost AUP's "
+            "lines, and log every event to STATE_DIR/journal.jsonl so that a restarted station "
+            "goes on where the fleet is. The configuration keys are documented in "
+            "gcs/station_config.py and the README."
+        ),
+    )
+    p.add_argument("config", type=Path, help="station configuration (TOML)")
+    p.add_argument("--status", action="store_true",
+                   help="print the running (or last) station's status as JSON and exit")
+    p.add_argument("--json", action="store_true", help="print the final summary as JSON")
+    p.add_argument("-v", "--verbose", action="count", default=0, help="log to stderr")
+    p.set_defaults(func=_cmd_station)
+
+
+def _station_line(doc: dict[str, Any]) -> str:
+    parts = [f"t={doc['t_s']:.0f}s {doc['resolved']}/{doc['total']} wp"]
+    if doc["farm_wind_n_m_s"] is not None:
+        parts.append(f"wind ({doc['farm_wind_n_m_s']:+.1f},{doc['farm_wind_e_m_s']:+.1f}) m/s")
+    if doc["protect"]:
+        parts.append("ON WATER (wind)" + (f", probe {doc['probe']}" if doc["probe"] else ""))
+    for a in doc["aups"]:
+        bat = f" {a['battery_pct']}%" if a["battery_pct"] is not None else ""
+        parts.append(f"{a['name']}:{a['phase'] or a['state']}{bat}")
+    return " | ".join(parts)
+
+
+def _cmd_station(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from gcs.station import Station, read_status
+    from gcs.station_config import load_config
+
+    config = load_config(args.config)
+    if args.status:
+        sys.stdout.write(json.dumps(read_status(config), allow_nan=False) + "\n")
+        return 0
+    _configure_logging(args.verbose)
+    tty = sys.stderr.isatty() and not args.json
+
+    def on_status(doc: dict[str, Any]) -> None:
+        if tty and doc["t_s"] is not None:
+            sys.stderr.write(_station_line(doc) + "\n")
+
+    summary = asyncio.run(Station(config, on_status=on_status).run())
+    if args.json:
+        sys.stdout.write(json.dumps(summary.to_json(), allow_nan=False) + "\n")
+    elif summary.finished:
+        print(f"haucs station: {summary.message}")
+    if not summary.finished:
+        sys.stderr.write(f"haucs: error: {summary.message}\n")
+    return 0 if summary.finished else 1
 
 
 def main(argv: Sequence[str] | None = None) -> int:

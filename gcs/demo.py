@@ -42,8 +42,8 @@ class DemoSettings:
     wind_e_m_s: float = -3.0
     gust_m_s: float = 0.8
     gust_tau_s: float = 2.0
-    speedup: float = 8.0
-    rate_hz: float = 20.0
+    speedup: float = 16.0
+    rate_hz: float = 10.0  # position and setpoint rate (vehicle time); 10 Hz keeps 16x light
     seed: int = 7
     max_rms_cross_track_m: float = 1.0  # the demo's own check of its report
 

@@ -192,6 +192,8 @@ def _fly_plan(
     alt_m: float,
     speed_m_s: float,
 ) -> FlyPlan:
+    if "alt_m" in aup:  # the AUP's own altitude layer (gcs.fleet deconfliction)
+        alt_m = _num(f"{path}: {job.name}: alt_m", aup["alt_m"], lo=0.5, hi=1000.0)
     pts: list[Vec2] = []
     kinds: list[str] = []
     seqs: list[int] = []
@@ -409,6 +411,7 @@ class _Flight:
     amsl_m: float = 0.0
     phase: str = "idle"  # idle | prestream | track | suspended | auto | land | stopped
     lost: bool = False
+    lost_clock_s: float = math.inf  # link time the link declared the vehicle lost
     stop: _Abort | None = None
     suspended: _Abort | None = None  # the failsafe that interrupted tracking (to resume)
     heartbeats: int = 0
@@ -522,6 +525,7 @@ class _Flight:
             return
         if event.kind == "lost":
             self.lost = True
+            self.lost_clock_s = self.link.clock()
             if self.phase in ("track", "prestream"):
                 self.note("link lost: setpoints stopped, the vehicle's failsafe acts")
         elif event.kind == "recovered":
@@ -792,6 +796,9 @@ class _Flight:
                 return result
             if result != int(M.MAV_RESULT_TEMPORARILY_REJECTED):
                 break
+            # "Not now" (e.g. OFFBOARD before the vehicle saw a fresh setpoint stream): give it
+            # a quarter of a command timeout of vehicle time before asking again.
+            await asyncio.sleep(s.command_timeout_s / 4 / self.link.time_scale)
         name = (
             M.enums["MAV_RESULT"][result].name
             if result in M.enums["MAV_RESULT"]
@@ -933,6 +940,10 @@ class _Flight:
             self.tracking_t_s = self.t_s
         self.phase = "track"
 
+    def _gone(self) -> bool:
+        """Lost for longer than ``resume_timeout_s`` without a heartbeat showing why."""
+        return self.lost and self.link.clock() - self.lost_clock_s > self.settings.resume_timeout_s
+
     async def _await_resume(self) -> None:
         """After a failsafe: wait for the link and a fresh heartbeat; the vehicle must still be
         armed in the air. Raises the failsafe's `_Abort` when it cannot go on."""
@@ -969,10 +980,20 @@ class _Flight:
         while True:
             await self._engage()
             await self.wait(
-                lambda: self.done or self.phase == "suspended", s.flight_timeout_s, "path tracking"
+                lambda: self.done or self.phase == "suspended" or self._gone(),
+                s.flight_timeout_s,
+                "path tracking",
             )
             if self.done:
                 break
+            if self._gone():
+                raise _Abort(
+                    "link-lost",
+                    (
+                        f"no heartbeat from vehicle {self.plan.sysid} for "
+                        f"{s.resume_timeout_s:g} s while tracking: given up (its failsafe acts)"
+                    ),
+                )
             await self._await_resume()
         self.phase = "land"
         assert self.pos_n_e_m is not None

@@ -46,6 +46,33 @@ def test_default_output_folder_and_summary(
     assert (tmp_path / "id_hagerman_raceway_37deg-plan" / "plan.json").exists()
 
 
+def test_sampling_summary_says_the_rounds_the_verdict_and_the_fleet_needed(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    farm = str(MISSIONS / "lh_farm_60_ponds.geojson")
+    assert main(["plan", farm, "--mode", "sampling", "--out", str(tmp_path), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    s = doc["sampling"]
+    assert s["aups_needed"] == 2 and s["met"] is False and len(doc["aups"]) == 1
+    assert [w["kind"] for a in doc["areas"] for w in a["waypoints"]] == ["sample"] * 60
+    assert doc["aups"][0]["areas"] == [a["id"] for a in doc["areas"]]
+    argv = ["plan", farm, "--mode", "sampling", "--aups", "2", "--dwell-s", "60"]
+    assert main([*argv, "--revisit-s", "3600", "--out", str(tmp_path)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    doc = json.loads((tmp_path / "plan.json").read_text())
+    for line, aup in zip(lines, doc["sampling"]["aups"], strict=False):
+        assert line.startswith(f"{aup['name']}: {aup['ponds']} pond(s), ")
+        assert f"round ~{aup['round_s'] / 60:.1f} min" in line
+    round_min = doc["sampling"]["round_s"] / 60
+    assert lines[2] == (
+        f"round of all 60 pond(s) with 2 AUP(s): ~{round_min:.1f} min; revisit every 60 min: met; "
+        f"2 AUP(s) needed (round ~{round_min:.1f} min)"
+    )
+    assert main(["plan", farm, "--mode", "sampling", "--revisit-s", "600", "--out",
+                 str(tmp_path)]) == 0
+    assert "NOT met; not met even with 50 AUPs" in capsys.readouterr().out
+
+
 def test_southern_and_western_coordinates_are_values(tmp_path: Path) -> None:
     farm = MISSIONS / "fl_fort_pierce_single_pond.geojson"
     assert (
@@ -91,6 +118,34 @@ BAD_ARGS = [
     (["plan", "{farm}", "--margin-m", "150"], "margin_m=150 leaves nothing to cover"),
     (["plan", "{farm}", "--home", "28.5,-80.3"], "home is 10"),
     (["plan", "{farm}", "--observation-points", "-2"], "'-2' must be >= 0"),
+    (
+        ["plan", "{farm}", "--aups", "3", "--home", "27.5253,-80.3588", "--home", "27.5253,-80.3"],
+        "--home is given 2 times for aups=3; fix: give --home once",
+    ),
+    (
+        ["plan", "{farm}", "--aups", "2"] + ["--land", "27.5253,-80.3588"] * 3,
+        "--land is given 3 times for aups=2",
+    ),
+    (["plan", "{farm}", "--mode", "survey"], "argument --mode: invalid choice: 'survey'"),
+    (
+        ["plan", "{farm}", "--mode", "sampling", "--dwell-s", "-5"],
+        "argument --dwell-s: '-5' must be a number >= 0",
+    ),
+    (
+        ["plan", "{farm}", "--mode", "sampling", "--sample", "boat"],
+        "argument --sample: invalid choice: 'boat'",
+    ),
+    (["plan", "{farm}", "--mode", "sampling", "--revisit-s", "0"], "'0' must be a number > 0"),
+    (["plan", "{farm}", "--dwell-s", "60"], "--dwell-s 60 applies to --mode sampling only; fix:"),
+    (
+        ["plan", "{farm}", "--mode", "sampling", "--sample", "land"],
+        "sample='land' with flavour='px4': PX4 disarms after a mission landing",
+    ),
+    (
+        ["plan", "{farm}", "--mode", "sampling", "--sample-alt-m", "9"],
+        "sample_alt_m=9 must be below alt_m=7",
+    ),
+    (["plan", "{farm}", "--mode", "sampling", "--aups", "2"], "aups=2 is more than the 1 pond"),
     (["frobnicate"], "invalid choice: 'frobnicate'"),
     ([], "the following arguments are required: COMMAND"),
 ]

@@ -1,0 +1,638 @@
+"""The ground-station process: plan the farm for the fleet, upload, fly, watch, react, resume.
+
+Contract
+--------
+`Station(config).run()` does, on one `gcs.link` endpoint:
+
+1. plans the farm for the configured AUPs (each with its own home; `gcs.planner.plan_farm`)
+   into ``state_dir/plan`` and opens the journal ``state_dir/journal.jsonl`` (`gcs.journal`).
+   A journal from an earlier run of the same plan (same plan.json digest) is resumed: its
+   resolved way-points are not flown again; a journal of another plan is refused.
+2. waits for every AUP's heartbeat (``fleet.discovery_timeout_s``); an AUP that does not answer
+   is lost from the start. Uploads each present AUP's mission with read-back verification
+   (`gcs.upload.upload_and_verify`), once per journal; one that does not verify is not flown.
+3. flies every AUP's work with the offboard loop (`gcs.fly.fly`, the configured controller):
+   a sortie per `gcs.work.Segment`, from its home (or from where it is: on the water, or in
+   the air after a station restart) to its home. Progress (resolved way-points) goes into the
+   journal as it happens.
+4. watches: per-AUP phase, position, battery (SYS_STATUS), progress; the *farm wind* is the
+   mean of the adaptive wind estimates of the AUPs that have tracked for ``wind.converge_s``.
+   Above ``wind.limit_m_s`` for ``wind.hold_s``, every flying AUP is diverted to its
+   *protective way-point* (the nearest point of water ``PROTECT_MARGIN_M`` inside a pond) and
+   lands there; the interrupted work goes back to the front of its queue. After ``wind.wait_s`` on
+   the water one AUP (the probe) goes on alone; once its estimate is below ``wind.resume_m_s``
+   the others follow; above the limit it lands again and the wait starts over.
+5. an AUP whose flight ends any other way than landing (lost link for ``fleet.lost_after_s``,
+   operator take-over, refused command) is out: what is left of its work is split at main
+   way-points and shared among the others by queued length (`gcs.work.share_out`).
+6. ends when no work is left (``finished`` in the journal) or no AUP is left to do it. Status:
+   ``state_dir/status.json`` (rewritten every ``fleet.status_interval_s``) and the `on_status`
+   callback.
+
+Everything runs on the link's clock (sim time against a simulator with ``--speedup``, given as
+``time_scale``). Cancelling `run` (Ctrl-C) makes every flying AUP hold, then land (`gcs.fly`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import hashlib
+import json
+import logging
+import math
+import os
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+from shapely.geometry import Point
+from shapely.ops import nearest_points, unary_union
+
+from gcs.errors import InputError, OperationError
+from gcs.fly import (
+    FlightControl,
+    FlightResult,
+    FlyPlan,
+    FlySettings,
+    FlyStatus,
+    fly,
+    load_fly_plans,
+)
+from gcs.journal import Journal, Replay, replay
+from gcs.link import MavlinkLink
+from gcs.station_config import AupConfig, StationConfig
+from gcs.upload import VehicleJob, load_plan, upload_and_verify
+from gcs.work import Segment, length_m, remaining, share_out, split
+
+log = logging.getLogger(__name__)
+
+__all__ = ["PROTECT_MARGIN_M", "Station", "StationSummary", "protective_point"]
+
+Vec2 = tuple[float, float]
+PROTECT_MARGIN_M = 5.0  # a protective way-point is this far inside the pond's edge (landing drift)
+_WIND_LOG_S = 10.0  # journal the farm wind this often
+
+
+def protective_point(water_m: Any, position_n_e_m: Vec2) -> Vec2:
+    """The nearest point of `water_m` (a shapely geometry in local east/north metres, already
+    shrunk by the margin) to a (north, east) position; the position itself when over water."""
+    p = Point(position_n_e_m[1], position_n_e_m[0])
+    if water_m.contains(p):
+        return position_n_e_m
+    q = nearest_points(water_m, p)[0]
+    return (float(q.y), float(q.x))
+
+
+@dataclass(slots=True)
+class _Aup:
+    config: AupConfig
+    plan: FlyPlan  # its own plan (home = its landing point)
+    queue: list[Segment] = field(default_factory=list)
+    state: str = "waiting"  # waiting | flying | on-water | home | lost | done
+    why: str = ""
+    status: FlyStatus | None = None
+    status_clock_s: float = -math.inf
+    tracking_since_s: float | None = None
+    battery_pct: int | None = None
+    control: FlightControl | None = None
+    sorties: int = 0
+    segment: Segment | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class StationSummary:
+    """How a station run ended."""
+
+    finished: bool  # every way-point of every plan resolved
+    resolved: int
+    total: int
+    aups: tuple[dict[str, Any], ...]
+    message: str
+
+    def to_json(self) -> dict[str, Any]:
+        """The summary as a JSON-ready dict."""
+        return {
+            "finished": self.finished,
+            "resolved": self.resolved,
+            "total": self.total,
+            "aups": list(self.aups),
+            "message": self.message,
+        }
+
+
+class Station:
+    """One ground-station run (see the module docstring)."""
+
+    def __init__(
+        self,
+        config: StationConfig,
+        *,
+        link: MavlinkLink | None = None,
+        on_status: Callable[[dict[str, Any]], None] | None = None,
+    ) -> None:
+        self.config = config
+        self._link = link
+        self._on_status = on_status
+        self._aups: dict[int, _Aup] = {}
+        self._plans: dict[str, FlyPlan] = {}
+        self._resolved: dict[str, set[int]] = {}
+        self._water: Any = None
+        self._journal: Journal | None = None
+        self._cond: asyncio.Condition | None = None
+        self.protect = False
+        self.protect_since_s: float | None = None
+        self.probe: int | None = None
+        self.farm_wind: Vec2 | None = None
+        self._above_since_s: float | None = None
+        self._last_wind_log_s = -math.inf
+
+    # ---- preparation (no network) ----------------------------------------------------------
+
+    def prepare(self) -> Replay:
+        """Plan the farm into state_dir/plan and read the journal; returns the replay."""
+        from gcs.export import plan_document, render_files, write_files
+        from gcs.farm import load_farm
+        from gcs.planner import plan_farm
+
+        cfg = self.config
+        farm = load_farm(cfg.farm)
+        farm_plan = plan_farm(farm, cfg.plan)
+        doc = plan_document(farm_plan)
+        files = render_files(farm_plan, doc)
+        digest = hashlib.sha256(files["plan.json"]).hexdigest()
+        journal_path = cfg.state_dir / "journal.jsonl"
+        past = replay(journal_path)
+        if past.plan_sha256 is not None and past.plan_sha256 != digest:
+            raise InputError(
+                f"station log {journal_path} belongs to another plan (farm, [plan] or AUPs "
+                "changed); fix: move it away to start afresh, or restore the old configuration"
+            )
+        plan_dir = cfg.state_dir / "plan"
+        write_files(plan_dir, files)
+        # The planner numbers its AUPs 1..K in the order of the configured homes.
+        plans = load_fly_plans(plan_dir / "plan.json")
+        jobs = load_plan(plan_dir / "plan.json")
+        self._jobs: dict[int, VehicleJob] = {}
+        for a, plan, job in zip(cfg.aups, plans, jobs, strict=True):
+            self._aups[a.sysid] = _Aup(a, replace(plan, sysid=a.sysid))
+            self._plans[plan.name] = self._aups[a.sysid].plan
+            self._jobs[a.sysid] = replace(job, sysid=a.sysid)
+        self._resolved = {name: set(v) for name, v in past.resolved.items()}
+        water = unary_union([p.polygon_m for p in farm.ponds]).buffer(-PROTECT_MARGIN_M)
+        self._water = (
+            water if not water.is_empty else unary_union([p.polygon_m for p in farm.ponds])
+        )
+        self._digest = digest
+        self._past = past
+        for aup in self._aups.values():
+            aup.queue = remaining(
+                aup.plan.name,
+                len(aup.plan.waypoints_n_e_m),
+                self._resolved.get(aup.plan.name, ()),
+            )
+        return past
+
+    # ---- helpers ---------------------------------------------------------------------------
+
+    def _clock(self) -> float:
+        assert self._link is not None
+        return self._link.clock()
+
+    def _log(self, event: str, **fields: Any) -> None:
+        assert self._journal is not None
+        self._journal.write(event, **fields)
+        log.info("%s %s", event, fields)
+
+    async def _changed(self) -> None:
+        assert self._cond is not None
+        async with self._cond:
+            self._cond.notify_all()
+
+    async def _wait_for(self, pred: Callable[[], bool]) -> None:
+        assert self._cond is not None
+        async with self._cond:
+            await self._cond.wait_for(pred)
+
+    def _left_m(self, aup: _Aup) -> float:
+        return sum(length_m(s, self._plans[s.plan].waypoints_n_e_m) for s in aup.queue)
+
+    def _busy(self) -> bool:
+        """Work is queued or flying somewhere (so an idle AUP may still be given some)."""
+        return any(a.queue or a.state == "flying" for a in self._aups.values())
+
+    def totals(self) -> tuple[int, int]:
+        """(resolved, total) way-points over every plan."""
+        total = sum(len(p.waypoints_n_e_m) for p in self._plans.values())
+        done = sum(
+            len(self._resolved.get(name, set()) & set(range(len(p.waypoints_n_e_m))))
+            for name, p in self._plans.items()
+        )
+        return done, total
+
+    # ---- the sortie ------------------------------------------------------------------------
+
+    def _sortie_plan(self, aup: _Aup, seg: Segment) -> FlyPlan:
+        src = self._plans[seg.plan]
+        sl = slice(seg.start, seg.end + 1)
+        return replace(
+            aup.plan,
+            name=f"{aup.config.name}:{seg.plan}[{seg.start}-{seg.end}]",
+            items=(),
+            waypoints_n_e_m=src.waypoints_n_e_m[sl],
+            kinds=src.kinds[sl],
+            seqs=src.seqs[sl],
+        )
+
+    def _on_fly_status(self, aup: _Aup, seg: Segment, st: FlyStatus) -> None:
+        now = self._clock()
+        aup.status, aup.status_clock_s = st, now
+        if st.phase == "track":
+            if aup.tracking_since_s is None:
+                aup.tracking_since_s = now
+        else:
+            aup.tracking_since_s = None
+        self._record_progress(seg, st.waypoints_done)
+
+    def _record_progress(self, seg: Segment, done: int) -> None:
+        if done <= 0:
+            return
+        upto = seg.start + done - 1
+        have = self._resolved.setdefault(seg.plan, set())
+        if all(i in have for i in range(seg.start, upto + 1)):
+            return
+        have.update(range(seg.start, upto + 1))
+        self._log("progress", plan=seg.plan, **{"from": seg.start, "upto": upto})
+
+    def _fly_settings(self) -> FlySettings:
+        cfg = self.config
+        return FlySettings(
+            controller=cfg.controller,
+            position_rate_hz=cfg.fleet.position_rate_hz,
+            discovery_timeout_s=cfg.fleet.discovery_timeout_s,
+            resume_timeout_s=cfg.fleet.lost_after_s,
+        )
+
+    async def _worker(self, aup: _Aup) -> None:
+        assert self._link is not None
+        sysid = aup.config.sysid
+        while True:
+            await self._wait_for(lambda: bool(aup.queue) or not self._busy() or aup.state == "lost")
+            if aup.state == "lost" or not aup.queue:
+                if aup.state != "lost":
+                    aup.state = "done"
+                await self._changed()
+                return
+            await self._wait_for(lambda: not self.protect or self.probe == sysid)
+            seg = aup.queue.pop(0)
+            aup.segment, aup.state, aup.sorties = seg, "flying", aup.sorties + 1
+            aup.control = FlightControl()
+            if self.protect and self.probe == sysid:
+                self._log("probe", sysid=sysid)
+            self._log("sortie", sysid=sysid, plan=seg.plan, start=seg.start, end=seg.end)
+            await self._changed()
+
+            def on_status(st: FlyStatus, a: _Aup = aup, s: Segment = seg) -> None:
+                self._on_fly_status(a, s, st)
+
+            result = await fly(
+                self._link,
+                self._sortie_plan(aup, seg),
+                self._fly_settings(),
+                on_status=on_status,
+                control=aup.control,
+            )
+            self._record_progress(seg, len(result.events))
+            aup.control, aup.segment, aup.tracking_since_s = None, None, None
+            self._log(
+                "sortie_end",
+                sysid=sysid,
+                outcome=result.outcome,
+                message=result.message,
+                resolved=len(result.events),
+                notices=[n.text for n in result.notices[-6:]] if not result.ok else [],
+                **self._where(aup, result),
+            )
+            rest = [
+                s
+                for s in remaining(
+                    seg.plan,
+                    len(self._plans[seg.plan].waypoints_n_e_m),
+                    self._resolved.get(seg.plan, set()),
+                )
+                if s.start < seg.end and s.end > seg.start
+            ]
+            rest = [Segment(s.plan, max(s.start, seg.start), min(s.end, seg.end)) for s in rest]
+            if result.outcome == "landed":
+                aup.state = "home"
+                aup.queue[:0] = rest  # missed way-points (none when every one was reached)
+            elif result.outcome == "diverted":
+                aup.state = "on-water"
+                aup.queue[:0] = rest
+            else:
+                aup.state, aup.why = "lost", result.message
+                self._log("lost", sysid=sysid, reason=result.message)
+                self._reassign(aup, rest + aup.queue)
+                aup.queue = []
+            await self._changed()
+
+    @staticmethod
+    def _where(aup: _Aup, result: FlightResult) -> dict[str, float]:
+        """Where the sortie ended (last position seen), local and lat/lon."""
+        if not result.samples:
+            return {}
+        last = result.samples[-1]
+        lon, lat = aup.plan.georef.point_to_geo(last.east_m, last.north_m)
+        return {
+            "north_m": round(last.north_m, 2),
+            "east_m": round(last.east_m, 2),
+            "lat_deg": round(lat, 7),
+            "lon_deg": round(lon, 7),
+        }
+
+    def _reassign(self, gone: _Aup, work: list[Segment]) -> None:
+        alive = {s: a for s, a in self._aups.items() if a.state != "lost" and a is not gone}
+        if not work:
+            return
+        if not alive:
+            self._log("unassigned", segments=[[s.plan, s.start, s.end] for s in work])
+            return
+        pieces: list[Segment] = []
+        for seg in work:
+            src = self._plans[seg.plan]
+            pieces += split(seg, len(alive), src.waypoints_n_e_m, src.kinds)
+        lengths = [length_m(p, self._plans[p.plan].waypoints_n_e_m) for p in pieces]
+        loads = {s: self._left_m(a) for s, a in alive.items()}
+        for piece, who in share_out(pieces, loads, lengths):
+            alive[who].queue.append(piece)
+            self._log(
+                "reassign",
+                plan=piece.plan,
+                start=piece.start,
+                end=piece.end,
+                to_sysid=who,
+                from_sysid=gone.config.sysid,
+            )
+
+    # ---- wind ------------------------------------------------------------------------------
+
+    def _estimate(self, now: float) -> tuple[Vec2 | None, list[int]]:
+        w = self.config.wind
+        sources = [
+            a
+            for a in self._aups.values()
+            if a.state == "flying"
+            and a.tracking_since_s is not None
+            and now - a.tracking_since_s >= w.converge_s
+            and a.status is not None
+            and now - a.status_clock_s < 3.0
+            and all(math.isfinite(v) for v in a.status.w_hat_n_e_m_s)
+        ]
+        if not sources:
+            return None, []
+        n = sum(a.status.w_hat_n_e_m_s[0] for a in sources if a.status) / len(sources)
+        e = sum(a.status.w_hat_n_e_m_s[1] for a in sources if a.status) / len(sources)
+        return (n, e), [a.config.sysid for a in sources]
+
+    def _divert_all(self) -> None:
+        for a in self._aups.values():
+            if a.state == "flying" and a.control is not None:
+                pos = a.status.position_n_e_m if a.status is not None else None
+                if pos is None:
+                    pos = a.plan.land_n_e_m
+                a.control.divert(protective_point(self._water, pos))
+
+    async def _wind_loop(self) -> None:
+        assert self._link is not None
+        w = self.config.wind
+        while True:
+            await asyncio.sleep(1.0 / self._link.time_scale)
+            now = self._clock()
+            est, sources = self._estimate(now)
+            self.farm_wind = est
+            speed = math.hypot(*est) if est is not None else None
+            if est is not None and now - self._last_wind_log_s >= _WIND_LOG_S:
+                self._last_wind_log_s = now
+                self._log("wind", n_m_s=round(est[0], 2), e_m_s=round(est[1], 2), sources=sources)
+            if speed is not None and speed > w.limit_m_s:
+                if self._above_since_s is None:
+                    self._above_since_s = now
+            else:
+                self._above_since_s = None
+            high = self._above_since_s is not None and now - self._above_since_s >= w.hold_s
+            if not self.protect:
+                if high:
+                    assert speed is not None
+                    self.protect, self.protect_since_s, self.probe = True, now, None
+                    self._log("protect", wind_m_s=round(speed, 2), limit_m_s=w.limit_m_s)
+                    self._divert_all()
+                    await self._changed()
+                continue
+            if self.probe is None:
+                flying = any(a.state == "flying" for a in self._aups.values())
+                assert self.protect_since_s is not None
+                if not flying and now - self.protect_since_s >= w.wait_s:
+                    ready = [a for a in self._aups.values() if a.queue and a.state != "lost"]
+                    if ready:
+                        self.probe = min(ready, key=lambda a: a.config.sysid).config.sysid
+                        await self._changed()
+            elif high:
+                assert speed is not None
+                self._log("protect", wind_m_s=round(speed, 2), limit_m_s=w.limit_m_s)
+                self.protect_since_s, self.probe = now, None
+                self._divert_all()
+                await self._changed()
+            elif speed is not None and speed < w.resume_m_s and self.probe in sources:
+                self._log("resume", wind_m_s=round(speed, 2), resume_m_s=w.resume_m_s)
+                self.protect, self.protect_since_s, self.probe = False, None, None
+                await self._changed()
+            elif self._aups[self.probe].state != "flying" and not self._aups[self.probe].queue:
+                self.probe = None  # it finished or was lost before it could tell: pick another
+                self.protect_since_s = now - w.wait_s
+                await self._changed()
+
+    # ---- status ----------------------------------------------------------------------------
+
+    def status(self) -> dict[str, Any]:
+        """The fleet's state now, JSON-ready."""
+        done, total = self.totals()
+        aups = []
+        for a in self._aups.values():
+            st = a.status
+            aups.append(
+                {
+                    "sysid": a.config.sysid,
+                    "name": a.config.name,
+                    "state": a.state,
+                    "phase": st.phase if st is not None and a.state == "flying" else None,
+                    "sortie": (
+                        [a.segment.plan, a.segment.start, a.segment.end] if a.segment else None
+                    ),
+                    "north_m": _round(st.position_n_e_m[0]) if st and st.position_n_e_m else None,
+                    "east_m": _round(st.position_n_e_m[1]) if st and st.position_n_e_m else None,
+                    "alt_m": _round(st.alt_m) if st else None,
+                    "battery_pct": a.battery_pct,
+                    "queued_m": round(self._left_m(a), 1),
+                    "why": a.why or None,
+                }
+            )
+        wind = self.farm_wind
+        return {
+            "t_s": round(self._clock(), 2) if self._link is not None else None,
+            "resolved": done,
+            "total": total,
+            "protect": self.protect,
+            "probe": self.probe,
+            "farm_wind_n_m_s": _round(wind[0]) if wind else None,
+            "farm_wind_e_m_s": _round(wind[1]) if wind else None,
+            "aups": aups,
+        }
+
+    def _write_status(self) -> None:
+        doc = self.status()
+        path = self.config.state_dir / "status.json"
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".status-")
+        with os.fdopen(fd, "w") as f:
+            json.dump(doc, f, indent=1, allow_nan=False)
+        os.replace(tmp, path)
+        if self._on_status is not None:
+            self._on_status(doc)
+
+    async def _status_loop(self) -> None:
+        assert self._link is not None
+        while True:
+            self._write_status()
+            await asyncio.sleep(self.config.fleet.status_interval_s / self._link.time_scale)
+
+    def _on_message(self, msg: Any, _now_s: float) -> None:
+        if msg.get_type() == "SYS_STATUS":
+            aup = self._aups.get(msg.get_srcSystem())
+            if aup is not None and int(msg.battery_remaining) >= 0:
+                aup.battery_pct = int(msg.battery_remaining)
+
+    # ---- the run ---------------------------------------------------------------------------
+
+    async def run(self) -> StationSummary:
+        """Prepare, connect, upload, fly until done; see the module docstring."""
+        past = self.prepare()
+        if self._link is None:
+            async with MavlinkLink(self.config.connect, time_scale=self.config.time_scale) as link:
+                self._link = link
+                return await self._run(past)
+        return await self._run(past)
+
+    async def _run(self, past: Replay) -> StationSummary:
+        assert self._link is not None
+        link = self._link
+        self._cond = asyncio.Condition()
+        self._journal = Journal(self.config.state_dir / "journal.jsonl", link.clock)
+        done, total = self.totals()
+        self._log(
+            "start",
+            plan_sha256=self._digest,
+            resumed=past.starts > 0,
+            resolved=done,
+            total=total,
+            aups=[a.config.sysid for a in self._aups.values()],
+        )
+        link.core.add_listener(self._on_message)
+        tasks: list[asyncio.Task[None]] = []
+        try:
+            await self._discover_and_upload(past)
+            tasks = [
+                asyncio.create_task(self._wind_loop(), name="wind"),
+                asyncio.create_task(self._status_loop(), name="status"),
+            ]
+            await asyncio.gather(*(self._worker(a) for a in self._aups.values()))
+            return self._finish()
+        finally:
+            for t in tasks:
+                t.cancel()
+            for t in tasks:
+                with contextlib.suppress(asyncio.CancelledError):
+                    await t
+            link.core.remove_listener(self._on_message)
+            self._write_status()
+            self._journal.close()
+
+    async def _discover_and_upload(self, past: Replay) -> None:
+        assert self._link is not None
+        link, cfg = self._link, self.config
+
+        async def one(aup: _Aup) -> None:
+            sysid = aup.config.sysid
+            info = await link.wait_vehicle(sysid, cfg.fleet.discovery_timeout_s)
+            if info is None:
+                why = f"no heartbeat within {cfg.fleet.discovery_timeout_s:g} s"
+            elif sysid in past.uploaded:
+                return
+            else:
+                report = await upload_and_verify(link, self._jobs[sysid])
+                if report.ok:
+                    self._log("uploaded", sysid=sysid, items=report.items)
+                    return
+                why = f"mission upload: {report.error}"
+            aup.state, aup.why = "lost", why
+            self._log("lost", sysid=sysid, reason=why)
+
+        await asyncio.gather(*(one(a) for a in self._aups.values()))
+        for aup in self._aups.values():
+            if aup.state == "lost":
+                self._reassign(aup, aup.queue)
+                aup.queue = []
+
+    def _finish(self) -> StationSummary:
+        done, total = self.totals()
+        finished = done == total
+        left = [
+            [s.plan, s.start, s.end]
+            for name, p in self._plans.items()
+            for s in remaining(name, len(p.waypoints_n_e_m), self._resolved.get(name, set()))
+        ]
+        if finished:
+            message = f"every way-point of the farm resolved ({total}); the fleet is down"
+            self._log("finished", resolved=done, total=total)
+        else:
+            message = (
+                f"{total - done} of {total} way-points left and no AUP to fly them; fix the "
+                "AUPs and run the station again: it goes on from its journal"
+            )
+            self._log("stopped", resolved=done, total=total, left=left)
+        return StationSummary(
+            finished,
+            done,
+            total,
+            tuple(
+                {
+                    "sysid": a.config.sysid,
+                    "name": a.config.name,
+                    "state": a.state,
+                    "sorties": a.sorties,
+                    "why": a.why or None,
+                }
+                for a in self._aups.values()
+            ),
+            message,
+        )
+
+
+def _round(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(x) else round(x, 2)
+
+
+def read_status(config: StationConfig) -> dict[str, Any]:
+    """The last status a station wrote for this configuration (``haucs station --status``)."""
+    path = config.state_dir / "status.json"
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise OperationError(
+            f"no station status at {path}: the station has not run with this configuration; "
+            "fix: start it with haucs station CONFIG"
+        ) from None
+    except (OSError, ValueError) as exc:
+        raise OperationError(f"station status {path} cannot be read ({exc})") from None
+    if not isinstance(doc, dict):
+        raise OperationError(f"station status {path} is not a JSON object")
+    return doc

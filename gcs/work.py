@@ -1,0 +1,106 @@
+"""The fleet's work as pieces of planned paths: what is left, and how to share it out.
+
+Each AUP's plan is a sequence of way-points (main and observation, in flight order) named by the
+plan's AUP name. A `Segment` is a run of consecutive way-points of one plan, ``start..end``
+inclusive, flown as one sortie. A way-point is *resolved* once the controller reached it (or
+gave up on it). What is left of a plan are the runs of unresolved way-points, each begun one
+way-point early (at the last resolved one) so that the leg into the run, e.g. a line that was
+interrupted half way, is flown whole; resolved legs are not flown again. All pure functions.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+Vec2 = tuple[float, float]
+
+__all__ = ["Segment", "length_m", "remaining", "share_out", "split"]
+
+
+@dataclass(frozen=True, slots=True, order=True)
+class Segment:
+    """Way-points ``start..end`` (inclusive, ``end > start``) of the plan named ``plan``."""
+
+    plan: str
+    start: int
+    end: int
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.start < self.end:
+            raise ValueError(
+                f"segment {self.plan}[{self.start}..{self.end}] needs 0 <= start < end"
+            )
+
+    def indices(self) -> range:
+        """The way-point indices the segment flies."""
+        return range(self.start, self.end + 1)
+
+
+def remaining(plan: str, n_waypoints: int, resolved: Iterable[int]) -> list[Segment]:
+    """What is left of a plan of ``n_waypoints`` way-points given the resolved indices."""
+    done = set(resolved)
+    out: list[Segment] = []
+    i = 0
+    while i < n_waypoints:
+        if i in done:
+            i += 1
+            continue
+        j = i
+        while j + 1 < n_waypoints and j + 1 not in done:
+            j += 1
+        start = max(i - 1, 0)
+        out.append(Segment(plan, start, max(j, start + 1)))
+        i = j + 1
+    return out
+
+
+def length_m(segment: Segment, points_n_e_m: Sequence[Vec2]) -> float:
+    """Path length of a segment along its plan's way-points."""
+    return sum(
+        math.dist(points_n_e_m[k], points_n_e_m[k + 1]) for k in range(segment.start, segment.end)
+    )
+
+
+def split(
+    segment: Segment, parts: int, points_n_e_m: Sequence[Vec2], kinds: Sequence[str]
+) -> list[Segment]:
+    """Cut a segment into up to ``parts`` consecutive pieces of about equal length, at main
+    way-points (so no line is cut in the middle); a piece ends where the next begins."""
+    cuts = [
+        k for k in range(segment.start + 1, segment.end) if kinds[k] == "main"
+    ]  # candidate boundaries
+    total = length_m(segment, points_n_e_m)
+    if parts <= 1 or not cuts or total <= 0.0:
+        return [segment]
+    arc = {segment.start: 0.0}
+    acc = 0.0
+    for k in range(segment.start, segment.end):
+        acc += math.dist(points_n_e_m[k], points_n_e_m[k + 1])
+        arc[k + 1] = acc
+    bounds = [segment.start]
+    for p in range(1, parts):
+        target = total * p / parts
+        best = min(cuts, key=lambda k: abs(arc[k] - target))
+        if best > bounds[-1]:
+            bounds.append(best)
+    bounds.append(segment.end)
+    return [Segment(segment.plan, a, b) for a, b in itertools.pairwise(bounds) if b > a]
+
+
+def share_out(
+    pieces: Sequence[Segment], loads_m: dict[int, float], lengths_m: Sequence[float]
+) -> list[tuple[Segment, int]]:
+    """Give each piece (longest first) to the AUP (key of ``loads_m``: its queued work in
+    metres) with the least load, and add the piece to it; returns (piece, AUP) pairs."""
+    if not loads_m:
+        return []
+    loads = dict(loads_m)
+    out: list[tuple[Segment, int]] = []
+    for i in sorted(range(len(pieces)), key=lambda i: -lengths_m[i]):
+        who = min(loads, key=lambda k: (loads[k], k))
+        loads[who] += lengths_m[i]
+        out.append((pieces[i], who))
+    return out

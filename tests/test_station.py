@@ -1,0 +1,324 @@
+"""The ground station (`haucs station`): its pure parts, then end to end against the simulator.
+
+End-to-end runs: three simulated AUPs (a child process, sim time SPEEDUP x wall time) cover the
+paper's wind-case farm with a 100 m swath; the simulator scripts the faults in sim time
+(``--fail`` kills a vehicle, ``--wind-step`` changes the wind), so every run is the same
+scenario. The restart test runs the station itself as a child process and kills it (SIGKILL).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from shapely.geometry import Point, Polygon
+from shapely.ops import unary_union
+
+from gcs.cli import main
+from gcs.demo import bundled_farm
+from gcs.errors import InputError
+from gcs.farm import load_farm
+from gcs.fly import load_fly_plans
+from gcs.journal import Journal, replay
+from gcs.station import Station, protective_point
+from gcs.station_config import load_config
+from gcs.work import Segment, length_m, remaining, share_out, split
+from sitl_harness.process import SimulatorProcess
+from tests.sitl.sim_process import free_udp_port
+
+SPEEDUP = 30.0
+WALL_LIMIT_S = 150.0
+
+
+# ---- work: what is left and how it is shared -------------------------------------------------
+
+
+@given(st.integers(2, 40), st.data())
+def test_remaining_covers_every_unresolved_leg_and_no_resolved_one(n: int, data: Any) -> None:
+    resolved = data.draw(st.sets(st.integers(0, n - 1)))
+    segs = remaining("p", n, resolved)
+    flown = {(k, k + 1) for s in segs for k in range(s.start, s.end)}
+    for k in range(n - 1):
+        # A leg must be flown when its end was not reached; never when both ends were.
+        if k + 1 not in resolved:
+            assert (k, k + 1) in flown
+        if k in resolved and k + 1 in resolved:
+            assert (k, k + 1) not in flown
+    if 0 not in resolved:
+        assert segs and segs[0].start == 0
+    assert all(s.end > s.start for s in segs)
+
+
+def test_split_cuts_at_main_waypoints_into_pieces_of_about_equal_length() -> None:
+    pts = [(0.0, float(10 * i)) for i in range(21)]  # 200 m straight, a way-point every 10 m
+    kinds = ["main" if i % 5 == 0 else "observation" for i in range(21)]
+    pieces = split(Segment("p", 0, 20), 2, pts, kinds)
+    assert [(p.start, p.end) for p in pieces] == [(0, 10), (10, 20)]
+    assert all(kinds[p.start] == "main" for p in pieces)
+    assert split(Segment("p", 0, 20), 1, pts, kinds) == [Segment("p", 0, 20)]
+    lengths = [length_m(p, pts) for p in pieces]
+    assert lengths == [100.0, 100.0]
+    given_to = share_out(pieces, {1: 50.0, 2: 0.0}, lengths)
+    assert sorted(who for _, who in given_to) == [1, 2]
+
+
+def test_protective_point_is_inside_the_water() -> None:
+    water = Polygon([(0, 0), (100, 0), (100, 50), (0, 50)]).buffer(-3.0)
+    assert protective_point(water, (20.0, 30.0)) == (20.0, 30.0)  # over water: stay
+    n, e = protective_point(water, (80.0, 120.0))  # north-east of the pond, over land
+    assert math.isclose(n, 47.0, abs_tol=1e-6) and math.isclose(e, 97.0, abs_tol=1e-6)
+
+
+# ---- journal ----------------------------------------------------------------------------------
+
+
+def test_journal_replays_progress_and_ignores_a_torn_last_line(tmp_path: Path) -> None:
+    path = tmp_path / "journal.jsonl"
+    j = Journal(path, lambda: 12.5)
+    j.write("start", plan_sha256="abc")
+    j.write("uploaded", sysid=2)
+    j.write("progress", plan="aup-1", **{"from": 0, "upto": 4})
+    j.write("progress", plan="aup-1", **{"from": 4, "upto": 6})
+    j.write("lost", sysid=3, reason="gone")
+    j.close()
+    with path.open("a") as f:
+        f.write('{"event": "progress", "plan": "aup-1", "fr')  # the crash hit mid-line
+    r = replay(path)
+    assert r.plan_sha256 == "abc" and r.uploaded == {2} and r.lost == {3}
+    assert r.resolved == {"aup-1": set(range(7))}
+
+
+def test_journal_with_a_bad_line_in_the_middle_is_an_error(tmp_path: Path) -> None:
+    path = tmp_path / "journal.jsonl"
+    path.write_text('{"event": "start"}\nnot json\n{"event": "finished"}\n')
+    with pytest.raises(InputError, match=r"line 2 is not an event"):
+        replay(path)
+
+
+# ---- configuration ----------------------------------------------------------------------------
+
+
+def _config_text(farm: Path, port: int, homes: list[tuple[float, float]], **extra: str) -> str:
+    aups = "".join(
+        f"[[aup]]\nsysid = {i + 1}\nhome = [{h[0]!r}, {h[1]!r}]\n" for i, h in enumerate(homes)
+    )
+    wind = extra.get("wind", "limit_m_s = 6.0\nresume_m_s = 4.0\nwait_s = 20.0\nconverge_s = 15.0")
+    return (
+        f'farm = "{farm}"\nconnect = "udpin:127.0.0.1:{port}"\nstate_dir = "state"\n'
+        f"time_scale = {SPEEDUP}\n[plan]\nswath_m = 100.0\nspeed_m_s = 10.0\nalt_m = 7.0\n"
+        f"[wind]\n{wind}\n[fleet]\nlost_after_s = 10.0\nposition_rate_hz = 10.0\n"
+        f"status_interval_s = 10.0\ndiscovery_timeout_s = 10.0\n{aups}"
+    )
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda t: t.replace("swath_m = 100.0", "swath_m = -1.0"), "swath_m"),
+        (lambda t: t.replace("swath_m = 100.0", "swath = 100.0"), "plan.swath="),
+        (lambda t: t.replace("resume_m_s = 4.0", "resume_m_s = 9.0"), "wind.resume_m_s=9.0"),
+        (lambda t: t.replace("sysid = 2", "sysid = 1"), "aup.sysid=1 is given twice"),
+        (lambda t: t.replace("[27.", "[127."), "aup[0].home="),
+        (lambda t: t.replace('connect = "', 'connect = 3 #'), "connect=3"),
+        (lambda t: t + "\n[plan]\n", "not valid TOML"),
+        (lambda t: t.replace("position_rate_hz = 10.0", "position_rate_hz = 90.0"), "2..50"),
+    ],
+)
+def test_bad_configuration_is_one_line_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], edit: Any, message: str
+) -> None:
+    homes = [(27.535, -80.352), (27.535, -80.3518)]
+    cfg = tmp_path / "station.toml"
+    cfg.write_text(edit(_config_text(bundled_farm(), 14550, homes)))
+    assert main(["station", str(cfg)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("haucs: error: ")
+    assert message in err and str(cfg) in err
+
+
+def test_status_before_any_run_is_exit_1(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    cfg = tmp_path / "station.toml"
+    cfg.write_text(_config_text(bundled_farm(), 14550, [(27.535, -80.352)]))
+    assert main(["station", str(cfg), "--status"]) == 1
+    assert "no station status" in capsys.readouterr().err
+
+
+# ---- end to end against the simulator ---------------------------------------------------------
+
+
+def _homes() -> list[tuple[float, float]]:
+    """Vehicle i of the simulator stands 20 m east of vehicle 0, at the farm's first corner."""
+    doc = json.loads(bundled_farm().read_text())
+    lon, lat = doc["features"][0]["geometry"]["coordinates"][0][0]
+    step = 20.0 / (111_320.0 * math.cos(math.radians(lat)))
+    return [(lat, lon + i * step) for i in range(3)]
+
+
+@pytest.fixture
+def fleet(tmp_path: Path) -> Iterator[Any]:
+    sims: list[SimulatorProcess] = []
+
+    def start(*sim_args: str, **cfg_extra: str) -> Path:
+        port = free_udp_port()
+        home = _homes()[0]
+        sims.append(
+            SimulatorProcess(
+                [
+                    "--vehicles", "3", "--home", f"{home[0]!r},{home[1]!r}",
+                    "--home-spacing-m", "20", "--listen-base", "0",
+                    "--gcs", f"udpout:127.0.0.1:{port}", "--speedup", f"{SPEEDUP:g}",
+                    "--position-rate-hz", "10", "--wind-e-m-s", "3", "--gust-m-s", "0.5",
+                    "--seed", "3", *sim_args,
+                ],
+                stderr_path=tmp_path / "simulator.log",
+            )
+        )  # fmt: skip
+        cfg = tmp_path / "station.toml"
+        cfg.write_text(_config_text(bundled_farm(), port, _homes(), **cfg_extra))
+        return cfg
+
+    yield start
+    for sim in sims:
+        sim.stop()
+
+
+def _run_station(cfg: Path) -> Any:
+    async def bounded() -> Any:
+        return await asyncio.wait_for(Station(load_config(cfg)).run(), WALL_LIMIT_S)
+
+    return asyncio.run(bounded())
+
+
+def _events(cfg: Path) -> list[dict[str, Any]]:
+    lines = (cfg.parent / "state" / "journal.jsonl").read_text().splitlines()
+    return [json.loads(line) for line in lines if line.strip()]
+
+
+def _assert_whole_farm_covered(cfg: Path) -> None:
+    r = replay(cfg.parent / "state" / "journal.jsonl")
+    for plan in load_fly_plans(cfg.parent / "state" / "plan" / "plan.json"):
+        missing = set(range(len(plan.waypoints_n_e_m))) - r.resolved.get(plan.name, set())
+        assert not missing, (plan.name, sorted(missing))
+    assert r.finished
+
+
+@pytest.mark.slow
+def test_a_killed_aup_s_lines_are_finished_by_the_others(fleet: Any) -> None:
+    cfg = fleet("--fail", "1:200")  # vehicle index 1 = sysid 2 dies 200 s into the flight
+    summary = _run_station(cfg)
+    assert summary.finished, summary.message
+    states = {a["sysid"]: a["state"] for a in summary.aups}
+    assert states == {1: "done", 2: "lost", 3: "done"}
+    ev = _events(cfg)
+    lost = next(e for e in ev if e["event"] == "lost")
+    assert lost["sysid"] == 2 and "no heartbeat" in lost["reason"]
+    given = [e for e in ev if e["event"] == "reassign"]
+    assert given and {e["to_sysid"] for e in given} == {1, 3}
+    assert all(e["plan"] == "aup-2" for e in given)
+    # The others flew aup-2's pieces, and nothing after the loss went to sysid 2.
+    t_lost = lost["t_s"]
+    later = [e for e in ev if e["event"] == "sortie" and e["t_s"] > t_lost]
+    assert {(e["sysid"], e["plan"]) for e in later} == {(1, "aup-2"), (3, "aup-2")}
+    _assert_whole_farm_covered(cfg)
+
+
+@pytest.mark.slow
+def test_wind_above_the_limit_lands_every_aup_on_the_water_and_they_resume(fleet: Any) -> None:
+    cfg = fleet("--wind-step", "150:0,9", "--wind-step", "300:0,2")  # 3 -> 9 -> 2 m/s
+    summary = _run_station(cfg)
+    assert summary.finished, summary.message
+    ev = _events(cfg)
+    kinds = [e["event"] for e in ev]
+    first_protect = kinds.index("protect")
+    resume = kinds.index("resume")
+    assert first_protect < resume
+    # Every AUP flying at the first protect was diverted and landed on the water.
+    diverted = [e for e in ev[first_protect:resume] if e["event"] == "sortie_end"]
+    assert {e["sysid"] for e in diverted if e["outcome"] == "diverted"} == {1, 2, 3}
+    # Between the first protect and the resume, only the probe flew.
+    probes = {e["sysid"] for e in ev[first_protect:resume] if e["event"] == "probe"}
+    flown = {e["sysid"] for e in ev[first_protect:resume] if e["event"] == "sortie"}
+    assert flown <= probes and len(probes) == 1
+    assert ev[resume]["wind_m_s"] < 4.0
+    # The fused farm wind: about the 3 m/s mean before the step, above the limit at the protect.
+    winds = [math.hypot(e["n_m_s"], e["e_m_s"]) for e in ev[:first_protect] if e["event"] == "wind"]
+    assert 2.0 < winds[1] < 4.0
+    assert ev[first_protect]["wind_m_s"] > 6.0
+    # Diverted AUPs landed on the water: inside a pond, 5 m from its edge (less the
+    # landing's drift in the gusts).
+    ponds = unary_union([p.polygon_m for p in load_farm(bundled_farm()).ponds])
+    for e in diverted:
+        spot = Point(e["east_m"], e["north_m"])
+        assert ponds.contains(spot) and ponds.boundary.distance(spot) > 1.5, e
+    _assert_whole_farm_covered(cfg)
+
+
+def _station_process(cfg: Path, log: Path) -> subprocess.Popen[bytes]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "gcs.cli", "station", str(cfg), "--json"],
+        stdout=subprocess.PIPE,
+        stderr=log.open("ab"),
+        env=dict(os.environ, PYTHONUNBUFFERED="1"),
+    )
+
+
+@pytest.mark.slow
+def test_a_restarted_station_resumes_without_reflying_finished_lines(fleet: Any) -> None:
+    cfg = fleet()
+    journal = cfg.parent / "state" / "journal.jsonl"
+    first = _station_process(cfg, cfg.parent / "station.log")
+    deadline = time.monotonic() + WALL_LIMIT_S
+    try:
+        # Wait (bounded) until about a third of the farm is done, then kill the station hard.
+        while True:
+            assert first.poll() is None, "the station ended before it could be killed"
+            assert time.monotonic() < deadline, "no progress from the first station"
+            if journal.exists():
+                r = replay(journal)
+                if sum(len(v) for v in r.resolved.values()) >= 25:
+                    break
+            time.sleep(0.05)  # polling the journal file; the station runs on its own
+        first.send_signal(signal.SIGKILL)
+        first.wait(10)
+    finally:
+        if first.poll() is None:
+            first.kill()
+    before = replay(journal)
+    second = _station_process(cfg, cfg.parent / "station.log")
+    out, _ = second.communicate(timeout=WALL_LIMIT_S)
+    assert second.returncode == 0, (cfg.parent / "station.log").read_text()[-2000:]
+    summary = json.loads(out)
+    assert summary["finished"]
+    ev = _events(cfg)
+    starts = [i for i, e in enumerate(ev) if e["event"] == "start"]
+    assert len(starts) == 2 and ev[starts[1]]["resumed"]
+    assert ev[starts[1]]["resolved"] == sum(len(v) for v in before.resolved.values())
+    assert not any(e["event"] == "uploaded" for e in ev[starts[1]:])  # verified once is enough
+    # No leg whose both ends were resolved before the kill is flown again.
+    for e in ev[starts[1]:]:
+        if e["event"] != "sortie":
+            continue
+        done = before.resolved.get(e["plan"], set())
+        legs = [(k, k + 1) for k in range(e["start"], e["end"])]
+        assert not [leg for leg in legs if leg[0] in done and leg[1] in done], e
+    _assert_whole_farm_covered(cfg)
+
+
+def test_the_shipped_example_configuration_is_valid() -> None:
+    cfg = load_config(Path(__file__).parent.parent / "missions" / "station_paper_farm.toml")
+    assert cfg.farm.is_file() and len(cfg.aups) == 3
+    assert cfg.plan.homes_lat_lon_deg == tuple(a.home_lat_lon_deg for a in cfg.aups)
