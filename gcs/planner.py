@@ -260,12 +260,132 @@ def plan_farm(farm: Farm, params: PlanParams) -> FarmPlan:
     bases = aup_bases(farm, params, params.aups)
     pieces = [_Piece(p, p.polygon_m, p.name, 1.0) for p in farm.ponds]
     coverages = [_cover(piece, params) for piece in pieces]
+    cut: tuple[int, _Piece, float] | None = None  # (index, the piece before the cut, direction)
     while len(pieces) < params.aups:
         big = max(range(len(pieces)), key=lambda i: _best_time_s(coverages[i], params))
         parts = params.aups - len(pieces) + 1
-        split = _split(pieces[big], parts, params, bases)
+        whole = pieces[big]
+        az, split = _split(whole, parts, params, bases)
+        if cut is None and len(split) == parts:
+            cut = (big, whole, az)
         pieces[big : big + 1] = [s for s, _ in split]
         coverages[big : big + 1] = [c for _, c in split]
+    plan, members = _assemble(farm, params, bases, pieces, coverages)
+    if cut is not None and len(pieces) == params.aups:
+        plan = _rebalance(farm, params, bases, pieces, coverages, cut, plan, members)
+    return plan
+
+
+_REBALANCE_EVALUATIONS = 24  # whole plans tried when moving the cuts (3 if the area has holes)
+_REBALANCE_GOAL = 0.02  # stop once the imbalance is below this
+
+
+def _rebalance(
+    farm: Farm,
+    params: PlanParams,
+    bases: Sequence[Base],
+    pieces: list[_Piece],
+    coverages: list[AreaCoverage],
+    cut: tuple[int, _Piece, float],
+    plan: FarmPlan,
+    members: list[list[int]],
+) -> FarmPlan:
+    """Move the cuts of the one split area so the AUPs' whole flights as planned even out.
+
+    The estimate in `_split` misses what only the finished plan has (entries, turns, transit
+    between the actual ends of the lines) and, above all, line counts jump with a part's width,
+    so a flight time is a step function of the cut positions. A small deterministic search over
+    whole plans: each part's area scaled by the mean flight time over its AUP's (damped), then
+    the other cut direction, then each cut moved either way by shrinking steps; the most even
+    plan wins. Only when every AUP flies exactly one part (else a time is not one part's)."""
+    first, whole, az0 = cut
+    parts = params.aups
+    if any(len(ms) != 1 for ms in members):
+        return plan
+    budget = _REBALANCE_EVALUATIONS if not whole.polygon_m.interiors else 3
+    best_plan = plan
+    best_key: tuple[float, list[float]] = (
+        plan.imbalance,
+        [pieces[first + n].polygon_m.area for n in range(parts)],
+    )
+    best_az = az0
+    tried = 0
+
+    def evaluate(az: float, areas: list[float]) -> tuple[FarmPlan, list[float]] | None:
+        nonlocal tried
+        tried += 1
+        split = _cut(whole, parts, az, areas, params)
+        if len(split) != parts:
+            return None  # a cut through a notch: not this one
+        trial_pieces = list(pieces)
+        trial_cov = list(coverages)
+        trial_pieces[first : first + parts] = [p for p, _ in split]
+        trial_cov[first : first + parts] = [c for _, c in split]
+        trial, ms = _assemble(farm, params, bases, trial_pieces, trial_cov)
+        if any(len(m) != 1 for m in ms):
+            return None
+        owner = {m[0]: k for k, m in enumerate(ms)}
+        return trial, [trial.aups[owner[first + n]].duration_s for n in range(parts)]
+
+    def consider(az: float, areas: list[float]) -> list[float] | None:
+        nonlocal best_plan, best_key, best_az
+        out = evaluate(az, areas)
+        if out is None:
+            return None
+        trial, durations = out
+        if trial.imbalance < best_key[0]:
+            best_plan, best_key, best_az = trial, (trial.imbalance, areas), az
+        return durations
+
+    def rescale(areas: list[float], durations: list[float]) -> list[float]:
+        mean = sum(durations) / len(durations)
+        return [a * math.sqrt(mean / d) for a, d in zip(areas, durations, strict=True)]
+
+    def done() -> bool:
+        return tried >= budget or best_key[0] < _REBALANCE_GOAL
+
+    owner0 = {m[0]: k for k, m in enumerate(members)}
+    durations = [plan.aups[owner0[first + n]].duration_s for n in range(parts)]
+    for az in (az0, *[a for a in split_directions(whole.polygon_m) if a != az0]):
+        areas = list(best_key[1])
+        for _ in range(3):
+            if done():
+                break
+            areas = rescale(areas, durations)
+            got = consider(az, areas)
+            if got is None:
+                break
+            durations = got
+        if done():
+            break
+        durations = [1.0] * parts  # the other direction starts from the best areas as they are
+    step = 0.15
+    while not done() and step > 0.02:
+        improved = False
+        for i in range(parts - 1):
+            for sign in (1.0, -1.0):
+                if done():
+                    break
+                areas = list(best_key[1])
+                moved = step * min(areas[i], areas[i + 1]) * sign
+                areas[i] += moved
+                areas[i + 1] -= moved
+                before = best_key[0]
+                consider(best_az, areas)
+                improved = improved or best_key[0] < before
+        if not improved:
+            step /= 2
+    return best_plan
+
+
+def _assemble(
+    farm: Farm,
+    params: PlanParams,
+    bases: Sequence[Base],
+    pieces: Sequence[_Piece],
+    coverages: Sequence[AreaCoverage],
+) -> tuple[FarmPlan, list[list[int]]]:
+    """The areas shared among the AUPs, ordered and routed; also which areas each AUP flies."""
     times_s = [_best_time_s(c, params) for c in coverages]
     shares = split_tour(
         [_centre(c) for c in coverages], [times_s] * len(bases), bases, params.speed_m_s
@@ -297,7 +417,7 @@ def plan_farm(farm: Farm, params: PlanParams) -> FarmPlan:
             )
         )
     alts, separation = fleet_altitudes_m(params, [a.path_m for a in aups])
-    return FarmPlan(
+    plan = FarmPlan(
         farm,
         params,
         tuple(replace(a, alt_m=alt) for a, alt in zip(aups, alts, strict=True)),
@@ -306,6 +426,7 @@ def plan_farm(farm: Farm, params: PlanParams) -> FarmPlan:
         min_separation_m=separation,
         layered=len(set(alts)) > 1,
     )
+    return plan, [list(m) for m in shares]
 
 
 def aup_bases(farm: Farm, params: PlanParams, aups: int) -> list[Base]:
@@ -360,22 +481,30 @@ def _best_time_s(cov: AreaCoverage, params: PlanParams) -> float:
     return min(estimated_time_s(r, params) for g in cov.candidates for r in g)
 
 
+def _cut(
+    piece: _Piece, parts: int, az: float, shares: Sequence[float] | None, params: PlanParams
+) -> list[tuple[_Piece, AreaCoverage]]:
+    """The piece cut along ``az`` into ``parts`` of the given area shares, each planned."""
+    polys = split_polygon(piece.polygon_m, parts, az, shares)
+    out = []
+    for n, poly in enumerate(polys):
+        share = piece.share * poly.area / piece.polygon_m.area
+        sub = _Piece(piece.pond, poly, f"{piece.name} part {n + 1}/{len(polys)}", share)
+        out.append((sub, _cover(sub, params)))
+    return out
+
+
 def _split(
     piece: _Piece, parts: int, params: PlanParams, bases: Sequence[Base]
-) -> list[tuple[_Piece, AreaCoverage]]:
+) -> tuple[float, list[tuple[_Piece, AreaCoverage]]]:
     """The piece cut into ``parts``, along whichever direction plans quicker, with the cuts then
     moved (up to three times) so the AUPs' jobs, transit included, even out: equal areas are not
     equal times where a part holds a notch or a hole, or lies farther from take-off. A part's
-    transit is counted from and to the base it is nearest (the AUP likely to fly it)."""
+    transit is counted from and to the base it is nearest (the AUP likely to fly it). Returns
+    the cut direction too."""
 
     def cut(az: float, shares: Sequence[float] | None) -> list[tuple[_Piece, AreaCoverage]]:
-        polys = split_polygon(piece.polygon_m, parts, az, shares)
-        out = []
-        for n, poly in enumerate(polys):
-            share = piece.share * poly.area / piece.polygon_m.area
-            sub = _Piece(piece.pond, poly, f"{piece.name} part {n + 1}/{len(polys)}", share)
-            out.append((sub, _cover(sub, params)))
-        return out
+        return _cut(piece, parts, az, shares, params)
 
     def transit_s(c: AreaCoverage) -> float:
         centre = _centre(c)
@@ -405,7 +534,7 @@ def _split(
         if worst(trial) >= worst(best):
             break
         best = trial
-    return best
+    return az, best
 
 
 def _check_near_farm(farm: Farm, what: str, point_m: XY) -> None:

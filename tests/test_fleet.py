@@ -121,6 +121,21 @@ def test_many_ponds_are_assigned_once_each_with_balanced_times(name: str, k: int
     assert all(len(aup.areas) > 0 for aup in plan.aups)
 
 
+_SAMPLE_FARMS = sorted(f.name for f in MISSIONS.glob("*.geojson"))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("k", [2, 3, 4])
+@pytest.mark.parametrize("name", _SAMPLE_FARMS)
+def test_every_sample_farm_splits_with_under_10_percent_imbalance(name: str, k: int) -> None:
+    """The planned flight times (take-off to landing, turns included) of K AUPs differ by less
+    than 10 % of the longest, single ponds (cut into parts) and many-pond farms alike."""
+    plan = plan_farm(load_farm(MISSIONS / name), PlanParams(aups=k))
+    durations = [a.duration_s for a in plan.aups]
+    assert (max(durations) - min(durations)) / max(durations) < 0.10, durations
+    assert plan.imbalance == pytest.approx(imbalance(durations))
+
+
 def test_one_aup_is_unchanged_and_has_no_layers() -> None:
     plan = plan_farm(load_farm(MISSIONS / "fl_fort_pierce_single_pond.geojson"), PlanParams())
     assert len(plan.aups) == 1 and not plan.layered and math.isinf(plan.min_separation_m)
