@@ -61,7 +61,7 @@ from gcs.fly import (
     load_fly_plans,
 )
 from gcs.journal import Journal, Replay, replay
-from gcs.link import MavlinkLink
+from gcs.link import LinkSettings, MavlinkLink
 from gcs.station_config import AupConfig, StationConfig
 from gcs.upload import VehicleJob, load_plan, upload_and_verify
 from gcs.work import Segment, length_m, remaining, share_out, split
@@ -513,11 +513,20 @@ class Station:
 
     # ---- the run ---------------------------------------------------------------------------
 
+    def link_settings(self) -> LinkSettings:
+        """The station's link: signed when the configuration has a key, with the signing
+        timestamp kept in ``state_dir`` so it never goes back across restarts."""
+        key = self.config.signing_key
+        state = self.config.state_dir / "signing-state.json" if key is not None else None
+        return LinkSettings(signing_key=key, signing_state=state)
+
     async def run(self) -> StationSummary:
         """Prepare, connect, upload, fly until done; see the module docstring."""
         past = self.prepare()
         if self._link is None:
-            async with MavlinkLink(self.config.connect, time_scale=self.config.time_scale) as link:
+            async with MavlinkLink(
+                self.config.connect, self.link_settings(), time_scale=self.config.time_scale
+            ) as link:
                 self._link = link
                 return await self._run(past)
         return await self._run(past)

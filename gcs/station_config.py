@@ -9,6 +9,7 @@ have defaults)::
     state_dir = "station"          # plan files, journal.jsonl, status.json
     controller = "smc"             # smc | smc-fixed | p
     time_scale = 1.0               # > 1 only against a simulator run with --speedup
+    signing_key_file = "key.hex"   # optional: MAVLink 2 signing, 64 hex digits in the file
 
     [plan]                         # as haucs plan: swath_m, margin_m, alt_m, speed_m_s, ...
     swath_m = 20.0
@@ -42,6 +43,7 @@ from typing import Any
 import tomllib
 
 from gcs.errors import InputError, PlanError
+from gcs.link import parse_signing_key
 from gcs.planner import PlanParams
 
 __all__ = ["AupConfig", "FleetLimits", "StationConfig", "WindLimits", "load_config"]
@@ -104,6 +106,7 @@ class StationConfig:
     wind: WindLimits
     fleet: FleetLimits
     aups: tuple[AupConfig, ...]
+    signing_key: bytes | None = None  # from signing_key_file; the timestamp persists in state_dir
 
 
 class _Reader:
@@ -183,6 +186,7 @@ def load_config(path: Path) -> StationConfig:
             "state_dir",
             "controller",
             "time_scale",
+            "signing_key_file",
             "plan",
             "wind",
             "fleet",
@@ -242,6 +246,19 @@ def load_config(path: Path) -> StationConfig:
     )
     if not 2.0 <= fleet.position_rate_hz <= 50.0:
         raise r.fail("fleet.position_rate_hz", fleet.position_rate_hz, "must be within 2..50 Hz")
+    key = None
+    if "signing_key_file" in doc:
+        key_path = r.path(doc, "signing_key_file", None)
+        try:
+            text = key_path.read_text(encoding="ascii")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise r.fail("signing_key_file", str(key_path), f"cannot be read ({exc})") from None
+        try:
+            key = parse_signing_key(text)
+        except InputError:
+            raise r.fail(
+                "signing_key_file", str(key_path), "must hold 64 hex digits (a 32-byte key)"
+            ) from None
     return StationConfig(
         path,
         farm,
@@ -253,4 +270,5 @@ def load_config(path: Path) -> StationConfig:
         wind,
         fleet,
         aups,
+        key,
     )

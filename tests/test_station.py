@@ -322,3 +322,20 @@ def test_the_shipped_example_configuration_is_valid() -> None:
     cfg = load_config(Path(__file__).parent.parent / "missions" / "station_paper_farm.toml")
     assert cfg.farm.is_file() and len(cfg.aups) == 3
     assert cfg.plan.homes_lat_lon_deg == tuple(a.home_lat_lon_deg for a in cfg.aups)
+
+
+def test_signing_key_file_signs_the_station_link_with_its_timestamp_in_state_dir(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    key = bytes(range(32))
+    (tmp_path / "key.hex").write_text(key.hex() + "\n")
+    cfg = tmp_path / "station.toml"
+    text = _config_text(bundled_farm(), 14550, [(27.535, -80.352)])
+    cfg.write_text('signing_key_file = "key.hex"\n' + text)
+    settings = Station(load_config(cfg)).link_settings()
+    assert settings.signing_key == key
+    assert settings.signing_state == tmp_path / "state" / "signing-state.json"
+    (tmp_path / "key.hex").write_text("abc\n")
+    assert main(["station", str(cfg)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "signing_key_file" in err and "64 hex digits" in err
