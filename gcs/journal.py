@@ -1,10 +1,11 @@
 """The ground station's event log: one JSON object per line, appended and flushed as it happens.
 
 Every record has ``event`` and ``t_s`` (the station's link clock) and ``wall`` (UTC ISO time).
-The log is the station's memory: a restarted station replays it (`replay`) to learn which
-way-points of which plan are resolved, which AUPs were lost and which missions were uploaded,
-and goes on from there. A torn last line (the process died while writing it) is ignored; any
-other unreadable line is an error naming the file and the line.
+The log is the station's memory: a restarted station replays it (`replay`) to learn which round
+of the farm it is in (a ``round`` event starts one, with its wall-clock start), which way-points
+of which plan are resolved in that round, which AUPs were lost and which missions were
+uploaded, and goes on from there. A torn last line (the process died while writing it) is
+ignored; any other unreadable line is an error naming the file and the line.
 """
 
 from __future__ import annotations
@@ -26,7 +27,10 @@ class Replay:
     """What a log says about the fleet so far."""
 
     plan_sha256: str | None = None
-    resolved: dict[str, set[int]] = field(default_factory=dict)  # plan name -> way-points
+    round: int = 0  # the round in progress (0: none started yet)
+    round_wall: str | None = None  # its start, UTC ISO time
+    round_done: bool = False  # every way-point of that round resolved
+    resolved: dict[str, set[int]] = field(default_factory=dict)  # plan -> way-points, this round
     uploaded: set[int] = field(default_factory=set)  # sysids with a verified mission
     lost: set[int] = field(default_factory=set)
     starts: int = 0  # how many times a station started on this log
@@ -70,6 +74,12 @@ def _apply(out: Replay, rec: dict[str, Any]) -> None:
         out.starts += 1
         out.plan_sha256 = rec.get("plan_sha256")
         out.finished = False
+    elif kind == "round":
+        out.round, out.round_wall = int(rec["round"]), rec.get("wall")
+        out.resolved = {}
+        out.finished = out.round_done = False
+    elif kind == "round_done":
+        out.round_done = True
     elif kind == "progress":
         plan, lo, hi = rec.get("plan"), rec.get("from"), rec.get("upto")
         if isinstance(plan, str) and isinstance(lo, int) and isinstance(hi, int):

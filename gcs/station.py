@@ -37,12 +37,14 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import datetime as dt
 import hashlib
 import json
 import logging
 import math
 import os
 import tempfile
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -110,11 +112,13 @@ class StationSummary:
     total: int
     aups: tuple[dict[str, Any], ...]
     message: str
+    rounds: int = 1  # rounds flown (the last one may be unfinished)
 
     def to_json(self) -> dict[str, Any]:
         """The summary as a JSON-ready dict."""
         return {
             "finished": self.finished,
+            "rounds": self.rounds,
             "resolved": self.resolved,
             "total": self.total,
             "aups": list(self.aups),
@@ -147,6 +151,9 @@ class Station:
         self.farm_wind: Vec2 | None = None
         self._above_since_s: float | None = None
         self._last_wind_log_s = -math.inf
+        self.round = 0
+        self.next_round_wall_s: float | None = None
+        self._sampling = False
 
     # ---- preparation (no network) ----------------------------------------------------------
 
@@ -185,13 +192,7 @@ class Station:
             water if not water.is_empty else unary_union([p.polygon_m for p in farm.ponds])
         )
         self._digest = digest
-        self._past = past
-        for aup in self._aups.values():
-            aup.queue = remaining(
-                aup.plan.name,
-                len(aup.plan.waypoints_n_e_m),
-                self._resolved.get(aup.plan.name, ()),
-            )
+        self._sampling = cfg.plan.mode == "sampling"
         return past
 
     # ---- helpers ---------------------------------------------------------------------------
@@ -214,6 +215,11 @@ class Station:
         assert self._cond is not None
         async with self._cond:
             await self._cond.wait_for(pred)
+
+    def _left(self, plan: str) -> list[Segment]:
+        """What is left of a plan in this round."""
+        n = len(self._plans[plan].waypoints_n_e_m)
+        return remaining(plan, n, self._resolved.get(plan, set()), lead_in=not self._sampling)
 
     def _left_m(self, aup: _Aup) -> float:
         return sum(length_m(s, self._plans[s.plan].waypoints_n_e_m) for s in aup.queue)
@@ -263,7 +269,7 @@ class Station:
         if all(i in have for i in range(seg.start, upto + 1)):
             return
         have.update(range(seg.start, upto + 1))
-        self._log("progress", plan=seg.plan, **{"from": seg.start, "upto": upto})
+        self._log("progress", round=self.round, plan=seg.plan, **{"from": seg.start, "upto": upto})
 
     def _fly_settings(self) -> FlySettings:
         cfg = self.config
@@ -314,15 +320,7 @@ class Station:
                 notices=[n.text for n in result.notices[-6:]] if not result.ok else [],
                 **self._where(aup, result),
             )
-            rest = [
-                s
-                for s in remaining(
-                    seg.plan,
-                    len(self._plans[seg.plan].waypoints_n_e_m),
-                    self._resolved.get(seg.plan, set()),
-                )
-                if s.start < seg.end and s.end > seg.start
-            ]
+            rest = [s for s in self._left(seg.plan) if s.start < seg.end and s.end > seg.start]
             rest = [Segment(s.plan, max(s.start, seg.start), min(s.end, seg.end)) for s in rest]
             if result.outcome == "landed":
                 aup.state = "home"
@@ -533,14 +531,15 @@ class Station:
 
     async def _run(self, past: Replay) -> StationSummary:
         assert self._link is not None
-        link = self._link
+        link, cfg = self._link, self.config
         self._cond = asyncio.Condition()
-        self._journal = Journal(self.config.state_dir / "journal.jsonl", link.clock)
+        self._journal = Journal(cfg.state_dir / "journal.jsonl", link.clock)
         done, total = self.totals()
         self._log(
             "start",
             plan_sha256=self._digest,
             resumed=past.starts > 0,
+            round=past.round,
             resolved=done,
             total=total,
             aups=[a.config.sysid for a in self._aups.values()],
@@ -548,13 +547,32 @@ class Station:
         link.core.add_listener(self._on_message)
         tasks: list[asyncio.Task[None]] = []
         try:
+            if past.finished:
+                return self._summary(
+                    True,
+                    "the journal says every round is done already; move "
+                    "it away (or give another state_dir) to fly the farm again",
+                )
             await self._discover_and_upload(past)
             tasks = [
                 asyncio.create_task(self._wind_loop(), name="wind"),
                 asyncio.create_task(self._status_loop(), name="status"),
             ]
-            await asyncio.gather(*(self._worker(a) for a in self._aups.values()))
-            return self._finish()
+            self.round = past.round
+            if past.round == 0 or past.round_done:
+                if past.round_done and past.round_wall is not None:
+                    await self._wait_round(_wall_s(past.round_wall))
+                self._new_round()
+            while True:
+                summary = await self._fly_round()
+                if not summary.finished:
+                    return summary
+                self._log("round_done", round=self.round, resolved=summary.resolved)
+                if cfg.fleet.rounds and self.round >= cfg.fleet.rounds:
+                    self._log("finished", rounds=self.round, resolved=summary.resolved)
+                    return summary
+                await self._wait_round(self._round_wall_s)
+                self._new_round()
         finally:
             for t in tasks:
                 t.cancel()
@@ -564,6 +582,38 @@ class Station:
             link.core.remove_listener(self._on_message)
             self._write_status()
             self._journal.close()
+
+    def _new_round(self) -> None:
+        self.round += 1
+        self._resolved = {}
+        rec = self._journal.write("round", round=self.round) if self._journal else {}
+        self._round_wall_s = _wall_s(rec["wall"]) if rec else time.time()
+        log.info("round %d", self.round)
+
+    async def _wait_round(self, started_wall_s: float) -> None:
+        """Wait (on the ground) until the revisit period since `started_wall_s` is over."""
+        period_wall_s = self.config.plan.revisit_s / self.config.time_scale
+        due = started_wall_s + period_wall_s
+        self.next_round_wall_s = due
+        self._log(
+            "waiting",
+            round=self.round + 1,
+            in_s=round(max(0.0, due - time.time()) * self.config.time_scale, 1),
+        )
+        await asyncio.sleep(max(0.0, due - time.time()))
+        self.next_round_wall_s = None
+
+    async def _fly_round(self) -> StationSummary:
+        """Fly what is left of this round; the summary says whether all of it was flown."""
+        for aup in self._aups.values():
+            aup.queue = [] if aup.state == "lost" else self._left(aup.plan.name)
+            if aup.state != "lost":
+                aup.state = "waiting"
+        for aup in self._aups.values():
+            if aup.state == "lost":
+                self._reassign(aup, self._left(aup.plan.name))
+        await asyncio.gather(*(self._worker(a) for a in self._aups.values()))
+        return self._finish()
 
     async def _discover_and_upload(self, past: Replay) -> None:
         assert self._link is not None
@@ -593,21 +643,22 @@ class Station:
 
     def _finish(self) -> StationSummary:
         done, total = self.totals()
-        finished = done == total
-        left = [
-            [s.plan, s.start, s.end]
-            for name, p in self._plans.items()
-            for s in remaining(name, len(p.waypoints_n_e_m), self._resolved.get(name, set()))
-        ]
-        if finished:
-            message = f"every way-point of the farm resolved ({total}); the fleet is down"
-            self._log("finished", resolved=done, total=total)
-        else:
-            message = (
-                f"{total - done} of {total} way-points left and no AUP to fly them; fix the "
-                "AUPs and run the station again: it goes on from its journal"
+        if done == total:
+            return self._summary(
+                True, f"round {self.round}: every way-point of the farm resolved ({total})"
             )
-            self._log("stopped", resolved=done, total=total, left=left)
+        left = [[s.plan, s.start, s.end] for name in self._plans for s in self._left(name)]
+        self._log("stopped", round=self.round, resolved=done, total=total, left=left)
+        return self._summary(
+            False,
+            (
+                f"round {self.round}: {total - done} of {total} way-points left and no AUP to fly "
+                "them; fix the AUPs and run the station again: it goes on from its journal"
+            ),
+        )
+
+    def _summary(self, finished: bool, message: str) -> StationSummary:
+        done, total = self.totals()
         return StationSummary(
             finished,
             done,
@@ -623,7 +674,13 @@ class Station:
                 for a in self._aups.values()
             ),
             message,
+            self.round,
         )
+
+
+def _wall_s(iso: str) -> float:
+    """Unix seconds of a journal's ``wall`` time."""
+    return dt.datetime.fromisoformat(iso).timestamp()
 
 
 def _round(x: float | None) -> float | None:

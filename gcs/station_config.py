@@ -12,7 +12,7 @@ have defaults)::
     signing_key_file = "key.hex"   # optional: MAVLink 2 signing, 64 hex digits in the file
 
     [plan]                         # as haucs plan: swath_m, margin_m, alt_m, speed_m_s, ...
-    swath_m = 20.0
+    swath_m = 20.0                 # mode = "sampling" with dwell_s, revisit_s, sample, ...
 
     [wind]
     limit_m_s = 10.0               # farm wind above this: every AUP lands on the water
@@ -22,6 +22,7 @@ have defaults)::
     converge_s = 20.0              # an AUP's estimate counts once it tracked this long
 
     [fleet]
+    rounds = 1                     # the farm this often, one round every plan.revisit_s (0: on)
     lost_after_s = 30.0            # no heartbeat this long: lost, its lines go to the others
     position_rate_hz = 20.0
     status_interval_s = 5.0
@@ -59,6 +60,11 @@ _PLAN_KEYS = (
     "acceptance_radius_m",
     "turn_s",
     "layer_m",
+    "mode",
+    "dwell_s",
+    "revisit_s",
+    "sample",
+    "sample_alt_m",
 )
 
 
@@ -90,6 +96,7 @@ class FleetLimits:
     position_rate_hz: float = 20.0
     status_interval_s: float = 5.0
     discovery_timeout_s: float = 30.0
+    rounds: int = 1  # rounds of the farm, one every plan.revisit_s; 0: until stopped
 
 
 @dataclass(frozen=True, slots=True)
@@ -238,11 +245,16 @@ def load_config(path: Path) -> StationConfig:
         )
     fleet_t = r.table(doc, "fleet")
     r.known(fleet_t, tuple(f.name for f in fields(FleetLimits)), "fleet.")
+    rounds = fleet_t.get("rounds", 1)
+    if isinstance(rounds, bool) or not isinstance(rounds, int) or rounds < 0:
+        raise r.fail("fleet.rounds", rounds, "must be an integer >= 0 (0: until stopped)")
     fleet = FleetLimits(
         **{
             f.name: r.number(fleet_t, f.name, "fleet.", getattr(FleetLimits(), f.name))
             for f in fields(FleetLimits)
-        }
+            if f.name != "rounds"
+        },
+        rounds=rounds,
     )
     if not 2.0 <= fleet.position_rate_hz <= 50.0:
         raise r.fail("fleet.position_rate_hz", fleet.position_rate_hz, "must be within 2..50 Hz")

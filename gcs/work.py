@@ -3,9 +3,11 @@
 Each AUP's plan is a sequence of way-points (main and observation, in flight order) named by the
 plan's AUP name. A `Segment` is a run of consecutive way-points of one plan, ``start..end``
 inclusive, flown as one sortie. A way-point is *resolved* once the controller reached it (or
-gave up on it). What is left of a plan are the runs of unresolved way-points, each begun one
-way-point early (at the last resolved one) so that the leg into the run, e.g. a line that was
-interrupted half way, is flown whole; resolved legs are not flown again. All pure functions.
+gave up on it). What is left of a plan are the runs of unresolved way-points; for coverage each
+is begun one way-point early (at the last resolved one) so that the leg into the run, e.g. a line
+that was interrupted half way, is flown whole; resolved legs are not flown again. Sampling
+way-points are places, not legs: their runs begin at the first unresolved one (a sortie of one
+way-point is ``start == end``). All pure functions.
 """
 
 from __future__ import annotations
@@ -22,16 +24,16 @@ __all__ = ["Segment", "length_m", "remaining", "share_out", "split"]
 
 @dataclass(frozen=True, slots=True, order=True)
 class Segment:
-    """Way-points ``start..end`` (inclusive, ``end > start``) of the plan named ``plan``."""
+    """Way-points ``start..end`` (inclusive, ``end >= start``) of the plan named ``plan``."""
 
     plan: str
     start: int
     end: int
 
     def __post_init__(self) -> None:
-        if not 0 <= self.start < self.end:
+        if not 0 <= self.start <= self.end:
             raise ValueError(
-                f"segment {self.plan}[{self.start}..{self.end}] needs 0 <= start < end"
+                f"segment {self.plan}[{self.start}..{self.end}] needs 0 <= start <= end"
             )
 
     def indices(self) -> range:
@@ -39,8 +41,11 @@ class Segment:
         return range(self.start, self.end + 1)
 
 
-def remaining(plan: str, n_waypoints: int, resolved: Iterable[int]) -> list[Segment]:
-    """What is left of a plan of ``n_waypoints`` way-points given the resolved indices."""
+def remaining(
+    plan: str, n_waypoints: int, resolved: Iterable[int], *, lead_in: bool = True
+) -> list[Segment]:
+    """What is left of a plan of ``n_waypoints`` way-points given the resolved indices; with
+    ``lead_in`` (coverage) each run starts at the resolved way-point before it."""
     done = set(resolved)
     out: list[Segment] = []
     i = 0
@@ -51,8 +56,11 @@ def remaining(plan: str, n_waypoints: int, resolved: Iterable[int]) -> list[Segm
         j = i
         while j + 1 < n_waypoints and j + 1 not in done:
             j += 1
-        start = max(i - 1, 0)
-        out.append(Segment(plan, start, max(j, start + 1)))
+        if not lead_in:
+            out.append(Segment(plan, i, j))
+        else:
+            start = max(i - 1, 0)
+            out.append(Segment(plan, start, max(j, min(start + 1, n_waypoints - 1))))
         i = j + 1
     return out
 
@@ -67,13 +75,14 @@ def length_m(segment: Segment, points_n_e_m: Sequence[Vec2]) -> float:
 def split(
     segment: Segment, parts: int, points_n_e_m: Sequence[Vec2], kinds: Sequence[str]
 ) -> list[Segment]:
-    """Cut a segment into up to ``parts`` consecutive pieces of about equal length, at main
-    way-points (so no line is cut in the middle); a piece ends where the next begins."""
-    cuts = [
-        k for k in range(segment.start + 1, segment.end) if kinds[k] == "main"
-    ]  # candidate boundaries
+    """Cut a segment into up to ``parts`` consecutive pieces of about equal length: coverage at
+    main way-points (no line cut in the middle), a piece ending where the next begins; sampling
+    between ponds (``kinds`` "sample"), each pond in one piece only."""
+    places = all(kinds[k] == "sample" for k in segment.indices())
+    first = segment.start + 1
+    cuts = [k for k in range(first, segment.end + places) if places or kinds[k] == "main"]
     total = length_m(segment, points_n_e_m)
-    if parts <= 1 or not cuts or total <= 0.0:
+    if parts <= 1 or not cuts or (total <= 0.0 and not places):
         return [segment]
     arc = {segment.start: 0.0}
     acc = 0.0
@@ -81,9 +90,14 @@ def split(
         acc += math.dist(points_n_e_m[k], points_n_e_m[k + 1])
         arc[k + 1] = acc
     bounds = [segment.start]
+    if places:  # the dwell dominates: equal numbers of ponds; piece i is bounds[i]..bounds[i+1]-1
+        n = segment.end - segment.start + 1
+        inner = {segment.start + round(n * p / parts) for p in range(1, parts)}
+        bounds = [*sorted(inner | {segment.start}), segment.end + 1]
+        return [Segment(segment.plan, a, b - 1) for a, b in itertools.pairwise(bounds) if b > a]
     for p in range(1, parts):
         target = total * p / parts
-        best = min(cuts, key=lambda k: abs(arc[k] - target))
+        best = min(cuts, key=lambda k: (abs(arc[k] - target), k))
         if best > bounds[-1]:
             bounds.append(best)
     bounds.append(segment.end)

@@ -339,3 +339,47 @@ def test_signing_key_file_signs_the_station_link_with_its_timestamp_in_state_dir
     assert main(["station", str(cfg)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "signing_key_file" in err and "64 hex digits" in err
+
+
+def _small_farm(folder: Path, home: tuple[float, float], ponds: int = 1) -> Path:
+    """`ponds` 60 x 40 m ponds in a row east of `home`, 20 m apart."""
+    lat0, lon0 = home[0] + 0.0003, home[1] + 0.0003
+    dlat, dlon = 40 / 111_000, 60 / (111_000 * math.cos(math.radians(lat0)))
+    gap = 80 / (111_000 * math.cos(math.radians(lat0)))
+    features = []
+    for i in range(ponds):
+        x = lon0 + i * gap
+        ring = [[x, lat0], [x + dlon, lat0], [x + dlon, lat0 + dlat], [x, lat0 + dlat], [x, lat0]]
+        features.append({"type": "Feature", "properties": {"name": f"P{i + 1}"},
+                         "geometry": {"type": "Polygon", "coordinates": [ring]}})  # fmt: skip
+    farm = folder / "small-farm.geojson"
+    farm.write_text(json.dumps({"type": "FeatureCollection", "features": features}))
+    return farm
+
+
+@pytest.mark.slow
+def test_rounds_repeat_the_farm_every_revisit_period(tmp_path: Path) -> None:
+    home = (27.535, -80.352)
+    port = free_udp_port()
+    with SimulatorProcess(
+        ["--vehicles", "1", "--home", f"{home[0]},{home[1]}", "--listen-base", "0",
+         "--gcs", f"udpout:127.0.0.1:{port}", "--speedup", f"{SPEEDUP:g}",
+         "--position-rate-hz", "10", "--wind-e-m-s", "2", "--seed", "5"],
+        stderr_path=tmp_path / "simulator.log",
+    ):  # fmt: skip
+        text = _config_text(_small_farm(tmp_path, home), port, [home])
+        text = text.replace("swath_m = 100.0", "swath_m = 20.0\nrevisit_s = 120.0")
+        text = text.replace("[fleet]\n", "[fleet]\nrounds = 2\n")
+        cfg = tmp_path / "station.toml"
+        cfg.write_text(text)
+        summary = _run_station(cfg)
+    assert summary.finished and summary.rounds == 2, summary.message
+    ev = _events(cfg)
+    rounds = [e for e in ev if e["event"] == "round"]
+    assert [e["round"] for e in rounds] == [1, 2]
+    # The second round began one revisit period (120 s of vehicle time) after the first.
+    gap_s = rounds[1]["t_s"] - rounds[0]["t_s"]
+    assert 120.0 - 1.0 <= gap_s <= 120.0 + 10.0, gap_s
+    done = [e for e in ev if e["event"] == "round_done"]
+    assert [e["round"] for e in done] == [1, 2] and ev[-1]["event"] == "finished"
+    assert all(e["round"] in (1, 2) for e in ev if e["event"] == "progress")
