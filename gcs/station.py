@@ -99,6 +99,7 @@ class _Aup:
     tracking_since_s: float | None = None
     battery_pct: int | None = None
     control: FlightControl | None = None
+    returning: bool = False  # sent home on a low battery
     sorties: int = 0
     segment: Segment | None = None
 
@@ -153,6 +154,7 @@ class Station:
         self._last_wind_log_s = -math.inf
         self.round = 0
         self.next_round_wall_s: float | None = None
+        self._background: set[asyncio.Task[None]] = set()
         self._sampling = False
 
     # ---- preparation (no network) ----------------------------------------------------------
@@ -291,12 +293,22 @@ class Station:
                 await self._changed()
                 return
             await self._wait_for(lambda: not self.protect or self.probe == sysid)
+            if not self._charged(aup):
+                aup.state = "charging"
+                await self._wait_for(lambda: self._charged(aup))
             seg = aup.queue.pop(0)
             aup.segment, aup.state, aup.sorties = seg, "flying", aup.sorties + 1
             aup.control = FlightControl()
             if self.protect and self.probe == sysid:
                 self._log("probe", sysid=sysid)
-            self._log("sortie", sysid=sysid, plan=seg.plan, start=seg.start, end=seg.end)
+            self._log(
+                "sortie",
+                sysid=sysid,
+                plan=seg.plan,
+                start=seg.start,
+                end=seg.end,
+                battery_pct=aup.battery_pct,
+            )
             await self._changed()
 
             def on_status(st: FlyStatus, a: _Aup = aup, s: Segment = seg) -> None:
@@ -320,11 +332,13 @@ class Station:
                 notices=[n.text for n in result.notices[-6:]] if not result.ok else [],
                 **self._where(aup, result),
             )
-            rest = [s for s in self._left(seg.plan) if s.start < seg.end and s.end > seg.start]
-            rest = [Segment(s.plan, max(s.start, seg.start), min(s.end, seg.end)) for s in rest]
+            rest = self._rest_of(seg)
             if result.outcome == "landed":
                 aup.state = "home"
                 aup.queue[:0] = rest  # missed way-points (none when every one was reached)
+            elif result.outcome == "diverted" and aup.returning:
+                aup.state, aup.returning = "charging", False
+                self._hand_over(aup, rest)
             elif result.outcome == "diverted":
                 aup.state = "on-water"
                 aup.queue[:0] = rest
@@ -334,6 +348,27 @@ class Station:
                 self._reassign(aup, rest + aup.queue)
                 aup.queue = []
             await self._changed()
+
+    def _charged(self, aup: _Aup) -> bool:
+        pct = aup.battery_pct
+        return pct is None or pct >= self.config.fleet.battery_ready_pct
+
+    def _rest_of(self, seg: Segment) -> list[Segment]:
+        """What is left of a sortie's segment after it."""
+        out = []
+        for s in self._left(seg.plan):
+            lo, hi = max(s.start, seg.start), min(s.end, seg.end)
+            if hi > lo or (self._sampling and hi == lo):
+                out.append(Segment(s.plan, lo, hi))
+        return out
+
+    def _hand_over(self, aup: _Aup, rest: list[Segment]) -> None:
+        """A charging AUP's work goes to the others; it keeps it when there are none."""
+        if any(a.state not in ("lost", "charging") for a in self._aups.values() if a is not aup):
+            self._reassign(aup, rest + aup.queue)
+            aup.queue = []
+        else:
+            aup.queue[:0] = rest
 
     @staticmethod
     def _where(aup: _Aup, result: FlightResult) -> dict[str, float]:
@@ -350,7 +385,11 @@ class Station:
         }
 
     def _reassign(self, gone: _Aup, work: list[Segment]) -> None:
-        alive = {s: a for s, a in self._aups.items() if a.state != "lost" and a is not gone}
+        alive = {
+            s: a
+            for s, a in self._aups.items()
+            if a.state not in ("lost", "charging") and a is not gone
+        }
         if not work:
             return
         if not alive:
@@ -504,10 +543,28 @@ class Station:
             await asyncio.sleep(self.config.fleet.status_interval_s / self._link.time_scale)
 
     def _on_message(self, msg: Any, _now_s: float) -> None:
-        if msg.get_type() == "SYS_STATUS":
-            aup = self._aups.get(msg.get_srcSystem())
-            if aup is not None and int(msg.battery_remaining) >= 0:
-                aup.battery_pct = int(msg.battery_remaining)
+        if msg.get_type() != "SYS_STATUS":
+            return
+        aup = self._aups.get(msg.get_srcSystem())
+        if aup is None or int(msg.battery_remaining) < 0:
+            return
+        before, aup.battery_pct = aup.battery_pct, int(msg.battery_remaining)
+        fleet = self.config.fleet
+        if (
+            aup.state == "flying"
+            and aup.battery_pct < fleet.battery_reserve_pct
+            and aup.control is not None
+            and not aup.returning
+        ):
+            aup.returning = True
+            self._log("battery_low", sysid=aup.config.sysid, battery_pct=aup.battery_pct)
+            aup.control.divert(aup.plan.land_n_e_m)  # home, to land and charge or swap
+        ready = fleet.battery_ready_pct
+        if aup.state == "charging" and before is not None and before < ready <= aup.battery_pct:
+            self._log("battery_ready", sysid=aup.config.sysid, battery_pct=aup.battery_pct)
+            task = asyncio.get_running_loop().create_task(self._changed())
+            self._background.add(task)  # keep a reference until it ran
+            task.add_done_callback(self._background.discard)
 
     # ---- the run ---------------------------------------------------------------------------
 

@@ -27,6 +27,8 @@ have defaults)::
     position_rate_hz = 20.0
     status_interval_s = 5.0
     discovery_timeout_s = 30.0
+    battery_reserve_pct = 25.0     # below this in flight: home to charge; its work to the others
+    battery_ready_pct = 90.0       # ... and flies again from this charge on
 
     [[aup]]
     sysid = 1
@@ -96,6 +98,8 @@ class FleetLimits:
     position_rate_hz: float = 20.0
     status_interval_s: float = 5.0
     discovery_timeout_s: float = 30.0
+    battery_reserve_pct: float = 25.0  # below this in flight: home to charge, work to others
+    battery_ready_pct: float = 90.0  # a charging AUP flies again from this charge on
     rounds: int = 1  # rounds of the farm, one every plan.revisit_s; 0: until stopped
 
 
@@ -256,6 +260,12 @@ def load_config(path: Path) -> StationConfig:
         },
         rounds=rounds,
     )
+    if not fleet.battery_reserve_pct < fleet.battery_ready_pct <= 100.0:
+        raise r.fail(
+            "fleet.battery_ready_pct",
+            fleet.battery_ready_pct,
+            f"must be above fleet.battery_reserve_pct={fleet.battery_reserve_pct:g} and <= 100",
+        )
     if not 2.0 <= fleet.position_rate_hz <= 50.0:
         raise r.fail("fleet.position_rate_hz", fleet.position_rate_hz, "must be within 2..50 Hz")
     key = None

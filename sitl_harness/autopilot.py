@@ -195,6 +195,8 @@ class AutopilotSettings:
     stream_overrides_s: tuple[tuple[int, float | None], ...] = ()
     drift_events: tuple[DriftEvent, ...] = ()
     mission_capacity_items: int = 1000  # per mission type; a larger MISSION_COUNT gets NO_SPACE
+    endurance_s: float = 3600.0  # armed time from a full battery to an empty one
+    battery_swap_s: float = 0.0  # disarmed on the ground this long: a full battery (0: never)
 
     def __post_init__(self) -> None:
         if self.flavour not in ("px4", "ardupilot"):
@@ -206,7 +208,7 @@ class AutopilotSettings:
             raise ValueError(f"sysid={self.sysid} must be within 1..255")
         for name in ("gcs_loss_timeout_s", "offboard_loss_timeout_s", "guided_timeout_s",
                      "acceptance_radius_m", "cruise_speed_m_s", "takeoff_alt_m", "rtl_alt_m",
-                     "position_gain_1_s", "wind_estimate_tau_s"):
+                     "position_gain_1_s", "wind_estimate_tau_s", "endurance_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name}={v} must be a finite number > 0")
@@ -286,6 +288,7 @@ class Autopilot:
         self._wind_est = (0.0, 0.0)
         self._yaw_rad = 0.0
         self._battery = 1.0
+        self._ground_since_s: float | None = None  # disarmed on the ground since
         self._last_landed_state = int(M.MAV_LANDED_STATE_ON_GROUND)
         # Offboard stream bookkeeping.
         self._sp = _Setpoint()
@@ -997,6 +1000,21 @@ class Autopilot:
             return (0.0, 0.0, 0.0)
         return (0.0, 0.0, 0.0)
 
+    def _battery_step(self, now_s: float, dt_s: float) -> None:
+        """Drain while armed; a charging pad or a crew swaps it after battery_swap_s on the
+        ground disarmed."""
+        s = self.settings
+        if self.armed:
+            self._battery = max(0.0, self._battery - dt_s / s.endurance_s)
+            self._ground_since_s = None
+        elif self.kin.on_ground:
+            if self._ground_since_s is None:
+                self._ground_since_s = now_s
+            elif (s.battery_swap_s > 0 and self._battery < 1.0
+                  and now_s - self._ground_since_s >= s.battery_swap_s):
+                self._battery = 1.0
+                self._statustext(M.MAV_SEVERITY_INFO, "Battery swapped")
+
     # ------------------------------------------------------------------ the step
     def step(self, now_s: float, dt_s: float) -> None:
         """Advance the vehicle to now_s (one physics step of dt_s) and emit due telemetry."""
@@ -1016,8 +1034,7 @@ class Autopilot:
         wn, we = k.wind_n_e()
         self._wind_est = (self._wind_est[0] + (wn - self._wind_est[0]) * a,
                           self._wind_est[1] + (we - self._wind_est[1]) * a)
-        if self.armed:
-            self._battery = max(0.0, self._battery - dt_s / 3600.0)  # ~1 h endurance
+        self._battery_step(now_s, dt_s)
         gn, ge, _ = k.ground_velocity()
         if math.hypot(gn, ge) > 0.5:
             self._yaw_rad = math.atan2(ge, gn)
@@ -1149,7 +1166,7 @@ class Autopilot:
         return M.MAVLink_battery_status_message(
             0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 2500, cells,
             1500 if self.armed else 0, -1, -1, int(self._battery * 100),
-            int(self._battery * 3600))
+            int(self._battery * self.settings.endurance_s))
 
     def _b_mission_current(self) -> Any:
         items = self.store.items(0)

@@ -199,6 +199,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--physics-hz", default="50", help="physics steps per sim second")
     p.add_argument("--mission-capacity", default="1000",
                    help="mission items the vehicle holds per type (more: MAV_MISSION_NO_SPACE)")
+    p.add_argument("--endurance-s", default="3600",
+                   help="armed seconds from a full battery to an empty one")
+    p.add_argument("--battery-swap-s", default="0",
+                   help="a vehicle disarmed on the ground this long gets a full battery (0: never)")
     p.add_argument("-v", "--verbose", action="count", default=0, help="log to stderr")
     return p
 
@@ -270,6 +274,8 @@ def parse_settings(argv: Sequence[str]) -> tuple[SimSettings, dict[str, object]]
         drift_events=tuple(_parse_drift(d) for d in a.drift),
         stream_overrides_s=overrides,
         mission_capacity_items=_int("--mission-capacity", a.mission_capacity, 1, 65535),
+        endurance_s=_float("--endurance-s", a.endurance_s, lo=0.0, lo_open=True),
+        battery_swap_s=_float("--battery-swap-s", a.battery_swap_s, lo=0.0),
         wind_steps=_parse_wind_steps(a.wind_step),
         failures=tuple(_parse_failure(f, vehicles) for f in a.fail))
     shell: dict[str, object] = {

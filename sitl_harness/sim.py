@@ -94,6 +94,8 @@ class SimSettings:
     drift_events: tuple[DriftEvent, ...] = ()
     stream_overrides_s: tuple[tuple[int, float | None], ...] = ()
     mission_capacity_items: int = 1000
+    endurance_s: float = 3600.0
+    battery_swap_s: float = 0.0
     wind_steps: tuple[WindStep, ...] = ()  # in increasing time order
     failures: tuple[VehicleFailure, ...] = ()
 
@@ -119,7 +121,8 @@ class SimSettings:
             flavour=self.flavour, sysid=self.sysid_base + index, compid=1,
             gcs_loss_action=self.gcs_loss_action, gcs_loss_timeout_s=self.gcs_loss_timeout_s,
             drift_events=self.drift_events, stream_overrides_s=self.stream_overrides_s,
-            mission_capacity_items=self.mission_capacity_items)
+            mission_capacity_items=self.mission_capacity_items, endurance_s=self.endurance_s,
+            battery_swap_s=self.battery_swap_s)
 
 
 class SimVehicle:

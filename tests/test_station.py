@@ -383,3 +383,39 @@ def test_rounds_repeat_the_farm_every_revisit_period(tmp_path: Path) -> None:
     done = [e for e in ev if e["event"] == "round_done"]
     assert [e["round"] for e in done] == [1, 2] and ev[-1]["event"] == "finished"
     assert all(e["round"] in (1, 2) for e in ev if e["event"] == "progress")
+
+
+@pytest.mark.slow
+def test_a_low_battery_sends_the_aup_home_and_it_goes_on_after_the_swap(tmp_path: Path) -> None:
+    """One AUP with a 200 s battery (simulator --endurance-s) and a 10 s swap at home: below
+    the 40 % reserve it is sent home, lands, and once charged (>= 90 %) flies the rest."""
+    home = (27.535, -80.352)
+    port = free_udp_port()
+    with SimulatorProcess(
+        ["--vehicles", "1", "--home", f"{home[0]},{home[1]}", "--listen-base", "0",
+         "--gcs", f"udpout:127.0.0.1:{port}", "--speedup", f"{SPEEDUP:g}",
+         "--position-rate-hz", "10", "--wind-e-m-s", "2", "--seed", "5",
+         "--endurance-s", "200", "--battery-swap-s", "10"],
+        stderr_path=tmp_path / "simulator.log",
+    ):  # fmt: skip
+        text = _config_text(_small_farm(tmp_path, home, ponds=3), port, [home])
+        text = text.replace("swath_m = 100.0", "swath_m = 10.0")
+        text = text.replace("[fleet]\n", "[fleet]\nbattery_reserve_pct = 40.0\n")
+        cfg = tmp_path / "station.toml"
+        cfg.write_text(text)
+        summary = _run_station(cfg)
+    assert summary.finished, summary.message
+    ev = _events(cfg)
+    kinds = [e["event"] for e in ev]
+    low = kinds.index("battery_low")
+    assert ev[low]["battery_pct"] < 40
+    back = next(e for e in ev[low:] if e["event"] == "sortie_end")
+    assert back["outcome"] == "diverted"
+    (plan,) = load_fly_plans(cfg.parent / "state" / "plan" / "plan.json")
+    home_n, home_e = plan.land_n_e_m
+    assert math.hypot(back["north_m"] - home_n, back["east_m"] - home_e) < 5.0  # landed at home
+    ready = kinds.index("battery_ready")
+    second = next(e for e in ev[ready:] if e["event"] == "sortie")
+    assert second["battery_pct"] >= 90
+    assert second["start"] > 0  # it goes on where it was, not from the start
+    _assert_whole_farm_covered(cfg)

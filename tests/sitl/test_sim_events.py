@@ -120,3 +120,23 @@ def test_cli_options_reach_the_settings() -> None:
 def test_settings_refuse_bad_events(make: Any, needle: str) -> None:
     with pytest.raises(ValueError, match=needle):
         make()
+
+
+def test_battery_drains_over_the_endurance_and_is_swapped_on_the_ground() -> None:
+    g = flying(endurance_s=100.0, battery_swap_s=5.0)
+    g.clear()
+    g.advance(20.0)  # armed for 20 of 100 s: 20 % more gone
+    pct = [m.battery_remaining for m in g.of_type("SYS_STATUS")]
+    assert pct[0] - pct[-1] in (19, 20, 21)
+    assert g.command(M.MAV_CMD_NAV_LAND, 0, 0, 0, float("nan"), float("nan"), float("nan"), 0) == 0
+    assert g.advance_until(lambda: not g.ap.armed, 40)  # lands and disarms itself
+    g.advance(1.1)
+    low = g.last("SYS_STATUS").battery_remaining
+    assert low < 80
+    g.clear()
+    g.advance(2.5)  # 3.6 s on the ground disarmed, of the 5 s a swap takes
+    assert all(m.battery_remaining == low for m in g.of_type("SYS_STATUS"))  # not yet
+    assert g.advance_until(lambda: any(
+        b"Battery swapped" in bytes(m.text, "latin-1") for m in g.of_type("STATUSTEXT")), 3.0)
+    g.advance(1.1)
+    assert g.last("SYS_STATUS").battery_remaining == 100
