@@ -788,6 +788,7 @@ def _station_line(doc: dict[str, Any]) -> str:
 
 def _cmd_station(args: argparse.Namespace) -> int:
     import asyncio
+    import signal
 
     from gcs.station import Station, read_status
     from gcs.station_config import load_config
@@ -803,7 +804,22 @@ def _cmd_station(args: argparse.Namespace) -> int:
         if tty and doc["t_s"] is not None:
             sys.stderr.write(_station_line(doc) + "\n")
 
-    summary = asyncio.run(Station(config, on_status=on_status).run())
+    async def run() -> Any:
+        # SIGTERM (a service manager's stop) ends the station like Ctrl-C: the AUPs in the air
+        # are told to hold, then land where they are; the journal says so.
+        task = asyncio.current_task()
+        assert task is not None
+        asyncio.get_running_loop().add_signal_handler(signal.SIGTERM, task.cancel)
+        return await Station(config, on_status=on_status).run()
+
+    try:
+        summary = asyncio.run(run())
+    except asyncio.CancelledError:
+        sys.stderr.write(
+            "haucs: stopped (SIGTERM): the AUPs in the air were told to hold, then land; run "
+            "the station again to go on from its journal\n"
+        )
+        return 143
     if args.json:
         sys.stdout.write(json.dumps(summary.to_json(), allow_nan=False) + "\n")
     elif summary.finished:

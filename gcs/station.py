@@ -630,6 +630,9 @@ class Station:
                     return summary
                 await self._wait_round(self._round_wall_s)
                 self._new_round()
+        except asyncio.CancelledError:
+            self._log("cancelled", round=self.round)
+            raise
         finally:
             for t in tasks:
                 t.cancel()

@@ -419,3 +419,37 @@ def test_a_low_battery_sends_the_aup_home_and_it_goes_on_after_the_swap(tmp_path
     assert second["battery_pct"] >= 90
     assert second["start"] > 0  # it goes on where it was, not from the start
     _assert_whole_farm_covered(cfg)
+
+
+@pytest.mark.slow
+def test_sigterm_stops_the_station_like_ctrl_c(tmp_path: Path) -> None:
+    home = (27.535, -80.352)
+    port = free_udp_port()
+    with SimulatorProcess(
+        ["--vehicles", "1", "--home", f"{home[0]},{home[1]}", "--listen-base", "0",
+         "--gcs", f"udpout:127.0.0.1:{port}", "--speedup", f"{SPEEDUP:g}",
+         "--position-rate-hz", "10", "--seed", "5"],
+        stderr_path=tmp_path / "simulator.log",
+    ):  # fmt: skip
+        text = _config_text(_small_farm(tmp_path, home, ponds=2), port, [home])
+        cfg = tmp_path / "station.toml"
+        cfg.write_text(text.replace("swath_m = 100.0", "swath_m = 10.0"))
+        journal = tmp_path / "state" / "journal.jsonl"
+        proc = _station_process(cfg, tmp_path / "station.log")
+        deadline = time.monotonic() + WALL_LIMIT_S
+        try:
+            while not (journal.exists() and replay(journal).resolved):
+                assert proc.poll() is None and time.monotonic() < deadline
+                time.sleep(0.05)  # polling the journal file; the station runs on its own
+            proc.send_signal(signal.SIGTERM)
+            proc.wait(30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+    assert proc.returncode == 143
+    err = (tmp_path / "station.log").read_text().strip().splitlines()
+    assert err[-1].startswith("haucs: stopped (SIGTERM)")
+    ev = _events(cfg)
+    assert ev[-1]["event"] == "cancelled"
+    end = [e for e in ev if e["event"] == "sortie_end"]
+    assert not end  # the sortie did not end on its own: it was cut, the vehicle told to land
