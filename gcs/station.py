@@ -256,7 +256,7 @@ class Station:
     def _on_fly_status(self, aup: _Aup, seg: Segment, st: FlyStatus) -> None:
         now = self._clock()
         aup.status, aup.status_clock_s = st, now
-        if st.phase == "track":
+        if st.phase in ("track", "sample"):  # a sample holds the estimate it had
             if aup.tracking_since_s is None:
                 aup.tracking_since_s = now
         else:
@@ -293,8 +293,7 @@ class Station:
                 await self._changed()
                 return
             await self._wait_for(lambda: not self.protect or self.probe == sysid)
-            if not self._charged(aup):
-                aup.state = "charging"
+            if aup.state == "charging":  # sent home on a low battery: fly again once charged
                 await self._wait_for(lambda: self._charged(aup))
             seg = aup.queue.pop(0)
             aup.segment, aup.state, aup.sorties = seg, "flying", aup.sorties + 1
@@ -667,7 +666,7 @@ class Station:
         """Fly what is left of this round; the summary says whether all of it was flown."""
         for aup in self._aups.values():
             aup.queue = [] if aup.state == "lost" else self._left(aup.plan.name)
-            if aup.state != "lost":
+            if aup.state not in ("lost", "charging"):
                 aup.state = "waiting"
         for aup in self._aups.values():
             if aup.state == "lost":
