@@ -5,7 +5,10 @@ Contract
 `load_fly_plans(path)` reads a ``haucs-plan/1`` document (validated by `gcs.upload.load_plan`)
 into `FlyPlan`s: per AUP its mission items, and the main + observation way-points converted to
 the controller's local frame, (north, east) metres from the plan's ``georef`` (`GeoReference`),
-with the plan's altitude, cruise speed and landing point. Any defect is an `InputError`.
+with the plan's altitude, cruise speed and landing point. A sampling plan (one with a
+``sampling`` block, `gcs.sampling`) gives instead its sample points, in flight order, as
+way-points of kind ``sample`` (one is enough), with the sample altitude, dwell, hover / land and
+vertical speed. Any defect is an `InputError`.
 
 `fly(link, plan, settings)` flies one AUP and always returns a `FlightResult` (only cancellation
 of the calling task propagates, after the vehicle was told to hold and land). In this order:
@@ -24,7 +27,21 @@ of the calling task propagates, after the vehicle was told to hold and land). In
    ``[start] + way-points + [landing point]`` and answer at once with one
    SET_POSITION_TARGET_LOCAL_NED (MAV_FRAME_LOCAL_NED, velocity only, ``vz`` holding the plan's
    altitude). The setpoint rate is the position rate (20-50 Hz);
-4. when the controller has resolved every way-point and reached the landing point:
+4. when the controller reaches a ``sample`` way-point (within its acceptance radius), tracking
+   stops for the sample (phase ``sample``), then goes on along the path with the wind estimate
+   it had. Hover: on every position, one SET_POSITION_TARGET_GLOBAL_INT
+   (MAV_FRAME_GLOBAL_RELATIVE_ALT_INT) at the sample point, so the autopilot's own position
+   controller holds it, with the tracking law's feedback on the error to the point as velocity
+   feed-forward (see `_Flight._send_hold`) and the altitude setpoint moving at the plan's
+   vertical speed: over the point (within ``sample_tolerance_m``), down to ``sample_alt_m``, then
+   ``dwell_s`` of vehicle time counted while within ``sample_tolerance_m`` horizontally and
+   ``sample_alt_tolerance_m`` vertically of it (cut short after ``sample_timeout_s`` more, and
+   recorded so), then back up to the plan's altitude. Land (ArduPilot): over the point as
+   above, MAV_CMD_NAV_LAND (LAND lands where it is), ``dwell_s`` on the water (landed state),
+   then GUIDED, arm if it disarmed, MAV_CMD_NAV_TAKEOFF; tracking goes on in GUIDED. Each
+   sample is recorded (`PondSample`); a sample way-point counts in `FlyStatus.waypoints_done`
+   once its sample is finished. A sample way-point the controller misses is not sampled;
+5. when the controller has resolved every way-point and reached the landing point:
    MAV_CMD_NAV_LAND there, wait until on the ground, disarm.
 
 ``auto`` instead uploads (verified), arms and sends MAV_CMD_MISSION_START: the vehicle flies its
@@ -41,9 +58,11 @@ Failures, each ends commanding at once and is reported in `FlightResult.outcome`
   gap and the mode the vehicle chose. With ``resume`` (the default), once the link is back and
   the vehicle is still armed in the air, the loop streams setpoints again for ``prestream_s``,
   switches back to OFFBOARD / GUIDED and goes on along the path from where the controller's
-  reference stood (nothing is skipped). It ends the flight as ``link-lost`` (or ``failsafe``
-  after a stall) when the link stays away for ``resume_timeout_s``, the vehicle landed or
-  disarmed meanwhile, or ``resume`` is off.
+  reference stood (nothing is skipped); a sample interrupted so is taken again from the
+  start. It ends the flight as ``link-lost`` (or ``failsafe`` after a stall) when the link
+  stays away for ``resume_timeout_s``, the vehicle landed or disarmed meanwhile, or
+  ``resume`` is off. During a sample the same rules hold (LAND, which we command to land on
+  the water, is not a take-over), and no step of a sample times out while the link is lost.
 - ``diverted``: the owner asked (`FlightControl.divert`) to leave the path for a point, e.g. a
   protective way-point on the water in high wind: the vehicle flew there, landed and disarmed.
 - ``failed``: a command was refused or timed out, or a phase exceeded its deadline.
@@ -77,6 +96,7 @@ from gcs.control import (
     SmcGains,
     Variant,
     WaypointEvent,
+    feedback_law,
 )
 from gcs.errors import InputError
 from gcs.geo import GeoReference
@@ -95,6 +115,7 @@ __all__ = [
     "FlySettings",
     "FlyStatus",
     "Notice",
+    "PondSample",
     "fly",
     "fly_fleet",
     "load_fly_plans",
@@ -109,11 +130,19 @@ _CUSTOM = float(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
 _PX4_OFFBOARD = (6, 0)
 _PX4_HOLD = (4, 3)
 _PX4_MISSION = (4, 4)
+_PX4_LAND = (4, 6)
 _AP_GUIDED = 4
 _AP_LOITER = 5
 _AP_AUTO = 3
+_AP_LAND = 9
 # Velocity only: ignore position (bits 0-2), acceleration (6-8), yaw and yaw rate (10-11).
 _VELOCITY_ONLY_MASK = 0x7 | 0x1C0 | 0x400 | 0x800
+# Position with velocity feed-forward: ignore acceleration, yaw and yaw rate.
+_POSITION_VELOCITY_MASK = 0x1C0 | 0x400 | 0x800
+_SAMPLE_MODES = ("hover", "land")
+# Landing to sample, LAND takes over this high above the water (below, our position hold):
+# LAND holds position less tightly in gusts, for a shorter time from here.
+_LAND_FROM_M = 1.0
 _ARMED = int(M.MAV_MODE_FLAG_SAFETY_ARMED)
 _ON_GROUND = int(M.MAV_LANDED_STATE_ON_GROUND)
 
@@ -130,12 +159,17 @@ class FlyPlan:
     flavour: str | None
     georef: GeoReference
     items: tuple[MissionItem, ...]
-    waypoints_n_e_m: tuple[Vec2, ...]  # main + observation way-points, in flight order
-    kinds: tuple[str, ...]  # "main" | "observation", one per way-point
+    waypoints_n_e_m: tuple[Vec2, ...]  # main + observation (or sample) way-points, in order
+    kinds: tuple[str, ...]  # "main" | "observation" | "sample", one per way-point
     seqs: tuple[int, ...]  # mission seq of each way-point
     alt_m: float  # above home
     speed_m_s: float
     land_n_e_m: Vec2
+    # Sampling (used at way-points of kind "sample"; defaults: gcs.planner.PlanParams').
+    sample: str = "hover"  # "hover" at sample_alt_m, or "land" on the water (ArduPilot)
+    sample_alt_m: float = 1.0  # above home; 0 when landing
+    dwell_s: float = 60.0  # vehicle time at the sample altitude / on the water
+    climb_m_s: float = 1.5  # vertical speed down to the sample and back up
 
     def to_local(self, lat_deg: float, lon_deg: float) -> Vec2:
         """A latitude/longitude -> (north, east) metres in the plan's frame."""
@@ -160,6 +194,16 @@ def _num(where: str, value: Any, *, lo: float, hi: float) -> float:
     return float(value)
 
 
+@dataclass(frozen=True, slots=True)
+class _Sampling:
+    """The ``sampling`` block of a plan.json: how every sample way-point is sampled."""
+
+    sample: str
+    sample_alt_m: float
+    dwell_s: float
+    climb_m_s: float
+
+
 def load_fly_plans(path: Path) -> tuple[FlyPlan, ...]:
     """The AUPs of a plan.json as `FlyPlan`s; `InputError` for any defect."""
     jobs = load_plan(path)  # validates the document and every item
@@ -177,11 +221,30 @@ def load_fly_plans(path: Path) -> tuple[FlyPlan, ...]:
     params = doc.get("params") if isinstance(doc.get("params"), dict) else {}
     alt_m = _num(f"{path}: params.alt_m", params.get("alt_m"), lo=0.5, hi=1000.0)
     speed = _num(f"{path}: params.speed_m_s", params.get("speed_m_s"), lo=0.1, hi=50.0)
+    sampling = _sampling(path, doc["sampling"]) if "sampling" in doc else None
     by_sysid = {a.get("sysid"): a for a in doc["aups"]}
     plans = []
     for job in jobs:
-        plans.append(_fly_plan(path, job, by_sysid[job.sysid], georef, alt_m, speed))
+        plans.append(_fly_plan(path, job, by_sysid[job.sysid], georef, alt_m, speed, sampling))
     return tuple(plans)
+
+
+def _sampling(path: Path, block: Any) -> _Sampling:
+    where = f"{path}: sampling"
+    if not isinstance(block, dict):
+        raise InputError(f"{where} must be an object; re-create the plan with haucs plan")
+    sample = block.get("sample")
+    if sample not in _SAMPLE_MODES:
+        raise InputError(
+            f"{where}.sample={sample!r} must be 'hover' or 'land'; re-create the plan with "
+            "haucs plan"
+        )
+    return _Sampling(
+        sample,
+        _num(f"{where}.sample_alt_m", block.get("sample_alt_m"), lo=0.0, hi=1000.0),
+        _num(f"{where}.dwell_s", block.get("dwell_s"), lo=0.0, hi=86400.0),
+        _num(f"{where}.vertical_m_s", block.get("vertical_m_s"), lo=0.05, hi=10.0),
+    )
 
 
 def _fly_plan(
@@ -191,15 +254,18 @@ def _fly_plan(
     georef: GeoReference,
     alt_m: float,
     speed_m_s: float,
+    sampling: _Sampling | None,
 ) -> FlyPlan:
     if "alt_m" in aup:  # the AUP's own altitude layer (gcs.fleet deconfliction)
         alt_m = _num(f"{path}: {job.name}: alt_m", aup["alt_m"], lo=0.5, hi=1000.0)
+    # A coverage plan flies its main + observation way-points, a sampling plan its sample points.
+    flown = ("sample",) if sampling is not None else ("main", "observation")
     pts: list[Vec2] = []
     kinds: list[str] = []
     seqs: list[int] = []
     land: Vec2 | None = None
     for item in job.items:
-        if item.kind in ("main", "observation"):
+        if item.kind in flown:
             e, n = georef.point_to_local(item.y / 1e7, item.x / 1e7)
             if pts and math.hypot(n - pts[-1][0], e - pts[-1][1]) < 1e-3:
                 continue  # a repeated way-point adds no leg
@@ -209,10 +275,12 @@ def _fly_plan(
         elif item.kind == "land" and (item.x or item.y):
             e, n = georef.point_to_local(item.y / 1e7, item.x / 1e7)
             land = (n, e)
-    if len(pts) < 2:
+    # Coverage needs a line; sampling one pond (the path runs take-off, point, landing).
+    need = 1 if sampling is not None else 2
+    if len(pts) < need:
         raise InputError(
-            f"{path}: {job.name}: {len(pts)} main/observation way-points; at least "
-            "2 are needed to fly a path (re-create the plan with haucs plan)"
+            f"{path}: {job.name}: {len(pts)} {'/'.join(flown)} way-points; at least "
+            f"{need} are needed to fly (re-create the plan with haucs plan)"
         )
     land_doc = aup.get("land")
     if land is None and isinstance(land_doc, dict):
@@ -222,7 +290,7 @@ def _fly_plan(
         land = (n, e)
     if land is None:
         land = pts[-1]
-    return FlyPlan(
+    plan = FlyPlan(
         job.sysid,
         job.name,
         job.plan_flavour,
@@ -234,6 +302,26 @@ def _fly_plan(
         alt_m,
         speed_m_s,
         land,
+    )
+    if sampling is None:
+        return plan
+    if sampling.sample == "land" and job.plan_flavour != "ardupilot":
+        raise InputError(
+            f"{path}: {job.name}: sample='land' with flavour={job.plan_flavour!r}: only "
+            "ArduPilot takes off again after landing; re-plan with --flavour ardupilot or "
+            "--sample hover"
+        )
+    if sampling.sample == "hover" and not 0.0 < sampling.sample_alt_m < alt_m:
+        raise InputError(
+            f"{path}: {job.name}: sampling.sample_alt_m={sampling.sample_alt_m:g} must be "
+            f"above 0 and below alt_m={alt_m:g}; re-create the plan with haucs plan"
+        )
+    return replace(
+        plan,
+        sample=sampling.sample,
+        sample_alt_m=sampling.sample_alt_m if sampling.sample == "hover" else 0.0,
+        dwell_s=sampling.dwell_s,
+        climb_m_s=sampling.climb_m_s,
     )
 
 
@@ -262,6 +350,13 @@ class FlySettings:
     resume_timeout_s: float = 60.0  # how long to wait for the link to come back
     flight_timeout_s: float = 1800.0
     land_timeout_s: float = 120.0
+    # A hover sample's dwell counts only while this close to the sample point (horizontally)
+    # and to the sample altitude; landing to sample, the approach settles this close first.
+    sample_tolerance_m: float = 0.5
+    sample_alt_tolerance_m: float = 0.3
+    # Slack on each step of a sample beyond its expected time (approach at cruise speed,
+    # descent and climb at the plan's vertical speed, the dwell), vehicle seconds.
+    sample_timeout_s: float = 60.0
     gains: SmcGains = field(default_factory=SmcGains)
     reference: ReferenceSettings = field(default_factory=ReferenceSettings)
 
@@ -294,6 +389,9 @@ class FlySettings:
             "resume_timeout_s",
             "flight_timeout_s",
             "land_timeout_s",
+            "sample_tolerance_m",
+            "sample_alt_tolerance_m",
+            "sample_timeout_s",
         ):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
@@ -308,12 +406,28 @@ class FlightSample:
     north_m: float
     east_m: float
     alt_m: float
-    phase: str  # track | auto | land
-    cross_track_m: float  # the controller's (NaN in auto)
+    phase: str  # track | sample | auto | land
+    cross_track_m: float  # the controller's (NaN in auto and while sampling)
     w_hat_n_m_s: float
     w_hat_e_m_s: float
-    cmd_n_m_s: float
+    cmd_n_m_s: float  # velocity sent (while sampling: the feed-forward of the hold)
     cmd_e_m_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class PondSample:
+    """One sample taken at a sample way-point (vehicle seconds; errors to the point, metres)."""
+
+    index: int  # into FlyPlan.waypoints_n_e_m
+    start_t_s: float  # the controller reached the point: tracking stopped
+    dwell_start_t_s: float  # hover: within tolerance of the sample altitude; land: on the water
+    end_t_s: float  # back at the plan's altitude
+    held_s: float  # dwell counted: within the sample tolerance (hover) / on the water (land)
+    complete: bool  # held_s reached the plan's dwell_s
+    alt_m: float  # mean altitude during the dwell (above home)
+    max_alt_error_m: float  # largest |altitude - sample altitude| during the dwell
+    rms_error_m: float  # horizontal distance to the point during the dwell
+    max_error_m: float
 
 
 @dataclass(frozen=True, slots=True)
@@ -330,9 +444,9 @@ class FlyStatus:
 
     sysid: int
     name: str
-    phase: str
+    phase: str  # idle | prestream | track | sample | suspended | auto | land | stopped
     t_s: float
-    waypoints_done: int
+    waypoints_done: int  # resolved; a sample way-point once its sample is finished
     waypoints_total: int
     cross_track_m: float
     w_hat_n_e_m_s: Vec2
@@ -348,8 +462,9 @@ class FlightControl:
         self._wake: Callable[[], None] | None = None
 
     def divert(self, point_n_e_m: Vec2) -> None:
-        """Leave the path for ``point_n_e_m`` (plan frame) as soon as the loop is tracking,
-        then land there and disarm; the flight ends as ``diverted``."""
+        """Leave the path for ``point_n_e_m`` (plan frame) as soon as the loop is tracking (a
+        sample under way is finished first), then land there and disarm; the flight ends as
+        ``diverted``."""
         self.divert_n_e_m = point_n_e_m
         if self._wake is not None:
             self._wake()
@@ -376,6 +491,7 @@ class FlightResult:
     setpoints_sent: int
     setpoints_late: int
     max_setpoint_gap_s: float
+    pond_samples: tuple[PondSample, ...] = ()  # a sampling plan's samples, in flight order
 
     @property
     def ok(self) -> bool:
@@ -388,6 +504,31 @@ class _Abort(Exception):
         super().__init__(message)
         self.outcome = outcome
         self.message = message
+
+
+class _Suspended(Exception):
+    """A failsafe interrupted tracking or a sample (`_Flight.suspended` says which)."""
+
+
+@dataclass(slots=True)
+class _Visit:
+    """The sample being taken at way-point ``index``; the position handler moves its altitude
+    setpoint and gathers its dwell."""
+
+    index: int
+    point_n_e_m: Vec2
+    lat_e7: int
+    lon_e7: int
+    start_t_s: float
+    alt_sp_m: float  # altitude setpoint, moved towards goal_alt_m at the plan's climb_m_s
+    goal_alt_m: float
+    streaming: bool = True  # position setpoints at the point (not while landing or on water)
+    landing: bool = False  # LAND is our command (landing to sample), not an operator's
+    dwell_start_t_s: float | None = None
+    dwelling: bool = False
+    held_s: float = 0.0
+    errors_m: list[float] = field(default_factory=list)  # during the dwell
+    alts_m: list[float] = field(default_factory=list)
 
 
 # ---- one flight ------------------------------------------------------------------------------
@@ -409,11 +550,13 @@ class _Flight:
     pos_n_e_m: Vec2 | None = None
     alt_m: float = 0.0
     amsl_m: float = 0.0
-    phase: str = "idle"  # idle | prestream | track | suspended | auto | land | stopped
+    phase: str = "idle"  # idle | prestream | track | sample | suspended | auto | land | stopped
     lost: bool = False
     lost_clock_s: float = math.inf  # link time the link declared the vehicle lost
     stop: _Abort | None = None
     suspended: _Abort | None = None  # the failsafe that interrupted tracking (to resume)
+    visit: _Visit | None = None  # the sample under way, or interrupted and to be done again
+    pond_samples: list[PondSample] = field(default_factory=list)
     heartbeats: int = 0
     heartbeats_at_suspend: int = 0
     last_heartbeat_clock_s: float | None = None
@@ -468,6 +611,11 @@ class _Flight:
 
     def in_mission(self) -> bool:
         return self._mode_is(_PX4_MISSION, _AP_AUTO)
+
+    def in_commanded_mode(self) -> bool:
+        """OFFBOARD / GUIDED, or LAND while we land it on the water for a sample."""
+        landing = self.visit is not None and self.visit.landing
+        return self.in_offboard() or (landing and self._mode_is(_PX4_LAND, _AP_LAND))
 
     def mode_name(self) -> str:
         m = self.custom_mode
@@ -526,7 +674,7 @@ class _Flight:
         if event.kind == "lost":
             self.lost = True
             self.lost_clock_s = self.link.clock()
-            if self.phase in ("track", "prestream"):
+            if self.phase in ("track", "prestream", "sample"):
                 self.note("link lost: setpoints stopped, the vehicle's failsafe acts")
         elif event.kind == "recovered":
             self.lost = False
@@ -536,7 +684,7 @@ class _Flight:
     def _check_mode(self) -> None:
         if self.stop is not None:
             return
-        if self.phase == "track" and not self.in_offboard():
+        if self.phase in ("track", "sample") and not self.in_commanded_mode():
             s = self.settings
             recent_outage_s = self.outage_gap_s if self._recent(self.outage_gap_clock_s) else 0.0
             outage_s = max(self.heartbeat_gap_s, recent_outage_s)
@@ -604,6 +752,8 @@ class _Flight:
             self._send_velocity(t, (0.0, 0.0), now_s)
         elif self.phase == "track" and not self.lost:
             self._track(t, pos, now_s)
+        elif self.phase == "sample":
+            self._on_sample_position(t, pos)
         elif self.phase in ("auto", "land"):
             self.samples.append(
                 FlightSample(
@@ -642,9 +792,59 @@ class _Flight:
                 cmd[1],
             )
         )
+        for e in d.resolved:
+            i = e.index - self.n_prefix
+            if self.diverted or not 0 <= i < self.n_way or self.plan.kinds[i] != "sample":
+                continue
+            if e.reached:
+                self._begin_sample(i)
+            else:
+                self.note(f"sample way-point {i + 1} missed by the controller: not sampled")
         if d.done and not self.done:
             self.done = True
             self._wake()
+
+    def _begin_sample(self, index: int) -> None:
+        """Stop tracking for the sample at way-point ``index``, from where the vehicle is."""
+        n, e = self.plan.waypoints_n_e_m[index]
+        lon, lat = self.plan.georef.point_to_geo(e, n)
+        t = self.t_s if self.t_s is not None else math.nan
+        pos = self.pos_n_e_m
+        assert pos is not None
+        # Over the point (as the controller left it, or resumed mid-sample): keep this height;
+        # from farther (resumed elsewhere), approach no lower than the plan's altitude.
+        near = math.hypot(pos[0] - n, pos[1] - e) <= self.settings.reference.acceptance_m
+        goal_m = self.alt_m if near else max(self.alt_m, self.plan.alt_m)
+        self.visit = _Visit(
+            index, (n, e), round(lat * 1e7), round(lon * 1e7), t, self.alt_m, goal_m
+        )
+        self.phase = "sample"
+
+    def _on_sample_position(self, t: float, pos: Vec2) -> None:
+        v = self.visit
+        assert v is not None
+        err = math.hypot(pos[0] - v.point_n_e_m[0], pos[1] - v.point_n_e_m[1])
+        if v.dwelling:
+            v.errors_m.append(err)
+            v.alts_m.append(self.alt_m)
+            if self._in_place(err):
+                # A longer step than stall_s was a gap in the positions, not time seen there.
+                v.held_s += min(self.position_step_s, self.settings.stall_s)
+        cmd = self._send_hold(t, pos) if v.streaming and not self.lost else (0.0, 0.0)
+        w = self.state.w_hat_n_e_m_s if self.state is not None else (math.nan, math.nan)
+        self.samples.append(
+            FlightSample(t, pos[0], pos[1], self.alt_m, "sample", math.nan, w[0], w[1], *cmd)
+        )
+
+    def _in_place(self, error_m: float) -> bool:
+        """Where the sample is taken: on the water (land), or within the sample tolerance of the
+        point and its altitude (hover)."""
+        if self.plan.sample == "land":
+            return self.landed_state == _ON_GROUND
+        s = self.settings
+        return error_m <= s.sample_tolerance_m and (
+            abs(self.alt_m - self.plan.sample_alt_m) <= s.sample_alt_tolerance_m
+        )
 
     def _divert(self, pos: Vec2, point: Vec2) -> None:
         """Replace the rest of the path by a leg to `point`, keeping the wind estimate."""
@@ -664,8 +864,8 @@ class _Flight:
         s = self.settings
         vz = -s.alt_gain_1_s * (self.plan.alt_m - self.alt_m)
         vz = min(max(vz, -s.max_vz_m_s), s.max_vz_m_s)
-        clock = self.link.clock()
-        self.link.send(
+        self._send_setpoint(
+            t,
             M.MAVLink_set_position_target_local_ned_message(
                 int(t * 1000) & 0xFFFFFFFF,
                 self.plan.sysid,
@@ -684,8 +884,60 @@ class _Flight:
                 0.0,
                 0.0,
             ),
-            self.plan.sysid,
         )
+
+    def _send_hold(self, t: float, pos: Vec2) -> Vec2:
+        """A position setpoint at the sample point, its altitude one step (at the plan's
+        climb_m_s) nearer the goal, with velocity feed-forward; returns the horizontal part.
+
+        Feed-forward: the tracking law's feedback on the error to the point, capped at K2. The
+        autopilot's position controller alone (the simulator's: gain 1/s and a low-passed wind
+        estimate, like a real one's outer loop) holds only ~0.6 m RMS, 1.5 m at worst, in 5 m/s
+        wind with 0.8 m/s gusts; with it 0.27 m RMS, 0.63 m at worst. Its own wind compensation
+        stays, so the wind estimate is not added (it would count twice)."""
+        v = self.visit
+        assert v is not None and self.controller is not None
+        s, plan = self.settings, self.plan
+        room_m = plan.climb_m_s * min(self.position_step_s, s.gains.max_dt_s)
+        to_go_m = v.goal_alt_m - v.alt_sp_m
+        v.alt_sp_m += min(max(to_go_m, -room_m), room_m)
+        vz = 0.0 if abs(to_go_m) <= room_m else -math.copysign(plan.climb_m_s, to_go_m)
+        fb = feedback_law(
+            (pos[0] - v.point_n_e_m[0], pos[1] - v.point_n_e_m[1]),
+            s.gains,
+            self.controller.variant,
+        )
+        k = min(1.0, max(s.gains.k2_m_s) / max(math.hypot(*fb), 1e-9))
+        ff = (fb[0] * k, fb[1] * k)
+        self._send_setpoint(
+            t,
+            M.MAVLink_set_position_target_global_int_message(
+                int(t * 1000) & 0xFFFFFFFF,
+                self.plan.sysid,
+                self.compid,
+                M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                _POSITION_VELOCITY_MASK,
+                v.lat_e7,
+                v.lon_e7,
+                v.alt_sp_m,
+                ff[0],
+                ff[1],
+                vz,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+            ),
+        )
+        return ff
+
+    def _send_setpoint(self, t: float, msg: Any) -> None:
+        """Send one setpoint answering the position stamped ``t``; keep the gap and lateness
+        statistics."""
+        s = self.settings
+        clock = self.link.clock()
+        self.link.send(msg, self.plan.sysid)
         self.sent += 1
         if self.last_send_clock_s is not None:
             gap = clock - self.last_send_clock_s
@@ -718,7 +970,7 @@ class _Flight:
                 self.plan.name,
                 self.phase,
                 self.t_s,
-                len(self.events()),
+                len(self.events()) - (1 if self.visit is not None else 0),
                 len(self.plan.waypoints_n_e_m),
                 last.cross_track_m if last is not None else math.nan,
                 (last.w_hat_n_m_s, last.w_hat_e_m_s) if last is not None else (math.nan, math.nan),
@@ -736,20 +988,42 @@ class _Flight:
         for e in self.state.events:
             i = e.index - self.n_prefix
             if 0 <= i < self.n_way:
-                out.append(replace(e, index=i))
+                out.append(replace(e, index=i, kind=self.plan.kinds[i]))
         return tuple(out)
 
     # ---- waiting and commands ----
 
     async def wait(
-        self, pred: Callable[[], bool], timeout_s: float, what: str, *, abortable: bool = True
+        self,
+        pred: Callable[[], bool],
+        timeout_s: float,
+        what: str,
+        *,
+        abortable: bool = True,
+        suspendable: bool = False,
     ) -> None:
+        """Until ``pred()``, at most ``timeout_s`` of link time. ``suspendable`` (tracking and
+        sampling): raise `_Suspended` after a failsafe, give up as ``link-lost`` when the vehicle
+        is gone, and do not time out while the link is lost (`_gone` bounds the outage)."""
         deadline = self.link.clock() + timeout_s
         while True:
             if abortable and self.stop is not None:
                 raise self.stop
+            if suspendable and self.phase == "suspended":
+                raise _Suspended
+            if suspendable and self._gone():
+                raise _Abort(
+                    "link-lost",
+                    (
+                        f"no heartbeat from vehicle {self.plan.sysid} for "
+                        f"{self.settings.resume_timeout_s:g} s during {what}: given up (its "
+                        "failsafe acts)"
+                    ),
+                )
             if pred():
                 return
+            if suspendable and self.lost:
+                deadline = max(deadline, self.link.clock() + 1.0)
             remaining = deadline - self.link.clock()
             if remaining <= 0:
                 raise _Abort("failed", f"{what}: not within {timeout_s:g} s (vehicle time)")
@@ -869,40 +1143,43 @@ class _Flight:
         )
 
     async def _takeoff(self) -> None:
-        s = self.settings
         self.takeoff_t_s = self.t_s
         if self.airborne():
             self.note(f"already in the air at {self.alt_m:.1f} m ({self.mode_name()}): taking over")
             return
         if self.flavour == "ardupilot":
             await self.set_mode((0, 0), _AP_GUIDED, "GUIDED mode")
+        await self._climb_out(suspendable=False)
+
+    async def _climb_out(self, *, suspendable: bool) -> None:
+        """Arm if disarmed, MAV_CMD_NAV_TAKEOFF to the plan's altitude (ArduPilot: already in
+        GUIDED) and wait until there."""
+        s = self.settings
+        if not self.armed:
             await self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), "arm")
-            await self.command(
-                M.MAV_CMD_NAV_TAKEOFF,
-                (0.0, 0.0, 0.0, math.nan, math.nan, math.nan, self.plan.alt_m),
-                "take-off",
-            )
-        else:
-            await self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), "arm")
-            # PX4 takes param7 as AMSL: home AMSL + the plan's height above home.
-            amsl = self.amsl_m - self.alt_m + self.plan.alt_m
-            await self.command(
-                M.MAV_CMD_NAV_TAKEOFF,
-                (0.0, 0.0, 0.0, math.nan, math.nan, math.nan, amsl),
-                "take-off",
-            )
+        # PX4 takes param7 as AMSL: home AMSL + the plan's height above home.
+        alt = (
+            self.plan.alt_m
+            if self.flavour == "ardupilot"
+            else self.amsl_m - self.alt_m + self.plan.alt_m
+        )
+        await self.command(
+            M.MAV_CMD_NAV_TAKEOFF, (0.0, 0.0, 0.0, math.nan, math.nan, math.nan, alt), "take-off"
+        )
         self.note(f"taking off to {self.plan.alt_m:g} m")
         await self.wait(
             lambda: self.alt_m >= self.plan.alt_m - s.alt_tolerance_m,
             s.takeoff_timeout_s,
             "take-off altitude",
+            suspendable=suspendable,
         )
 
     def _build_controller(self, start: Vec2) -> None:
         s, plan = self.settings, self.plan
         acc = s.reference.acceptance_m
         pts = list(plan.waypoints_n_e_m)
-        kinds = list(plan.kinds)
+        # The reference stops at every sample point, as at a main way-point.
+        kinds = ["main" if k == "sample" else k for k in plan.kinds]
         self.n_prefix = 0
         if math.hypot(start[0] - pts[0][0], start[1] - pts[0][1]) > acc:
             pts.insert(0, start)
@@ -979,22 +1256,11 @@ class _Flight:
         self.note(f"tracking with {s.controller}")
         while True:
             await self._engage()
-            await self.wait(
-                lambda: self.done or self.phase == "suspended" or self._gone(),
-                s.flight_timeout_s,
-                "path tracking",
-            )
-            if self.done:
+            try:
+                await self._follow()
                 break
-            if self._gone():
-                raise _Abort(
-                    "link-lost",
-                    (
-                        f"no heartbeat from vehicle {self.plan.sysid} for "
-                        f"{s.resume_timeout_s:g} s while tracking: given up (its failsafe acts)"
-                    ),
-                )
-            await self._await_resume()
+            except _Suspended:
+                await self._await_resume()
         self.phase = "land"
         assert self.pos_n_e_m is not None
         self.note("diverted point reached: landing" if self.diverted else "path done: landing")
@@ -1003,6 +1269,134 @@ class _Flight:
             M.MAV_CMD_NAV_LAND, (0.0, 0.0, 0.0, math.nan, lat_lon[1], lat_lon[0], 0.0), "land"
         )
         await self._wait_landed()
+
+    async def _follow(self) -> None:
+        """Track the path up to the landing point, stopping at every sample way-point reached
+        for its sample; `_Suspended` after a failsafe."""
+        while True:
+            await self.wait(
+                lambda: self.done or self.visit is not None,
+                self.settings.flight_timeout_s,
+                "path tracking",
+                suspendable=True,
+            )
+            if self.visit is None:
+                return
+            await self._sample()
+
+    async def _sample(self) -> None:
+        """Take the sample of ``visit``, record it, and go back to tracking. After a failsafe
+        (`_Suspended`) the visit stays, to be taken again from the start on resuming."""
+        s, plan = self.settings, self.plan
+        if self.phase != "sample":  # resumed after a failsafe: this sample starts over
+            assert self.visit is not None
+            self._begin_sample(self.visit.index)
+        v = self.visit
+        assert v is not None
+        self.note(f"sampling at way-point {v.index + 1} ({plan.sample})")
+        await self.wait(
+            lambda: self._off_point_m(v) <= s.sample_tolerance_m,
+            self._off_point_m(v) / plan.speed_m_s + s.sample_timeout_s,
+            "approach of the sample point",
+            suspendable=True,
+        )
+        if plan.sample == "land":
+            await self._land_sample(v)
+        else:
+            await self._hover_sample(v)
+        self._record(v)
+        self.visit = None
+        self.phase = "track"
+
+    def _off_point_m(self, v: _Visit) -> float:
+        p = self.pos_n_e_m
+        assert p is not None
+        return math.hypot(p[0] - v.point_n_e_m[0], p[1] - v.point_n_e_m[1])
+
+    async def _to_altitude(self, v: _Visit, alt_m: float, what: str) -> None:
+        """Move the sample's altitude setpoint to ``alt_m`` and wait until within
+        ``sample_alt_tolerance_m`` of it."""
+        s = self.settings
+        v.goal_alt_m = alt_m
+        await self.wait(
+            lambda: abs(self.alt_m - alt_m) <= s.sample_alt_tolerance_m,
+            abs(self.alt_m - alt_m) / self.plan.climb_m_s + s.sample_timeout_s,
+            what,
+            suspendable=True,
+        )
+
+    async def _hover_sample(self, v: _Visit) -> None:
+        await self._to_altitude(v, self.plan.sample_alt_m, "descent to the sample altitude")
+        await self._dwell(v)
+        await self._to_altitude(v, self.plan.alt_m, "climb after the sample")
+
+    async def _land_sample(self, v: _Visit) -> None:
+        """ArduPilot: down to _LAND_FROM_M under our hold, LAND, the dwell on the water, GUIDED
+        and take-off."""
+        s = self.settings
+        await self._to_altitude(v, _LAND_FROM_M, "descent before landing")
+        v.landing = True
+        v.streaming = False
+        self.last_send_clock_s = None  # the setpoint stream pauses on purpose: not a stall
+        await self.command(
+            M.MAV_CMD_NAV_LAND,
+            (0.0, 0.0, 0.0, math.nan, v.lat_e7 / 1e7, v.lon_e7 / 1e7, 0.0),
+            "land to sample",
+        )
+        await self.wait(
+            lambda: self.landed_state == _ON_GROUND,
+            s.land_timeout_s,
+            "landing on the water",
+            suspendable=True,
+        )
+        await self._dwell(v)
+        await self.set_mode(_PX4_OFFBOARD, _AP_GUIDED, "GUIDED mode")
+        v.landing = False  # acknowledged: from here on LAND would be someone else's
+        await self._climb_out(suspendable=True)
+
+    async def _dwell(self, v: _Visit) -> None:
+        """Until ``dwell_s`` was counted in place (`_in_place`), or ``sample_timeout_s`` more
+        passed; it ends only with the link up (the next step needs it)."""
+        s, dwell_s = self.settings, self.plan.dwell_s
+        start = self.t_s
+        assert start is not None
+        v.dwell_start_t_s, v.dwelling = start, True
+        limit_s = dwell_s + s.sample_timeout_s
+        await self.wait(
+            lambda: (
+                (v.held_s >= dwell_s or (self.t_s or start) - start >= limit_s) and not self.lost
+            ),
+            limit_s + s.sample_timeout_s,
+            "sample dwell",
+            suspendable=True,
+        )
+        v.dwelling = False
+        if v.held_s < dwell_s:
+            self.note(
+                f"sample at way-point {v.index + 1}: only {v.held_s:.1f} s of {dwell_s:g} s in "
+                f"place within {limit_s:g} s; going on"
+            )
+
+    def _record(self, v: _Visit) -> None:
+        assert v.dwell_start_t_s is not None and self.t_s is not None
+        errs, alts = v.errors_m or [math.nan], v.alts_m or [math.nan]
+        done = PondSample(
+            v.index,
+            v.start_t_s,
+            v.dwell_start_t_s,
+            self.t_s,
+            v.held_s,
+            v.held_s >= self.plan.dwell_s,
+            sum(alts) / len(alts),
+            max(abs(a - self.plan.sample_alt_m) for a in alts),
+            math.sqrt(sum(e * e for e in errs) / len(errs)),
+            max(errs),
+        )
+        self.pond_samples.append(done)
+        self.note(
+            f"sample at way-point {v.index + 1} done: {done.held_s:.1f} s at {done.alt_m:.2f} m, "
+            f"{done.rms_error_m:.2f} m RMS ({done.max_error_m:.2f} m max) from the point"
+        )
 
     async def _wait_landed(self) -> None:
         s = self.settings
@@ -1082,6 +1476,7 @@ class _Flight:
             self.sent,
             self.late,
             self.max_gap_s,
+            tuple(self.pond_samples),
         )
 
 

@@ -5,15 +5,19 @@ Contract
 `flight_metrics(result)` returns one JSON-ready dict per AUP:
 
 - ``rms_cross_track_m`` / ``max_cross_track_m``: the distance from each flown position to the
-  planned path (the polyline of main + observation way-points), over the coverage lines only:
-  from the moment the first way-point was resolved (reached or missed) and the vehicle was
-  then first within 0.5 m of the path (the end of the initial transient; or the next
-  way-point, if earlier) until the last way-point was resolved. The same definition for every
+  planned path (the polyline of main + observation way-points, or of the sample points), over
+  the coverage lines only: from the moment the first way-point was resolved (reached or
+  missed) and the vehicle was then first within 0.5 m of the path (the end of the initial
+  transient; or the next way-point, if earlier) until the last way-point was resolved; the
+  samples themselves (phase ``sample``) are left out, so for a sampling flight it is the
+  transit between sample points (None with one pond). The same definition for every
   controller, AUTO included, so the comparison is fair; it also counts overshoot past a
   corner, which a leg-line error would not.
 - ``wind_estimate_n_m_s`` / ``wind_estimate_e_m_s``: mean of the adaptive estimate from 30 s
   after tracking started (None for AUTO, which has no estimate of ours).
 - ``waypoints_reached`` (in order, each at most once) / ``waypoints_total``; ``in_order``.
+- ``samples_done`` (samples that held the whole dwell) / ``samples_total`` (way-points of kind
+  ``sample``; both 0 for coverage).
 - ``flight_time_s``: take-off command to touch-down (vehicle time).
 - ``recoveries``: for every scripted drift the vehicle announced (STATUSTEXT "Drift ..."):
   the peak cross-track error to the current leg (the controller's; a push from a corner onto
@@ -22,9 +26,9 @@ Contract
 - setpoint statistics and the outcome.
 
 `write_report(folder, results)` writes ``metrics.json`` (``{"aups": [...]}``) and per AUP
-``<name>-path.png`` (planned against flown, way-points numbered: main in bold, observation
-small) and ``<name>-errors.png`` (distance to path and cross-track error, and the wind
-estimate, against time).
+``<name>-path.png`` (planned against flown, way-points numbered: main and sample in bold,
+observation small) and ``<name>-errors.png`` (distance to path and cross-track error, and the
+wind estimate, against time).
 """
 
 from __future__ import annotations
@@ -46,13 +50,13 @@ SETTLED_M = 0.5
 _DRIFT_SEEN_M = 3.0  # a drift counts as "off the path" beyond this
 
 
-def _path(result: FlightResult) -> ReferencePath:
-    return ReferencePath.build(result.waypoints_n_e_m, result.kinds)
-
-
 def path_distances_m(result: FlightResult) -> list[float]:
-    """Distance of every sample from the planned path (metres)."""
-    path = _path(result)
+    """Distance of every sample from the planned path (metres); a one-pond sampling plan's
+    path is its one point."""
+    pts = result.waypoints_n_e_m
+    if len(pts) == 1:
+        return [math.hypot(s.north_m - pts[0][0], s.east_m - pts[0][1]) for s in result.samples]
+    path = ReferencePath.build(pts)  # the kinds do not change a distance
     return [path.distance_m((s.north_m, s.east_m)) for s in result.samples]
 
 
@@ -84,7 +88,7 @@ def flight_metrics(result: FlightResult) -> dict[str, Any]:
                     if s.t_s >= t0 and d <= SETTLED_M), math.inf)
     settled = min(settled, next((e.t_s for e in result.events if e.index >= 1), math.inf))
     on_lines = [d for s, d in zip(result.samples, dist, strict=True)
-                if max(t0, settled) <= s.t_s <= t1]
+                if max(t0, settled) <= s.t_s <= t1 and s.phase != "sample"]
     rms = math.sqrt(sum(d * d for d in on_lines) / len(on_lines)) if on_lines else None
     mx = max(on_lines) if on_lines else None
     w_n = w_e = None
@@ -112,6 +116,8 @@ def flight_metrics(result: FlightResult) -> dict[str, Any]:
         "waypoints_reached": len(set(indices)),
         "waypoints_total": len(result.waypoints_n_e_m),
         "in_order": in_order,
+        "samples_done": sum(1 for p in result.pond_samples if p.complete),
+        "samples_total": result.kinds.count("sample"),
         "flight_time_s": _round(flight_time, 2),
         "recoveries": _recoveries(result, dist),
         "setpoints_sent": result.setpoints_sent,
@@ -171,7 +177,7 @@ def _pictures(folder: Path, r: FlightResult) -> list[Path]:
             lw=1, label=f"flown ({r.controller})")
     main = 0
     for i, ((n, e), kind) in enumerate(zip(r.waypoints_n_e_m, r.kinds, strict=True)):
-        if kind == "main":
+        if kind in ("main", "sample"):
             main += 1
             ax.plot(e, n, "s", color="C3", ms=6)
             ax.annotate(str(main), (e, n), textcoords="offset points", xytext=(4, 4),

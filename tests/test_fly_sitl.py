@@ -13,6 +13,7 @@ use sigma 0.8 m/s, tau 2 s (GUST below) on top of an 8 m/s mean wind.
 from __future__ import annotations
 
 import asyncio
+import itertools
 import json
 import math
 import time
@@ -24,6 +25,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs.cli import main
+from gcs.errors import InputError
 from gcs.fly import FlightResult, FlyPlan, FlySettings, FlyStatus, fly, fly_fleet, load_fly_plans
 from gcs.link import MavlinkLink
 from gcs.report import flight_metrics, write_report
@@ -36,20 +38,29 @@ GUST = ("--gust-m-s", "0.8", "--gust-tau-s", "2")
 RATE_HZ = 25
 
 
-def _pond(tmp_path: Path, width_e_m: float, height_n_m: float, *plan_args: str) -> Path:
-    lat0, lon0 = HOME[0] + 0.0003, HOME[1] + 0.0003
+def _ring(lat0: float, lon0: float, width_e_m: float, height_n_m: float) -> list[list[float]]:
+    """A rectangle from its south-west corner (degrees), as a GeoJSON ring."""
     dlat = height_n_m / 111_000
     dlon = width_e_m / (111_000 * math.cos(math.radians(lat0)))
-    ring = [[lon0, lat0], [lon0 + dlon, lat0], [lon0 + dlon, lat0 + dlat], [lon0, lat0 + dlat],
+    return [[lon0, lat0], [lon0 + dlon, lat0], [lon0 + dlon, lat0 + dlat], [lon0, lat0 + dlat],
             [lon0, lat0]]
-    farm = tmp_path / f"farm-{width_e_m:g}x{height_n_m:g}.geojson"
+
+
+def _plan(tmp_path: Path, stem: str, rings: list[list[list[float]]], *plan_args: str) -> Path:
+    """Write a farm of these ponds (P1, P2, ...) and plan it, from HOME at 7 m and 5 m/s."""
+    farm = tmp_path / f"farm-{stem}.geojson"
     farm.write_text(json.dumps({"type": "FeatureCollection", "features": [{
-        "type": "Feature", "properties": {"name": "P1"},
-        "geometry": {"type": "Polygon", "coordinates": [ring]}}]}))
-    out = tmp_path / f"plan-{width_e_m:g}x{height_n_m:g}"
-    assert main(["plan", str(farm), "--swath-m", "10", "--speed-m-s", "5", "--alt-m", "7",
+        "type": "Feature", "properties": {"name": f"P{i + 1}"},
+        "geometry": {"type": "Polygon", "coordinates": [ring]}} for i, ring in enumerate(rings)]}))
+    out = tmp_path / f"plan-{stem}"
+    assert main(["plan", str(farm), "--speed-m-s", "5", "--alt-m", "7",
                  "--home", f"{HOME[0]},{HOME[1]}", "--out", str(out), *plan_args]) == 0
     return out / "plan.json"
+
+
+def _pond(tmp_path: Path, width_e_m: float, height_n_m: float, *plan_args: str) -> Path:
+    ring = _ring(HOME[0] + 0.0003, HOME[1] + 0.0003, width_e_m, height_n_m)
+    return _plan(tmp_path, f"{width_e_m:g}x{height_n_m:g}", [ring], "--swath-m", "10", *plan_args)
 
 
 @pytest.fixture
@@ -384,6 +395,192 @@ def test_cancel_holds_then_lands(
     loiter, land = (4 << 16) | (3 << 24), (4 << 16) | (6 << 24)
     assert loiter in modes and land in modes
     assert modes.index(loiter) < modes.index(land)
+
+
+# ---- pond sampling -----------------------------------------------------------------------------
+
+DWELL_S = 10.0
+SAMPLE_ALT_M = 1.5
+CROSS_WIND = ("--wind-n-m-s", "5", *GUST)  # the ponds are in a row west to east
+
+
+def _three_ponds(tmp_path: Path, *plan_args: str) -> FlyPlan:
+    """Three 40 x 30 m ponds in a row, 20 m apart, planned for sampling (10 s, 1.5 m)."""
+    lat0 = HOME[0] + 0.0002
+    m_lon = 1 / (111_000 * math.cos(math.radians(lat0)))
+    rings = [_ring(lat0, HOME[1] + (20 + 60 * i) * m_lon, 40, 30) for i in range(3)]
+    (plan,) = load_fly_plans(_plan(tmp_path, "3-ponds", rings, "--mode", "sampling", "--dwell-s",
+                                   str(DWELL_S), "--sample-alt-m", str(SAMPLE_ALT_M), *plan_args))
+    assert plan.kinds == ("sample",) * 3
+    return plan
+
+
+def _held_s(plan: FlyPlan, r: FlightResult, index: int) -> float:
+    """Vehicle time the log shows within 0.5 m horizontally and 0.3 m vertically of sample
+    point ``index`` at its sample altitude (the time between consecutive positions there)."""
+    n, e = plan.waypoints_n_e_m[index]
+    held = 0.0
+    for a, b in itertools.pairwise(r.samples):
+        if (a.phase == b.phase == "sample" and math.hypot(b.north_m - n, b.east_m - e) <= 0.5
+                and abs(b.alt_m - plan.sample_alt_m) <= 0.3):
+            held += b.t_s - a.t_s
+    return held
+
+
+def _check_samples(plan: FlyPlan, r: FlightResult) -> None:
+    """Every sample way-point sampled once, in order, each held for the dwell."""
+    assert r.outcome == "landed" and r.landed_t_s is not None, (r.outcome, r.message)
+    assert [p.index for p in r.pond_samples] == [0, 1, 2]
+    assert all(p.complete for p in r.pond_samples)
+    for p in r.pond_samples:
+        held = _held_s(plan, r, p.index)
+        print(f"pond {p.index + 1}: {held:.2f} s held in the log ({p.held_s:.2f} s counted), "
+              f"dwell {p.dwell_start_t_s - p.start_t_s:.1f} s after arrival, whole sample "
+              f"{p.end_t_s - p.start_t_s:.1f} s, alt {p.alt_m:.2f} m (max off "
+              f"{p.max_alt_error_m:.2f} m), horizontal {p.rms_error_m:.2f} m RMS "
+              f"{p.max_error_m:.2f} m max")
+        assert held >= DWELL_S - 1.0 / RATE_HZ
+    m = flight_metrics(r)
+    assert (m["samples_done"], m["samples_total"]) == (3, 3)
+    assert m["waypoints_reached"] == m["waypoints_total"] == 3 and m["in_order"] is True
+
+
+def test_hover_samples_every_pond_in_order_in_cross_wind(
+        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]) -> None:
+    plan = _three_ponds(tmp_path)
+    assert (plan.sample, plan.sample_alt_m, plan.dwell_s, plan.climb_m_s) == (
+        "hover", SAMPLE_ALT_M, DWELL_S, 1.5)
+    _, port = sim_factory(*CROSS_WIND)
+    statuses: list[FlyStatus] = []
+
+    async def scenario() -> tuple[FlightResult, dict[str, int]]:
+        async with MavlinkLink(f"udpin:127.0.0.1:{port}", time_scale=SPEEDUP) as link:
+            (r,) = await fly_fleet(link, [plan], FlySettings(position_rate_hz=RATE_HZ),
+                                   on_status=statuses.append)
+            return r, link.counters.sent_by_type
+
+    t0 = time.monotonic()
+    r, sent = _run(scenario())
+    m = flight_metrics(r)
+    print(f"hover: transit RMS {m['rms_cross_track_m']} m max {m['max_cross_track_m']} m, flight "
+          f"{m['flight_time_s']} s, wall {time.monotonic() - t0:.1f} s, late "
+          f"{m['setpoints_late']}/{m['setpoints_sent']}")
+    _check_samples(plan, r)
+    assert sent.get("SET_POSITION_TARGET_GLOBAL_INT", 0) > 3 * DWELL_S * RATE_HZ
+    assert m["rms_cross_track_m"] is not None and m["rms_cross_track_m"] < 0.5
+    # Progress counts a sample way-point only once its sample is finished.
+    for st in statuses:
+        if st.phase == "sample":
+            # A sample is recorded at the position that ended it, after that position's status.
+            done = [p for p in r.pond_samples if p.end_t_s < st.t_s]
+            assert st.waypoints_done == len(done), st
+    assert statuses[-1].waypoints_done == 3
+    write_report(tmp_path / "report", [r])
+    on_disk = json.loads((tmp_path / "report" / "metrics.json").read_text())["aups"][0]
+    assert (on_disk["samples_done"], on_disk["samples_total"]) == (3, 3)
+
+
+def test_ardupilot_lands_on_the_water_to_sample_and_takes_off_again(
+        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]) -> None:
+    plan = _three_ponds(tmp_path, "--sample", "land", "--flavour", "ardupilot")
+    assert (plan.sample, plan.sample_alt_m) == ("land", 0.0)
+    _, port = sim_factory("--flavour", "ardupilot", *CROSS_WIND)
+
+    async def scenario() -> tuple[FlightResult, list[int]]:
+        async with MavlinkLink(f"udpin:127.0.0.1:{port}", time_scale=SPEEDUP) as link:
+            modes: list[int] = []
+            link.core.add_listener(
+                lambda m, _t: modes.append(int(m.custom_mode)) if m.get_type() == "HEARTBEAT"
+                else None, 1)
+            (r,) = await fly_fleet(link, [plan], FlySettings(position_rate_hz=RATE_HZ))
+            return r, modes
+
+    r, modes = _run(scenario())
+    flown = [m for i, m in enumerate(modes) if i == 0 or m != modes[i - 1]]
+    print("ardupilot land-to-sample modes", flown)
+    assert r.outcome == "landed", (r.outcome, r.message)
+    # GUIDED (4), LAND (9) on each pond's water and back to GUIDED, LAND at the end.
+    assert flown[flown.index(4):] == [4, 9] * 4, flown
+    assert [p.index for p in r.pond_samples] == [0, 1, 2]
+    for p in r.pond_samples:
+        print(f"pond {p.index + 1}: {p.held_s:.2f} s on the water, touched down "
+              f"{p.max_error_m:.2f} m from the point, whole sample {p.end_t_s - p.start_t_s:.1f} s")
+        assert p.complete and p.held_s >= DWELL_S
+        assert p.max_error_m < 1.0
+    m = flight_metrics(r)
+    assert (m["samples_done"], m["samples_total"]) == (3, 3)
+
+
+def test_one_pond_is_a_sampling_plan_too(
+        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]) -> None:
+    lat0 = HOME[0] + 0.0002
+    ring = _ring(lat0, HOME[1] + 20 / (111_000 * math.cos(math.radians(lat0))), 40, 30)
+    (plan,) = load_fly_plans(_plan(tmp_path, "1-pond", [ring], "--mode", "sampling",
+                                   "--dwell-s", "5", "--sample-alt-m", str(SAMPLE_ALT_M)))
+    assert plan.kinds == ("sample",)
+    _, port = sim_factory("--wind-e-m-s", "3")
+    (r,) = _run(_fly(port, [plan], [FlySettings(position_rate_hz=RATE_HZ)]))
+    assert r.ok, (r.outcome, r.message)
+    assert [(p.index, p.complete) for p in r.pond_samples] == [(0, True)]
+    m = flight_metrics(r)
+    assert (m["samples_done"], m["samples_total"], m["rms_cross_track_m"]) == (1, 1, None)
+    write_report(tmp_path / "report", [r])  # one way-point: distances are to that point
+
+
+@pytest.mark.parametrize(("change", "words"), [
+    ({"sample": "winch"}, "sampling.sample='winch' must be 'hover' or 'land'"),
+    ({"sample": "land"}, "sample='land' with flavour='px4': only ArduPilot takes off again"),
+    ({"sample_alt_m": 7.5}, "sampling.sample_alt_m=7.5 must be above 0 and below alt_m=7"),
+    ({"vertical_m_s": 0}, "sampling.vertical_m_s=0 must be a number within 0.05..10"),
+])
+def test_a_bad_sampling_block_is_one_line(tmp_path: Path, change: dict[str, Any],
+                                          words: str) -> None:
+    lat0 = HOME[0] + 0.0002
+    path = _plan(tmp_path, "bad", [_ring(lat0, HOME[1], 40, 30)], "--mode", "sampling")
+    doc = json.loads(path.read_text())
+    doc["sampling"].update(change)
+    path.write_text(json.dumps(doc))
+    with pytest.raises(InputError, match="re-") as exc:
+        load_fly_plans(path)
+    assert words in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_link_outage_during_a_hover_sample_takes_that_sample_again(
+        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]) -> None:
+    """A 2.5 s radio outage in the second pond's dwell: the vehicle holds (its offboard
+    failsafe); when the link is back the loop resumes and samples that pond from the start."""
+    plan = _three_ponds(tmp_path)
+    _, port = sim_factory(*CROSS_WIND)
+
+    async def scenario() -> tuple[FlightResult, list[float]]:
+        async with MavlinkLink(f"udpin:127.0.0.1:{port}", time_scale=SPEEDUP) as link:
+            core = link.core
+            window: list[float] = []  # [start, end] on the link's clock
+            receive, send_bytes = core.receive, core._send_bytes
+
+            def cut() -> bool:
+                return bool(window) and window[0] <= link.clock() < window[1]
+
+            core.receive = lambda data, addr, now: [] if cut() else receive(data, addr, now)
+            core._send_bytes = lambda data, addr: None if cut() else send_bytes(data, addr)
+
+            def on_status(st: FlyStatus) -> None:
+                if (st.phase == "sample" and st.waypoints_done == 1 and st.alt_m < 2.0
+                        and not window):
+                    window.extend((link.clock(), link.clock() + 2.5))
+
+            (r,) = await fly_fleet(link, [plan], FlySettings(position_rate_hz=RATE_HZ),
+                                   on_status=on_status)
+            return r, window
+
+    r, window = _run(scenario())
+    print("\n".join(f"{n.t_s:7.2f} {n.text}" for n in r.notices))
+    assert window
+    assert any("failsafe acted" in n.text and "link outage" in n.text for n in r.notices)
+    resumed = next(n for n in r.notices if "resuming" in n.text)
+    _check_samples(plan, r)
+    second = r.pond_samples[1]
+    assert second.start_t_s > resumed.t_s  # taken again, whole, after the resume
 
 
 # ---- CLI ---------------------------------------------------------------------------------------
