@@ -453,3 +453,43 @@ def test_sigterm_stops_the_station_like_ctrl_c(tmp_path: Path) -> None:
     assert ev[-1]["event"] == "cancelled"
     end = [e for e in ev if e["event"] == "sortie_end"]
     assert not end  # the sortie did not end on its own: it was cut, the vehicle told to land
+
+
+@pytest.mark.slow
+def test_sampling_rounds_with_a_lost_aup_sample_every_pond(tmp_path: Path) -> None:
+    """Pond sampling (hover 10 s at 1.5 m) by two AUPs over four ponds; the second dies 40 s in:
+    the first samples what is left of its ponds, and the pond it was on is sampled whole."""
+    home = (27.535, -80.352)
+    step = 20.0 / (111_320.0 * math.cos(math.radians(home[0])))
+    homes = [home, (home[0], home[1] + step)]
+    port = free_udp_port()
+    with SimulatorProcess(
+        ["--vehicles", "2", "--home", f"{home[0]},{home[1]}", "--home-spacing-m", "20",
+         "--listen-base", "0", "--gcs", f"udpout:127.0.0.1:{port}", "--speedup", f"{SPEEDUP:g}",
+         "--position-rate-hz", "10", "--wind-e-m-s", "2", "--seed", "5", "--fail", "1:40"],
+        stderr_path=tmp_path / "simulator.log",
+    ):  # fmt: skip
+        text = _config_text(_small_farm(tmp_path, home, ponds=4), port, homes)
+        text = text.replace(
+            "swath_m = 100.0",
+            'swath_m = 10.0\nmode = "sampling"\ndwell_s = 10.0\nsample_alt_m = 1.5',
+        )
+        cfg = tmp_path / "station.toml"
+        cfg.write_text(text)
+        summary = _run_station(cfg)
+    assert summary.finished, summary.message
+    ev = _events(cfg)
+    assert {a["sysid"]: a["state"] for a in summary.aups} == {1: "done", 2: "lost"}
+    plans = {p.name: p for p in load_fly_plans(cfg.parent / "state" / "plan" / "plan.json")}
+    assert all(set(p.kinds) == {"sample"} for p in plans.values())
+    assert sum(len(p.waypoints_n_e_m) for p in plans.values()) == 4  # one sample point a pond
+    given = [e for e in ev if e["event"] == "reassign"]
+    assert given and all(e["to_sysid"] == 1 and e["plan"] == "aup-2" for e in given)
+    # No sortie visits a pond (sample way-point) that was already sampled.
+    sampled: dict[str, set[int]] = {}
+    for e in ev:
+        if e["event"] == "sortie":
+            assert not set(range(e["start"], e["end"] + 1)) & sampled.get(e["plan"], set()), e
+        elif e["event"] == "progress":
+            sampled.setdefault(e["plan"], set()).update(range(e["from"], e["upto"] + 1))
+    _assert_whole_farm_covered(cfg)
