@@ -95,6 +95,21 @@ async def _fly(port: int, plans: list[FlyPlan], settings: list[FlySettings],
         return await fly_fleet(link, plans, settings, on_status=on_status)
 
 
+def _radio_outage(link: MavlinkLink) -> list[float]:
+    """A radio outage at the ground station: `link` neither hears nor sends while its clock is
+    within the returned window, ``[start, end]`` once the test fills it in (empty: none yet)."""
+    core = link.core
+    window: list[float] = []
+    receive, send_bytes = core.receive, core._send_bytes
+
+    def cut() -> bool:
+        return bool(window) and window[0] <= link.clock() < window[1]
+
+    core.receive = lambda data, addr, now: [] if cut() else receive(data, addr, now)
+    core._send_bytes = lambda data, addr: None if cut() else send_bytes(data, addr)
+    return window
+
+
 def _main_seq(plan: FlyPlan, k: int) -> int:
     """Mission seq of the k-th (1-based) main way-point."""
     mains = [s for s, kind in zip(plan.seqs, plan.kinds, strict=True) if kind == "main"]
@@ -284,13 +299,14 @@ def test_stalled_loop_trips_the_vehicle_failsafe_and_is_reported(
         assert r.samples[-1].t_s < hold.t_s + 1.0  # commanding stopped on return
 
 
-@pytest.mark.parametrize("outage_s", [2.5, 8.0], ids=["short", "long-rtl"])
+@pytest.mark.parametrize("outage_s", [1.8, 8.0], ids=["short", "long-rtl"])
 def test_link_outage_lets_the_failsafe_act_then_resumes_the_path(
         tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]],
         outage_s: float) -> None:
     """A radio outage at the ground station (both directions) of `outage_s` vehicle seconds,
-    in 3 m/s cross wind: the vehicle holds after 1 s without setpoints. Short: shorter than the
-    link's 3 s loss detection, found by the heartbeat gap. Long: the link declares the vehicle
+    in 3 m/s cross wind: the vehicle holds after 1 s without setpoints. Short: with the last heartbeat
+    up to 1 s before it, still shorter than the link's 3 s loss detection, so found by the
+    heartbeat and position gaps. Long: the link declares the vehicle
     lost after 3 s, and it goes RTL after 5 s without our heartbeat. When the link is back the
     loop takes it back to OFFBOARD and flies on, skipping no way-point."""
     plan = load_fly_plans(_pond(tmp_path, 60, 40))[0]
@@ -299,16 +315,7 @@ def test_link_outage_lets_the_failsafe_act_then_resumes_the_path(
 
     async def scenario() -> tuple[FlightResult, float]:
         async with MavlinkLink(f"udpin:127.0.0.1:{port}", time_scale=SPEEDUP) as link:
-            core = link.core
-            window: list[float] = []  # [start, end] on the link's clock
-            receive, send_bytes = core.receive, core._send_bytes
-
-            def cut() -> bool:
-                return bool(window) and window[0] <= link.clock() < window[1]
-
-            # The outage: what the antenna would neither hear nor send.
-            core.receive = lambda data, addr, now: [] if cut() else receive(data, addr, now)
-            core._send_bytes = lambda data, addr: None if cut() else send_bytes(data, addr)
+            window = _radio_outage(link)
 
             def on_status(st: FlyStatus) -> None:
                 if st.phase == "track" and st.t_s > 15.0 and not window:
@@ -554,15 +561,7 @@ def test_link_outage_during_a_hover_sample_takes_that_sample_again(
 
     async def scenario() -> tuple[FlightResult, list[float]]:
         async with MavlinkLink(f"udpin:127.0.0.1:{port}", time_scale=SPEEDUP) as link:
-            core = link.core
-            window: list[float] = []  # [start, end] on the link's clock
-            receive, send_bytes = core.receive, core._send_bytes
-
-            def cut() -> bool:
-                return bool(window) and window[0] <= link.clock() < window[1]
-
-            core.receive = lambda data, addr, now: [] if cut() else receive(data, addr, now)
-            core._send_bytes = lambda data, addr: None if cut() else send_bytes(data, addr)
+            window = _radio_outage(link)
 
             def on_status(st: FlyStatus) -> None:
                 if (st.phase == "sample" and st.waypoints_done == 1 and st.alt_m < 2.0
@@ -576,7 +575,12 @@ def test_link_outage_during_a_hover_sample_takes_that_sample_again(
     r, window = _run(scenario())
     print("\n".join(f"{n.t_s:7.2f} {n.text}" for n in r.notices))
     assert window
-    assert any("failsafe acted" in n.text and "link outage" in n.text for n in r.notices)
+    # A 2.5 s outage is "link loss" when the last heartbeat came up to 0.5 s before it (3 s
+    # without one), else a "link outage" found by the heartbeat and position gaps.
+    assert any(
+        "failsafe acted" in n.text and ("link outage" in n.text or "link loss" in n.text)
+        for n in r.notices
+    )
     resumed = next(n for n in r.notices if "resuming" in n.text)
     _check_samples(plan, r)
     second = r.pond_samples[1]

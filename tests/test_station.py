@@ -276,22 +276,23 @@ def _station_process(cfg: Path, log: Path) -> subprocess.Popen[bytes]:
     )
 
 
+def _await_journal(proc: subprocess.Popen[bytes], journal: Path, done: Any) -> None:
+    """Poll (bounded by WALL_LIMIT_S) a running station's journal until `done(replay)`."""
+    deadline = time.monotonic() + WALL_LIMIT_S
+    while not (journal.exists() and done(replay(journal))):
+        assert proc.poll() is None, "the station ended before the journal showed it"
+        assert time.monotonic() < deadline, "the journal did not get there in time"
+        time.sleep(0.05)  # polling the file; the station runs on its own
+
+
 @pytest.mark.slow
 def test_a_restarted_station_resumes_without_reflying_finished_lines(fleet: Any) -> None:
     cfg = fleet()
     journal = cfg.parent / "state" / "journal.jsonl"
     first = _station_process(cfg, cfg.parent / "station.log")
-    deadline = time.monotonic() + WALL_LIMIT_S
     try:
-        # Wait (bounded) until about a third of the farm is done, then kill the station hard.
-        while True:
-            assert first.poll() is None, "the station ended before it could be killed"
-            assert time.monotonic() < deadline, "no progress from the first station"
-            if journal.exists():
-                r = replay(journal)
-                if sum(len(v) for v in r.resolved.values()) >= 25:
-                    break
-            time.sleep(0.05)  # polling the journal file; the station runs on its own
+        # About a third of the farm done, then kill the station hard.
+        _await_journal(first, journal, lambda r: sum(len(v) for v in r.resolved.values()) >= 25)
         first.send_signal(signal.SIGKILL)
         first.wait(10)
     finally:
@@ -357,16 +358,23 @@ def _small_farm(folder: Path, home: tuple[float, float], ponds: int = 1) -> Path
     return farm
 
 
+def _simulator(
+    folder: Path, port: int, home: tuple[float, float], vehicles: int, *extra: str
+) -> SimulatorProcess:
+    """`vehicles` simulated AUPs, 20 m apart from `home` eastwards, at SPEEDUP, 10 Hz, seed 5."""
+    return SimulatorProcess(
+        ["--vehicles", str(vehicles), "--home", f"{home[0]},{home[1]}", "--home-spacing-m", "20",
+         "--listen-base", "0", "--gcs", f"udpout:127.0.0.1:{port}", "--speedup", f"{SPEEDUP:g}",
+         "--position-rate-hz", "10", "--seed", "5", *extra],
+        stderr_path=folder / "simulator.log",
+    )  # fmt: skip
+
+
 @pytest.mark.slow
 def test_rounds_repeat_the_farm_every_revisit_period(tmp_path: Path) -> None:
     home = (27.535, -80.352)
     port = free_udp_port()
-    with SimulatorProcess(
-        ["--vehicles", "1", "--home", f"{home[0]},{home[1]}", "--listen-base", "0",
-         "--gcs", f"udpout:127.0.0.1:{port}", "--speedup", f"{SPEEDUP:g}",
-         "--position-rate-hz", "10", "--wind-e-m-s", "2", "--seed", "5"],
-        stderr_path=tmp_path / "simulator.log",
-    ):  # fmt: skip
+    with _simulator(tmp_path, port, home, 1, "--wind-e-m-s", "2"):
         text = _config_text(_small_farm(tmp_path, home), port, [home])
         text = text.replace("swath_m = 100.0", "swath_m = 20.0\nrevisit_s = 120.0")
         text = text.replace("[fleet]\n", "[fleet]\nrounds = 2\n")
@@ -391,13 +399,8 @@ def test_a_low_battery_sends_the_aup_home_and_it_goes_on_after_the_swap(tmp_path
     the 40 % reserve it is sent home, lands, and once charged (>= 90 %) flies the rest."""
     home = (27.535, -80.352)
     port = free_udp_port()
-    with SimulatorProcess(
-        ["--vehicles", "1", "--home", f"{home[0]},{home[1]}", "--listen-base", "0",
-         "--gcs", f"udpout:127.0.0.1:{port}", "--speedup", f"{SPEEDUP:g}",
-         "--position-rate-hz", "10", "--wind-e-m-s", "2", "--seed", "5",
-         "--endurance-s", "200", "--battery-swap-s", "10"],
-        stderr_path=tmp_path / "simulator.log",
-    ):  # fmt: skip
+    with _simulator(tmp_path, port, home, 1, "--wind-e-m-s", "2", "--endurance-s", "200",
+                    "--battery-swap-s", "10"):  # fmt: skip
         text = _config_text(_small_farm(tmp_path, home, ponds=3), port, [home])
         text = text.replace("swath_m = 100.0", "swath_m = 10.0")
         text = text.replace("[fleet]\n", "[fleet]\nbattery_reserve_pct = 40.0\n")
@@ -425,22 +428,14 @@ def test_a_low_battery_sends_the_aup_home_and_it_goes_on_after_the_swap(tmp_path
 def test_sigterm_stops_the_station_like_ctrl_c(tmp_path: Path) -> None:
     home = (27.535, -80.352)
     port = free_udp_port()
-    with SimulatorProcess(
-        ["--vehicles", "1", "--home", f"{home[0]},{home[1]}", "--listen-base", "0",
-         "--gcs", f"udpout:127.0.0.1:{port}", "--speedup", f"{SPEEDUP:g}",
-         "--position-rate-hz", "10", "--seed", "5"],
-        stderr_path=tmp_path / "simulator.log",
-    ):  # fmt: skip
+    with _simulator(tmp_path, port, home, 1):
         text = _config_text(_small_farm(tmp_path, home, ponds=2), port, [home])
         cfg = tmp_path / "station.toml"
         cfg.write_text(text.replace("swath_m = 100.0", "swath_m = 10.0"))
         journal = tmp_path / "state" / "journal.jsonl"
         proc = _station_process(cfg, tmp_path / "station.log")
-        deadline = time.monotonic() + WALL_LIMIT_S
         try:
-            while not (journal.exists() and replay(journal).resolved):
-                assert proc.poll() is None and time.monotonic() < deadline
-                time.sleep(0.05)  # polling the journal file; the station runs on its own
+            _await_journal(proc, journal, lambda r: bool(r.resolved))
             proc.send_signal(signal.SIGTERM)
             proc.wait(30)
         finally:
@@ -463,12 +458,7 @@ def test_sampling_rounds_with_a_lost_aup_sample_every_pond(tmp_path: Path) -> No
     step = 20.0 / (111_320.0 * math.cos(math.radians(home[0])))
     homes = [home, (home[0], home[1] + step)]
     port = free_udp_port()
-    with SimulatorProcess(
-        ["--vehicles", "2", "--home", f"{home[0]},{home[1]}", "--home-spacing-m", "20",
-         "--listen-base", "0", "--gcs", f"udpout:127.0.0.1:{port}", "--speedup", f"{SPEEDUP:g}",
-         "--position-rate-hz", "10", "--wind-e-m-s", "2", "--seed", "5", "--fail", "1:40"],
-        stderr_path=tmp_path / "simulator.log",
-    ):  # fmt: skip
+    with _simulator(tmp_path, port, home, 2, "--wind-e-m-s", "2", "--fail", "1:40"):
         text = _config_text(_small_farm(tmp_path, home, ponds=4), port, homes)
         text = text.replace(
             "swath_m = 100.0",
