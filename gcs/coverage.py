@@ -401,9 +401,11 @@ def coverage_ratio(pond_m: Polygon, lines: Sequence[tuple[XY, XY]], swath_m: flo
     """Share of the pond inside the union of the lines' strips (``swath_m`` wide, flat ends)."""
     strips = [LineString(line).buffer(swath_m / 2.0, cap_style="flat") for line in lines]
     # Snap to a micrometre grid: GEOS's union of strips that abut to within rounding can drop
-    # whole strips (a 60 x 128 m pond at 1 degree came out 16 % uncovered).
-    union = shapely.union_all(strips, grid_size=1e-6)
-    covered = shapely.intersection(union, pond_m, grid_size=1e-6).area
+    # whole strips (a 60 x 128 m pond at 1 degree came out 16 % uncovered). Finer for swaths
+    # under a millimetre, so the snapping itself stays far below a strip's width.
+    grid = min(1e-6, swath_m * 1e-3)
+    union = shapely.union_all(strips, grid_size=grid)
+    covered = shapely.intersection(union, pond_m, grid_size=grid).area
     return float(covered / pond_m.area)
 
 
