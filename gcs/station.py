@@ -293,7 +293,16 @@ class Station:
                 await self._changed()
                 return
             await self._wait_for(lambda: not self.protect or self.probe == sysid)
-            if aup.state == "charging":  # sent home on a low battery: fly again once charged
+            low = (
+                aup.battery_pct is not None
+                and aup.battery_pct < self.config.fleet.battery_reserve_pct
+            )
+            if aup.state == "charging" or low:  # sent home on a low battery, or it is low now
+                aup.state = "charging"
+                self._hand_over(aup, [])  # the others fly its work meanwhile, if there are any
+                await self._changed()
+                if not aup.queue:
+                    continue
                 await self._wait_for(lambda: self._charged(aup))
             seg = aup.queue.pop(0)
             aup.segment, aup.state, aup.sorties = seg, "flying", aup.sorties + 1
