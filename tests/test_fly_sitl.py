@@ -304,9 +304,9 @@ def test_link_outage_lets_the_failsafe_act_then_resumes_the_path(
         tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]],
         outage_s: float) -> None:
     """A radio outage at the ground station (both directions) of `outage_s` vehicle seconds,
-    in 3 m/s cross wind: the vehicle holds after 1 s without setpoints. Short: with the last heartbeat
-    up to 1 s before it, still shorter than the link's 3 s loss detection, so found by the
-    heartbeat and position gaps. Long: the link declares the vehicle
+    in 3 m/s cross wind: the vehicle holds after 1 s without setpoints. Short: with the last
+    heartbeat up to 1 s before it, still shorter than the link's 3 s loss detection, so found by
+    the heartbeat and position gaps. Long: the link declares the vehicle
     lost after 3 s, and it goes RTL after 5 s without our heartbeat. When the link is back the
     loop takes it back to OFFBOARD and flies on, skipping no way-point."""
     plan = load_fly_plans(_pond(tmp_path, 60, 40))[0]
