@@ -86,6 +86,15 @@ def _count(text: str) -> int:
     return value
 
 
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Defaults in the help, but not "(default: None)" for options that have none."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        if action.default is None or action.default is argparse.SUPPRESS:
+            return action.help or ""
+        return super()._get_help_string(action) or ""
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``haucs`` argument parser."""
     parser = _Parser(prog="haucs", description="Ground control for HAUCS fish-farm drones (AUPs).")
@@ -100,7 +109,7 @@ def build_parser() -> argparse.ArgumentParser:
             "every pond once per --revisit-s) and write plan.json, aup-N.plan (QGroundControl), "
             "aup-N.waypoints (QGC WPL 110), plan.geojson and plan.png."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=_HelpFormatter,
     )
     p.add_argument("farm", type=Path, help="GeoJSON file of pond outlines (lon/lat, WGS84)")
     p.add_argument(
@@ -226,7 +235,7 @@ def _add_demo_parser(sub: Any) -> None:
             "adaptive sliding-mode loop, and write a report folder (plan files, metrics.json, "
             "pictures, fleet map, summary.json)."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=_HelpFormatter,
     )
     p.add_argument("--farm", type=Path, help="GeoJSON farm (default: the bundled wind-case farm)")
     p.add_argument("--out", type=Path, default=d.out, help="report folder")
@@ -358,7 +367,7 @@ def _add_upload_parsers(sub: Any) -> None:
             "vehicles at once, then read each mission back: a vehicle succeeds only when the "
             "read-back matches. Never arms a vehicle or starts a mission."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=_HelpFormatter,
     )
     p.add_argument("plan", type=Path, help="plan.json written by haucs plan")
     p.add_argument(
@@ -376,7 +385,7 @@ def _add_upload_parsers(sub: Any) -> None:
     d = sub.add_parser(
         "download",
         help="download a vehicle's mission (QGC WPL 110 file or a summary)",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=_HelpFormatter,
     )
     d.add_argument("--sysid", type=_sysid, required=True, help="the vehicle's sysid")
     d.add_argument("--out", type=Path, help="write the mission to this .waypoints file")
@@ -569,7 +578,7 @@ def _add_fly_parser(sub: Any) -> None:
             "the vehicle's own AUTO mode. All AUPs at once; writes metrics and pictures with "
             "--report."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=_HelpFormatter,
     )
     p.add_argument("plan", type=Path, help="plan.json written by haucs plan")
     p.add_argument(
@@ -659,11 +668,16 @@ def _cmd_fly(args: argparse.Namespace) -> int:
                              f"{r.message}\n")
         elif not args.json:
             rms = m["rms_cross_track_m"]
+            samples = (
+                f"{m['samples_done']}/{m['samples_total']} samples, "
+                if m.get("samples_total")
+                else ""
+            )
             print(
                 f"{r.name} (sysid {r.sysid}, {r.controller}): landed; "
-                f"{m['waypoints_reached']}/{m['waypoints_total']} way-points, RMS cross-track "
-                f"{rms if rms is not None else 'n/a'} m, max {m['max_cross_track_m']} m, "
-                f"flight {m['flight_time_s']} s"
+                f"{m['waypoints_reached']}/{m['waypoints_total']} way-points, {samples}RMS "
+                f"cross-track {rms if rms is not None else 'n/a'} m, max "
+                f"{m['max_cross_track_m']} m, flight {m['flight_time_s']} s"
             )
     return 0 if ok else 1
 

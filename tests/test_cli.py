@@ -203,3 +203,13 @@ def test_the_shipped_example_plan_is_what_haucs_plan_makes_today(tmp_path: Path)
             "missions/fl_fort_pierce_single_pond.geojson --out missions/plans/"
             "fl_fort_pierce_single_pond`"
         )
+
+
+@pytest.mark.parametrize("command", ["plan", "upload", "download", "fly", "demo"])
+def test_help_states_real_defaults_only(command: str, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main([command, "--help"])
+    assert exc.value.code == 0
+    out = capsys.readouterr().out
+    assert "(default: None)" not in out
+    assert "(default:" in out
