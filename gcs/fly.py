@@ -689,48 +689,40 @@ class _Flight:
             recent_outage_s = self.outage_gap_s if self._recent(self.outage_gap_clock_s) else 0.0
             outage_s = max(self.heartbeat_gap_s, recent_outage_s)
             outage = self.lost or self.heartbeat_gap_s > s.outage_s or recent_outage_s > s.stall_s
-            if self._recent_stall() or outage:
-                if self._recent_stall():
-                    how = f"a {self.last_gap_s:.2f} s setpoint gap (> {s.stall_s:g} s)"
-                    outcome = "failsafe"
-                else:
-                    how = (
-                        "link loss"
-                        if self.lost
-                        else f"a {outage_s:.1f} s link outage"
-                    )
-                    outcome = "link-lost"
-                what = (
-                    f"the vehicle left offboard for {self.mode_name()} after {how}: its "
-                    "failsafe acted"
-                )
-                if s.resume:
-                    self.suspended = _Abort(outcome, what)
-                    self.heartbeats_at_suspend = self.heartbeats
-                    self.phase = "suspended"
-                    self.note(f"{what}; not commanding until the link is back, then resuming")
-                    return
-                self.stop = _Abort(outcome, f"{what}; no longer commanding")
-            else:
-                self.stop = _Abort(
+            stalled = self._recent_stall()
+            if not (stalled or outage):
+                self._halt(
                     "operator",
-                    (
-                        f"the vehicle switched to {self.mode_name()}: the operator has taken over; "
-                        "no longer commanding"
-                    ),
+                    f"the vehicle switched to {self.mode_name()}: the operator has taken over; "
+                    "no longer commanding",
                 )
-            self.phase = "stopped"
-            self.note(self.stop.message)
-        elif self.phase == "auto" and not self.in_mission() and not self.done and self.alt_m > 1:
-            self.stop = _Abort(
-                "operator",
-                (
-                    f"the vehicle left its mission for {self.mode_name()}: the operator has taken "
-                    "over"
-                ),
+                return
+            if stalled:
+                how = f"a {self.last_gap_s:.2f} s setpoint gap (> {s.stall_s:g} s)"
+            else:
+                how = "link loss" if self.lost else f"a {outage_s:.1f} s link outage"
+            outcome = "failsafe" if stalled else "link-lost"
+            what = (
+                f"the vehicle left offboard for {self.mode_name()} after {how}: its failsafe acted"
             )
-            self.phase = "stopped"
-            self.note(self.stop.message)
+            if not s.resume:
+                self._halt(outcome, f"{what}; no longer commanding")
+                return
+            self.suspended = _Abort(outcome, what)
+            self.heartbeats_at_suspend = self.heartbeats
+            self.phase = "suspended"
+            self.note(f"{what}; not commanding until the link is back, then resuming")
+        elif self.phase == "auto" and not self.in_mission() and not self.done and self.alt_m > 1:
+            self._halt(
+                "operator",
+                f"the vehicle left its mission for {self.mode_name()}: the operator has taken over",
+            )
+
+    def _halt(self, outcome: str, message: str) -> None:
+        """Stop commanding for good: the flight ends with `outcome` at its next wait."""
+        self.stop = _Abort(outcome, message)
+        self.phase = "stopped"
+        self.note(message)
 
     def _recent(self, clock_s: float | None) -> bool:
         return clock_s is not None and self.link.clock() - clock_s < 5.0
