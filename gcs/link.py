@@ -20,6 +20,11 @@ lost after `loss_timeout_s` (3 s, as MAVSDK) without its heartbeat; its next hea
 it. Both raise `LinkEvent`s. `send(msg, sysid)` packs a message (MAVLink 2; signed with the key
 when signing is on) and hands it to the transport addressed to that vehicle.
 
+Early replies: `expect(sysid, compid, expected)` arms a transfer's `gcs.mavlink.Expected` for
+one vehicle. A datagram that is exactly that frame gets the reply sent before it is parsed
+(unsigned datagram links only), which halves our share of a mission round trip; the transfer's
+own send of that reply object during the dispatch then only counts it. One reply per arming.
+
 Signing: outgoing frames are signed by pymavlink (timestamps in 10 us since 2015-01-01, from the
 wall clock, strictly increasing). With `LinkSettings.signing_state` (a JSON file per key, named by
 `signing_key_id`; the CLI's default is `default_signing_state_path`) they also never go backwards
@@ -55,12 +60,12 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any, Protocol
+from typing import IO, Any, Protocol, cast
 
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs.errors import InputError, OperationError
-from gcs.mavlink import TransferResult, decode_frame, encode_frame
+from gcs.mavlink import Expected, TransferResult, decode_frame, encode_frame, frame_matcher
 
 log = logging.getLogger(__name__)
 
@@ -221,6 +226,7 @@ class LinkCounters:
     send_errors: int = 0
     heartbeats_out: int = 0
     heartbeats_withheld: int = 0
+    early_replies: int = 0  # replies sent before their request was parsed (see `expect`)
     sent_by_type: dict[str, int] = field(default_factory=dict)
 
 
@@ -246,6 +252,17 @@ class LinkEvent:
     now_s: float
     sysid: int | None = None
     compid: int | None = None
+
+
+@dataclass(slots=True)
+class _Armed:
+    """An armed early reply (`LinkCore.expect`)."""
+
+    compid: int  # the sender's compid that must match (0: any)
+    matches: Callable[[bytes], bool]
+    reply: Any
+    frame: bytes  # the reply encoded with `frame_seq`, our sequence number when armed
+    frame_seq: int
 
 
 @dataclass(slots=True)
@@ -495,6 +512,8 @@ class LinkCore:
         self._listeners: dict[int | None, tuple[Listener, ...]] = {}
         self._event_listeners: list[Callable[[LinkEvent], None]] = []
         self._after_dispatch: list[LinkEvent] = []
+        self._armed: dict[int, _Armed] = {}
+        self._replied: Any = None  # the early reply of the datagram being dispatched
         self._next_heartbeat_s: float | None = None
         self._last_kick_s: float | None = None
         self._withholding = False
@@ -591,22 +610,63 @@ class LinkCore:
 
     def send(self, msg: Any, sysid: int | None = None) -> None:
         """Send `msg` to vehicle `sysid` (its last address) or to every peer (None)."""
-        try:
-            data = self.encode(msg)
-        except Exception as exc:  # a value outside its wire range: our bug, never fatal
-            self.counters.send_errors += 1
-            log.warning("cannot encode %s: %s", msg.get_type(), exc)
-            return
-        address = self._by_sysid_addr.get(sysid) if sysid is not None else None
+        if msg is self._replied:  # already on its way (`expect`)
+            self._replied = None
+        else:
+            try:
+                data = self.encode(msg)
+            except Exception as exc:  # a value outside its wire range: our bug, never fatal
+                self.counters.send_errors += 1
+                log.warning("cannot encode %s: %s", msg.get_type(), exc)
+                return
+            address = self._by_sysid_addr.get(sysid) if sysid is not None else None
+            self._send_frame(data, address)
+        # Counted after the send: a reply's round trip does not wait for the statistics.
+        self.counters.frames_out += 1
+        kind = msg.get_type()
+        self.counters.sent_by_type[kind] = self.counters.sent_by_type.get(kind, 0) + 1
+
+    def _send_frame(self, data: bytes, address: Address | None) -> None:
         try:
             self._send_bytes(data, address)
         except OSError as exc:
             self.counters.send_errors += 1
             log.debug("send failed: %s", exc)
-        # Counted after the send: a reply's round trip does not wait for the statistics.
-        self.counters.frames_out += 1
-        kind = msg.get_type()
-        self.counters.sent_by_type[kind] = self.counters.sent_by_type.get(kind, 0) + 1
+
+    def expect(self, sysid: int, compid: int, expected: Expected | None) -> None:
+        """Arm `expected` for vehicle `sysid` (from `compid`, 0: any), replacing what was
+        armed; None disarms. Signed and stream links never arm (see the module docstring)."""
+        if expected is None or self._verifier is not None or self._stream:
+            self._armed.pop(sysid, None)
+            return
+        armed = self._armed.get(sysid)
+        if armed is not None and armed.reply is expected.reply and armed.compid == compid:
+            return
+        out = self._out
+        frame = encode_frame(expected.reply, out.seq, out.srcSystem, out.srcComponent)
+        if frame is None:
+            self._armed.pop(sysid, None)
+            return
+        self._armed[sysid] = _Armed(compid, frame_matcher(expected), expected.reply, frame, out.seq)
+
+    def _reply_early(self, data: bytes, addr: Address | None) -> None:
+        """Send the armed reply when `data` is the frame it waits for (before any parsing)."""
+        armed = self._armed.get(data[5])
+        if armed is None or (armed.compid and data[6] != armed.compid):
+            return
+        if not armed.matches(data):
+            return
+        sysid = data[5]
+        del self._armed[sysid]
+        out = self._out
+        frame = armed.frame
+        if armed.frame_seq != out.seq:  # something else went out since it was armed
+            # `expect` encoded it once, so it encodes again.
+            frame = cast(bytes, encode_frame(armed.reply, out.seq, out.srcSystem, out.srcComponent))
+        out.seq = (out.seq + 1) % 256
+        self._send_frame(frame, addr if addr is not None else self._by_sysid_addr.get(sysid))
+        self._replied = armed.reply
+        self.counters.early_replies += 1
 
     def home_e7(self, sysid: int) -> tuple[int, int] | None:
         """The last HOME_POSITION (lat, lon in degE7) of vehicle `sysid`, if any arrived."""
@@ -620,6 +680,8 @@ class LinkCore:
 
     def receive(self, data: bytes, addr: Address | None, now_s: float) -> list[Any]:
         """Parse `data`; dispatch and return the accepted messages. Never raises."""
+        if self._armed and len(data) >= 12:
+            self._reply_early(data, addr)
         c = self.counters
         c.bytes_in += len(data)
         c.chunks_in += 1
@@ -644,6 +706,13 @@ class LinkCore:
                 log.debug("dropping a frame that could not be read", exc_info=True)
         for msg in accepted:
             self._dispatch(msg, now_s)
+        if self._replied is not None:  # a broken `Expected` contract: say so, carry on
+            log.error(
+                "early reply %s to vehicle %d was not sent by its transfer (a gcs.mavlink bug)",
+                self._replied.get_type(),
+                data[5],
+            )
+            self._replied = None
         while self._after_dispatch:
             self._event(self._after_dispatch.pop(0))
         return accepted
@@ -890,6 +959,7 @@ class _Transferish(Protocol):
     """What `run_transfer` needs from `gcs.mavlink.Upload/Download/Clear`."""
 
     target_system: int
+    target_component: int
 
     @property
     def done(self) -> bool: ...
@@ -899,6 +969,8 @@ class _Transferish(Protocol):
     def deadline_s(self) -> float | None: ...
     @property
     def progress(self) -> float: ...
+    @property
+    def expected(self) -> Expected | None: ...
     def start(self, now_s: float) -> None: ...
     def handle(self, msg: Any, now_s: float) -> bool: ...
     def tick(self, now_s: float) -> None: ...
@@ -1103,6 +1175,7 @@ class MavlinkLink:
         last_progress = [-1.0]
 
         def after() -> None:
+            self.core.expect(sysid, compid, transfer.expected)
             if transfer.done:
                 if timer[0] is not None:
                     timer[0].cancel()
@@ -1137,7 +1210,7 @@ class MavlinkLink:
             if transfer.handle(msg, now_s):
                 after()
 
-        sysid = transfer.target_system
+        sysid, compid = transfer.target_system, transfer.target_component
         self.core.add_listener(on_message, sysid)
         try:
             transfer.start(self.clock())
@@ -1157,6 +1230,7 @@ class MavlinkLink:
             raise
         finally:
             self.core.remove_listener(on_message, sysid)
+            self.core.expect(sysid, compid, None)
             if timer[0] is not None:
                 timer[0].cancel()
 

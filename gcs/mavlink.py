@@ -14,7 +14,10 @@ then `handle(msg, now_s)` for every received message and `tick(now_s)` at or aft
 the one place every exit goes through (`_finish`), which also calls `on_done` once. `cancel(now_s)`
 sends MISSION_ACK OPERATION_CANCELLED (the devguide's "Canceling Operations") and finishes with
 `Outcome.CANCELLED`. Messages from another system/component, of another mission_type, or that
-do not fit the current step are ignored and logged, never raised.
+do not fit the current step are ignored and logged, never raised. `expected` (an `Expected`)
+names the next message and the reply it will get where its fields alone decide that reply
+(the next request of an upload, the next item of a download), so a link can answer before it
+parses the message (`gcs.link`); `frame_matcher` is the byte-level test for it.
 
 - Upload: validated before anything is sent (`validate_items`; an `InputError` subclass and
   nothing sent). MISSION_COUNT -> the vehicle requests each seq with MISSION_REQUEST_INT or the
@@ -101,6 +104,10 @@ UINT16_MAX = 65535
 FLOAT32_MAX = 3.4028234663852886e38
 
 FLAVOURS = ("px4", "ardupilot")
+
+_MSG_ID_MISSION_REQUEST = mavlink2.MAVLINK_MSG_ID_MISSION_REQUEST
+_MSG_ID_MISSION_REQUEST_INT = mavlink2.MAVLINK_MSG_ID_MISSION_REQUEST_INT
+_MSG_ID_MISSION_ITEM_INT = mavlink2.MAVLINK_MSG_ID_MISSION_ITEM_INT
 
 
 # ---- outcomes and the MAV_MISSION_RESULT table ------------------------------------------------
@@ -633,6 +640,91 @@ def encode_frame(msg: Any, seq: int, sysid: int, compid: int) -> bytes | None:
     return b"\xfd" + header + payload + _CRC.pack(crc)
 
 
+@dataclass(frozen=True, slots=True)
+class Expected:
+    """The message an operation waits for next and the reply that message will get.
+
+    A link may send `reply` as soon as a frame of one of `msg_ids` from the operation's target
+    with these `fields` arrives, before it parses the frame; the operation's handling of the
+    message then sends the same `reply` object, which the link must not send twice. Operations
+    offer this only where those fields alone decide the reply.
+    """
+
+    msg_ids: tuple[int, ...]
+    fields: tuple[tuple[str, int], ...]  # (field name, value) pairs the message must carry
+    reply: Any  # a pymavlink message
+
+
+# msgid -> field name -> (payload offset, the field's Struct), built on first use.
+_FIELD_LAYOUTS: dict[int, dict[str, tuple[int, struct.Struct]]] = {}
+
+
+def _field_layout(msgid: int) -> dict[str, tuple[int, struct.Struct]]:
+    layout = _FIELD_LAYOUTS.get(msgid)
+    if layout is None:
+        codec = _FRAME_CODECS[msgid]
+        layout, offset = {}, 0
+        for name, code in zip(codec.names, codec.unpacker.format.lstrip("<"), strict=True):
+            field = struct.Struct("<" + code)
+            layout[name] = (offset, field)
+            offset += field.size
+        _FIELD_LAYOUTS[msgid] = layout
+    return layout
+
+
+def _byte_ranges(
+    msgid: int, fields: Sequence[tuple[str, int]]
+) -> tuple[tuple[int, int, bytes], ...]:
+    """`fields` as (start, stop, bytes) slices of a whole frame, adjacent fields merged."""
+    layout = _field_layout(msgid)
+    pieces = sorted(
+        (10 + layout[name][0], layout[name][1].pack(value)) for name, value in fields
+    )
+    ranges: list[tuple[int, int, bytes]] = []
+    for start, packed in pieces:
+        if ranges and ranges[-1][1] == start:
+            first, _, joined = ranges.pop()
+            start, packed = first, joined + packed
+        ranges.append((start, start + len(packed), packed))
+    return tuple(ranges)
+
+
+def frame_matcher(expected: Expected) -> Callable[[bytes], bool]:
+    """A test of a datagram: is it exactly one unsigned MAVLink 2 frame, CRC valid, of one of
+    `expected.msg_ids`, carrying `expected.fields`? (The sender's ids are the caller's part.)
+    Raises `KeyError` for a message or field without a fast codec. Built to be quick: it runs
+    before the frame is parsed, on a round trip's critical path."""
+    checks = {
+        msgid: (
+            _FRAME_CODECS[msgid].crc_extra,
+            _FRAME_CODECS[msgid].unpacker.size,
+            _byte_ranges(msgid, expected.fields),
+        )
+        for msgid in expected.msg_ids
+    }
+
+    def matches(data: bytes) -> bool:
+        size = len(data)
+        if size < 12 or data[0] != mavlink2.PROTOCOL_MARKER_V2 or data[2]:
+            return False  # not MAVLink 2, or signed
+        mlen = data[1]
+        check = checks.get(data[7] | data[8] << 8 | data[9] << 16)
+        if check is None or size != 12 + mlen:
+            return False
+        crc_extra, full, ranges = check
+        end = 10 + mlen
+        if _x25crc(data[1:end] + crc_extra) != data[end] | data[end + 1] << 8:
+            return False
+        if mlen < full:  # MAVLink 2 drops trailing zero bytes
+            data = data[:end] + bytes(full - mlen)
+        for start, stop, packed in ranges:  # noqa: SIM110 (all() and a generator cost more)
+            if data[start:stop] != packed:
+                return False
+        return True
+
+    return matches
+
+
 # ---- validation before sending ----------------------------------------------------------------
 
 
@@ -886,6 +978,11 @@ class _Transfer:
         """0 at the start, 1 when done successfully."""
         raise NotImplementedError
 
+    @property
+    def expected(self) -> Expected | None:
+        """The next message and its reply, when the reply is certain (see `Expected`)."""
+        return None
+
     def start(self, now_s: float) -> None:
         """Send the first message and start the timer."""
         if self._started_s is not None:
@@ -1107,6 +1204,19 @@ class _Transfer:
             return False
         return self.target_component == 0 or msg.get_srcComponent() == self.target_component
 
+    def _expected_fields(self, seq: int) -> tuple[tuple[str, int], ...] | None:
+        """The fields of the next message with `seq` addressed to exactly us (None: our own
+        ids are not known, so any target would do and no reply is certain)."""
+        system, component = self._source
+        if system is None or component is None:
+            return None
+        return (
+            ("seq", seq),
+            ("target_system", system),
+            ("target_component", component),
+            ("mission_type", self.mission_type),
+        )
+
     def _addressed_to_us(self, msg: Any) -> bool:
         """Messages addressed to another GCS are not ours (contention, RELIABILITY item 9)."""
         system, component = self._source
@@ -1169,10 +1279,25 @@ class Upload(_Transfer):
             return 1.0
         return self._n_requested / (len(self.items) + 1)
 
+    @property
+    def expected(self) -> Expected | None:
+        """While items remain: the request for the next seq, answered with that item."""
+        ready = self._next
+        if ready is None or ready[0] != self._seq + 1 or self.done:
+            return None
+        if self.step not in (UploadStep.SEND_COUNT, UploadStep.SEND_ITEMS):
+            return None
+        fields = self._expected_fields(ready[0])
+        if fields is None:
+            return None
+        return Expected((_MSG_ID_MISSION_REQUEST_INT, _MSG_ID_MISSION_REQUEST), fields, ready[1])
+
     def _begin(self, now_s: float) -> None:
         self.step = UploadStep.SEND_COUNT
         self._send_count()
         self._sent_first(now_s)
+        if self.items:
+            self._next = (0, self._item_message(0))
 
     def _send_count(self) -> None:
         self._send(
@@ -1311,6 +1436,19 @@ class Download(_Transfer):
         self.step = DownloadStep.IDLE
         self._count: int | None = None
         self._items: list[MissionItem] = []
+        self._request: tuple[int, Any] | None = None  # the last request built, kept to re-send
+
+    @property
+    def expected(self) -> Expected | None:
+        """While more than one item remains: the item asked for, answered with the next
+        request (MISSION_ITEM_INT only: a legacy MISSION_ITEM may not convert)."""
+        if self.step is not DownloadStep.REQUEST_ITEMS or self.done or self._count is None:
+            return None
+        seq = len(self._items)
+        fields = self._expected_fields(seq)
+        if seq + 1 >= self._count or fields is None:
+            return None
+        return Expected((_MSG_ID_MISSION_ITEM_INT,), fields, self._request_for(seq + 1))
 
     @property
     def progress(self) -> float:
@@ -1331,12 +1469,17 @@ class Download(_Transfer):
             )
         )
 
-    def _request_next(self) -> None:
-        self._send(
-            mavlink2.MAVLink_mission_request_int_message(
-                self.target_system, self.target_component, len(self._items), self.mission_type
+    def _request_for(self, seq: int) -> Any:
+        """The MISSION_REQUEST_INT for `seq`, one object per seq (see `expected`)."""
+        if self._request is None or self._request[0] != seq:
+            message = mavlink2.MAVLink_mission_request_int_message(
+                self.target_system, self.target_component, seq, self.mission_type
             )
-        )
+            self._request = (seq, message)
+        return self._request[1]
+
+    def _request_next(self) -> None:
+        self._send(self._request_for(len(self._items)))
 
     def _resend(self, now_s: float) -> None:
         if self.step is DownloadStep.REQUEST_LIST:
@@ -1619,6 +1762,7 @@ __all__ = [
     "ClearStep",
     "Download",
     "DownloadStep",
+    "Expected",
     "MissionCancelled",
     "MissionProtocolError",
     "MissionRejected",
@@ -1635,6 +1779,7 @@ __all__ = [
     "compare_items",
     "decode_frame",
     "encode_frame",
+    "frame_matcher",
     "item_from_message",
     "item_to_message",
     "result_info",

@@ -35,7 +35,7 @@ from gcs.link import (
     signing_key_id,
     unix_to_signing_ts,
 )
-from gcs.mavlink import _FRAME_CODECS, decode_frame, encode_frame
+from gcs.mavlink import _FRAME_CODECS, Expected, decode_frame, encode_frame, frame_matcher
 
 KEY = bytes(range(32))
 WALL_S = 1_700_000_000.0
@@ -329,6 +329,118 @@ def test_messages_with_arrays_take_pymavlink_s_way() -> None:
     assert [m.get_type() for m in got] == ["HOME_POSITION"] and link.home_e7(1) == (1, 2)
     link.send(home)
     assert wire.messages()[0].q == [1.0, 0, 0, 0]
+
+
+# ---- early replies ---------------------------------------------------------------------------
+
+GCS_IDS = (255, 190)
+
+
+def request(seq: int, mission_type: int = 0, target: tuple[int, int] = GCS_IDS) -> Any:
+    return M.MAVLink_mission_request_int_message(*target, seq, mission_type)
+
+
+def item(seq: int) -> Any:
+    return M.MAVLink_mission_item_int_message(1, 1, seq, 6, 16, 0, 1, 0.0, 2.0, 0.0, 90.0,
+                                              275350000, -803520000, 7.5, 0)
+
+
+def expecting(seq: int, reply: Any, msg_ids: tuple[int, ...] = (51, 40)) -> Expected:
+    return Expected(msg_ids, (("seq", seq), ("target_system", GCS_IDS[0]),
+                              ("target_component", GCS_IDS[1]), ("mission_type", 0)), reply)
+
+
+def test_an_armed_reply_leaves_before_its_request_is_parsed_and_only_once() -> None:
+    link, wire, _ = core()
+    reply = item(4)
+    on_wire_at_dispatch: list[int] = []
+
+    def transfer(msg: Any, now_s: float) -> None:  # what an Upload does with the request
+        on_wire_at_dispatch.append(len(wire.sent))
+        link.send(reply, 1)
+
+    link.add_listener(transfer, 1)
+    link.expect(1, 1, expecting(4, reply))
+    link.receive(frame(request(4)), A1, 0.0)
+    assert on_wire_at_dispatch == [1]  # already sent when the transfer saw the request
+    assert [(m.get_type(), m.seq) for m in wire.messages()] == [("MISSION_ITEM_INT", 4)]
+    assert wire.sent[0][1] == A1 and wire.sent[0][0] == encode_frame(reply, 0, *GCS_IDS)
+    c = link.counters
+    assert (c.early_replies, c.frames_out, c.sent_by_type) == (1, 1, {"MISSION_ITEM_INT": 1})
+    link.receive(frame(request(4)), A1, 0.1)  # a duplicate: one arming, one early reply
+    assert len(wire.sent) == 2 and on_wire_at_dispatch == [1, 1] and c.early_replies == 1
+
+
+@pytest.mark.parametrize("case", ["seq", "sender", "compid", "target", "crc", "two frames",
+                                  "legacy id not armed", "disarmed"])
+def test_no_early_reply_unless_the_datagram_is_exactly_the_expected_frame(case: str) -> None:
+    link, wire, _ = core()
+    ids = (51,) if case == "legacy id not armed" else (51, 40)
+    link.expect(1, 1, expecting(4, item(4), ids))
+    data = frame(request(4))
+    if case == "seq":
+        data = frame(request(5))
+    elif case == "sender":
+        data = frame(request(4), sysid=2)
+    elif case == "compid":
+        data = frame(request(4), compid=2)
+    elif case == "target":
+        data = frame(request(4, target=(254, 190)))
+    elif case == "crc":
+        data = data[:-1] + bytes([data[-1] ^ 1])
+    elif case == "two frames":
+        data = data + frame(heartbeat())
+    elif case == "legacy id not armed":
+        data = frame(M.MAVLink_mission_request_message(*GCS_IDS, 4, 0))
+    elif case == "disarmed":
+        link.expect(1, 1, None)
+    link.receive(data, A1, 0.0)
+    assert wire.sent == [] and link.counters.early_replies == 0
+
+
+def test_signed_and_stream_links_never_reply_early() -> None:
+    signed, wire, _ = core(signing_key=KEY)
+    signed.expect(1, 1, expecting(4, item(4)))
+    signed.receive(frame(request(4), key=KEY), A1, 0.0)
+    stream = LinkCore(LinkSettings(), Wire(), stream=True)
+    stream.expect(1, 1, expecting(4, item(4)))
+    stream.receive(frame(request(4)), None, 0.0)
+    assert wire.sent == [] and signed.counters.early_replies == stream.counters.early_replies == 0
+
+
+def test_an_early_reply_carries_the_sequence_number_current_when_it_leaves() -> None:
+    link, wire, _ = core()
+    link.expect(1, 1, expecting(4, item(4)))  # encoded now, with seq 0
+    link.send(heartbeat())  # seq 0 is taken meanwhile
+    link.receive(frame(request(4)), A1, 0.0)
+    assert [data[4] for data, _ in wire.sent] == [0, 1]
+    assert decode_frame(wire.sent[1][0]).seq == 4  # re-encoded whole, CRC valid
+
+
+_MATCHED = {
+    "MISSION_REQUEST_INT": lambda v: M.MAVLink_mission_request_int_message(*v),
+    "MISSION_REQUEST": lambda v: M.MAVLink_mission_request_message(*v),
+    "MISSION_ITEM_INT": lambda v: M.MAVLink_mission_item_int_message(
+        v[0], v[1], v[2], 3, 16, 0, 1, 0.5, 0.0, 0.0, 0.0, 1, -1, 2.0, v[3]),
+}
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.sampled_from(sorted(_MATCHED)), st.tuples(st.integers(0, 3), st.integers(0, 3),
+       st.integers(0, 3), st.integers(0, 2)), st.tuples(st.integers(0, 3), st.integers(0, 3),
+       st.integers(0, 3), st.integers(0, 2)), st.booleans())
+def test_frame_matcher_agrees_with_pymavlink_s_parse(kind: str, sent: tuple[int, int, int, int],
+                                                     wanted: tuple[int, int, int, int],
+                                                     signed: bool) -> None:
+    target_system, target_component, seq, mission_type = sent
+    msg = _MATCHED[kind]((target_system, target_component, seq, mission_type))
+    data = frame(msg, key=KEY if signed else None)
+    parsed = M.MAVLink(None).decode(bytearray(data))
+    fields = tuple(zip(("target_system", "target_component", "seq", "mission_type"), wanted,
+                       strict=True))
+    matches = frame_matcher(Expected((parsed.get_msgId(),), fields, None))
+    truth = not signed and all(getattr(parsed, name) == value for name, value in fields)
+    assert matches(data) is truth
 
 
 # ---- signing ---------------------------------------------------------------------------------

@@ -43,6 +43,7 @@ from gcs.mavlink import (
     Upload,
     UploadStep,
     compare_items,
+    frame_matcher,
     item_from_message,
     item_to_message,
     result_info,
@@ -1141,3 +1142,94 @@ def test_operations_are_single_use_and_handle_before_start_is_ignored() -> None:
         op.start(1.0)
     assert op.handle(ack(ACCEPTED, MISSION), 0.1) is True  # ALL accepts any type's ACK
     assert result_of(op).ok
+
+
+# ---- early replies: the `Expected` contract ---------------------------------------------------
+
+
+class Checked:
+    """An operation whose every `expected` is checked: a message that matches it (by the link's
+    own test, `frame_matcher`, on the bytes as received) must be taken, and the first thing its
+    handling sends must be that very reply object (a link sent it already)."""
+
+    def __init__(self, op: Upload | Download, sent: list[Any]) -> None:
+        self.op, self.sent, self.hits = op, sent, 0
+
+    @property
+    def done(self) -> bool:
+        return self.op.done
+
+    @property
+    def deadline_s(self) -> float | None:
+        return self.op.deadline_s
+
+    def start(self, now_s: float) -> None:
+        self.op.start(now_s)
+
+    def tick(self, now_s: float) -> None:
+        self.op.tick(now_s)
+
+    def handle(self, msg: Any, now_s: float) -> bool:
+        expected = self.op.expected
+        hit = (expected is not None and (msg.get_srcSystem(), msg.get_srcComponent()) == VEHICLE
+               and frame_matcher(expected)(bytes(msg.get_msgbuf())))
+        before = len(self.sent)
+        taken = self.op.handle(msg, now_s)
+        if hit:
+            assert expected is not None
+            self.hits += 1
+            assert taken and self.sent[before:before + 1] == [expected.reply], msg
+            assert self.sent[before] is expected.reply
+        return taken
+
+
+@pytest.mark.parametrize("vehicle", sorted(VEHICLES))
+def test_an_expected_reply_is_exactly_what_the_operation_sends(vehicle: str) -> None:
+    hits = 0
+    for seed in range(6):
+        sim = new_sim(vehicle, seed, loss=0.1, duplicate=0.2, jitter_s=0.03)
+        sent: list[Any] = []
+
+        def send(msg: Any, sim: Sim = sim, sent: list[Any] = sent) -> None:
+            sent.append(msg)
+            sim.gcs_send(msg)
+
+        items = make_items(80, seed=seed)
+        ops = [Upload(*VEHICLE, MISSION, items, send, source_system=GCS[0],
+                      source_component=GCS[1]),
+               Download(*VEHICLE, MISSION, send, source_system=GCS[0], source_component=GCS[1])]
+        for op in ops:
+            checked = Checked(op, sent)
+            sim.run(checked, max_s=600.0)
+            hits += checked.hits
+            assert result_of(op).outcome in (Outcome.SUCCESS, Outcome.TIMEOUT), result_of(op)
+    assert hits > 6 * 100  # most requests and items were expected ones
+
+
+def test_no_reply_is_expected_without_our_own_ids_or_after_the_last_request() -> None:
+    op, rec = upload(3)  # no source ids: any target would be ours, so nothing is certain
+    assert op.expected is None
+    rec = Recorder()
+    op = Upload(*VEHICLE, MISSION, make_items(2), rec, FIXED, source_system=GCS[0],
+                source_component=GCS[1])
+    assert op.expected is None  # not started
+    op.start(0.0)
+    first = op.expected
+    assert first is not None and dict(first.fields)["seq"] == 0
+    assert first.reply.seq == 0 and first.reply.get_type() == "MISSION_ITEM_INT"
+    op.handle(request(0), 0.1)
+    assert rec.last is first.reply
+    second = op.expected
+    assert second is not None and second.reply.seq == 1
+    op.handle(request(1), 0.2)
+    assert op.expected is None  # only the final ACK is left, and it is not answered
+    down = Download(*VEHICLE, MISSION, rec, FIXED, source_system=GCS[0], source_component=GCS[1])
+    down.start(0.3)
+    assert down.expected is None  # the count decides what comes next
+    down.handle(count(2), 0.4)
+    expected = down.expected
+    assert expected is not None and expected.msg_ids == (mavlink2.MAVLINK_MSG_ID_MISSION_ITEM_INT,)
+    assert expected.reply.seq == 1
+    down.handle(item_msg(make_items(2)[0]), 0.5)
+    assert rec.last is expected.reply
+    assert down.expected is None  # the last item is answered by the final ACK

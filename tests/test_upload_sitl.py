@@ -88,17 +88,20 @@ def test_500_items_upload_and_verify_despite_loss(
     _sim, port = sim_factory("--loss", str(loss), "--seed", "11")
     items = mission(500)
 
-    async def main() -> tuple[UploadReport, tuple[MissionItem, ...]]:
+    async def main() -> tuple[UploadReport, tuple[MissionItem, ...], int]:
         async with MavlinkLink(f"udpin:127.0.0.1:{port}", time_scale=SPEEDUP) as link:
             report = await upload_and_verify(link, VehicleJob(1, "aup-1", "px4", items))
             back = await download(link, 1)
             no_start_commands(link)
-            return report, back.items
+            return report, back.items, link.counters.early_replies
 
-    report, back = run(main())
+    report, back, early = run(main())
     assert report.ok and report.verified, report.error
     assert (report.items, report.vehicle_items, report.stage) == (500, 500, "done")
     assert compare_items(items, back) == []  # an independent second read-back
+    # Early replies (gcs.link): the first arrival of every request of the upload and of every
+    # item but the last of the two downloads (a re-sent one takes the normal way).
+    assert 0.95 * (500 + 2 * 499) <= early <= 500 + 2 * 499
     if loss == 0.0:
         assert report.retries == 0
     else:
