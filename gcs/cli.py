@@ -465,8 +465,7 @@ class _ProgressBars:
 
 
 def _cmd_upload(args: argparse.Namespace) -> int:
-    import asyncio
-
+    from gcs import aio
     from gcs.link import MavlinkLink
     from gcs.upload import upload_fleet
 
@@ -485,7 +484,7 @@ def _cmd_upload(args: argparse.Namespace) -> int:
                 on_progress=bars.update if bars is not None else None,
             )
 
-    reports = asyncio.run(run())
+    reports = aio.run(run())
     ok = all(r.ok for r in reports)
     if args.json:
         doc = {"ok": ok, "vehicles": [r.to_json() for r in reports]}
@@ -515,8 +514,7 @@ def _summary(items: Sequence[Any]) -> str:
 
 
 def _cmd_download(args: argparse.Namespace) -> int:
-    import asyncio
-
+    from gcs import aio
     from gcs.export import item_dict, waypoints_text, write_files
     from gcs.link import MavlinkLink
     from gcs.upload import download
@@ -530,7 +528,7 @@ def _cmd_download(args: argparse.Namespace) -> int:
         async with MavlinkLink(args.connect, settings, time_scale=args.speedup) as link:
             return await download(link, args.sysid, timeout_s=args.timeout_s)
 
-    got = asyncio.run(run())
+    got = aio.run(run())
     rows = [item_dict(i) for i in got.items]
     ardupilot = got.flavour == "ardupilot"
     if ardupilot and rows:
@@ -622,8 +620,7 @@ class _StatusLines:
 
 
 def _cmd_fly(args: argparse.Namespace) -> int:
-    import asyncio
-
+    from gcs import aio
     from gcs.fly import FlySettings, fly_fleet, load_fly_plans
     from gcs.link import MavlinkLink
 
@@ -652,7 +649,7 @@ def _cmd_fly(args: argparse.Namespace) -> int:
             return await fly_fleet(link, plans, settings,
                                    on_status=lines.update if lines is not None else None)
 
-    results = asyncio.run(run())
+    results = aio.run(run())
     from gcs.report import flight_metrics, write_report
 
     metrics = [flight_metrics(r) for r in results]
@@ -804,6 +801,7 @@ def _cmd_station(args: argparse.Namespace) -> int:
     import asyncio
     import signal
 
+    from gcs import aio
     from gcs.station import Station, read_status
     from gcs.station_config import load_config
 
@@ -827,7 +825,7 @@ def _cmd_station(args: argparse.Namespace) -> int:
         return await Station(config, on_status=on_status).run()
 
     try:
-        summary = asyncio.run(run())
+        summary = aio.run(run())
     except asyncio.CancelledError:
         sys.stderr.write(
             "haucs: stopped (SIGTERM): the AUPs in the air were told to hold, then land; run "

@@ -10,7 +10,6 @@ tracking within the corridor) and says so; the simulator is always stopped, what
 
 from __future__ import annotations
 
-import asyncio
 import json
 import logging
 import time
@@ -20,6 +19,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from gcs import aio
 from gcs.errors import OperationError
 from sitl_harness.process import SimulatorProcess, SimulatorStartError
 
@@ -135,7 +135,7 @@ def run_demo(settings: DemoSettings) -> dict[str, Any]:
                     return uploads, ()
                 return uploads, await fly_fleet(link, fly_plans, fly_settings)
 
-        uploads, flights = asyncio.run(mission())
+        uploads, flights = aio.run(mission())
     finally:
         sim.stop()
     metrics = [flight_metrics(r) for r in flights]

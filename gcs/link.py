@@ -878,12 +878,13 @@ class _Transport(Protocol):
 
 
 class _Datagrams(asyncio.DatagramProtocol):
-    def __init__(self, on_data: Callable[[bytes, Address | None], None]) -> None:
-        self._on_data = on_data
+    def __init__(self, core: LinkCore, clock: Clock) -> None:
+        self._receive = core.receive  # direct: a mission round trip waits for this call
+        self._clock = clock
         self.errors = 0
 
     def datagram_received(self, data: bytes, addr: Any) -> None:
-        self._on_data(data, addr[:2])  # (host, port); IPv6 adds flow info and scope id
+        self._receive(data, addr[:2], self._clock())  # IPv6 adds flow info and scope id
 
     def error_received(self, exc: Exception) -> None:
         self.errors += 1  # ICMP port unreachable while nobody listens: not fatal
@@ -1041,7 +1042,7 @@ class MavlinkLink:
             if url.kind in ("udpin", "udpout"):
                 remote = (url.host, url.port) if url.kind == "udpout" else None
                 transport, _ = await loop.create_datagram_endpoint(
-                    lambda: _Datagrams(self._on_data),
+                    lambda: _Datagrams(self.core, self.clock),
                     local_addr=(url.host, url.port) if remote is None else None,
                     remote_addr=remote,
                 )

@@ -17,7 +17,6 @@ ArduPilot's on its storage).
 from __future__ import annotations
 
 import argparse
-import asyncio
 import json
 import math
 import re
@@ -60,6 +59,7 @@ def _sim_args(port: int, loss: float, speedup: float, seed: int) -> list[str]:
 
 
 def bench_ours(n: int, loss: float, speedup: float, seed: int, cwd: Path) -> dict[str, Any]:
+    from gcs import aio
     from gcs.link import MavlinkLink
     from gcs.mission import MissionItem
     from gcs.upload import VehicleJob, upload_and_verify
@@ -82,7 +82,7 @@ def bench_ours(n: int, loss: float, speedup: float, seed: int, cwd: Path) -> dic
                 return {"ok": report.ok, "seconds": round(wall_s, 3),
                         "retries": report.retries, "error": report.error}
 
-        return asyncio.run(run())
+        return aio.run(run())
     finally:
         sim.stop()
 
@@ -156,7 +156,10 @@ def main(argv: list[str] | None = None) -> int:
                             ours["items_per_s"] / theirs["items_per_s"], 2)
                 rows.append(row)
                 print(json.dumps(row), file=sys.stderr, flush=True)
-    doc = {"benchmark": "upload+read-back", "speedup": a.speedup, "seed": a.seed,
+    from gcs.aio import LOOP
+
+    doc = {"benchmark": "upload+read-back", "event_loop": LOOP, "speedup": a.speedup,
+           "seed": a.seed,
            "loss_each_way": losses, "wall_s": round(time.monotonic() - t_start, 1),
            "results": rows}
     print(json.dumps(doc, indent=1))
