@@ -651,20 +651,18 @@ class LinkCore:
 
     def _reply_early(self, data: bytes, addr: Address | None) -> None:
         """Send the armed reply when `data` is the frame it waits for (before any parsing)."""
-        armed = self._armed.get(data[5])
-        if armed is None or (armed.compid and data[6] != armed.compid):
-            return
-        if not armed.matches(data):
-            return
         sysid = data[5]
-        del self._armed[sysid]
+        armed = self._armed.get(sysid)
+        if armed is None or (armed.compid and data[6] != armed.compid) or not armed.matches(data):
+            return
         out = self._out
         frame = armed.frame
         if armed.frame_seq != out.seq:  # something else went out since it was armed
             # `expect` encoded it once, so it encodes again.
             frame = cast(bytes, encode_frame(armed.reply, out.seq, out.srcSystem, out.srcComponent))
-        out.seq = (out.seq + 1) % 256
         self._send_frame(frame, addr if addr is not None else self._by_sysid_addr.get(sysid))
+        out.seq = (out.seq + 1) % 256  # the bookkeeping after the send
+        del self._armed[sysid]
         self._replied = armed.reply
         self.counters.early_replies += 1
 
@@ -879,12 +877,12 @@ class _Transport(Protocol):
 
 class _Datagrams(asyncio.DatagramProtocol):
     def __init__(self, core: LinkCore, clock: Clock) -> None:
-        self._receive = core.receive  # direct: a mission round trip waits for this call
+        self._core = core  # called directly: a mission round trip waits for this call
         self._clock = clock
         self.errors = 0
 
     def datagram_received(self, data: bytes, addr: Any) -> None:
-        self._receive(data, addr[:2], self._clock())  # IPv6 adds flow info and scope id
+        self._core.receive(data, addr[:2], self._clock())  # IPv6 adds flow info and scope id
 
     def error_received(self, exc: Exception) -> None:
         self.errors += 1  # ICMP port unreachable while nobody listens: not fatal
