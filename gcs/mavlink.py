@@ -1437,6 +1437,8 @@ class Download(_Transfer):
         self._count: int | None = None
         self._items: list[MissionItem] = []
         self._request: tuple[int, Any] | None = None  # the last request built, kept to re-send
+        #: Called with each new item once the next is asked for (or the download is done).
+        self.on_item: Callable[[MissionItem], None] | None = None
 
     @property
     def expected(self) -> Expected | None:
@@ -1575,10 +1577,12 @@ class Download(_Transfer):
         if len(self._items) == self._count:
             self._sample_rtt(now_s)
             self._succeed(now_s)
-            return
-        self._request_next()  # first: the bookkeeping below overlaps with the vehicle's turn
-        self._sample_rtt(now_s)
-        self._sent_first(now_s)
+        else:
+            self._request_next()  # first: the bookkeeping below overlaps with the vehicle's turn
+            self._sample_rtt(now_s)
+            self._sent_first(now_s)
+        if self.on_item is not None:
+            self.on_item(item)
 
     def _handle_mission_ack(self, msg: Any, now_s: float) -> None:
         code = int(msg.type)
@@ -1710,17 +1714,47 @@ def compare_items(
     ardupilot flavour seq 0 of a MISSION is home, which the vehicle replaces with its own, so it
     is skipped.
     """
-    if flavour not in FLAVOURS:
-        raise InputError(f"flavour={flavour!r} must be one of {FLAVOURS}")
-    limits = dict(FLOAT_TOLERANCES[flavour]) if tolerances is None else dict(tolerances)
-    problems: list[str] = []
-    if len(uploaded) != len(downloaded):
-        problems.append(f"count: uploaded {len(uploaded)} items, the vehicle has {len(downloaded)}")
-    for index, (sent, got) in enumerate(zip(uploaded, downloaded, strict=False)):
-        if flavour == "ardupilot" and index == 0 and sent.mission_type == MISSION:
-            continue
-        problems.extend(_compare_item(index, sent, got, limits))
-    return problems
+    check = ReadBack(uploaded, flavour=flavour, tolerances=tolerances)
+    for got in downloaded:
+        check.add(got)
+    return check.problems()
+
+
+class ReadBack:
+    """`compare_items` fed one downloaded item at a time, in seq order, so a download can check
+    each item while the vehicle sends the next (`Download.on_item`)."""
+
+    def __init__(
+        self,
+        uploaded: Sequence[MissionItem],
+        *,
+        flavour: str = "px4",
+        tolerances: Mapping[str, float] | None = None,
+    ) -> None:
+        if flavour not in FLAVOURS:
+            raise InputError(f"flavour={flavour!r} must be one of {FLAVOURS}")
+        self._uploaded = uploaded
+        # ArduPilot's seq 0 of a MISSION is home, which the vehicle replaces with its own.
+        self._skip_first = flavour == "ardupilot" and bool(uploaded) and (
+            uploaded[0].mission_type == MISSION
+        )
+        self._limits = dict(FLOAT_TOLERANCES[flavour]) if tolerances is None else dict(tolerances)
+        self._problems: list[str] = []
+        self._seen = 0
+
+    def add(self, got: MissionItem) -> None:
+        """Check the next downloaded item."""
+        index = self._seen
+        self._seen += 1
+        if index < len(self._uploaded) and not (index == 0 and self._skip_first):
+            self._problems.extend(_compare_item(index, self._uploaded[index], got, self._limits))
+
+    def problems(self) -> list[str]:
+        """One line per difference among the items added so far, the count's first."""
+        if self._seen == len(self._uploaded):
+            return list(self._problems)
+        count = f"count: uploaded {len(self._uploaded)} items, the vehicle has {self._seen}"
+        return [count, *self._problems]
 
 
 def _compare_item(
@@ -1770,6 +1804,7 @@ __all__ = [
     "MissionTransferError",
     "MissionValidationError",
     "Outcome",
+    "ReadBack",
     "ResultInfo",
     "RttEstimator",
     "TimeoutPolicy",

@@ -42,6 +42,7 @@ from gcs.mavlink import (
     Download,
     MissionValidationError,
     Outcome,
+    ReadBack,
     RttEstimator,
     TimeoutPolicy,
     TransferResult,
@@ -280,6 +281,7 @@ async def _download(
     rtt: RttEstimator,
     timeout_s: float,
     on_progress: Callable[[float], None] | None = None,
+    check: ReadBack | None = None,
 ) -> TransferResult:
     download = Download(
         info.sysid,
@@ -291,6 +293,8 @@ async def _download(
         source_system=link.settings.sysid,
         source_component=link.settings.compid,
     )
+    if check is not None:
+        download.on_item = check.add  # each item checked while the vehicle sends the next
     return await link.run_transfer(download, timeout_s=timeout_s, on_progress=on_progress)
 
 
@@ -406,6 +410,7 @@ async def upload_and_verify(
             "(ArduPilot may hold a partial mission): re-upload before flying",
             flavour_used=used,
         )
+    check = ReadBack(job.items, flavour=used)
     back = await _download(
         link,
         info,
@@ -413,6 +418,7 @@ async def upload_and_verify(
         rtt,
         clock.remaining_s(timeout_s),
         on_progress=lambda f: progress("verify", f),
+        check=check,
     )
     clock.retries += back.retries
     if not back.ok:
@@ -424,7 +430,7 @@ async def upload_and_verify(
                 "do not start it, retry the upload"
             ),
         )
-    diffs = compare_items(job.items, back.items, flavour=used)
+    diffs = check.problems()
     if diffs:
         return report(
             "verify",

@@ -37,6 +37,7 @@ from gcs.mavlink import (
     MissionTimeout,
     MissionValidationError,
     Outcome,
+    ReadBack,
     RttEstimator,
     TimeoutPolicy,
     TransferResult,
@@ -1233,3 +1234,31 @@ def test_no_reply_is_expected_without_our_own_ids_or_after_the_last_request() ->
     down.handle(item_msg(make_items(2)[0]), 0.5)
     assert rec.last is expected.reply
     assert down.expected is None  # the last item is answered by the final ACK
+
+
+@pytest.mark.parametrize("vehicle", ["fake-px4", "store-ardupilot"])
+def test_a_download_hands_each_item_over_once_in_order_and_the_check_matches(
+        vehicle: str) -> None:
+    for seed in range(4):
+        sim = new_sim(vehicle, seed, duplicate=0.2, jitter_s=0.03, loss=0.05)
+        items = make_items(40, seed=seed)
+        up, _ = round_trip(sim, items)
+        assert up.ok
+        down = Download(*VEHICLE, MISSION, sim.gcs_send, source_system=GCS[0],
+                        source_component=GCS[1])
+        check = ReadBack(items, flavour=flavour_of(vehicle))
+        handed: list[MissionItem] = []
+        down.on_item = lambda it, check=check, handed=handed: (handed.append(it), check.add(it))
+        sim.run(down, max_s=600.0)
+        assert result_of(down).ok and handed == list(result_of(down).items)
+        assert check.problems() == [] == compare_items(items, handed, flavour=flavour_of(vehicle))
+        changed = [replace(handed[5], z=handed[5].z + 1.0), *handed[6:]]
+        partial = ReadBack(items, flavour=flavour_of(vehicle))
+        for it in handed[:5] + changed:
+            partial.add(it)
+        assert partial.problems() == compare_items(items, handed[:5] + changed,
+                                                   flavour=flavour_of(vehicle))
+        assert len(partial.problems()) == 1 and partial.problems()[0].startswith("item 5: z")
+        short = ReadBack(items)
+        short.add(handed[0])
+        assert short.problems()[0] == "count: uploaded 40 items, the vehicle has 1"
