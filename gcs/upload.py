@@ -11,7 +11,8 @@ HEARTBEAT (discovery), decide the flavour (`flavour` override, else HEARTBEAT.au
 PX4's standard protocol), refuse a plan of the other flavour (an ArduPilot mission's seq 0 is the
 home slot, a PX4 one's is the take-off: sending one as the other would fly a different route, so
 it is refused, not converted), upload (`gcs.mavlink.Upload`), then download (`Download`, sharing
-the round-trip estimate) and `compare_items`. `UploadReport.verified` is True only when the
+the round-trip estimate), each item checked as it arrives (`ReadBack`, the check of
+`compare_items`). `UploadReport.verified` is True only when the
 vehicle ACCEPTED the upload and the read-back matches item for item. When an upload fails on an
 ArduPilot vehicle (not atomic: it may now hold a mix of old and new items), the mission is read
 back anyway and the report says what the vehicle holds. Nothing here ever arms the vehicle,
