@@ -23,7 +23,14 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from sitl_harness.faults import FaultSettings
 from sitl_harness.physics import DriftEvent, VehicleLimits, WindSettings, WindStep
-from sitl_harness.sim import SimSettings, Simulation, VehicleAddress, VehicleFailure, serve
+from sitl_harness.sim import (
+    RadioOutage,
+    SimSettings,
+    Simulation,
+    VehicleAddress,
+    VehicleFailure,
+    serve,
+)
 from sitl_harness.transport import Address
 
 __all__ = ["main"]
@@ -126,22 +133,40 @@ def _parse_wind_steps(texts: Sequence[str]) -> tuple[WindStep, ...]:
     return tuple(steps)
 
 
-def _parse_failure(text: str, vehicles: int) -> VehicleFailure:
-    """One ``--fail INDEX:T_S``, INDEX within the ``vehicles`` simulated."""
-    example = "--fail 1:30"
-    index_text, sep, t_text = text.partition(":")
-    if not sep:
-        raise UsageError(f"--fail={text!r} must be INDEX:T_S (e.g. {example}: vehicle 1 fails "
-                         "30 s after the start)")
+def _vehicle_event(flag: str, text: str, vehicles: int, times: str,
+                   example: str) -> tuple[int, list[str]]:
+    """``INDEX:<times>`` of a per-vehicle scripted event: the vehicle index (within the
+    ``vehicles`` simulated) and the time fields, as text."""
+    index_text, *time_texts = text.split(":")
+    if len(time_texts) != times.count(":") + 1:
+        raise UsageError(f"{flag}={text!r} must be INDEX:{times} (e.g. {example})")
     try:
         index = int(index_text)
     except ValueError:
-        raise UsageError(f"--fail={text!r}: vehicle index {index_text!r} is not an integer; "
-                         f"give INDEX:T_S (e.g. {example})") from None
+        raise UsageError(f"{flag}={text!r}: vehicle index {index_text!r} is not an integer; "
+                         f"give INDEX:{times} (e.g. {example})") from None
     if not 0 <= index < vehicles:
-        raise UsageError(f"--fail={text!r}: vehicle index {index} must be within "
+        raise UsageError(f"{flag}={text!r}: vehicle index {index} must be within "
                          f"0..{vehicles - 1} (0-based, below --vehicles={vehicles})")
-    return VehicleFailure(index, _float("--fail time", t_text, lo=0.0, example=example))
+    return index, time_texts
+
+
+def _parse_failure(text: str, vehicles: int) -> VehicleFailure:
+    """One ``--fail INDEX:T_S``."""
+    example = "--fail 1:30: vehicle 1 fails 30 s after the start"
+    index, (t_text,) = _vehicle_event("--fail", text, vehicles, "T_S", example)
+    return VehicleFailure(index, _float("--fail time", t_text, lo=0.0, example="--fail 1:30"))
+
+
+def _parse_radio_outage(text: str, vehicles: int) -> RadioOutage:
+    """One ``--radio-out INDEX:START_S:END_S``."""
+    example = "--radio-out 1:60:120: vehicle 1 is out of radio contact from 60 s to 120 s"
+    index, (start_text, end_text) = _vehicle_event("--radio-out", text, vehicles,
+                                                   "START_S:END_S", example)
+    start_s = _float("--radio-out start", start_text, lo=0.0, example="--radio-out 1:60:120")
+    end_s = _float("--radio-out end", end_text, lo=start_s, lo_open=True,
+                   example="--radio-out 1:60:120")
+    return RadioOutage(index, start_s, end_s)
 
 
 def _parse_key(text: str) -> bytes:
@@ -183,6 +208,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fail", action="append", default=[],
                    help="INDEX:T_S: vehicle INDEX (0-based) dies at sim time T_S and goes "
                         "silent (its port stays bound); repeatable")
+    p.add_argument("--radio-out", action="append", default=[],
+                   help="INDEX:START_S:END_S: vehicle INDEX (0-based) hears and sends nothing "
+                        "from sim time START_S until END_S, flying on; repeatable")
     p.add_argument("--loss", default="0", help="packet loss probability, each direction")
     p.add_argument("--duplicate", default="0", help="packet duplication probability")
     p.add_argument("--reorder", default="0", help="packet reordering probability")
@@ -277,7 +305,8 @@ def parse_settings(argv: Sequence[str]) -> tuple[SimSettings, dict[str, object]]
         endurance_s=_float("--endurance-s", a.endurance_s, lo=0.0, lo_open=True),
         battery_swap_s=_float("--battery-swap-s", a.battery_swap_s, lo=0.0),
         wind_steps=_parse_wind_steps(a.wind_step),
-        failures=tuple(_parse_failure(f, vehicles) for f in a.fail))
+        failures=tuple(_parse_failure(f, vehicles) for f in a.fail),
+        radio_outages=tuple(_parse_radio_outage(r, vehicles) for r in a.radio_out))
     shell: dict[str, object] = {
         "listen_host": a.listen_host, "listen_base": listen_base,
         "gcs": _parse_address(a.gcs),

@@ -13,7 +13,8 @@ whose time is >= ``t_s`` (the wind of a step, like its gusts, is the wind at the
 ``WindStep`` sets the mean wind of every vehicle. A ``VehicleFailure`` kills one vehicle (dead
 battery, crash): from then on it neither steps, nor sends, nor takes input (datagrams it sent
 before and the fault injector still holds back are in flight and still arrive); the shell keeps
-its socket bound, and the other vehicles carry on.
+its socket bound, and the other vehicles carry on. A ``RadioOutage`` silences one vehicle's
+radio both ways for a while; the vehicle flies on meanwhile (its GCS-loss failsafe acts).
 
 ``serve()`` is the thin shell: one UDP endpoint per vehicle, a single asyncio loop that keeps sim
 time at ``speedup`` times wall time (falling behind rather than skipping physics when the CPU
@@ -47,7 +48,8 @@ from sitl_harness.physics import (
 from sitl_harness.signing import TimestampStore
 from sitl_harness.transport import Address, MavlinkCodec, UdpEndpoint
 
-__all__ = ["SimSettings", "SimVehicle", "Simulation", "VehicleAddress", "VehicleFailure", "serve"]
+__all__ = ["RadioOutage", "SimSettings", "SimVehicle", "Simulation", "VehicleAddress",
+           "VehicleFailure", "serve"]
 
 _log = logging.getLogger(__name__)
 
@@ -68,6 +70,24 @@ class VehicleFailure:
         if not (math.isfinite(self.t_s) and self.t_s >= 0):
             raise ValueError(f"t_s={self.t_s} must be a finite number >= 0 (seconds since the "
                              "simulator started)")
+
+
+@dataclass(frozen=True, slots=True)
+class RadioOutage:
+    """Vehicle ``index``'s radio is silent both ways from sim time ``start_s`` until ``end_s``
+    (seconds since the start); the vehicle flies on (its link-loss failsafe acts)."""
+
+    index: int
+    start_s: float
+    end_s: float
+
+    def __post_init__(self) -> None:
+        if self.index < 0:
+            raise ValueError(f"index={self.index} must be >= 0 (vehicles are numbered from 0)")
+        if not (math.isfinite(self.start_s) and 0 <= self.start_s < self.end_s
+                and math.isfinite(self.end_s)):
+            raise ValueError(f"start_s={self.start_s}, end_s={self.end_s} must be finite with "
+                             "0 <= start_s < end_s (seconds since the simulator started)")
 
 
 @dataclass(frozen=True, slots=True)
@@ -98,6 +118,7 @@ class SimSettings:
     battery_swap_s: float = 0.0
     wind_steps: tuple[WindStep, ...] = ()  # in increasing time order
     failures: tuple[VehicleFailure, ...] = ()
+    radio_outages: tuple[RadioOutage, ...] = ()
 
     def __post_init__(self) -> None:
         if not 1 <= self.vehicles <= 250:
@@ -111,9 +132,10 @@ class SimSettings:
             if b.t_s <= a.t_s:
                 raise ValueError(f"wind_steps: t_s={b.t_s} follows t_s={a.t_s}; give the steps "
                                  "in increasing time order")
-        for f in self.failures:
-            if f.index >= self.vehicles:
-                raise ValueError(f"failures: index={f.index} must be < vehicles={self.vehicles}")
+        for name, events in (("failures", self.failures), ("radio_outages", self.radio_outages)):
+            for e in events:
+                if e.index >= self.vehicles:
+                    raise ValueError(f"{name}: index={e.index} must be < vehicles={self.vehicles}")
 
     def autopilot_settings(self, index: int) -> AutopilotSettings:
         """Autopilot settings of vehicle ``index``."""
@@ -135,6 +157,7 @@ class SimVehicle:
         self.now_s = 0.0
         self.errors = 0  # unexpected exceptions caught (should stay 0)
         self.failed = False  # a scripted failure: silent and deaf from then on
+        self.radio_out = False  # a scripted radio outage: silent and deaf while it lasts
         base = LocalTangentPlane(settings.home_lat_deg, settings.home_lon_deg,
                                  settings.home_alt_m)
         lat, lon = base.to_lat_lon(0.0, settings.home_spacing_m * index)
@@ -159,6 +182,8 @@ class SimVehicle:
                                    seed=seed * 1000 + self.sysid)
 
     def _send(self, msg: Any) -> None:
+        if self.radio_out:
+            return
         try:
             data = self.codec.encode(msg)
         except Exception as exc:  # a value out of its wire range must not stop the sim
@@ -193,8 +218,9 @@ class SimVehicle:
                 self.autopilot.handle(msg, self.now_s)
 
     def deliver(self, data: bytes) -> None:
-        """A datagram arrived now (sim time); a failed vehicle ignores it."""
-        if self.failed:
+        """A datagram arrived now (sim time); a failed vehicle, or one whose radio is out,
+        ignores it."""
+        if self.failed or self.radio_out:
             return
         self.fault_in.push(data, self.now_s)
         self.process_incoming()
@@ -216,6 +242,10 @@ class Simulation:
                          for i in range(settings.vehicles)]
         self._wind_steps = deque(settings.wind_steps)
         self._failures = deque(sorted(settings.failures, key=lambda f: f.t_s))
+        # (sim time, vehicle index, radio out from then on?), in time order.
+        self._radio = deque(sorted(
+            [(o.start_s, o.index, True) for o in settings.radio_outages]
+            + [(o.end_s, o.index, False) for o in settings.radio_outages]))
 
     @property
     def now_s(self) -> float:
@@ -232,7 +262,8 @@ class Simulation:
             v.step(self.dt_s)
 
     def _apply_due_events(self, now_s: float) -> None:
-        """Wind steps and failures due by now_s take effect (before this step's physics)."""
+        """Wind steps, failures and radio outages due by now_s take effect (before this step's
+        physics)."""
         due_s = now_s + _TIME_EPS_S
         while self._wind_steps and self._wind_steps[0].t_s <= due_s:
             w = self._wind_steps.popleft()
@@ -242,6 +273,11 @@ class Simulation:
                       w.w0_n_m_s, w.w0_e_m_s, now_s)
         while self._failures and self._failures[0].t_s <= due_s:
             self.vehicles[self._failures.popleft().index].fail(now_s)
+        while self._radio and self._radio[0][0] <= due_s:
+            _, index, out = self._radio.popleft()
+            self.vehicles[index].radio_out = out
+            _log.info("sysid %d: radio %s at %.3f s (scripted)", self.vehicles[index].sysid,
+                      "out" if out else "back", now_s)
 
     def run_for(self, seconds: float) -> None:
         """Advance sim time by ``seconds`` (rounded to whole steps)."""

@@ -9,9 +9,10 @@ import pytest
 from pymavlink.dialects.v20 import common as M
 from sim_fixtures import MemoryGcs, flying, make_sim
 
+from sitl_harness.autopilot import Mode
 from sitl_harness.cli import parse_settings
 from sitl_harness.physics import WindSettings, WindStep
-from sitl_harness.sim import SimSettings, VehicleFailure
+from sitl_harness.sim import RadioOutage, SimSettings, VehicleFailure
 
 
 def test_hovering_vehicle_drifts_with_the_new_wind_exactly_from_the_step() -> None:
@@ -99,12 +100,31 @@ def test_failed_vehicle_goes_silent_at_its_time_while_the_other_flies_on() -> No
     assert all(v.errors == 0 for v in sim.vehicles)
 
 
+def test_a_radio_outage_silences_the_vehicle_both_ways_while_it_flies_on() -> None:
+    """Out from 20 s to 50 s: nothing sent or heard; the GCS-loss failsafe (5 s) brings it
+    down meanwhile (RTL over home: it lands and disarms); afterwards it is heard again, says
+    so in its heartbeat, and hears commands."""
+    g = flying(radio_outages=(RadioOutage(0, 20.0, 50.0),), gcs_loss_timeout_s=5.0)
+    assert g.advance_until(lambda: g.sim.now_s >= 20.0, 30.0)
+    g.clear()
+    assert g.advance_until(lambda: g.ap.mode == Mode.RTL, 10.0)
+    assert 24.0 <= g.sim.now_s <= 25.1 and g.ap.armed  # 5 s after the last heartbeat heard
+    assert g.advance_until(lambda: not g.ap.armed, 20.0)  # landed before the radio is back
+    assert g.inbox == [] and g.vehicle.radio_out
+    assert g.advance_until(lambda: bool(g.of_type("HEARTBEAT")), 20.0)
+    assert 50.0 <= g.sim.now_s <= 51.0 and not g.vehicle.radio_out
+    assert not g.last("HEARTBEAT").base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+    assert g.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION) == 0
+    assert g.vehicle.errors == 0
+
+
 def test_cli_options_reach_the_settings() -> None:
     settings, _ = parse_settings(["--home", "27,-80", "--vehicles", "3", "--wind-step", "10:1,2",
                                   "--wind-step", "20.5:-3,0.5", "--fail", "2:30",
-                                  "--fail", "0:0"])
+                                  "--fail", "0:0", "--radio-out", "1:60:90.5"])
     assert settings.wind_steps == (WindStep(10.0, 1.0, 2.0), WindStep(20.5, -3.0, 0.5))
     assert settings.failures == (VehicleFailure(2, 30.0), VehicleFailure(0, 0.0))
+    assert settings.radio_outages == (RadioOutage(1, 60.0, 90.5),)
 
 
 @pytest.mark.parametrize("make,needle", [
@@ -116,6 +136,9 @@ def test_cli_options_reach_the_settings() -> None:
      "increasing time order"),
     (lambda: SimSettings(vehicles=2, failures=(VehicleFailure(2, 1.0),)),
      "index=2 must be < vehicles=2"),
+    (lambda: RadioOutage(0, 5.0, 5.0), "0 <= start_s < end_s"),
+    (lambda: SimSettings(radio_outages=(RadioOutage(1, 1.0, 2.0),)),
+     "radio_outages: index=1 must be < vehicles=1"),
 ])
 def test_settings_refuse_bad_events(make: Any, needle: str) -> None:
     with pytest.raises(ValueError, match=needle):

@@ -126,6 +126,9 @@ def test_fixed_listen_port_and_gcs_none(tmp_path: Path) -> None:
      "--fail='2:5': vehicle index 2 must be within 0..1"),
     (["--home", "27,-80", "--fail=0:-5"], "--fail time=-5 must be >= 0"),
     (["--home", "27,-80", "--fail", "0:nan"], "--fail time='nan' must be a finite"),
+    (["--home", "27,-80", "--radio-out", "0:60"], "--radio-out='0:60' must be INDEX:START_S:END_S"),
+    (["--home", "27,-80", "--radio-out", "0:60:30"], "--radio-out end=30 must be > 60"),
+    (["--home", "27,-80", "--radio-out", "1:60:90"], "vehicle index 1 must be within 0..0"),
     (["--home", "27,-80", "--bogus"], "unrecognized"),
 ])
 def test_bad_arguments_give_one_line_and_exit_2(argv: list[str], needle: str,
