@@ -24,7 +24,10 @@ Contract
    the others follow; above the limit it lands again and the wait starts over.
 5. an AUP whose flight ends any other way than landing (lost link for ``fleet.lost_after_s``,
    operator take-over, refused command) is out: what is left of its work is split at main
-   way-points and shared among the others by queued length (`gcs.work.share_out`).
+   way-points and shared among the others by the flight each has ahead (`gcs.work.share_out`).
+   One lost with its link (its own failsafe brought it down) that is heard again, disarmed, is
+   back: it takes back the pieces of its plan still queued at the others (those being flown
+   stay), and the pieces the others inherited and have not started are shared out again.
 6. ends when no work is left (``finished`` in the journal) or no AUP is left to do it. Status:
    ``state_dir/status.json`` (rewritten every ``fleet.status_interval_s``) and the `on_status`
    callback.
@@ -49,6 +52,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
+from pymavlink.dialects.v20 import common as M
 from shapely.geometry import Point
 from shapely.ops import nearest_points, unary_union
 
@@ -66,7 +70,7 @@ from gcs.journal import Journal, Replay, replay
 from gcs.link import LinkSettings, MavlinkLink
 from gcs.station_config import AupConfig, StationConfig
 from gcs.upload import VehicleJob, load_plan, upload_and_verify
-from gcs.work import Segment, length_m, remaining, share_out, split
+from gcs.work import Segment, length_m, remaining, share_out, sortie_m, split
 
 log = logging.getLogger(__name__)
 
@@ -75,6 +79,8 @@ __all__ = ["PROTECT_MARGIN_M", "Station", "StationSummary", "protective_point"]
 Vec2 = tuple[float, float]
 PROTECT_MARGIN_M = 5.0  # a protective way-point is this far inside the pond's edge (landing drift)
 _WIND_LOG_S = 10.0  # journal the farm wind this often
+# Flight outcomes after which a lost AUP may come back: its own failsafe acted (not a pilot).
+_REJOIN_AFTER = ("link-lost", "failsafe")
 
 
 def protective_point(water_m: Any, position_n_e_m: Vec2) -> Vec2:
@@ -102,6 +108,8 @@ class _Aup:
     returning: bool = False  # sent home on a low battery
     sorties: int = 0
     segment: Segment | None = None
+    lost_outcome: str = ""  # the flight outcome that lost it ("": lost at discovery or upload)
+    armed: bool | None = None  # as its last heartbeat said
 
 
 @dataclass(frozen=True, slots=True)
@@ -226,6 +234,19 @@ class Station:
     def _left_m(self, aup: _Aup) -> float:
         return sum(length_m(s, self._plans[s.plan].waypoints_n_e_m) for s in aup.queue)
 
+    def _load_m(self, aup: _Aup) -> float:
+        """Flight still ahead of `aup`, metres: what is left of the sortie it flies (and the way
+        home), and a sortie from its home for each queued piece."""
+        home = aup.plan.land_n_e_m
+        ahead = 0.0
+        if aup.segment is not None:
+            for s in self._rest_of(aup.segment):
+                points = self._plans[s.plan].waypoints_n_e_m
+                ahead += length_m(s, points) + math.dist(points[s.end], home)
+        return ahead + sum(
+            sortie_m(s, self._plans[s.plan].waypoints_n_e_m, home) for s in aup.queue
+        )
+
     def _busy(self) -> bool:
         """Work is queued or flying somewhere (so an idle AUP may still be given some)."""
         return any(a.queue or a.state == "flying" for a in self._aups.values())
@@ -287,6 +308,9 @@ class Station:
         sysid = aup.config.sysid
         while True:
             await self._wait_for(lambda: bool(aup.queue) or not self._busy() or aup.state == "lost")
+            if aup.state == "lost" and self._busy():  # it may yet come back (`_rejoin`)
+                await self._wait_for(lambda: aup.state != "lost" or not self._busy())
+                continue
             if aup.state == "lost" or not aup.queue:
                 if aup.state != "lost":
                     aup.state = "done"
@@ -351,9 +375,9 @@ class Station:
                 aup.state = "on-water"
                 aup.queue[:0] = rest
             else:
-                aup.state, aup.why = "lost", result.message
+                aup.state, aup.why, aup.lost_outcome = "lost", result.message, result.outcome
                 self._log("lost", sysid=sysid, reason=result.message)
-                self._reassign(aup, rest + aup.queue)
+                self._reassign(sysid, rest + aup.queue)
                 aup.queue = []
             await self._changed()
 
@@ -373,7 +397,7 @@ class Station:
     def _hand_over(self, aup: _Aup, rest: list[Segment]) -> None:
         """A charging AUP's work goes to the others; it keeps it when there are none."""
         if any(a.state not in ("lost", "charging") for a in self._aups.values() if a is not aup):
-            self._reassign(aup, rest + aup.queue)
+            self._reassign(aup.config.sysid, rest + aup.queue)
             aup.queue = []
         else:
             aup.queue[:0] = rest
@@ -392,12 +416,10 @@ class Station:
             "lon_deg": round(lon, 7),
         }
 
-    def _reassign(self, gone: _Aup, work: list[Segment]) -> None:
-        alive = {
-            s: a
-            for s, a in self._aups.items()
-            if a.state not in ("lost", "charging") and a is not gone
-        }
+    def _reassign(self, from_sysid: int, work: list[Segment]) -> None:
+        """Cut `work` into a piece per AUP in service and share the pieces out by the flight
+        each has ahead (`share_out`, sorties from and back to each one's home)."""
+        alive = {s: a for s, a in self._aups.items() if a.state not in ("lost", "charging")}
         if not work:
             return
         if not alive:
@@ -407,9 +429,12 @@ class Station:
         for seg in work:
             src = self._plans[seg.plan]
             pieces += split(seg, len(alive), src.waypoints_n_e_m, src.kinds)
-        lengths = [length_m(p, self._plans[p.plan].waypoints_n_e_m) for p in pieces]
-        loads = {s: self._left_m(a) for s, a in alive.items()}
-        for piece, who in share_out(pieces, loads, lengths):
+        def cost_m(i: int, who: int) -> float:
+            points = self._plans[pieces[i].plan].waypoints_n_e_m
+            return sortie_m(pieces[i], points, alive[who].plan.land_n_e_m)
+
+        loads = {s: self._load_m(a) for s, a in alive.items()}
+        for piece, who in share_out(pieces, loads, cost_m):
             alive[who].queue.append(piece)
             self._log(
                 "reassign",
@@ -417,7 +442,7 @@ class Station:
                 start=piece.start,
                 end=piece.end,
                 to_sysid=who,
-                from_sysid=gone.config.sysid,
+                from_sysid=from_sysid,
             )
 
     # ---- wind ------------------------------------------------------------------------------
@@ -551,10 +576,16 @@ class Station:
             await asyncio.sleep(self.config.fleet.status_interval_s / self._link.time_scale)
 
     def _on_message(self, msg: Any, _now_s: float) -> None:
-        if msg.get_type() != "SYS_STATUS":
-            return
+        kind = msg.get_type()
         aup = self._aups.get(msg.get_srcSystem())
-        if aup is None or int(msg.battery_remaining) < 0:
+        if aup is None:
+            return
+        if kind == "HEARTBEAT" and int(msg.autopilot) != M.MAV_AUTOPILOT_INVALID:
+            aup.armed = bool(int(msg.base_mode) & M.MAV_MODE_FLAG_SAFETY_ARMED)
+            if aup.state == "lost" and aup.lost_outcome in _REJOIN_AFTER and not aup.armed:
+                self._rejoin(aup)
+            return
+        if kind != "SYS_STATUS" or int(msg.battery_remaining) < 0:
             return
         before, aup.battery_pct = aup.battery_pct, int(msg.battery_remaining)
         fleet = self.config.fleet
@@ -570,9 +601,38 @@ class Station:
         ready = fleet.battery_ready_pct
         if aup.state == "charging" and before is not None and before < ready <= aup.battery_pct:
             self._log("battery_ready", sysid=aup.config.sysid, battery_pct=aup.battery_pct)
-            task = asyncio.get_running_loop().create_task(self._changed())
-            self._background.add(task)  # keep a reference until it ran
-            task.add_done_callback(self._background.discard)
+            self._notify()
+
+    def _notify(self) -> None:
+        """`_changed` from a message listener (which cannot await)."""
+        task = asyncio.get_running_loop().create_task(self._changed())
+        self._background.add(task)  # keep a reference until it ran
+        task.add_done_callback(self._background.discard)
+
+    def _rejoin(self, aup: _Aup) -> None:
+        """`aup`, lost with its link, is heard again and disarmed: back in service. It takes
+        back the pieces of its own plan still queued at the others, and the others' queued
+        pieces of plans not their own are shared out again, it included."""
+        back: list[Segment] = []
+        inherited: dict[int, list[Segment]] = {}
+        for sysid, other in self._aups.items():
+            if other is aup:
+                continue
+            back += [seg for seg in other.queue if seg.plan == aup.plan.name]
+            inherited[sysid] = [
+                seg for seg in other.queue if seg.plan not in (aup.plan.name, other.plan.name)
+            ]
+            other.queue = [seg for seg in other.queue if seg.plan == other.plan.name]
+        aup.queue = sorted(back, key=lambda seg: seg.start)
+        aup.state, aup.why, aup.lost_outcome = "home", "", ""
+        self._log(
+            "rejoined",
+            sysid=aup.config.sysid,
+            segments=[[seg.plan, seg.start, seg.end] for seg in aup.queue],
+        )
+        for sysid, work in inherited.items():
+            self._reassign(sysid, work)
+        self._notify()
 
     # ---- the run ---------------------------------------------------------------------------
 
@@ -679,7 +739,7 @@ class Station:
                 aup.state = "waiting"
         for aup in self._aups.values():
             if aup.state == "lost":
-                self._reassign(aup, self._left(aup.plan.name))
+                self._reassign(aup.config.sysid, self._left(aup.plan.name))
         await asyncio.gather(*(self._worker(a) for a in self._aups.values()))
         return self._finish()
 
@@ -706,7 +766,7 @@ class Station:
         await asyncio.gather(*(one(a) for a in self._aups.values()))
         for aup in self._aups.values():
             if aup.state == "lost":
-                self._reassign(aup, aup.queue)
+                self._reassign(aup.config.sysid, aup.queue)
                 aup.queue = []
 
     def _finish(self) -> StationSummary:

@@ -14,12 +14,12 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 
 Vec2 = tuple[float, float]
 
-__all__ = ["Segment", "length_m", "remaining", "share_out", "split"]
+__all__ = ["Segment", "length_m", "remaining", "share_out", "sortie_m", "split"]
 
 
 @dataclass(frozen=True, slots=True, order=True)
@@ -104,17 +104,31 @@ def split(
     return [Segment(segment.plan, a, b) for a, b in itertools.pairwise(bounds) if b > a]
 
 
+def sortie_m(segment: Segment, points_n_e_m: Sequence[Vec2], home_n_e_m: Vec2) -> float:
+    """Flight of a sortie that flies `segment` from and back to ``home_n_e_m``, metres."""
+    first, last = points_n_e_m[segment.start], points_n_e_m[segment.end]
+    return (
+        math.dist(home_n_e_m, first)
+        + length_m(segment, points_n_e_m)
+        + math.dist(last, home_n_e_m)
+    )
+
+
 def share_out(
-    pieces: Sequence[Segment], loads_m: dict[int, float], lengths_m: Sequence[float]
+    pieces: Sequence[Segment],
+    loads_m: dict[int, float],
+    cost_m: Callable[[int, int], float],
 ) -> list[tuple[Segment, int]]:
-    """Give each piece (longest first) to the AUP (key of ``loads_m``: its queued work in
-    metres) with the least load, and add the piece to it; returns (piece, AUP) pairs."""
+    """Give each piece, costliest first, to the AUP that would be done with it first: the least
+    of its load (``loads_m``, keyed by AUP: metres of flight ahead of it) plus its cost of the
+    piece (``cost_m(piece index, AUP)``, e.g. `sortie_m` from its home); returns (piece, AUP)
+    pairs."""
     if not loads_m:
         return []
     loads = dict(loads_m)
     out: list[tuple[Segment, int]] = []
-    for i in sorted(range(len(pieces)), key=lambda i: -lengths_m[i]):
-        who = min(loads, key=lambda k: (loads[k], k))
-        loads[who] += lengths_m[i]
+    for i in sorted(range(len(pieces)), key=lambda i: -min(cost_m(i, k) for k in loads)):
+        who = min(loads, key=lambda k: (loads[k] + cost_m(i, k), k))
+        loads[who] += cost_m(i, who)
         out.append((pieces[i], who))
     return out

@@ -34,7 +34,7 @@ from gcs.fly import load_fly_plans
 from gcs.journal import Journal, replay
 from gcs.station import Station, protective_point
 from gcs.station_config import load_config
-from gcs.work import Segment, length_m, remaining, share_out, split
+from gcs.work import Segment, length_m, remaining, share_out, sortie_m, split
 from sitl_harness.process import SimulatorProcess
 from tests.sitl.sim_process import free_udp_port
 
@@ -70,8 +70,14 @@ def test_split_cuts_at_main_waypoints_into_pieces_of_about_equal_length() -> Non
     assert split(Segment("p", 0, 20), 1, pts, kinds) == [Segment("p", 0, 20)]
     lengths = [length_m(p, pts) for p in pieces]
     assert lengths == [100.0, 100.0]
-    given_to = share_out(pieces, {1: 50.0, 2: 0.0}, lengths)
+    given_to = share_out(pieces, {1: 50.0, 2: 0.0}, lambda i, who: lengths[i])
     assert sorted(who for _, who in given_to) == [1, 2]
+    # From homes at either end: each piece to the AUP next to it, whatever the loads' order.
+    homes = {1: (0.0, 200.0), 2: (0.0, 0.0)}
+    given_to = share_out(pieces, {1: 0.0, 2: 10.0},
+                         lambda i, who: sortie_m(pieces[i], pts, homes[who]))
+    assert sorted((p.start, who) for p, who in given_to) == [(0, 2), (10, 1)]
+    assert sortie_m(pieces[0], pts, homes[1]) == 200.0 + 100.0 + 100.0
 
 
 def test_protective_point_is_inside_the_water() -> None:
@@ -217,22 +223,44 @@ def _assert_whole_farm_covered(cfg: Path) -> None:
 
 
 @pytest.mark.slow
-def test_a_killed_aup_s_lines_are_finished_by_the_others(fleet: Any) -> None:
-    cfg = fleet("--fail", "1:200")  # vehicle index 1 = sysid 2 dies 200 s into the flight
+def test_a_killed_aup_s_work_is_finished_by_the_others_and_a_lost_one_comes_back(
+        fleet: Any) -> None:
+    """A bad day: vehicle index 1 (sysid 2) is out of radio contact from 150 s to 250 s (lost
+    10 s in; its failsafe flies it home and lands it), and index 2 (sysid 3) dies at 200 s.
+    Every piece of the dead one's work is flown by the others; sysid 2, heard again and
+    disarmed, takes back the pieces of its plan not started yet, flies them itself, and takes
+    a share of the dead one's work that sysid 1 had inherited meanwhile."""
+    cfg = fleet("--radio-out", "1:150:250", "--fail", "2:200")
     summary = _run_station(cfg)
     assert summary.finished, summary.message
-    states = {a["sysid"]: a["state"] for a in summary.aups}
-    assert states == {1: "done", 2: "lost", 3: "done"}
+    assert {a["sysid"]: a["state"] for a in summary.aups} == {1: "done", 2: "done", 3: "lost"}
     ev = _events(cfg)
-    lost = next(e for e in ev if e["event"] == "lost")
-    assert lost["sysid"] == 2 and "no heartbeat" in lost["reason"]
+    lost = {e["sysid"]: e for e in ev if e["event"] == "lost"}
+    assert set(lost) == {2, 3} and all("no heartbeat" in e["reason"] for e in lost.values())
+    rejoined = [e for e in ev if e["event"] == "rejoined"]
+    assert [e["sysid"] for e in rejoined] == [2]
+    # Lost 10 s into the outage, back only after it (the journal's clock is the station's).
+    assert rejoined[0]["t_s"] - lost[2]["t_s"] >= 250.0 - 150.0 - 10.0 - 5.0
+    back = {tuple(seg) for seg in rejoined[0]["segments"]}
+    assert back and all(plan == "aup-2" for plan, _, _ in back)
     given = [e for e in ev if e["event"] == "reassign"]
-    assert given and {e["to_sysid"] for e in given} == {1, 3}
-    assert all(e["plan"] == "aup-2" for e in given)
-    # The others flew aup-2's pieces, and nothing after the loss went to sysid 2.
-    t_lost = lost["t_s"]
-    later = [e for e in ev if e["event"] == "sortie" and e["t_s"] > t_lost]
-    assert {(e["sysid"], e["plan"]) for e in later} == {(1, "aup-2"), (3, "aup-2")}
+    assert {(e["from_sysid"], e["plan"]) for e in given} >= {(2, "aup-2"), (3, "aup-3")}
+    assert all(e["to_sysid"] != e["from_sysid"] for e in given if e["from_sysid"] in (2, 3))
+    # sysid 1 inherited sysid 3's work while sysid 2 was away: shared out again on its return.
+    reshared = [e for e in given if e["t_s"] >= rejoined[0]["t_s"]]
+    assert reshared and {e["plan"] for e in reshared} == {"aup-3"}
+    assert {e["to_sysid"] for e in reshared} == {1, 2}
+    sorties = [e for e in ev if e["event"] == "sortie"]
+    # Nothing went to sysid 3 after its loss, nor to sysid 2 between its loss and its return;
+    # what sysid 2 took back it flew itself, and nobody else did.
+    assert not [e for e in sorties if e["sysid"] == 3 and e["t_s"] > lost[3]["t_s"]]
+    assert not [e for e in sorties
+                if e["sysid"] == 2 and lost[2]["t_s"] < e["t_s"] < rejoined[0]["t_s"]]
+    flown = [(e["sysid"], (e["plan"], e["start"], e["end"])) for e in sorties
+             if e["t_s"] > rejoined[0]["t_s"]]
+    assert back <= {seg for who, seg in flown if who == 2}
+    assert not [seg for who, seg in flown if who != 2 and seg in back]
+    assert "aup-3" in {e["plan"] for e in sorties if e["sysid"] == 1 and e["t_s"] > lost[3]["t_s"]}
     _assert_whole_farm_covered(cfg)
 
 
