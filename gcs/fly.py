@@ -45,7 +45,9 @@ of the calling task propagates, after the vehicle was told to hold and land). In
    MAV_CMD_NAV_LAND there, wait until on the ground, disarm.
 
 ``auto`` instead uploads (verified), arms and sends MAV_CMD_MISSION_START: the vehicle flies its
-own mission; positions are logged the same way (MISSION_ITEM_REACHED gives the way-points).
+own mission; positions are logged the same way (MISSION_ITEM_REACHED gives the way-points), and
+a sampling plan's samples are watched (MISSION_CURRENT from the sample item to the end of its
+dwell) and recorded like ours.
 
 Failures, each ends commanding at once and is reported in `FlightResult.outcome`:
 
@@ -523,6 +525,7 @@ class _Visit:
     alt_sp_m: float  # altitude setpoint, moved towards goal_alt_m at the plan's climb_m_s
     goal_alt_m: float
     streaming: bool = True  # position setpoints at the point (not while landing or on water)
+    observed: bool = False  # AUTO: the vehicle's own sample, watched (its dwell: once in place)
     landing: bool = False  # LAND is our command (landing to sample), not an operator's
     dwell_start_t_s: float | None = None
     dwelling: bool = False
@@ -658,6 +661,8 @@ class _Flight:
         elif kind == "STATUSTEXT":
             text = bytes(msg.text, "latin-1") if isinstance(msg.text, str) else bytes(msg.text)
             self.note("vehicle: " + text.rstrip(b"\0").decode("utf-8", "replace"))
+        elif kind == "MISSION_CURRENT" and self.phase == "auto":
+            self._observe_samples(int(msg.seq))
         elif kind == "MISSION_ITEM_REACHED" and self.phase == "auto":
             seq = int(msg.seq)
             if seq in self.plan.seqs:
@@ -744,7 +749,7 @@ class _Flight:
             self._send_velocity(t, (0.0, 0.0), now_s)
         elif self.phase == "track" and not self.lost:
             self._track(t, pos, now_s)
-        elif self.phase == "sample":
+        elif self.phase == "sample" or (self.phase == "auto" and self.visit is not None):
             self._on_sample_position(t, pos)
         elif self.phase in ("auto", "land"):
             self.samples.append(
@@ -799,23 +804,56 @@ class _Flight:
     def _begin_sample(self, index: int) -> None:
         """Stop tracking for the sample at way-point ``index``, from where the vehicle is."""
         n, e = self.plan.waypoints_n_e_m[index]
-        lon, lat = self.plan.georef.point_to_geo(e, n)
-        t = self.t_s if self.t_s is not None else math.nan
         pos = self.pos_n_e_m
         assert pos is not None
         # Over the point (as the controller left it, or resumed mid-sample): keep this height;
         # from farther (resumed elsewhere), approach no lower than the plan's altitude.
         near = math.hypot(pos[0] - n, pos[1] - e) <= self.settings.reference.acceptance_m
         goal_m = self.alt_m if near else max(self.alt_m, self.plan.alt_m)
-        self.visit = _Visit(
-            index, (n, e), round(lat * 1e7), round(lon * 1e7), t, self.alt_m, goal_m
-        )
+        self.visit = self._new_visit(index, goal_m)
         self.phase = "sample"
+
+    def _new_visit(self, index: int, goal_alt_m: float, *, observed: bool = False) -> _Visit:
+        """A visit of sample way-point ``index`` starting now, from the current altitude."""
+        n, e = self.plan.waypoints_n_e_m[index]
+        lon, lat = self.plan.georef.point_to_geo(e, n)
+        t = self.t_s if self.t_s is not None else math.nan
+        return _Visit(
+            index,
+            (n, e),
+            round(lat * 1e7),
+            round(lon * 1e7),
+            t,
+            self.alt_m,
+            goal_alt_m,
+            streaming=not observed,
+            observed=observed,
+        )
+
+    def _observe_samples(self, current_seq: int) -> None:
+        """AUTO: the vehicle samples by its mission items (`gcs.mission`). A sample is watched
+        from its item becoming current until the mission is past its dwell (the NAV_DELAY after
+        a landing), and recorded like ours: dwell counted in place, errors while there."""
+        plan, v = self.plan, self.visit
+        dwell_items = 1 if plan.sample == "land" else 0
+        if v is not None and current_seq > plan.seqs[v.index] + dwell_items:
+            self._record(v)
+            self.visit = None
+        index = plan.seqs.index(current_seq) if current_seq in plan.seqs else None
+        if (
+            self.visit is None
+            and index is not None
+            and plan.kinds[index] == "sample"
+            and not any(p.index == index for p in self.pond_samples)
+        ):
+            self.visit = self._new_visit(index, plan.sample_alt_m, observed=True)
 
     def _on_sample_position(self, t: float, pos: Vec2) -> None:
         v = self.visit
         assert v is not None
         err = math.hypot(pos[0] - v.point_n_e_m[0], pos[1] - v.point_n_e_m[1])
+        if v.observed and not v.dwelling and self._in_place(err):
+            v.dwelling, v.dwell_start_t_s = True, t
         if v.dwelling:
             v.errors_m.append(err)
             v.alts_m.append(self.alt_m)
@@ -1370,7 +1408,9 @@ class _Flight:
             )
 
     def _record(self, v: _Visit) -> None:
-        assert v.dwell_start_t_s is not None and self.t_s is not None
+        assert self.t_s is not None
+        if v.dwell_start_t_s is None:  # watched in AUTO, never in place
+            v.dwell_start_t_s = self.t_s
         errs, alts = v.errors_m or [math.nan], v.alts_m or [math.nan]
         done = PondSample(
             v.index,
@@ -1415,10 +1455,14 @@ class _Flight:
         self.note("flying the mission in AUTO")
         n = len(self.plan.waypoints_n_e_m)
         await self.wait(
-            lambda: len(self.auto_events) >= n or (self.alt_m < 0.2 and not self.armed),
+            lambda: (len(self.auto_events) >= n and self.visit is None)
+            or (self.alt_m < 0.2 and not self.armed),
             s.flight_timeout_s,
             "AUTO mission",
         )
+        if self.visit is not None:  # it landed for good during a sample
+            self._record(self.visit)
+            self.visit = None
         self.done = True
         self.phase = "land"
         await self.wait(

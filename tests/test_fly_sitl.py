@@ -552,6 +552,31 @@ def test_a_bad_sampling_block_is_one_line(tmp_path: Path, change: dict[str, Any]
     assert words in str(exc.value) and "\n" not in str(exc.value)
 
 
+def test_auto_flies_its_own_samples_and_the_loop_records_them(
+        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]) -> None:
+    """`--controller auto` on a sampling plan: the autopilot holds each sample way-point itself
+    (NAV_WAYPOINT hold time, timed from its own acceptance); the loop watches and records each
+    sample as it would its own, the dwell counted only within 0.5 m / 0.3 m of the point (the
+    simulator starts its hold within 1 m of the altitude, so those samples come out short)."""
+    plan = _three_ponds(tmp_path)
+    _, port = sim_factory("--wind-e-m-s", "3")
+    (r,) = _run(_fly(port, [plan], [FlySettings(position_rate_hz=RATE_HZ, controller="auto")]))
+    assert r.ok, (r.outcome, r.message)
+    assert [p.index for p in r.pond_samples] == [0, 1, 2]
+    for p in r.pond_samples:
+        held = _held_s(plan, r, p.index)
+        print(f"auto pond {p.index + 1}: {p.held_s:.2f} s counted ({held:.2f} s in the log), "
+              f"in place {p.dwell_start_t_s - p.start_t_s:.1f} s after its item became current, "
+              f"alt {p.alt_m:.2f} m, {p.rms_error_m:.2f} m RMS ({p.max_error_m:.2f} m max)")
+        assert abs(p.held_s - held) <= 2.0 / RATE_HZ
+        assert 0.0 < p.held_s <= DWELL_S + 2.0 / RATE_HZ  # it left when its own hold was over
+        assert p.complete == (p.held_s >= DWELL_S)
+        assert abs(p.alt_m - SAMPLE_ALT_M) < 0.3 and p.max_error_m < 1.5
+    m = flight_metrics(r)
+    assert m["samples_total"] == 3
+    assert m["samples_done"] == sum(p.complete for p in r.pond_samples)
+
+
 def test_link_outage_during_a_hover_sample_takes_that_sample_again(
         tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]) -> None:
     """A 2.5 s radio outage in the second pond's dwell: the vehicle holds (its offboard
