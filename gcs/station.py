@@ -28,7 +28,8 @@ Contract
    One lost with its link (its own failsafe brought it down) that is heard again, disarmed, is
    back: it takes back the pieces of its plan still queued at the others (those being flown
    stay), and the pieces the others inherited and have not started are shared out again.
-6. ends when no work is left (``finished`` in the journal) or no AUP is left to do it. Status:
+6. ends when no work is left (``finished`` in the journal) or no AUP is left to do it (after
+   waiting ``fleet.rejoin_wait_s`` for one lost with its link to come back). Status:
    ``state_dir/status.json`` (rewritten every ``fleet.status_interval_s``) and the `on_status`
    callback.
 
@@ -609,10 +610,24 @@ class Station:
         self._background.add(task)  # keep a reference until it ran
         task.add_done_callback(self._background.discard)
 
+    def _unowned(self) -> list[Segment]:
+        """What is left of the round that no AUP has queued or is flying (work that found
+        nobody in service: ``unassigned`` in the journal)."""
+        taken = {name: set(done) for name, done in self._resolved.items()}
+        for a in self._aups.values():
+            for seg in [*a.queue, *([a.segment] if a.segment is not None else [])]:
+                taken.setdefault(seg.plan, set()).update(seg.indices())
+        out: list[Segment] = []
+        for name, plan in self._plans.items():
+            n = len(plan.waypoints_n_e_m)
+            out += remaining(name, n, taken.get(name, set()), lead_in=not self._sampling)
+        return out
+
     def _rejoin(self, aup: _Aup) -> None:
         """`aup`, lost with its link, is heard again and disarmed: back in service. It takes
-        back the pieces of its own plan still queued at the others, and the others' queued
-        pieces of plans not their own are shared out again, it included."""
+        back the pieces of its own plan still queued at the others and any work nobody has;
+        the others' queued pieces of plans not their own are shared out again, it included."""
+        nobody_s = self._unowned()  # before pieces are taken out of the queues below
         back: list[Segment] = []
         inherited: dict[int, list[Segment]] = {}
         for sysid, other in self._aups.items():
@@ -623,7 +638,7 @@ class Station:
                 seg for seg in other.queue if seg.plan not in (aup.plan.name, other.plan.name)
             ]
             other.queue = [seg for seg in other.queue if seg.plan == other.plan.name]
-        aup.queue = sorted(back, key=lambda seg: seg.start)
+        aup.queue = sorted(back, key=lambda seg: seg.start) + nobody_s
         aup.state, aup.why, aup.lost_outcome = "home", "", ""
         self._log(
             "rejoined",
@@ -740,8 +755,28 @@ class Station:
         for aup in self._aups.values():
             if aup.state == "lost":
                 self._reassign(aup.config.sysid, self._left(aup.plan.name))
-        await asyncio.gather(*(self._worker(a) for a in self._aups.values()))
-        return self._finish()
+        while True:
+            await asyncio.gather(*(self._worker(a) for a in self._aups.values()))
+            if self.totals()[0] == self.totals()[1] or not await self._await_rejoin():
+                return self._finish()
+
+    async def _await_rejoin(self) -> bool:
+        """Work is left and no AUP in service: wait up to ``fleet.rejoin_wait_s`` for one lost
+        with its link to be back (`_rejoin`); False when none may come back or none did."""
+        waiting = [
+            a for a in self._aups.values() if a.state == "lost" and a.lost_outcome in _REJOIN_AFTER
+        ]
+        if not waiting:
+            return False
+        wait_s = self.config.fleet.rejoin_wait_s
+        self._log("awaiting_rejoin", sysids=[a.config.sysid for a in waiting], for_s=wait_s)
+        assert self._link is not None
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(
+                self._wait_for(lambda: any(a.state != "lost" for a in waiting)),
+                wait_s / self._link.time_scale,
+            )
+        return any(a.state != "lost" for a in waiting)
 
     async def _discover_and_upload(self, past: Replay) -> None:
         assert self._link is not None

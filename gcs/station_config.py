@@ -24,6 +24,7 @@ have defaults)::
     [fleet]
     rounds = 1                     # the farm this often, one round every plan.revisit_s (0: on)
     lost_after_s = 30.0            # no heartbeat this long: lost, its lines go to the others
+    rejoin_wait_s = 300.0          # every AUP lost with its link: wait this long for one back
     position_rate_hz = 20.0
     status_interval_s = 5.0
     discovery_timeout_s = 30.0
@@ -95,6 +96,7 @@ class FleetLimits:
     """Timing of the fleet (s, Hz)."""
 
     lost_after_s: float = 30.0
+    rejoin_wait_s: float = 300.0  # every AUP lost with its link, work left: wait for one back
     position_rate_hz: float = 20.0
     status_interval_s: float = 5.0
     discovery_timeout_s: float = 30.0

@@ -399,6 +399,34 @@ def _simulator(
 
 
 @pytest.mark.slow
+def test_work_that_found_nobody_is_flown_by_the_first_aup_back(tmp_path: Path) -> None:
+    """Two AUPs over two ponds: sysid 2 dies at 20 s (its work goes to sysid 1), then sysid 1 is
+    out of radio contact from 40 s to 120 s: lost with nobody left, the work is unassigned; its
+    failsafe lands it at home, and heard again it flies everything that is left."""
+    home = (27.535, -80.352)
+    step = 20.0 / (111_320.0 * math.cos(math.radians(home[0])))
+    homes = [home, (home[0], home[1] + step)]
+    port = free_udp_port()
+    with _simulator(tmp_path, port, home, 2, "--wind-e-m-s", "2", "--fail", "1:20",
+                    "--radio-out", "0:40:120"):
+        text = _config_text(_small_farm(tmp_path, home, ponds=2), port, homes)
+        cfg = tmp_path / "station.toml"
+        cfg.write_text(text.replace("swath_m = 100.0", "swath_m = 10.0"))
+        summary = _run_station(cfg)
+    assert summary.finished, summary.message
+    assert {a["sysid"]: a["state"] for a in summary.aups} == {1: "done", 2: "lost"}
+    ev = _events(cfg)
+    kinds = [e["event"] for e in ev]
+    assert kinds.index("unassigned") < kinds.index("rejoined")
+    (dropped,) = [e for e in ev if e["event"] == "unassigned"]
+    (rejoined,) = [e for e in ev if e["event"] == "rejoined"]
+    assert rejoined["sysid"] == 1
+    assert {plan for plan, _, _ in rejoined["segments"]} == {"aup-1", "aup-2"}
+    assert {plan for plan, _, _ in dropped["segments"]} == {"aup-1", "aup-2"}
+    _assert_whole_farm_covered(cfg)
+
+
+@pytest.mark.slow
 def test_rounds_repeat_the_farm_every_revisit_period(tmp_path: Path) -> None:
     home = (27.535, -80.352)
     port = free_udp_port()
