@@ -110,7 +110,6 @@ class _Aup:
     sorties: int = 0
     segment: Segment | None = None
     lost_outcome: str = ""  # the flight outcome that lost it ("": lost at discovery or upload)
-    armed: bool | None = None  # as its last heartbeat said
 
 
 @dataclass(frozen=True, slots=True)
@@ -582,8 +581,8 @@ class Station:
         if aup is None:
             return
         if kind == "HEARTBEAT" and int(msg.autopilot) != M.MAV_AUTOPILOT_INVALID:
-            aup.armed = bool(int(msg.base_mode) & M.MAV_MODE_FLAG_SAFETY_ARMED)
-            if aup.state == "lost" and aup.lost_outcome in _REJOIN_AFTER and not aup.armed:
+            armed = int(msg.base_mode) & M.MAV_MODE_FLAG_SAFETY_ARMED
+            if aup.state == "lost" and aup.lost_outcome in _REJOIN_AFTER and not armed:
                 self._rejoin(aup)
             return
         if kind != "SYS_STATUS" or int(msg.battery_remaining) < 0:
@@ -627,7 +626,7 @@ class Station:
         """`aup`, lost with its link, is heard again and disarmed: back in service. It takes
         back the pieces of its own plan still queued at the others and any work nobody has;
         the others' queued pieces of plans not their own are shared out again, it included."""
-        nobody_s = self._unowned()  # before pieces are taken out of the queues below
+        nobodys = self._unowned()  # before pieces are taken out of the queues below
         back: list[Segment] = []
         inherited: dict[int, list[Segment]] = {}
         for sysid, other in self._aups.items():
@@ -638,7 +637,7 @@ class Station:
                 seg for seg in other.queue if seg.plan not in (aup.plan.name, other.plan.name)
             ]
             other.queue = [seg for seg in other.queue if seg.plan == other.plan.name]
-        aup.queue = sorted(back, key=lambda seg: seg.start) + nobody_s
+        aup.queue = sorted(back, key=lambda seg: seg.start) + nobodys
         aup.state, aup.why, aup.lost_outcome = "home", "", ""
         self._log(
             "rejoined",
