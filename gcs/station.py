@@ -756,7 +756,8 @@ class Station:
                 self._reassign(aup.config.sysid, self._left(aup.plan.name))
         while True:
             await asyncio.gather(*(self._worker(a) for a in self._aups.values()))
-            if self.totals()[0] == self.totals()[1] or not await self._await_rejoin():
+            done, total = self.totals()
+            if done == total or not await self._await_rejoin():
                 return self._finish()
 
     async def _await_rejoin(self) -> bool:
