@@ -68,6 +68,7 @@ from typing import Any, ClassVar
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from gcs.ardupilot import stored_item
 from gcs.errors import InputError, OperationError
 from gcs.mission import MissionItem
 
@@ -1661,11 +1662,12 @@ class Clear(_Transfer):
 _INT_FIELDS = ("seq", "frame", "command", "autocontinue", "mission_type")
 _FLOAT_FIELDS = ("param1", "param2", "param3", "param4", "z")
 
-#: Extra absolute tolerance per float field and flavour, on top of float32 rounding. ArduPilot
-#: keeps altitudes in integer centimetres (its Location class).
+#: Extra absolute tolerance per float field and flavour, on top of float32 rounding. None is
+#: needed: ArduPilot's storage (integer centimetres, 16-bit params) is modelled exactly by
+#: `gcs.ardupilot.stored_item`.
 FLOAT_TOLERANCES: Mapping[str, Mapping[str, float]] = {
     "px4": {},
-    "ardupilot": {"z": 0.01},
+    "ardupilot": {},
 }
 
 
@@ -1711,7 +1713,9 @@ def compare_items(
     exactly otherwise; float fields after float32 rounding (params travel as float32), within
     one float32 ulp plus `tolerances` (default `FLOAT_TOLERANCES[flavour]`); NaN matches NaN.
     `current` is not compared: it is the vehicle's execution state, not mission content. In the
-    ardupilot flavour seq 0 of a MISSION is home, which the vehicle replaces with its own, so it
+    ardupilot flavour each uploaded item is first turned into what ArduCopter stores and reads
+    back (`gcs.ardupilot.stored_item`: 16-bit params, dropped fields, frame 0 without a
+    position), and seq 0 of a MISSION is home, which the vehicle replaces with its own, so it
     is skipped.
     """
     check = ReadBack(uploaded, flavour=flavour, tolerances=tolerances)
@@ -1733,7 +1737,9 @@ class ReadBack:
     ) -> None:
         if flavour not in FLAVOURS:
             raise InputError(f"flavour={flavour!r} must be one of {FLAVOURS}")
-        self._uploaded = uploaded
+        self._uploaded = (
+            [stored_item(item) for item in uploaded] if flavour == "ardupilot" else uploaded
+        )
         # ArduPilot's seq 0 of a MISSION is home, which the vehicle replaces with its own.
         self._skip_first = flavour == "ardupilot" and bool(uploaded) and (
             uploaded[0].mission_type == MISSION

@@ -54,6 +54,8 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from sitl_harness import ap_storage
+
 log = logging.getLogger(__name__)
 
 FLAVOURS = ("px4", "ardupilot")
@@ -480,7 +482,7 @@ class MissionStore:
         if t is None or t.state is not State.RECEIVING:
             last = self._last_upload
             if t is None and last is not None and last[:2] == (sender, item.mission_type) and (
-                    last[2].packed() == item.packed()):  # bytes: NaN params compare equal
+                    last[2].packed() == self._as_stored(item).packed()):  # bytes: NaN == NaN
                 # Our final ACK was lost and the partner re-sent its last item.
                 self.counters["duplicate_final_acks"] += 1
                 self._ack(sender, mavlink2.MAV_MISSION_ACCEPTED, item.mission_type,
@@ -528,11 +530,16 @@ class MissionStore:
             t.buffer.append(item)  # the inactive buffer; swapped in by _end_transfer
             return
         active = self._active[t.mission_type]  # ArduCopter writes each item in place
+        item = self._as_stored(item)
         if item.seq < len(active):
             active[item.seq] = item
         else:
             active.append(item)
         self._invalidate(t.mission_type)
+
+    def _as_stored(self, item: StoredItem) -> StoredItem:
+        """ArduPilot keeps its own command record, and a read-back shows that (PX4 the item)."""
+        return ap_storage.stored(item) if self.config.flavour == "ardupilot" else item
 
     def _request_next(self, now_s: float) -> None:
         t = self._transfer

@@ -11,12 +11,13 @@ import heapq
 import math
 import random
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs.mission import MissionItem
+from sitl_harness import ap_storage
 
 VEHICLE = (1, 1)
 GCS = (255, 190)
@@ -173,7 +174,8 @@ class FakeVehicle:
 
     px4: MISSION_REQUEST_INT, atomic (the new mission replaces the old one only when complete).
     ardupilot: legacy MISSION_REQUEST, seq 0 of MISSION reported as home, frames 5/6 reported as
-    0/3 (GLOBAL_RELATIVE_ALT for GLOBAL_RELATIVE_ALT_INT). Both re-request the expected item every
+    0/3 (GLOBAL_RELATIVE_ALT for GLOBAL_RELATIVE_ALT_INT), items reported as ArduCopter stores
+    them (`sitl_harness.ap_storage`). Both re-request the expected item every
     `rerequest_s` and give up after `abort_s` without progress. `intercept(msg, now_s)` returning
     True swallows a message (tests script their own replies with `send`).
     """
@@ -304,9 +306,7 @@ class FakeVehicle:
         out = []
         for it in items:
             frame = {5: 0, 6: 3}.get(it.frame, it.frame)
-            out.append(MissionItem(it.seq, frame, it.command, it.current, it.autocontinue,
-                                   it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z,
-                                   it.mission_type))
+            out.append(ap_storage.stored(replace(it, frame=frame)))  # type: ignore[arg-type]
         if mission_type == 0 and out:
             lat, lon, alt = self.home
             out[0] = MissionItem(0, 0, 16, 0, 1, 0.0, 0.0, 0.0, 0.0, lat, lon, alt, 0)

@@ -21,6 +21,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 
+from gcs.ardupilot import stored_item
 from gcs.errors import GcsError, InputError, OperationError
 from gcs.mavlink import (
     ALL,
@@ -1049,17 +1050,14 @@ def test_compare_reports_each_difference_on_one_line() -> None:
 
 def test_compare_ardupilot_quirks() -> None:
     items = make_items(6)
-    reported = [replace(it, frame=3) if it.frame == 6 else it for it in items]
+    reported = [stored_item(replace(it, frame=3) if it.frame == 6 else it) for it in items]
     reported[0] = MissionItem(0, 0, 16, 0, 1, 0, 0, 0, 0, *HOME_E7, 3.0)  # home
     assert compare_items(items, reported, flavour="ardupilot") == []
     assert any(p.startswith("item 0:") for p in compare_items(items, reported))
     # Frame 6 -> 3 is one frame; 6 -> 0 (absolute altitude) is not.
     wrong = [*reported[:2], replace(reported[2], frame=0), *reported[3:]]
     assert compare_items(items, wrong, flavour="ardupilot") == [
-        "item 2: frame uploaded 6, vehicle has 0"]
-    # ArduPilot keeps altitudes in centimetres.
-    rounded = [*reported[:2], replace(reported[2], z=round(reported[2].z, 2)), *reported[3:]]
-    assert compare_items(items, rounded, flavour="ardupilot") == []
+        "item 2: frame uploaded 3, vehicle has 0"]
     with pytest.raises(InputError):
         compare_items(items, items, flavour="inav")
 

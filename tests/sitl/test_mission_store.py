@@ -20,6 +20,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 
+from sitl_harness import ap_storage
 from sitl_harness.mission_store import (
     MissionStore,
     MissionStoreConfig,
@@ -99,10 +100,17 @@ def flown(store: MissionStore, mission_type: int = 0) -> list[tuple[Any, ...]]:
     return got
 
 
+def read_back(store: MissionStore, items: Sequence[StoredItem]) -> list[tuple[Any, ...]]:
+    """The keys of `items` as the vehicle reads them back (ArduPilot: as it stores them)."""
+    if store.config.flavour == "ardupilot":
+        return keys([ap_storage.stored(it) for it in items])
+    return keys(items)
+
+
 def expected_flown(store: MissionStore, items: Sequence[StoredItem]) -> list[tuple[Any, ...]]:
     if store.config.flavour == "ardupilot" and items and items[0].mission_type == 0:
-        return keys(items[1:])
-    return keys(items)
+        return read_back(store, items[1:])
+    return read_back(store, items)
 
 
 # ---- a scripted GCS -----------------------------------------------------------------------
@@ -323,7 +331,7 @@ def test_round_trip_field_by_field(flavour: str, n: int) -> None:
     assert len(got) == n
     if flavour == "ardupilot":
         assert key(got[0]) == home_item()  # seq 0 reads back as the current home
-        assert keys(got[1:]) == keys(items[1:])
+        assert keys(got[1:]) == read_back(rig.store, items[1:])
     else:
         assert keys(got) == keys(items)
     assert rig.store.counters["uploads_ok"] == 1 and rig.store.counters["downloads_ok"] == 1
@@ -359,7 +367,7 @@ def test_legacy_mission_request_is_answered_with_mission_item_int(flavour: str) 
     assert rig.sent("MISSION_ITEM") == []
     assert len(rig.sent("MISSION_ITEM_INT")) == 12
     assert flown(rig.store) == expected_flown(rig.store, items)
-    assert keys(rig.a.downloaded[1:]) == keys(items[1:])
+    assert keys(rig.a.downloaded[1:]) == read_back(rig.store, items[1:])
 
 
 def test_legacy_mission_item_is_converted_to_the_int_form() -> None:
@@ -399,14 +407,14 @@ def test_five_percent_loss_both_ways_100_seeds(flavour: str) -> None:
         # link; re-requesting on every echo made it ~55 per item at this duplication rate)
         assert len(rig.down.sent) + len(rig.ups[0].sent) <= 6 * len(items), f"seed {seed}"
         assert rig.download() == "ok", f"seed {seed}"
-        assert keys(rig.a.downloaded[1:]) == keys(items[1:]), f"seed {seed}"
+        assert keys(rig.a.downloaded[1:]) == read_back(rig.store, items[1:]), f"seed {seed}"
         assert rig.run(lambda r=rig: not r.store.busy, 10.0), f"seed {seed}"
 
 
 def partial(new: Sequence[StoredItem], old: Sequence[StoredItem], k: int) -> list[Any]:
     """What ArduCopter holds after new[:k] of a len(new) upload over `old` (truncate-then-write)."""
     kept = list(old[: len(new)])
-    return keys(new[:k]) + keys(kept[k:])
+    return keys([ap_storage.stored(it) for it in [*new[:k], *kept[k:]]])
 
 
 @pytest.mark.parametrize("flavour", FLAVOURS)
@@ -459,7 +467,7 @@ def test_link_cut_at_item_k_of_n(flavour: str, k: int) -> None:
     assert rig.store.counters["uploads_timed_out"] == 1
     assert rig.acks()[-1] == CANCELLED
     if flavour == "px4":
-        assert keys(rig.store.items()) == keys(old)
+        assert keys(rig.store.items()) == read_back(rig.store, old)
         assert rig.changed == []
     else:
         assert flown(rig.store) == partial(new, old, k)[1:]
@@ -473,10 +481,10 @@ def test_px4_old_mission_stays_active_until_the_last_item() -> None:
     rig.feed(mavlink2.MAVLink_mission_count_message(*VEHICLE, 5, 0))
     for it in new[:-1]:
         rig.feed(item_msg(it))
-        assert keys(rig.store.items()) == keys(old)
+        assert keys(rig.store.items()) == read_back(rig.store, old)
         assert rig.store.busy
     rig.feed(item_msg(new[-1]))
-    assert keys(rig.store.items()) == keys(new)
+    assert keys(rig.store.items()) == read_back(rig.store, new)
     assert rig.changed == [0]
 
 
@@ -485,11 +493,11 @@ def test_ardupilot_count_truncates_at_once() -> None:
     old = make_items(10, seed=1)
     rig.preload(old)
     rig.feed(mavlink2.MAVLink_mission_count_message(*VEHICLE, 4, 0))
-    assert flown(rig.store) == keys(old[1:4])
+    assert flown(rig.store) == read_back(rig.store, old[1:4])
     assert rig.changed == [0]
     rig.feed(item_msg(make_items(4, seed=2)[0]))
     rig.feed(item_msg(make_items(4, seed=2)[1]))
-    assert flown(rig.store) == keys(make_items(4, seed=2)[1:2] + old[2:4])
+    assert flown(rig.store) == read_back(rig.store, make_items(4, seed=2)[1:2] + old[2:4])
 
 
 # ---- item 3: failure modes seen from the vehicle ------------------------------------------
@@ -514,9 +522,10 @@ def test_silent_gcs_after_count_self_cancels_after_abort_time(flavour: str) -> N
     assert not rig.store.busy and rig.acks() == [CANCELLED]
     assert rig.store.counters["uploads_timed_out"] == 1
     if flavour == "px4":
-        assert keys(rig.store.items()) == keys(old)
+        assert keys(rig.store.items()) == read_back(rig.store, old)
     else:
-        assert flown(rig.store) == keys(old[1:])  # truncated to 20 >= 8: nothing lost yet
+        # truncated to 20 >= 8: nothing lost yet
+        assert flown(rig.store) == read_back(rig.store, old[1:])
 
 
 @pytest.mark.parametrize("flavour", FLAVOURS)
@@ -665,7 +674,7 @@ def test_a_late_item_after_the_abort_time_is_not_accepted() -> None:
     rig.feed(mavlink2.MAVLink_mission_count_message(*VEHICLE, 2, 0))
     rig.store.handle(loopback(item_msg(new[0])), 1.0)
     rig.store.handle(loopback(item_msg(new[1])), 1.0 + 5.0)  # no tick() in between
-    assert keys(rig.store.items()) == keys(old)
+    assert keys(rig.store.items()) == read_back(rig.store, old)
     assert rig.acks() == [CANCELLED]
 
 
@@ -719,7 +728,7 @@ def test_duplication_and_reordering_link_50_seeds(flavour: str) -> None:
         # link; re-requesting on every echo made it ~55 per item at this duplication rate)
         assert len(rig.down.sent) + len(rig.ups[0].sent) <= 6 * len(items), f"seed {seed}"
         assert rig.download() == "ok", f"seed {seed}"
-        assert keys(rig.a.downloaded[1:]) == keys(items[1:]), f"seed {seed}"
+        assert keys(rig.a.downloaded[1:]) == read_back(rig.store, items[1:]), f"seed {seed}"
 
 
 @settings(max_examples=200, deadline=None, derandomize=True, database=None)
@@ -754,7 +763,7 @@ def test_any_arrival_order_accepts_exactly_the_in_order_subsequence(
         assert ACCEPTED not in acks
         assert rig.store.busy != invalid
         if flavour == "px4":
-            assert keys(rig.store.items()) == keys(old)
+            assert keys(rig.store.items()) == read_back(rig.store, old)
         else:
             assert flown(rig.store) == partial(new, old, expected_seq)[1:]
 
@@ -843,7 +852,7 @@ def test_invalid_item_rejected_with_its_code(flavour: str, name: str, bad: Store
     assert rig.acks() == [code]
     assert not rig.store.busy and rig.store.counters["uploads_failed"] == 1
     if flavour == "px4":
-        assert keys(rig.store.items()) == keys(old)
+        assert keys(rig.store.items()) == read_back(rig.store, old)
 
 
 def test_ardupilot_ignores_the_content_of_item_zero() -> None:
@@ -854,7 +863,7 @@ def test_ardupilot_ignores_the_content_of_item_zero() -> None:
     for it in items[1:]:
         rig.feed(item_msg(it))
     assert rig.acks() == [ACCEPTED]
-    assert keys(rig.store.items()) == [home_item(), *keys(items[1:])]
+    assert keys(rig.store.items()) == [home_item(), *read_back(rig.store, items[1:])]
     px4 = Rig("px4")
     px4.feed(mavlink2.MAVLink_mission_count_message(*VEHICLE, 3, 0))
     px4.feed(item_msg(replace(items[0], frame=mavlink2.MAV_FRAME_LOCAL_NED)))
@@ -999,7 +1008,7 @@ def test_cancel_leaves_store_idle(flavour: str) -> None:
     assert not rig.store.busy and rig.store.counters["uploads_cancelled"] == 1
     assert rig.acks() == []  # nothing to answer to a cancel
     if flavour == "px4":
-        assert keys(rig.store.items()) == keys(old)
+        assert keys(rig.store.items()) == read_back(rig.store, old)
     else:
         assert flown(rig.store) == partial(new, old, 2)[1:]
     before = len(rig.down.sent)
@@ -1016,14 +1025,14 @@ def test_ten_thousand_item_upload_cancelled_midway() -> None:
     wall_start = time.perf_counter()
     rig.a.upload(new)
     rig.run(lambda: len(rig.a.requested) >= 5_000, 300.0, dt_s=0.001)
-    assert rig.store.busy and keys(rig.store.items()) == keys(old)
+    assert rig.store.busy and keys(rig.store.items()) == read_back(rig.store, old)
     cancel_s = rig.clock.now_s
     rig.a.send(mavlink2.MAVLink_mission_ack_message(*VEHICLE, CANCELLED, 0))
     rig.a.mode = ""  # the GCS stops answering
     assert rig.run(lambda: not rig.store.busy, 30.0, dt_s=0.001)
     assert rig.clock.now_s - cancel_s < 0.05  # one link latency, far inside 30 s
     assert time.perf_counter() - wall_start < 30.0
-    assert keys(rig.store.items()) == keys(old)
+    assert keys(rig.store.items()) == read_back(rig.store, old)
     assert rig.store.counters["uploads_cancelled"] == 1 and rig.changed == []
     assert 5_000 <= rig.store.counters["rerequests"] + len(rig.a.requested) < 5_100
 

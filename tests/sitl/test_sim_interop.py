@@ -197,7 +197,9 @@ def test_mavproxy_wp_load(tmp_path: Path, flavour: str) -> None:
         # MAVProxy converts with int(x * 1e7) (truncation): allow 1e-7 deg.
         assert abs(item.x - w[8] * 1e7) <= 1.0 and abs(item.y - w[9] * 1e7) <= 1.0
         assert item.z == pytest.approx(w[10], abs=1e-4)
-        assert item.param1 == pytest.approx(w[4]) and item.param2 == pytest.approx(w[5])
+        # ArduPilot stores no acceptance radius (param2): it reads back 0, as on ArduCopter.
+        param2 = 0.0 if flavour == "ardupilot" else w[5]
+        assert item.param1 == pytest.approx(w[4]) and item.param2 == pytest.approx(param2)
 
 
 def _download(addr: tuple[str, int]) -> list[Any]:
