@@ -90,6 +90,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from gcs.commands import command_params
 from gcs.control import (
     ControlState,
     PathController,
@@ -147,6 +148,18 @@ _SAMPLE_MODES = ("hover", "land")
 _LAND_FROM_M = 1.0
 _ARMED = int(M.MAV_MODE_FLAG_SAFETY_ARMED)
 _ON_GROUND = int(M.MAV_LANDED_STATE_ON_GROUND)
+# STATUSTEXT of a vehicle that will not arm yet (ArduPilot "PreArm: ..." / "Arm: ...", PX4
+# "Preflight Fail: ...").
+_PREARM_PREFIXES = ("PreArm:", "Arm:", "Preflight Fail", "Preflight fail")
+# Ground speed under this (and altitude under ground_alt_m) counts as sitting still, m/s.
+_STILL_M_S = 0.3
+_ACCEPTED = int(M.MAV_RESULT_ACCEPTED)
+_FORCE = 21196.0  # COMPONENT_ARM_DISARM param2: force (common.xml)
+_REFUSED = (
+    int(M.MAV_RESULT_DENIED),
+    int(M.MAV_RESULT_FAILED),
+    int(M.MAV_RESULT_TEMPORARILY_REJECTED),
+)
 
 
 # ---- plans -----------------------------------------------------------------------------------
@@ -341,6 +354,10 @@ class FlySettings:
     command_timeout_s: float = 1.0  # per COMMAND_LONG attempt
     command_attempts: int = 4
     takeoff_timeout_s: float = 60.0
+    # A vehicle just booted refuses to arm until its estimator has settled (ArduCopter SITL:
+    # about 40 s at speed-up 1): the loop retries until this much vehicle time has passed.
+    arm_timeout_s: float = 120.0
+    arm_retry_s: float = 2.0
     # More than the vehicle's 1 s (PX4 requires a stream > 1 s before OFFBOARD).
     prestream_s: float = 1.5
     alt_tolerance_m: float = 0.5
@@ -352,6 +369,10 @@ class FlySettings:
     resume_timeout_s: float = 60.0  # how long to wait for the link to come back
     flight_timeout_s: float = 1800.0
     land_timeout_s: float = 120.0
+    # Landed: EXTENDED_SYS_STATE says on the ground, or the vehicle sits below ground_alt_m
+    # and still for ground_still_s (ArduCopter in ground wind may never report a landing).
+    ground_alt_m: float = 0.3
+    ground_still_s: float = 3.0
     # A hover sample's dwell counts only while this close to the sample point (horizontally)
     # and to the sample altitude; landing to sample, the approach settles this close first.
     sample_tolerance_m: float = 0.5
@@ -383,6 +404,8 @@ class FlySettings:
             "discovery_timeout_s",
             "command_timeout_s",
             "takeoff_timeout_s",
+            "arm_timeout_s",
+            "arm_retry_s",
             "alt_tolerance_m",
             "alt_gain_1_s",
             "max_vz_m_s",
@@ -391,6 +414,8 @@ class FlySettings:
             "resume_timeout_s",
             "flight_timeout_s",
             "land_timeout_s",
+            "ground_alt_m",
+            "ground_still_s",
             "sample_tolerance_m",
             "sample_alt_tolerance_m",
             "sample_timeout_s",
@@ -578,6 +603,9 @@ class _Flight:
     prestream_start_s: float | None = None
     samples: list[FlightSample] = field(default_factory=list)
     notices: list[Notice] = field(default_factory=list)
+    arm_refusals: list[str] = field(default_factory=list)  # the vehicle's pre-arm reasons
+    arm_refusals_noted: bool = False
+    still_since_t_s: float | None = None  # vehicle time since it sits low and still
     auto_events: list[WaypointEvent] = field(default_factory=list)
     acks: dict[int, asyncio.Future[int]] = field(default_factory=dict)
     waiter: asyncio.Future[None] | None = None
@@ -659,8 +687,14 @@ class _Flight:
             self.landed_state = int(msg.landed_state)
             self._wake()
         elif kind == "STATUSTEXT":
-            text = bytes(msg.text, "latin-1") if isinstance(msg.text, str) else bytes(msg.text)
-            self.note("vehicle: " + text.rstrip(b"\0").decode("utf-8", "replace"))
+            raw = bytes(msg.text, "latin-1") if isinstance(msg.text, str) else bytes(msg.text)
+            text = raw.rstrip(b"\0").decode("utf-8", "replace")
+            if text.startswith(_PREARM_PREFIXES):
+                if text not in self.arm_refusals:  # a refusal repeats every few seconds
+                    self.arm_refusals.append(text)
+                    self.note("vehicle: " + text)
+            else:
+                self.note("vehicle: " + text)
         elif kind == "MISSION_CURRENT" and self.phase == "auto":
             self._observe_samples(int(msg.seq))
         elif kind == "MISSION_ITEM_REACHED" and self.phase == "auto":
@@ -684,6 +718,15 @@ class _Flight:
         elif event.kind == "recovered":
             self.lost = False
             self.note("link recovered")
+        elif event.kind == "closed":
+            self.lost = True
+            self.lost_clock_s = self.link.clock()
+            if self.stop is None:
+                self.stop = _Abort(
+                    "link-lost",
+                    f"vehicle {self.plan.sysid} closed the link (crashed or rebooted?) during "
+                    f"{self.phase}; its failsafe acts if it is still flying",
+                )
         self._wake()
 
     def _check_mode(self) -> None:
@@ -745,6 +788,12 @@ class _Flight:
         self.pos_n_e_m = pos
         self.alt_m = msg.relative_alt / 1000.0
         self.amsl_m = msg.alt / 1000.0
+        speed_m_s = math.sqrt(msg.vx**2 + msg.vy**2 + msg.vz**2) / 100.0
+        still = self.alt_m < self.settings.ground_alt_m and speed_m_s < _STILL_M_S
+        if not still:
+            self.still_since_t_s = None
+        elif self.still_since_t_s is None:
+            self.still_since_t_s = t
         if self.phase == "prestream" and not self.lost:
             self._send_velocity(t, (0.0, 0.0), now_s)
         elif self.phase == "track" and not self.lost:
@@ -1066,6 +1115,17 @@ class _Flight:
             finally:
                 self.waiter = None
 
+    async def pause(
+        self, duration_s: float, what: str, *, until: Callable[[], bool] | None = None
+    ) -> None:
+        """Wait `duration_s` of vehicle time (the link's clock), or less once `until` holds."""
+        end_s = self.link.clock() + duration_s
+        await self.wait(
+            lambda: self.link.clock() >= end_s or (until is not None and until()),
+            duration_s + 5.0,
+            what,
+        )
+
     async def command(
         self,
         command: int,
@@ -1075,9 +1135,7 @@ class _Flight:
         accept: tuple[int, ...] = (int(M.MAV_RESULT_ACCEPTED),),
         attempts: int | None = None,
     ) -> int:
-        p = [math.nan] * 7
-        for i, v in enumerate(params):
-            p[i] = v
+        p = command_params(command, params)
         loop = asyncio.get_running_loop()
         s = self.settings
         result = -1
@@ -1103,6 +1161,21 @@ class _Flight:
             # "Not now" (e.g. OFFBOARD before the vehicle saw a fresh setpoint stream): give it
             # a quarter of a command timeout of vehicle time before asking again.
             await asyncio.sleep(s.command_timeout_s / 4 / self.link.time_scale)
+        if self.stop is not None:  # e.g. the vehicle closed the link meanwhile
+            raise self.stop
+        if result == -1:
+            silent_s = (
+                self.link.clock() - self.last_heartbeat_clock_s
+                if self.last_heartbeat_clock_s is not None
+                else math.inf
+            )
+            if self.lost or silent_s > 2 * s.command_timeout_s:
+                raise _Abort(
+                    "link-lost",
+                    f"vehicle {self.plan.sysid} stopped answering during {what} (no "
+                    f"COMMAND_ACK, no heartbeat for {silent_s:.1f} s): crashed, rebooted or "
+                    "out of radio range?",
+                )
         name = (
             M.enums["MAV_RESULT"][result].name
             if result in M.enums["MAV_RESULT"]
@@ -1110,11 +1183,17 @@ class _Flight:
         )
         raise _Abort("failed", f"{what} refused by vehicle {self.plan.sysid}: {name}")
 
-    async def set_mode(self, px4: tuple[int, int], ap: int, what: str) -> None:
+    async def set_mode(
+        self, px4: tuple[int, int], ap: int, what: str, *, accept_refusal: bool = False
+    ) -> int:
+        """DO_SET_MODE; returns the MAV_RESULT (a refusal raises unless `accept_refusal`)."""
+        accept = (_ACCEPTED, *_REFUSED) if accept_refusal else (_ACCEPTED,)
         if self.flavour == "ardupilot":
-            await self.command(M.MAV_CMD_DO_SET_MODE, (_CUSTOM, float(ap)), what)
-        else:
-            await self.command(M.MAV_CMD_DO_SET_MODE, (_CUSTOM, float(px4[0]), float(px4[1])), what)
+            return await self.command(M.MAV_CMD_DO_SET_MODE, (_CUSTOM, float(ap)), what,
+                                      accept=accept)
+        return await self.command(
+            M.MAV_CMD_DO_SET_MODE, (_CUSTOM, float(px4[0]), float(px4[1])), what, accept=accept
+        )
 
     # ---- the phases ----
 
@@ -1167,6 +1246,12 @@ class _Flight:
         else:
             await self._fly_offboard()
 
+    def here_deg(self) -> tuple[float, float]:
+        """(latitude, longitude) of the last position, degrees (the frame origin before one)."""
+        n, e = self.pos_n_e_m if self.pos_n_e_m is not None else (0.0, 0.0)
+        lon, lat = self.plan.georef.point_to_geo(e, n)
+        return lat, lon
+
     def airborne(self) -> bool:
         return self.armed and self.alt_m > self.settings.alt_tolerance_m and (
             self.landed_state != _ON_GROUND
@@ -1177,24 +1262,59 @@ class _Flight:
         if self.airborne():
             self.note(f"already in the air at {self.alt_m:.1f} m ({self.mode_name()}): taking over")
             return
-        if self.flavour == "ardupilot":
-            await self.set_mode((0, 0), _AP_GUIDED, "GUIDED mode")
         await self._climb_out(suspendable=False)
+
+    async def arm(self) -> None:
+        """(ArduPilot: GUIDED first) arm, retrying while the vehicle is not armable yet (its
+        pre-arm reasons noted as they arrive) for up to ``arm_timeout_s`` of vehicle time."""
+        s = self.settings
+        start_s = self.link.clock()
+        while True:
+            try:
+                if self.flavour == "ardupilot" and not self.in_offboard():
+                    mode = await self.set_mode((0, 0), _AP_GUIDED, "GUIDED mode",
+                                               accept_refusal=True)
+                    if mode == _ACCEPTED:
+                        await self.wait(self.in_offboard, 5.0, "vehicle reports GUIDED")
+                if self.flavour != "ardupilot" or self.in_offboard():
+                    result = await self.command(
+                        M.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), "arm", accept=(_ACCEPTED, *_REFUSED)
+                    )
+                    if result == _ACCEPTED:
+                        await self.wait(lambda: self.armed, 5.0, "armed")
+                        return
+            except _Abort:
+                if self.lost or self.heartbeats == 0:
+                    raise
+            waited_s = self.link.clock() - start_s
+            if waited_s + s.arm_retry_s > s.arm_timeout_s:
+                reasons = "; ".join(self.arm_refusals[-4:]) or "no reason given"
+                raise _Abort(
+                    "failed",
+                    f"vehicle {self.plan.sysid} not armable within --arm-timeout-s "
+                    f"{s.arm_timeout_s:g} s of vehicle time ({reasons}); fix what it reports "
+                    "(GPS, EKF, calibration), or wait longer",
+                )
+            if not self.arm_refusals_noted:
+                self.note(f"not armable yet: waiting up to {s.arm_timeout_s:g} s")
+                self.arm_refusals_noted = True
+            await self.pause(s.arm_retry_s, "arm retry")
 
     async def _climb_out(self, *, suspendable: bool) -> None:
         """Arm if disarmed, MAV_CMD_NAV_TAKEOFF to the plan's altitude (ArduPilot: already in
         GUIDED) and wait until there."""
         s = self.settings
         if not self.armed:
-            await self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), "arm")
+            await self.arm()
         # PX4 takes param7 as AMSL: home AMSL + the plan's height above home.
         alt = (
             self.plan.alt_m
             if self.flavour == "ardupilot"
             else self.amsl_m - self.alt_m + self.plan.alt_m
         )
+        lat, lon = self.here_deg()
         await self.command(
-            M.MAV_CMD_NAV_TAKEOFF, (0.0, 0.0, 0.0, math.nan, math.nan, math.nan, alt), "take-off"
+            M.MAV_CMD_NAV_TAKEOFF, (0.0, 0.0, 0.0, math.nan, lat, lon, alt), "take-off"
         )
         self.note(f"taking off to {self.plan.alt_m:g} m")
         await self.wait(
@@ -1430,26 +1550,40 @@ class _Flight:
             f"{done.rms_error_m:.2f} m RMS ({done.max_error_m:.2f} m max) from the point"
         )
 
+    def on_ground(self) -> bool:
+        """Landed: the vehicle says so, or it has sat low and still for ``ground_still_s``."""
+        if self.landed_state == _ON_GROUND or (self.alt_m < 0.2 and not self.armed):
+            return True
+        still = self.still_since_t_s
+        return still is not None and (self.t_s or still) - still >= self.settings.ground_still_s
+
     async def _wait_landed(self) -> None:
+        """Until on the ground, then disarmed: by itself, or by us when it does not."""
         s = self.settings
-        await self.wait(
-            lambda: self.landed_state == _ON_GROUND or (self.alt_m < 0.2 and not self.armed),
-            s.land_timeout_s,
-            "landing",
-        )
+        await self.wait(self.on_ground, s.land_timeout_s, "landing")
         self.landed_t_s = self.t_s
+        # The vehicle's own auto-disarm gets a moment (ArduCopter: about 1-2 s after touch-down).
+        await self.pause(s.ground_still_s, "auto-disarm", until=lambda: not self.armed)
         if self.armed:
-            await self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,), "disarm")
-        await self.wait(lambda: not self.armed, 10.0, "disarmed")
-        self.note("landed and disarmed")
+            # ArduCopter refuses a plain disarm while it believes it flies; it sits on the
+            # ground by the rule above, so the spec's force value (21196) is safe here.
+            result = await self.command(
+                M.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,), "disarm", accept=(_ACCEPTED, *_REFUSED)
+            )
+            how = "disarmed by us"
+            if result != _ACCEPTED:
+                await self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, _FORCE), "force disarm")
+                how = "it refused a disarm (not sure it had landed): force-disarmed by us"
+            await self.wait(lambda: not self.armed, 10.0, "disarmed")
+            self.note(f"landed; the vehicle did not disarm by itself: {how}")
+        else:
+            self.note("landed and disarmed (by the vehicle itself)")
 
     async def _fly_auto(self) -> None:
         s = self.settings
         self.takeoff_t_s = self.t_s
         self.phase = "auto"
-        if self.flavour == "ardupilot":
-            await self.set_mode((0, 0), _AP_GUIDED, "GUIDED mode")
-        await self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), "arm")
+        await self.arm()
         await self.command(M.MAV_CMD_MISSION_START, (0.0, 0.0), "mission start")
         self.tracking_t_s = self.t_s
         self.note("flying the mission in AUTO")
@@ -1465,13 +1599,7 @@ class _Flight:
             self.visit = None
         self.done = True
         self.phase = "land"
-        await self.wait(
-            lambda: self.landed_state == _ON_GROUND and not self.armed,
-            s.land_timeout_s,
-            "mission landing",
-        )
-        self.landed_t_s = self.t_s
-        self.note("landed and disarmed")
+        await self._wait_landed()
 
     async def hold_and_land(self) -> None:
         """Ctrl-C: stop setpoints, hold, then land where it is (bounded, best effort)."""
@@ -1486,7 +1614,7 @@ class _Flight:
                 if self.flavour == "ardupilot"
                 else (_CUSTOM, float(_PX4_HOLD[0]), float(_PX4_HOLD[1])),
             ),
-            (M.MAV_CMD_NAV_LAND, (0.0, 0.0, 0.0, math.nan, math.nan, math.nan, 0.0)),
+            (M.MAV_CMD_NAV_LAND, (0.0, 0.0, 0.0, math.nan, *self.here_deg(), 0.0)),
         ):
             try:
                 await self.command(cmd[0], cmd[1], "hold/land", attempts=2)

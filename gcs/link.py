@@ -246,7 +246,8 @@ class VehicleInfo:
 
 @dataclass(frozen=True, slots=True)
 class LinkEvent:
-    """kind: found | lost | recovered (vehicles), heartbeat_withheld | heartbeat_resumed."""
+    """kind: found | lost | recovered | closed (vehicles; closed: a stream link's peer hung up),
+    heartbeat_withheld | heartbeat_resumed."""
 
     kind: str
     now_s: float
@@ -817,6 +818,12 @@ class LinkCore:
                 self.counters.listener_errors += 1
                 log.exception("event listener failed on %s", event.kind)
 
+    def peer_closed(self, now_s: float) -> None:
+        """The stream (TCP) link's other end hung up: every vehicle heard on it is gone."""
+        for vehicle in self._vehicles.values():
+            vehicle.lost = True
+            self._event(LinkEvent("closed", now_s, vehicle.sysid, vehicle.compid))
+
     # ---- timers ------------------------------------------------------------------------------
 
     def kick(self, now_s: float) -> None:
@@ -1092,6 +1099,7 @@ class MavlinkLink:
             data = await reader.read(65536)
             if not data:
                 log.warning("link %s: connection closed by the peer", self.url)
+                self.core.peer_closed(self.clock())
                 return
             self._on_data(data, None)
 
