@@ -147,6 +147,27 @@ _FORCE_DISARM_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: force
 
 _CmdResult = tuple[int, "Callable[[], None] | None"]
 
+#: What each flavour does unless told otherwise, measured on the real autopilot where it could be
+#: (README, "What the simulator models"): ArduCopter 4.7 SITL stores at most 650 mission items
+#: and becomes armable about 40 s after boot; its SITL's notes say an upload right after boot
+#: can get NO_SPACE "for a few seconds" (not reproduced by us: 2 s is our guess).
+FLAVOUR_DEFAULTS: dict[str, dict[str, float]] = {
+    "px4": {"mission_capacity_items": 1000, "ekf_settle_s": 0.0, "mission_ready_s": 0.0},
+    "ardupilot": {"mission_capacity_items": 650, "ekf_settle_s": 40.0, "mission_ready_s": 2.0},
+}
+# A NaN in these COMMAND_LONG params (0-based) aborted ArduCopter SITL with a floating-point
+# exception in at least one of three runs (it converts them to integers; README, "What the
+# simulator models"). Not in the list, such as NAV_LAND's, survived every run.
+_AP_INTEGER_PARAMS: dict[int, tuple[int, ...]] = {
+    M.MAV_CMD_SET_MESSAGE_INTERVAL: (0, 1, 2),
+    M.MAV_CMD_GET_MESSAGE_INTERVAL: (0,),
+    M.MAV_CMD_REQUEST_MESSAGE: (0,),
+    M.MAV_CMD_COMPONENT_ARM_DISARM: (0,),
+    M.MAV_CMD_DO_SET_MODE: (0, 1),
+    M.MAV_CMD_NAV_TAKEOFF: (2,),
+    M.MAV_CMD_MISSION_START: (0, 1),
+}
+
 # Mission NAV commands the executor flies; anything else is skipped.
 _FLOWN_NAV = (
     M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_UNLIM, M.MAV_CMD_NAV_LOITER_TIME,
@@ -195,6 +216,13 @@ class AutopilotSettings:
     stream_overrides_s: tuple[tuple[int, float | None], ...] = ()
     drift_events: tuple[DriftEvent, ...] = ()
     mission_capacity_items: int = 1000  # per mission type; a larger MISSION_COUNT gets NO_SPACE
+    mission_ready_s: float = 0.0  # a MISSION_COUNT before this sim time gets NO_SPACE
+    # Not armable (arming FAILED with pre-arm STATUSTEXTs, GUIDED refused) until the estimator
+    # has a position this long after boot (ArduCopter 4.7 SITL: about 40 s).
+    ekf_settle_s: float = 0.0
+    # False: the landing is never detected (ArduCopter in ground wind): no auto-disarm, the
+    # landed state stays "in air" and a plain disarm is refused; only a forced one works.
+    land_detect: bool = True
     endurance_s: float = 3600.0  # armed time from a full battery to an empty one
     battery_swap_s: float = 0.0  # disarmed on the ground this long: a full battery (0: never)
 
@@ -206,6 +234,8 @@ class AutopilotSettings:
                 f"gcs_loss_action={self.gcs_loss_action!r} must be 'rtl', 'hold' or 'none'")
         if not 1 <= self.sysid <= 255:
             raise ValueError(f"sysid={self.sysid} must be within 1..255")
+        if not (math.isfinite(self.ekf_settle_s) and self.ekf_settle_s >= 0):
+            raise ValueError(f"ekf_settle_s={self.ekf_settle_s} must be a finite number >= 0")
         for name in ("gcs_loss_timeout_s", "offboard_loss_timeout_s", "guided_timeout_s",
                      "acceptance_radius_m", "cruise_speed_m_s", "takeoff_alt_m", "rtl_alt_m",
                      "position_gain_1_s", "wind_estimate_tau_s", "endurance_s"):
@@ -277,6 +307,7 @@ class Autopilot:
         self._px4 = settings.flavour == "px4"
         self._rng = random.Random(seed)
         self.now_s = 0.0
+        self.crashed: str | None = None  # why the (ArduPilot) process would have died
         self.counters = AutopilotCounters()
         self.armed = False
         self.mode = Mode.HOLD if self._px4 else Mode.MANUAL
@@ -355,8 +386,14 @@ class Autopilot:
             self._sp_last_s = self.now_s
         self._send_heartbeat()
 
+    def _estimator_ready(self) -> bool:
+        return self.now_s >= self.settings.ekf_settle_s
+
     def _request_mode(self, mode: Mode) -> int:
         """Mode change asked by a GCS; returns a MAV_RESULT."""
+        if mode == Mode.OFFBOARD and not self._px4 and not self._estimator_ready():
+            self._statustext(M.MAV_SEVERITY_WARNING, "Mode change failed: requires position")
+            return int(M.MAV_RESULT_FAILED)
         if mode == Mode.OFFBOARD and self._px4 and not self._offboard_stream_ok():
             self._statustext(M.MAV_SEVERITY_WARNING, "Offboard denied: no setpoint stream")
             return int(M.MAV_RESULT_TEMPORARILY_REJECTED)
@@ -434,6 +471,12 @@ class Autopilot:
 
     def _dispatch(self, cmd: _Cmd, msg: Any) -> None:
         self.counters.commands += 1
+        if not self._px4 and any(math.isnan(cmd.params[i])
+                                 for i in _AP_INTEGER_PARAMS.get(cmd.command, ())):
+            self.crashed = (f"Floating point exception - aborting (NaN in an integer param of "
+                            f"command {cmd.command})")
+            _log.error("sysid %d: %s", self.settings.sysid, self.crashed)
+            return
         handler = self._commands.get(cmd.command)
         after: Callable[[], None] | None = None
         if handler is None:
@@ -449,6 +492,9 @@ class Autopilot:
     # ------------------------------------------------------------------ commands
     def _cmd_arm(self, cmd: _Cmd) -> _CmdResult:
         p1, p2 = cmd.params[0], cmd.params[1]
+        if p1 == 1.0 and not self.armed and not self._estimator_ready():
+            self._statustext(M.MAV_SEVERITY_CRITICAL, "Arm: Need Position Estimate")
+            return int(M.MAV_RESULT_FAILED), None
         if p1 == 1.0:
             if not self.armed:
                 self.armed = True
@@ -460,7 +506,8 @@ class Autopilot:
                 self._send_heartbeat()
             return int(M.MAV_RESULT_ACCEPTED), None
         if p1 == 0.0:
-            if self.in_air and p2 != _FORCE_DISARM_MAGIC:
+            undetected = not self.settings.land_detect and self.armed
+            if (self.in_air or undetected) and p2 != _FORCE_DISARM_MAGIC:
                 self._statustext(M.MAV_SEVERITY_WARNING, "Disarm denied: in air")
                 return int(M.MAV_RESULT_DENIED), None
             self._disarm("Disarmed")
@@ -1048,6 +1095,8 @@ class Autopilot:
     def _auto_disarm(self) -> None:
         if not (self.armed and self.kin.on_ground and self._land_since_s is not None):
             return
+        if not self.settings.land_detect:
+            return
         landing = self.mode in (Mode.LAND, Mode.RTL) or (
             self.mode == Mode.MISSION and self._run.phase == "descend") or self._mission_complete
         if landing and self.now_s - self._land_since_s >= self.settings.auto_disarm_after_land_s:
@@ -1112,7 +1161,7 @@ class Autopilot:
                                                     self._landed_state())
 
     def _landed_state(self) -> int:
-        if self.kin.on_ground:
+        if self.kin.on_ground and (self.settings.land_detect or not self.armed):
             landed = M.MAV_LANDED_STATE_ON_GROUND
         elif self.mode == Mode.TAKEOFF:
             landed = M.MAV_LANDED_STATE_TAKEOFF
@@ -1240,7 +1289,8 @@ def _default_store_factory(settings: AutopilotSettings) -> StoreFactory:
         from sitl_harness import mission_store
 
         config = mission_store.MissionStoreConfig.for_flavour(
-            settings.flavour, capacity_items=settings.mission_capacity_items)
+            settings.flavour, capacity_items=settings.mission_capacity_items,
+            ready_after_s=settings.mission_ready_s)
         store: MissionStoreLike = mission_store.MissionStore(
             config, sysid=settings.sysid, compid=settings.compid, send=send, home=home,
             on_set_current=on_set_current, on_mission_changed=on_mission_changed)

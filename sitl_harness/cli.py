@@ -225,8 +225,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--position-rate-hz", default=None,
                    help="GLOBAL_POSITION_INT / LOCAL_POSITION_NED rate (default 5 Hz)")
     p.add_argument("--physics-hz", default="50", help="physics steps per sim second")
-    p.add_argument("--mission-capacity", default="1000",
-                   help="mission items the vehicle holds per type (more: MAV_MISSION_NO_SPACE)")
+    p.add_argument("--mission-capacity", default=None,
+                   help="mission items the vehicle holds per type (more: MAV_MISSION_NO_SPACE; "
+                   "default 1000 for px4, 650 for ardupilot as ArduCopter 4.7 SITL)")
+    p.add_argument("--mission-ready-s", default=None,
+                   help="uploads get MAV_MISSION_NO_SPACE until this long after boot (default 0 "
+                   "for px4, 2 for ardupilot)")
+    p.add_argument("--ekf-settle-s", default=None,
+                   help="not armable until this long after boot (default 0 for px4, 40 for "
+                   "ardupilot as ArduCopter 4.7 SITL)")
+    p.add_argument("--no-land-detect", action="store_true",
+                   help="never detect a landing (ArduCopter in ground wind): no auto-disarm, "
+                   "a plain disarm is refused")
     p.add_argument("--endurance-s", default="3600",
                    help="armed seconds from a full battery to an empty one")
     p.add_argument("--battery-swap-s", default="0",
@@ -301,7 +311,13 @@ def parse_settings(argv: Sequence[str]) -> tuple[SimSettings, dict[str, object]]
                                   lo_open=True),
         drift_events=tuple(_parse_drift(d) for d in a.drift),
         stream_overrides_s=overrides,
-        mission_capacity_items=_int("--mission-capacity", a.mission_capacity, 1, 65535),
+        mission_capacity_items=(None if a.mission_capacity is None else
+                                _int("--mission-capacity", a.mission_capacity, 1, 65535)),
+        mission_ready_s=(None if a.mission_ready_s is None else
+                         _float("--mission-ready-s", a.mission_ready_s, lo=0.0)),
+        ekf_settle_s=(None if a.ekf_settle_s is None else
+                      _float("--ekf-settle-s", a.ekf_settle_s, lo=0.0)),
+        land_detect=not a.no_land_detect,
         endurance_s=_float("--endurance-s", a.endurance_s, lo=0.0, lo_open=True),
         battery_swap_s=_float("--battery-swap-s", a.battery_swap_s, lo=0.0),
         wind_steps=_parse_wind_steps(a.wind_step),

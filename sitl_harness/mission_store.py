@@ -133,12 +133,16 @@ class MissionStoreConfig:
     rerequest_interval_s: re-request a missing item after this long (PX4: 250 ms).
     abort_after_s: a transfer self-cancels after this much time without progress
         (PX4 5 s, ArduPilot 8 s; `for_flavour` gives the flavour's default).
+    ready_after_s: a MISSION_COUNT before this sim time (since boot) gets NO_SPACE, as an
+        ArduCopter whose storage is not ready yet (its SITL: "for a few seconds" after boot;
+        `for_flavour`: 2 s for ardupilot).
     """
 
     flavour: str = "px4"
     capacity_items: int = 1000
     rerequest_interval_s: float = 0.25
     abort_after_s: float = 5.0
+    ready_after_s: float = 0.0
 
     def __post_init__(self) -> None:
         if self.flavour not in FLAVOURS:
@@ -159,7 +163,9 @@ class MissionStoreConfig:
         """The flavour's defaults (abort after 5 s for px4, 8 s for ardupilot), then `changes`."""
         # PX4 mavlink_mission aborts after 5 s; ArduPilot's MissionItemProtocol after 8 s.
         abort_after_s = 8.0 if flavour == "ardupilot" else 5.0
-        return replace(cls(flavour=flavour, abort_after_s=abort_after_s), **changes)
+        ready_after_s = 2.0 if flavour == "ardupilot" else 0.0
+        return replace(cls(flavour=flavour, abort_after_s=abort_after_s,
+                           ready_after_s=ready_after_s), **changes)
 
 
 class State(enum.Enum):
@@ -333,6 +339,11 @@ class MissionStore:
             return
         if mission_type not in MISSION_TYPES:
             self._ack(sender, mavlink2.MAV_MISSION_UNSUPPORTED, mission_type)
+            return
+        if now_s < self.config.ready_after_s:
+            log.warning("MISSION_COUNT at %.1f s, storage not ready: NO_SPACE", now_s)
+            self.counters["rejected"] += 1
+            self._ack(sender, mavlink2.MAV_MISSION_NO_SPACE, mission_type)
             return
         if count > self.config.capacity_items:
             log.warning("MISSION_COUNT %d > capacity %d: NO_SPACE", count,

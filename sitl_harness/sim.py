@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from sitl_harness.autopilot import Autopilot, AutopilotSettings
+from sitl_harness.autopilot import FLAVOUR_DEFAULTS, Autopilot, AutopilotSettings
 from sitl_harness.faults import FaultInjector, FaultSettings
 from sitl_harness.physics import (
     DriftEvent,
@@ -113,7 +113,10 @@ class SimSettings:
     gcs_loss_timeout_s: float = 5.0
     drift_events: tuple[DriftEvent, ...] = ()
     stream_overrides_s: tuple[tuple[int, float | None], ...] = ()
-    mission_capacity_items: int = 1000
+    mission_capacity_items: int | None = None  # None: the flavour's (FLAVOUR_DEFAULTS)
+    ekf_settle_s: float | None = None  # None: the flavour's (ArduPilot 40 s, PX4 0)
+    mission_ready_s: float | None = None  # None: the flavour's (ArduPilot 2 s, PX4 0)
+    land_detect: bool = True  # False: landings go undetected (ArduCopter in ground wind)
     endurance_s: float = 3600.0
     battery_swap_s: float = 0.0
     wind_steps: tuple[WindStep, ...] = ()  # in increasing time order
@@ -139,12 +142,19 @@ class SimSettings:
 
     def autopilot_settings(self, index: int) -> AutopilotSettings:
         """Autopilot settings of vehicle ``index``."""
+        defaults = FLAVOUR_DEFAULTS[self.flavour]
+        capacity = (self.mission_capacity_items if self.mission_capacity_items is not None
+                    else int(defaults["mission_capacity_items"]))
+        settle_s = self.ekf_settle_s if self.ekf_settle_s is not None else defaults["ekf_settle_s"]
+        ready_s = (self.mission_ready_s if self.mission_ready_s is not None
+                   else defaults["mission_ready_s"])
         return AutopilotSettings(
             flavour=self.flavour, sysid=self.sysid_base + index, compid=1,
             gcs_loss_action=self.gcs_loss_action, gcs_loss_timeout_s=self.gcs_loss_timeout_s,
             drift_events=self.drift_events, stream_overrides_s=self.stream_overrides_s,
-            mission_capacity_items=self.mission_capacity_items, endurance_s=self.endurance_s,
-            battery_swap_s=self.battery_swap_s)
+            mission_capacity_items=capacity, mission_ready_s=ready_s, ekf_settle_s=settle_s,
+            land_detect=self.land_detect,
+            endurance_s=self.endurance_s, battery_swap_s=self.battery_swap_s)
 
 
 class SimVehicle:
@@ -216,6 +226,11 @@ class SimVehicle:
         for data in self.fault_in.pop_due(self.now_s):
             for msg in self.codec.decode(data):
                 self.autopilot.handle(msg, self.now_s)
+                if self.autopilot.crashed is not None:  # as the real process would abort
+                    self.failed = True
+                    _log.error("sysid %d: crashed at %.3f s: %s; silent from now on",
+                               self.sysid, self.now_s, self.autopilot.crashed)
+                    return
 
     def deliver(self, data: bytes) -> None:
         """A datagram arrived now (sim time); a failed vehicle, or one whose radio is out,

@@ -137,6 +137,8 @@ def result_of(op: Upload | Download | Clear) -> TransferResult:
 
 
 def store(flavour: str = "px4", **config: Any) -> Callable[[Sim], MissionStore]:
+    config.setdefault("ready_after_s", 0.0)  # a booted vehicle
+
     def make(sim: Sim) -> MissionStore:
         return MissionStore(MissionStoreConfig.for_flavour(flavour, **config), sysid=VEHICLE[0],
                             compid=VEHICLE[1], send=sim.vehicle_send,

@@ -116,8 +116,9 @@ class MemoryGcs:
         self.raw.clear()
 
     def command(self, command: int, *params: float, target_system: int | None = None) -> int:
-        """COMMAND_LONG; returns the ACK's result (-1 when no ACK came)."""
-        p = [*params, *([NAN] * (7 - len(params)))]
+        """COMMAND_LONG, unused params 0 (as the definitions want); returns the ACK's result
+        (-1 when no ACK came)."""
+        p = [*params, *([0.0] * (7 - len(params)))]
         before = len(self.of_type("COMMAND_ACK"))
         self.send(mavlink2.MAVLink_command_long_message(
             self.target if target_system is None else target_system, 1, command, 0, *p))
@@ -195,7 +196,12 @@ class MemoryGcs:
 
 
 def make_sim(**changes: Any) -> Simulation:
-    """A simulation (by default one px4 vehicle, no wind) with settings changed by keyword."""
+    """A simulation (by default one px4 vehicle, no wind) with settings changed by keyword.
+
+    Its vehicles are booted: armable and ready for uploads at once, whatever the flavour (the
+    boot-time behaviour has tests of its own, which pass `ekf_settle_s` / `mission_ready_s`)."""
+    changes.setdefault("ekf_settle_s", 0.0)
+    changes.setdefault("mission_ready_s", 0.0)
     return Simulation(SimSettings(**changes), wall_clock_s=lambda: 1_700_000_000.0)
 
 

@@ -233,6 +233,8 @@ class Rig:
         self.ups = [Pipe(s, c, self.rng, up) for s, c in gcs_ids]
         self.changed: list[int] = []
         self.set_current: list[int] = []
+        # The protocol tests start at once; the boot-time NO_SPACE has a test of its own.
+        config.setdefault("ready_after_s", 0.0)
         self.store = MissionStore(
             MissionStoreConfig.for_flavour(flavour, **config), sysid=VEHICLE[0],
             compid=VEHICLE[1], send=lambda m: self.down.put(m, self.clock.now_s),
@@ -308,6 +310,8 @@ def test_flavour_defaults_and_bounds() -> None:
     assert MissionStoreConfig.for_flavour("px4").abort_after_s == 5.0
     assert MissionStoreConfig.for_flavour("ardupilot").abort_after_s == 8.0
     assert MissionStoreConfig.for_flavour("ardupilot", capacity_items=7).capacity_items == 7
+    assert MissionStoreConfig.for_flavour("ardupilot").ready_after_s == 2.0
+    assert MissionStoreConfig.for_flavour("px4").ready_after_s == 0.0
     assert MissionStoreConfig().rerequest_interval_s < 0.5  # "well under 0.5 s" (DESIGN.md)
     for bad in ({"flavour": "inav"}, {"capacity_items": 0}, {"capacity_items": 70000},
                 {"rerequest_interval_s": 0.0}, {"rerequest_interval_s": 6.0}):
@@ -911,6 +915,15 @@ def test_count_over_capacity_is_no_space_and_changes_nothing(flavour: str) -> No
     assert rig.upload(make_items(50)) == "ok"  # exactly at capacity is fine
 
 
+def test_ardupilot_just_booted_answers_no_space_until_its_storage_is_ready() -> None:
+    rig = Rig("ardupilot", ready_after_s=2.0)
+    rig.feed(mavlink2.MAVLink_mission_count_message(*VEHICLE, 3, 0))
+    assert rig.acks() == [mavlink2.MAV_MISSION_NO_SPACE] and not rig.store.busy
+    rig.down.poll(math.inf)
+    rig.clock.advance(2.0)
+    assert rig.upload(make_items(3)) == "ok"
+
+
 def test_count_with_unknown_mission_type_is_unsupported() -> None:
     rig = Rig("px4")
     rig.feed(mavlink2.MAVLink_mission_count_message(*VEHICLE, 3, 7))
@@ -1096,8 +1109,8 @@ def test_mission_id_is_deterministic_and_content_sensitive() -> None:
 
 def test_ardupilot_home_slot_follows_home_but_id_does_not() -> None:
     home = [HOME]
-    store = MissionStore(MissionStoreConfig.for_flavour("ardupilot"), sysid=1, compid=1,
-                         send=lambda m: None, home=lambda: home[0])
+    store = MissionStore(MissionStoreConfig.for_flavour("ardupilot", ready_after_s=0.0),
+                         sysid=1, compid=1, send=lambda m: None, home=lambda: home[0])
     store.handle(loopback(mavlink2.MAVLink_mission_count_message(1, 1, 3, 0)), 0.0)
     for it in make_items(3):
         store.handle(loopback(item_msg(it)), 0.0)

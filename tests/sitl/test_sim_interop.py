@@ -161,8 +161,9 @@ def test_mavproxy_wp_load(tmp_path: Path, flavour: str) -> None:
         "\t".join(f"{v:.7f}" if isinstance(v, float) else str(v) for v in w) + "\n"
         for w in wps))
     port = free_udp_port()
+    # MAVProxy's wp load does not retry the NO_SPACE of a just-booted ArduCopter.
     with SimProcess("--home", f"{HOME[0]},{HOME[1]}", "--listen-base", str(port), "--gcs",
-                    "none", "--flavour", flavour, cwd=tmp_path) as sim:
+                    "none", "--flavour", flavour, "--mission-ready-s", "0", cwd=tmp_path) as sim:
         log = (tmp_path / "mavproxy.log").open("w")
         proxy = subprocess.Popen(
             [exe, "--master", f"udpout:127.0.0.1:{port}", "--target-system", "1",
