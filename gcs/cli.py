@@ -594,6 +594,11 @@ def _add_fly_parser(sub: Any) -> None:
         "--upload", action="store_true",
         help="also upload (and verify) the mission before an offboard flight",
     )
+    p.add_argument(
+        "--arm-timeout-s", type=_positive, default=120.0,  # FlySettings.arm_timeout_s
+        help="wait this long (vehicle seconds) for a vehicle that is not armable yet, e.g. "
+        "just booted, showing its pre-arm reasons",
+    )
     p.add_argument("--report", type=Path, metavar="DIR", help="write metrics.json and pictures")
     _add_link_arguments(p)
     p.set_defaults(func=_cmd_fly)
@@ -639,7 +644,7 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     if not 2.0 <= args.rate_hz <= 50.0:
         raise InputError(f"--rate-hz {args.rate_hz:g} must be within 2..50 (target 20-50)")
     settings = FlySettings(controller=args.controller, position_rate_hz=args.rate_hz,
-                           upload=args.upload,
+                           upload=args.upload, arm_timeout_s=args.arm_timeout_s,
                            discovery_timeout_s=min(args.timeout_s, 10.0))
     lines = (_StatusLines([(p.sysid, p.name) for p in plans])
              if sys.stderr.isatty() and not args.json else None)

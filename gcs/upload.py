@@ -68,6 +68,10 @@ Progress = Callable[[int, str, float], None]
 # The backoff stops at 0.5 s: a vehicle drops a download after 5 s without a request, and with
 # 1.5 s steps a few lost requests in a row were enough for that at 20 % loss (seen in CI).
 LOSSY_LINK_POLICY = TimeoutPolicy(max_retries=12, max_timeout_s=0.5)
+# An ArduCopter just booted may refuse an upload with NO_SPACE before its storage is ready
+# ("for a few seconds", its SITL's notes): NO_SPACE is asked again once a second for this long
+# (vehicle time) before it counts as the mission being too large.
+NO_SPACE_RETRY_S = 5.0
 
 _ITEM_INT_FIELDS = ("seq", "frame", "command", "current", "autocontinue", "x", "y")
 _ITEM_FLOAT_FIELDS = ("param1", "param2", "param3", "param4", "z")
@@ -360,24 +364,35 @@ async def upload_and_verify(
     if problem is not None:
         return report("flavour", error=problem, flavour_used=used)
     rtt = RttEstimator()
-    try:
-        upload = Upload(
-            info.sysid,
-            info.compid,
-            MISSION,
-            job.items,
-            link.send_to(info.sysid),
-            policy,
-            rtt=rtt,
-            source_system=link.settings.sysid,
-            source_component=link.settings.compid,
+    first_s = link.clock()
+    while True:
+        try:
+            upload = Upload(
+                info.sysid,
+                info.compid,
+                MISSION,
+                job.items,
+                link.send_to(info.sysid),
+                policy,
+                rtt=rtt,
+                source_system=link.settings.sysid,
+                source_component=link.settings.compid,
+            )
+        except MissionValidationError as exc:
+            return report("upload", error=f"{job.name}: {exc}", flavour_used=used)
+        result = await link.run_transfer(
+            upload,
+            timeout_s=clock.remaining_s(timeout_s),
+            on_progress=lambda f: progress("upload", f),
         )
-    except MissionValidationError as exc:
-        return report("upload", error=f"{job.name}: {exc}", flavour_used=used)
-    result = await link.run_transfer(
-        upload, timeout_s=clock.remaining_s(timeout_s), on_progress=lambda f: progress("upload", f)
-    )
-    clock.retries += result.retries
+        clock.retries += result.retries
+        waited_s = link.clock() - first_s
+        if result.outcome is not Outcome.NO_SPACE or waited_s + 1.0 > NO_SPACE_RETRY_S:
+            break
+        log.info("vehicle %d: NO_SPACE %.1f s after the first try: asking again", job.sysid,
+                 waited_s)
+        clock.retries += 1
+        await asyncio.sleep(1.0 / link.time_scale)
     if not result.ok:
         error = result.message
         if result.outcome is Outcome.CANCELLED:
