@@ -30,6 +30,8 @@ from gcs.fly import FlightResult, FlyPlan, FlySettings, FlyStatus, fly, fly_flee
 from gcs.link import MavlinkLink
 from gcs.report import flight_metrics, write_report
 from tests.sitl.sim_process import SimProcess, free_udp_port
+from tests.support.ponds import plan_farm, plan_pond
+from tests.support.ponds import ring as _ring
 
 SPEEDUP = 20.0
 HOME = (27.535, -80.352)
@@ -38,29 +40,12 @@ GUST = ("--gust-m-s", "0.8", "--gust-tau-s", "2")
 RATE_HZ = 25
 
 
-def _ring(lat0: float, lon0: float, width_e_m: float, height_n_m: float) -> list[list[float]]:
-    """A rectangle from its south-west corner (degrees), as a GeoJSON ring."""
-    dlat = height_n_m / 111_000
-    dlon = width_e_m / (111_000 * math.cos(math.radians(lat0)))
-    return [[lon0, lat0], [lon0 + dlon, lat0], [lon0 + dlon, lat0 + dlat], [lon0, lat0 + dlat],
-            [lon0, lat0]]
-
-
 def _plan(tmp_path: Path, stem: str, rings: list[list[list[float]]], *plan_args: str) -> Path:
-    """Write a farm of these ponds (P1, P2, ...) and plan it, from HOME at 7 m and 5 m/s."""
-    farm = tmp_path / f"farm-{stem}.geojson"
-    farm.write_text(json.dumps({"type": "FeatureCollection", "features": [{
-        "type": "Feature", "properties": {"name": f"P{i + 1}"},
-        "geometry": {"type": "Polygon", "coordinates": [ring]}} for i, ring in enumerate(rings)]}))
-    out = tmp_path / f"plan-{stem}"
-    assert main(["plan", str(farm), "--speed-m-s", "5", "--alt-m", "7",
-                 "--home", f"{HOME[0]},{HOME[1]}", "--out", str(out), *plan_args]) == 0
-    return out / "plan.json"
+    return plan_farm(tmp_path, stem, rings, HOME, *plan_args)
 
 
 def _pond(tmp_path: Path, width_e_m: float, height_n_m: float, *plan_args: str) -> Path:
-    ring = _ring(HOME[0] + 0.0003, HOME[1] + 0.0003, width_e_m, height_n_m)
-    return _plan(tmp_path, f"{width_e_m:g}x{height_n_m:g}", [ring], "--swath-m", "10", *plan_args)
+    return plan_pond(tmp_path, HOME, width_e_m, height_n_m, *plan_args)
 
 
 @pytest.fixture

@@ -17,6 +17,7 @@ from typing import Any
 
 import pytest
 
+from gcs.ardupilot import stored_item
 from gcs.link import LinkSettings, MavlinkLink
 from gcs.mavlink import compare_items
 from gcs.mission import MissionItem
@@ -238,7 +239,7 @@ def test_ardupilot_upload_cut_mid_way_is_reported_as_a_partial_mission(tmp_path:
     assert second.differences  # the read-back found what differs
     # ArduPilot is not atomic: the vehicle holds new[:k] + old[k:], exactly what was reported.
     assert compare_items(new[:cut_at], back[:cut_at], flavour="ardupilot") == []
-    assert compare_items(old[cut_at:], back[cut_at:]) == []
+    assert compare_items([stored_item(it) for it in old[cut_at:]], back[cut_at:]) == []
 
 
 def test_ardupilot_upload_task_killed_mid_way_leaves_a_mix_the_read_back_catches(

@@ -1,0 +1,130 @@
+"""`haucs fly` on ArduCopter SITL, from the moment the autopilot boots to disarmed on the ground:
+the sliding-mode loop and AUTO, sampling by landing on the water, a radio cut mid-flight."""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from gcs.cli import main
+from gcs.fly import FlightResult, FlySettings, fly_fleet, load_fly_plans
+from gcs.link import MavlinkLink
+from gcs.report import flight_metrics
+from tests.ardupilot.conftest import SPEEDUP, StartSitl
+from tests.support.ponds import plan_pond
+from tests.support.radio import CuttableRadio
+
+HOME = (27.535, -80.352)
+WIND = {"SIM_WIND_SPD": 3.0, "SIM_WIND_DIR": 90.0}  # from the east, across the lines
+# Sampling by landing in AUTO (ArduCopter: carry on after a mission landing; no auto-disarm
+# during the dwell); the GCS failsafe on (RTL), as a field AUP has it.
+SAMPLING = {"MIS_OPTIONS": 4.0, "DISARM_DELAY": 0.0}
+GCS_FAILSAFE = {"FS_GCS_ENABLE": 1.0, "FS_GCS_TIMEOUT": 5.0}
+WALL_LIMIT_S = 240.0
+
+
+def _fly(url: str, plan_path: Path, **settings: Any) -> FlightResult:
+    async def run() -> FlightResult:
+        async with MavlinkLink(url, time_scale=SPEEDUP) as link:
+            (r,) = await fly_fleet(link, load_fly_plans(plan_path), FlySettings(**settings))
+            return r
+
+    return asyncio.run(asyncio.wait_for(run(), WALL_LIMIT_S))
+
+
+def _texts(r: FlightResult) -> list[str]:
+    return [n.text for n in r.notices]
+
+
+def _landed_well(r: FlightResult) -> dict[str, Any]:
+    m = flight_metrics(r)
+    print(r.controller, r.outcome, m["waypoints_reached"], "/", m["waypoints_total"], "RMS",
+          m["rms_cross_track_m"], "max", m["max_cross_track_m"], "flight", m["flight_time_s"])
+    assert r.outcome == "landed", (r.outcome, r.message, _texts(r)[-8:])
+    assert m["waypoints_reached"] == m["waypoints_total"]
+    assert any(t.startswith("landed") for t in _texts(r))
+    return m
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("controller", ["smc", "auto"])
+def test_fly_from_boot_to_disarmed(start_sitl: StartSitl, tmp_path: Path,
+                                   controller: str) -> None:
+    sitl = start_sitl(*HOME, params=WIND)
+    plan = plan_pond(tmp_path, HOME, 60, 40, "--flavour", "ardupilot")
+    r = _fly(sitl.endpoint, plan, controller=controller)
+    texts = _texts(r)
+    # It booted a moment ago: arming was refused with its reasons until the EKF had settled.
+    assert any(t.startswith("not armable yet") for t in texts), texts[:10]
+    assert any(t.startswith("vehicle: PreArm:") or t.startswith("vehicle: Arm:")
+               for t in texts), texts[:10]
+    m = _landed_well(r)
+    if controller == "smc":
+        assert m["rms_cross_track_m"] < 0.5 and m["max_cross_track_m"] < 1.5
+    assert sitl.alive()  # nothing we sent hurt it
+
+
+@pytest.mark.slow
+def test_the_cli_flies_it_too(start_sitl: StartSitl, tmp_path: Path,
+                              capsys: pytest.CaptureFixture[str]) -> None:
+    sitl = start_sitl(*HOME)
+    plan = plan_pond(tmp_path, HOME, 30, 20, "--flavour", "ardupilot")
+    capsys.readouterr()
+    code = main(["fly", str(plan), "--connect", sitl.endpoint, "--speedup", f"{SPEEDUP:g}",
+                 "--yes"])
+    out = capsys.readouterr()
+    assert code == 0, out.err
+    assert "landed" in out.out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("controller", ["smc", "auto"])
+def test_sampling_lands_on_the_water_and_takes_off_again(
+        start_sitl: StartSitl, tmp_path: Path, controller: str) -> None:
+    sitl = start_sitl(*HOME, params=SAMPLING)
+    plan = plan_pond(tmp_path, HOME, 60, 40, "--flavour", "ardupilot", "--mode", "sampling",
+                     "--sample", "land", "--dwell-s", "10")
+    r = _fly(sitl.endpoint, plan, controller=controller)
+    _landed_well(r)
+    (sample,) = r.pond_samples
+    print(f"{controller}: {sample.held_s:.1f} s on the water, touched down "
+          f"{sample.max_error_m:.2f} m from the point")
+    assert sample.held_s >= 9.0  # AUTO's NAV_DELAY is timed by the vehicle from its landing
+    assert sample.max_error_m < 5.0
+    # It stood on the water mid-mission and flew on: the final landing came after.
+    assert r.landed_t_s is not None and r.landed_t_s > sample.end_t_s
+
+
+@pytest.mark.slow
+def test_a_radio_cut_mid_flight_lets_the_failsafe_act_then_fly_resumes(
+        start_sitl: StartSitl, tmp_path: Path) -> None:
+    sitl = start_sitl(*HOME, params=GCS_FAILSAFE)
+    plan = plan_pond(tmp_path, HOME, 60, 40, "--flavour", "ardupilot")
+    host, port = sitl.endpoint.removeprefix("tcp:").rsplit(":", 1)
+
+    async def run() -> tuple[FlightResult, int]:
+        async with CuttableRadio(host, int(port)) as radio, MavlinkLink(
+                radio.url, time_scale=SPEEDUP) as link:
+            modes: list[int] = []
+            link.core.add_listener(
+                lambda m, _t: modes.append(int(m.custom_mode)) if m.get_type() == "HEARTBEAT"
+                else None, 1)
+
+            def on_status(st: Any) -> None:
+                if st.phase == "track" and not radio._cuts:
+                    radio.cut(st.t_s + 10.0, 9.0)  # 10 s into tracking, for 9 s
+
+            (r,) = await fly_fleet(link, load_fly_plans(plan), FlySettings(), on_status=on_status)
+            flown = [m for i, m in enumerate(modes) if i == 0 or m != modes[i - 1]]
+            print("modes", flown, "dropped", radio.dropped_bytes, "bytes")
+            assert 6 in flown[flown.index(4):]  # RTL: its own GCS failsafe acted
+            return r, radio.dropped_bytes
+
+    r, dropped = asyncio.run(asyncio.wait_for(run(), WALL_LIMIT_S))
+    assert dropped > 0
+    texts = _texts(r)
+    assert any("link lost" in t for t in texts) and any("link recovered" in t for t in texts)
+    _landed_well(r)

@@ -1,0 +1,1 @@
+"""Helpers shared by the test tiers (fast, simulator, real autopilot)."""
