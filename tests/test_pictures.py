@@ -4,6 +4,8 @@ renderer), not from the PNG bytes."""
 
 from __future__ import annotations
 
+import itertools
+import math
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -14,9 +16,12 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.transforms import Bbox
 
+from gcs.control import WaypointEvent
 from gcs.farm import load_farm
+from gcs.fly import FlightResult, FlightSample
 from gcs.planner import FarmPlan, PlanParams, plan_farm
 from gcs.plot import plan_figure, plt, thin_labels
+from gcs.report import errors_figure, flight_metrics, path_figure, write_report
 from tests.conftest import MISSIONS
 
 
@@ -160,6 +165,89 @@ def test_a_free_corner_is_used_as_it_is(figures: list[Figure]) -> None:
     assert ax.get_ylim()[0] > lowest - 0.1 * (ax.get_ylim()[1] - lowest)  # no band added
 
 
+# ---- the report's pictures ---------------------------------------------------------------------
+
+
+def _flight(mains: int = 12, spacing_m: float = 2.0) -> FlightResult:
+    """A synthetic flight: take-off 500 m west of a lawnmower of `mains` main way-points
+    (`spacing_m` apart across the lines, 40 m lines, an observation point mid-line), the lines
+    flown 0.3 m to one side at 1 s per metre, back to take-off."""
+    wps: list[tuple[float, float]] = []
+    kinds: list[str] = []
+    for k in range(mains // 2):
+        e = k * spacing_m
+        n_a, n_b = (0.0, 40.0) if k % 2 == 0 else (40.0, 0.0)
+        wps += [(n_a, e), ((n_a + n_b) / 2, e), (n_b, e)]
+        kinds += ["main", "observation", "main"]
+    samples: list[FlightSample] = []
+    t = 0.0
+
+    def fly_to(n0: float, e0: float, n1: float, e1: float, off: float) -> None:
+        nonlocal t
+        steps = max(int(math.hypot(n1 - n0, e1 - e0)), 1)
+        for i in range(steps):
+            f = i / steps
+            samples.append(FlightSample(t, n0 + f * (n1 - n0), e0 + f * (e1 - e0) + off, 7.0,
+                                        "track", off, 1.0, -2.0, 0.0, 0.0))
+            t += 1.0
+
+    home = (0.0, -500.0)
+    fly_to(*home, *wps[0], 0.0)
+    events = []
+    for i, (a, b) in enumerate(itertools.pairwise(wps)):
+        events.append(WaypointEvent(i, kinds[i], t, True))
+        fly_to(*a, *b, 0.3 if a[1] == b[1] else 0.0)
+    events.append(WaypointEvent(len(wps) - 1, kinds[-1], t, True))
+    fly_to(*wps[-1], *home, 0.0)
+    samples.append(FlightSample(t, *home, 0.0, "land", math.nan, math.nan, math.nan, math.nan,
+                                math.nan))
+    return FlightResult(1, "aup-1", "smc", "px4", "landed", "done", tuple(wps), tuple(kinds),
+                        tuple(samples), tuple(events), (), 0.0, 0.0, t, len(samples), 0, 0.04)
+
+
+def test_errors_picture_shows_the_tracked_error_only_with_transit_shaded_apart(
+        figures: list[Figure]) -> None:
+    r = _flight()
+    m = flight_metrics(r)
+    assert m["max_cross_track_m"] < 0.5  # the 500 m transit legs are not scored
+    fig = errors_figure(r)
+    figures.append(fig)
+    err, wind = fig.axes
+    assert err.get_ylim()[1] < 2.0  # scaled to the real error, not to the transit
+    plotted = np.concatenate([ln.get_ydata() for ln in err.get_lines()
+                              if ln.get_label().startswith("distance")])
+    assert np.nanmax(plotted) == pytest.approx(m["max_cross_track_m"], abs=1e-3)
+    entries = _legend_texts(err)
+    assert f"RMS {m['rms_cross_track_m']:.2f} m, max {m['max_cross_track_m']:.2f} m" in entries
+    transit = [e for e in entries if e.startswith("transit")]
+    assert transit == ["transit: climb, to the first way-point, to landing (not scored)"]
+    spans = [p for p in err.patches if p.get_label() and not p.get_label().startswith("_")]
+    assert spans  # the first span carries the label; every span is drawn on both panels
+    assert len(err.patches) == len(wind.patches) == 2  # to the lines, and back
+    assert any(e.startswith("mean north +1.00 m/s") for e in _legend_texts(wind))
+    r_ = _renderer(fig)
+    for ax in (err, wind):  # legends above the panels, not on the data
+        assert not ax.get_legend().get_window_extent(r_).overlaps(ax.get_window_extent(r_))
+
+
+def test_path_picture_numbers_main_waypoints_without_collisions(figures: list[Figure]) -> None:
+    r = _flight(mains=40, spacing_m=1.5)  # way-points too close for every number
+    fig = path_figure(r)
+    figures.append(fig)
+    ax = fig.axes[0]
+    numbers = [t for t in ax.texts if t.get_text().isdigit()]
+    assert len(numbers) == r.kinds.count("main")  # observation points are not numbered
+    shown = [t for t in numbers if t.get_visible()]
+    assert 2 <= len(shown) < len(numbers)  # thinned
+    assert {"1", str(len(numbers))} <= {t.get_text() for t in shown}  # first and last kept
+    assert _no_two_overlap(_visible_text_boxes(fig, ax))
+    entries = _legend_texts(ax)
+    for entry in ("planned path", "flown in transit (not scored)", "flown on the path (smc)",
+                  "main way-points (numbered in flight order)", "observation way-points",
+                  "take-off", "landing"):
+        assert entry in entries
+
+
 def test_thin_labels_keeps_the_first_of_colliding_labels(figures: list[Figure]) -> None:
     fig, ax = plt.subplots()
     figures.append(fig)
@@ -167,3 +255,10 @@ def test_thin_labels_keeps_the_first_of_colliding_labels(figures: list[Figure]) 
     kept = thin_labels(texts, fig)
     assert [t.get_text() for t in kept] == ["first", "far"]
     assert not texts[1].get_visible()
+
+
+def test_write_report_writes_metrics_and_both_pictures(tmp_path: Path) -> None:
+    written = write_report(tmp_path / "report", [_flight()])
+    assert [p.name for p in written] == ["metrics.json", "aup-1-path.png", "aup-1-errors.png"]
+    for p in written[1:]:
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
