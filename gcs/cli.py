@@ -595,6 +595,10 @@ def _add_fly_parser(sub: Any) -> None:
         help="also upload (and verify) the mission before an offboard flight",
     )
     p.add_argument("--report", type=Path, metavar="DIR", help="write metrics.json and pictures")
+    p.add_argument(
+        "--tlog", type=Path, metavar="FILE",
+        help="record every MAVLink frame received and sent, time-stamped (.tlog, as MAVProxy)",
+    )
     _add_link_arguments(p)
     p.set_defaults(func=_cmd_fly)
 
@@ -623,6 +627,7 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     from gcs import aio
     from gcs.fly import FlySettings, fly_fleet, load_fly_plans
     from gcs.link import MavlinkLink
+    from gcs.tlog import TlogRecorder
 
     _configure_logging(args.verbose)
     plans = load_fly_plans(args.plan)
@@ -643,13 +648,22 @@ def _cmd_fly(args: argparse.Namespace) -> int:
                            discovery_timeout_s=min(args.timeout_s, 10.0))
     lines = (_StatusLines([(p.sysid, p.name) for p in plans])
              if sys.stderr.isatty() and not args.json else None)
+    link_settings = _link_settings(args)
+    tlog = TlogRecorder.open(args.tlog) if args.tlog is not None else None  # the last check
 
     async def run() -> Any:
-        async with MavlinkLink(args.connect, _link_settings(args), time_scale=args.speedup) as link:
+        async with MavlinkLink(args.connect, link_settings, time_scale=args.speedup) as link:
+            link.core.recorder = tlog
             return await fly_fleet(link, plans, settings,
                                    on_status=lines.update if lines is not None else None)
 
-    results = aio.run(run())
+    try:
+        results = aio.run(run())
+    finally:
+        if tlog is not None:
+            tlog.close()
+            if tlog.error is not None:
+                sys.stderr.write(f"haucs: warning: --tlog: {tlog.path}: {tlog.error}\n")
     from gcs.report import flight_metrics, write_report
 
     metrics = [flight_metrics(r) for r in results]

@@ -66,6 +66,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs.errors import InputError, OperationError
 from gcs.mavlink import Expected, TransferResult, decode_frame, encode_frame, frame_matcher
+from gcs.tlog import FrameRecorder
 
 log = logging.getLogger(__name__)
 
@@ -517,6 +518,7 @@ class LinkCore:
         self._next_heartbeat_s: float | None = None
         self._last_kick_s: float | None = None
         self._withholding = False
+        self.recorder: FrameRecorder | None = None  # gcs.tlog: every frame in and out
 
     # ---- listeners ---------------------------------------------------------------------------
 
@@ -629,6 +631,8 @@ class LinkCore:
     def _send_frame(self, data: bytes, address: Address | None) -> None:
         try:
             self._send_bytes(data, address)
+            if self.recorder is not None:
+                self.recorder.sent(data)
         except OSError as exc:
             self.counters.send_errors += 1
             log.debug("send failed: %s", exc)
@@ -678,6 +682,8 @@ class LinkCore:
 
     def receive(self, data: bytes, addr: Address | None, now_s: float) -> list[Any]:
         """Parse `data`; dispatch and return the accepted messages. Never raises."""
+        if self.recorder is not None:
+            self.recorder.received(data, stream=self._stream)
         if self._armed and len(data) >= 12:
             self._reply_early(data, addr)
         c = self.counters

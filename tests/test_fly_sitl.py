@@ -647,3 +647,61 @@ def test_cli_no_vehicle_is_exit_1(tmp_path: Path, capsys: pytest.CaptureFixture[
     err = capsys.readouterr().err
     assert err.startswith("haucs: error: aup-1 (sysid 1): failed: no HEARTBEAT")
     assert err.count("\n") == 1
+
+
+# ---- the session's telemetry log --------------------------------------------------------------
+
+
+def test_cli_unwritable_tlog_is_one_line_exit_2_before_anything_flies(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    plan = _pond(tmp_path, 60, 40)
+    capsys.readouterr()
+    port = free_udp_port()  # nothing listens: a flight would fail with exit 1, not 2
+    assert main(["fly", str(plan), "--connect", f"udpin:127.0.0.1:{port}",
+                 "--tlog", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err == (f"haucs: error: --tlog: {tmp_path}: Is a directory; fix: give a file name, "
+                   "not a folder\n")
+
+
+def test_cli_fly_writes_a_tlog_of_every_frame(
+        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]],
+        capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    from pymavlink import mavutil
+
+    plan_path = _pond(tmp_path, 30, 20)
+    _, port = sim_factory()
+    tlog = tmp_path / "logs" / "flight.tlog"
+    capsys.readouterr()
+    t0 = time.time()
+    code = main(["fly", str(plan_path), "--connect", f"udpin:127.0.0.1:{port}", "--speedup",
+                 str(SPEEDUP), "--rate-hz", str(RATE_HZ), "--tlog", str(tlog), "--json"])
+    t1 = time.time()
+    out = capsys.readouterr()
+    assert code == 0, out.err
+    m = json.loads(out.out)["aups"][0]
+    before = mavutil.current_dialect
+    monkeypatch.setenv("MAVLINK20", "1")
+    mavutil.set_dialect("common")
+    try:
+        log = mavutil.mavlink_connection(str(tlog))
+        msgs = list(iter(log.recv_msg, None))
+        log.close()
+    finally:
+        monkeypatch.delenv("MAVLINK20")
+        mavutil.set_dialect(before)
+    assert all(m_.get_type() != "BAD_DATA" for m_ in msgs)
+    stamps = [m_._timestamp for m_ in msgs]
+    assert all(b >= a for a, b in itertools.pairwise(stamps))
+    assert t0 - 1.0 <= stamps[0] and stamps[-1] <= t1 + 1.0
+    ours = [m_ for m_ in msgs if m_.get_srcSystem() == 255]
+    theirs = [m_ for m_ in msgs if m_.get_srcSystem() == 1]
+    assert len(ours) + len(theirs) == len(msgs)
+    kinds = {m_.get_type() for m_ in ours}
+    assert {"HEARTBEAT", "COMMAND_LONG", "SET_POSITION_TARGET_LOCAL_NED"} <= kinds
+    setpoints = sum(1 for m_ in ours if m_.get_type() == "SET_POSITION_TARGET_LOCAL_NED")
+    assert setpoints == m["setpoints_sent"]  # every setpoint the loop sent is in the log
+    positions = sum(1 for m_ in theirs if m_.get_type() == "GLOBAL_POSITION_INT")
+    assert positions >= m["samples"]  # every position the loop saw (and those before it)
+    print(f"tlog: {len(msgs)} frames ({len(ours)} ours), {tlog.stat().st_size} bytes, "
+          f"flight {m['flight_time_s']} s, wall {t1 - t0:.1f} s")
