@@ -165,7 +165,7 @@ class TlogRecorder:
                 data = data[written:]
         except (OSError, ValueError) as exc:
             self.error = (f"{getattr(exc, 'strerror', None) or exc}; recording stopped after "
-                          f"{self.frames} frames (the link went on)")
+                          f"{self.frames} frame(s) (the link went on)")
             log.warning("tlog %s: %s", self.path, self.error)
             self._stop()
 

@@ -52,3 +52,27 @@ def write_geojson(tmp_path: Path):  # type: ignore[no-untyped-def]
         return path
 
     return write
+
+
+def read_tlog(path: Path) -> list[Any]:
+    """The messages of a .tlog as pymavlink's own reader gives them (MAVLink 2, common dialect),
+    each with its raw frame (`get_msgbuf()`) and its timestamp (`_timestamp`, Unix seconds)."""
+    import os
+
+    from pymavlink import mavutil
+
+    before, env = mavutil.current_dialect, os.environ.get("MAVLINK20")
+    os.environ["MAVLINK20"] = "1"
+    mavutil.set_dialect("common")
+    try:
+        log = mavutil.mavlink_connection(str(path))
+        try:
+            return list(iter(log.recv_msg, None))
+        finally:
+            log.close()
+    finally:
+        if env is None:
+            del os.environ["MAVLINK20"]
+        else:
+            os.environ["MAVLINK20"] = env
+        mavutil.set_dialect(before)

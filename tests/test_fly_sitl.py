@@ -29,6 +29,7 @@ from gcs.errors import InputError
 from gcs.fly import FlightResult, FlyPlan, FlySettings, FlyStatus, fly, fly_fleet, load_fly_plans
 from gcs.link import MavlinkLink
 from gcs.report import flight_metrics, write_report
+from tests.conftest import read_tlog
 from tests.sitl.sim_process import SimProcess, free_udp_port
 
 SPEEDUP = 20.0
@@ -666,9 +667,7 @@ def test_cli_unwritable_tlog_is_one_line_exit_2_before_anything_flies(
 
 def test_cli_fly_writes_a_tlog_of_every_frame(
         tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]],
-        capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
-    from pymavlink import mavutil
-
+        capsys: pytest.CaptureFixture[str]) -> None:
     plan_path = _pond(tmp_path, 30, 20)
     _, port = sim_factory()
     tlog = tmp_path / "logs" / "flight.tlog"
@@ -680,16 +679,7 @@ def test_cli_fly_writes_a_tlog_of_every_frame(
     out = capsys.readouterr()
     assert code == 0, out.err
     m = json.loads(out.out)["aups"][0]
-    before = mavutil.current_dialect
-    monkeypatch.setenv("MAVLINK20", "1")
-    mavutil.set_dialect("common")
-    try:
-        log = mavutil.mavlink_connection(str(tlog))
-        msgs = list(iter(log.recv_msg, None))
-        log.close()
-    finally:
-        monkeypatch.delenv("MAVLINK20")
-        mavutil.set_dialect(before)
+    msgs = read_tlog(tlog)
     assert all(m_.get_type() != "BAD_DATA" for m_ in msgs)
     stamps = [m_._timestamp for m_ in msgs]
     assert all(b >= a for a, b in itertools.pairwise(stamps))
@@ -705,3 +695,17 @@ def test_cli_fly_writes_a_tlog_of_every_frame(
     assert positions >= m["samples"]  # every position the loop saw (and those before it)
     print(f"tlog: {len(msgs)} frames ({len(ours)} ours), {tlog.stat().st_size} bytes, "
           f"flight {m['flight_time_s']} s, wall {t1 - t0:.1f} s")
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full (Linux)")
+def test_cli_a_tlog_write_error_is_one_warning_not_a_failure(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    plan = _pond(tmp_path, 60, 40)
+    capsys.readouterr()
+    port = free_udp_port()  # no vehicle: the flight fails on its own (exit 1), after 0.5 s
+    assert main(["fly", str(plan), "--connect", f"udpin:127.0.0.1:{port}", "--timeout-s", "0.5",
+                 "--tlog", "/dev/full"]) == 1
+    err = capsys.readouterr().err.splitlines()
+    assert err[0] == ("haucs: warning: --tlog: /dev/full: No space left on device; recording "
+                      "stopped after 1 frame(s) (the link went on)")
+    assert err[1].startswith("haucs: error: aup-1 (sysid 1): failed: no HEARTBEAT")

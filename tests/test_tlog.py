@@ -5,18 +5,17 @@ from __future__ import annotations
 import itertools
 import logging
 import os
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
-from pymavlink import mavutil
 from pymavlink.dialects.v10 import common as mavlink1
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs.errors import InputError
 from gcs.link import LinkCore, LinkSettings
 from gcs.tlog import FLUSH_BYTES, FLUSH_S, TlogRecorder
+from tests.conftest import read_tlog
 
 ADDR = ("127.0.0.1", 14560)
 EPOCH_S = 1_765_000_000.0  # December 2025
@@ -34,27 +33,6 @@ class Clock:
         return self.now_s
 
 
-@pytest.fixture
-def read_tlog(monkeypatch: pytest.MonkeyPatch) -> Iterator[Any]:
-    """Read a .tlog with pymavlink's own reader (MAVLink 2, common dialect): the messages, each
-    with its raw frame (`get_msgbuf`) and timestamp (`_timestamp`)."""
-    before = mavutil.current_dialect
-
-    def read(path: Path) -> list[Any]:
-        monkeypatch.setenv("MAVLINK20", "1")
-        mavutil.set_dialect("common")
-        log = mavutil.mavlink_connection(str(path))
-        msgs = []
-        while (msg := log.recv_msg()) is not None:
-            msgs.append(msg)
-        log.close()
-        return msgs
-
-    yield read
-    monkeypatch.delenv("MAVLINK20", raising=False)
-    mavutil.set_dialect(before)
-
-
 def _vehicle() -> Any:
     return mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
 
@@ -69,7 +47,7 @@ def _position(mav: Any, t_ms: int) -> bytes:
 
 
 def test_an_exchange_reads_back_with_pymavlink_every_frame_in_order(
-        tmp_path: Path, read_tlog: Any) -> None:
+        tmp_path: Path) -> None:
     path = tmp_path / "session.tlog"
     wire: list[bytes] = []
     core = LinkCore(LinkSettings(), lambda data, addr: wire.append(bytes(data)))
@@ -106,7 +84,7 @@ def test_an_exchange_reads_back_with_pymavlink_every_frame_in_order(
     assert path.stat().st_size == sum(8 + len(f) for f in expected)
 
 
-def test_a_stream_is_cut_into_frames_across_chunks(tmp_path: Path, read_tlog: Any) -> None:
+def test_a_stream_is_cut_into_frames_across_chunks(tmp_path: Path) -> None:
     path = tmp_path / "serial.tlog"
     vehicle = _vehicle()
     frames = [_heartbeat(vehicle), *(_position(vehicle, 20 * k) for k in range(5))]
@@ -139,7 +117,7 @@ def test_records_are_written_by_size_and_by_time_and_memory_stays_bounded(
     assert path.stat().st_size == (n + 1) * record
 
 
-def test_timestamps_never_go_back_with_the_clock(tmp_path: Path, read_tlog: Any) -> None:
+def test_timestamps_never_go_back_with_the_clock(tmp_path: Path) -> None:
     path = tmp_path / "back.tlog"
     clock = Clock()
     frame = _heartbeat(_vehicle())
@@ -185,7 +163,7 @@ def test_an_unwritable_path_is_one_line_naming_the_option(tmp_path: Path) -> Non
         TlogRecorder.open(blocker / "x.tlog", option="station.toml: tlog")
 
 
-def test_append_keeps_an_earlier_session(tmp_path: Path, read_tlog: Any) -> None:
+def test_append_keeps_an_earlier_session(tmp_path: Path) -> None:
     path = tmp_path / "station.tlog"
     frame = _heartbeat(_vehicle())
     for _ in range(2):
