@@ -31,7 +31,7 @@ Contract
 6. ends when no work is left (``finished`` in the journal) or no AUP is left to do it (after
    waiting ``fleet.rejoin_wait_s`` for one lost with its link to come back). Status:
    ``state_dir/status.json`` (rewritten every ``fleet.status_interval_s``) and the `on_status`
-   callback.
+   callback. Every MAVLink frame of the station's own link goes to a ``.tlog`` (`open_tlog`).
 
 Everything runs on the link's clock (sim time against a simulator with ``--speedup``, given as
 ``time_scale``). Cancelling `run` (Ctrl-C) makes every flying AUP hold, then land (`gcs.fly`).
@@ -70,6 +70,7 @@ from gcs.fly import (
 from gcs.journal import Journal, Replay, replay
 from gcs.link import LinkSettings, MavlinkLink
 from gcs.station_config import AupConfig, StationConfig
+from gcs.tlog import TlogRecorder
 from gcs.upload import VehicleJob, load_plan, upload_and_verify
 from gcs.work import Segment, length_m, remaining, share_out, sortie_m, split
 
@@ -657,15 +658,35 @@ class Station:
         state = self.config.state_dir / "signing-state.json" if key is not None else None
         return LinkSettings(signing_key=key, signing_state=state)
 
+    def open_tlog(self) -> TlogRecorder | None:
+        """The session's telemetry log (`gcs.tlog`, every MAVLink frame of the station's own
+        link): the configuration's ``tlog`` file, appended to, or by default
+        ``state_dir/session-<UTC time>.tlog``; None with ``tlog = false``. `InputError` when
+        it cannot be written."""
+        cfg = self.config
+        if cfg.tlog is False:
+            return None
+        option = f"{cfg.source}: tlog"
+        if cfg.tlog is True:
+            stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+            return TlogRecorder.open(cfg.state_dir / f"session-{stamp}.tlog", option=option)
+        return TlogRecorder.open(cfg.tlog, option=option, append=True)
+
     async def run(self) -> StationSummary:
         """Prepare, connect, upload, fly until done; see the module docstring."""
         past = self.prepare()
         if self._link is None:
-            async with MavlinkLink(
-                self.config.connect, self.link_settings(), time_scale=self.config.time_scale
-            ) as link:
-                self._link = link
-                return await self._run(past)
+            tlog = self.open_tlog()  # before the link: a bad path flies nothing
+            try:
+                async with MavlinkLink(
+                    self.config.connect, self.link_settings(), time_scale=self.config.time_scale
+                ) as link:
+                    self._link = link
+                    link.core.recorder = tlog
+                    return await self._run(past)
+            finally:
+                if tlog is not None:
+                    tlog.close()
         return await self._run(past)
 
     async def _run(self, past: Replay) -> StationSummary:

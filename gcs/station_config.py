@@ -10,6 +10,8 @@ have defaults)::
     controller = "smc"             # smc | smc-fixed | p
     time_scale = 1.0               # > 1 only against a simulator run with --speedup
     signing_key_file = "key.hex"   # optional: MAVLink 2 signing, 64 hex digits in the file
+    tlog = true                    # every MAVLink frame: state_dir/session-<UTC time>.tlog;
+                                   # a path: that file, appended to; false: none
 
     [plan]                         # as haucs plan: swath_m, margin_m, alt_m, speed_m_s, ...
     swath_m = 20.0                 # mode = "sampling" with dwell_s, revisit_s, sample, ...
@@ -120,6 +122,7 @@ class StationConfig:
     fleet: FleetLimits
     aups: tuple[AupConfig, ...]
     signing_key: bytes | None = None  # from signing_key_file; the timestamp persists in state_dir
+    tlog: Path | bool = True  # True: state_dir/session-<UTC time>.tlog; a file; False: none
 
 
 class _Reader:
@@ -200,6 +203,7 @@ def load_config(path: Path) -> StationConfig:
             "controller",
             "time_scale",
             "signing_key_file",
+            "tlog",
             "plan",
             "wind",
             "fleet",
@@ -283,6 +287,12 @@ def load_config(path: Path) -> StationConfig:
             raise r.fail(
                 "signing_key_file", str(key_path), "must hold 64 hex digits (a 32-byte key)"
             ) from None
+    tlog = doc.get("tlog", True)
+    if not isinstance(tlog, bool):
+        if not isinstance(tlog, str) or not tlog:
+            raise r.fail("tlog", tlog, "must be true (state_dir/session-<UTC time>.tlog), a "
+                         "path (a string, relative to this file) or false (no log)")
+        tlog = r.path(doc, "tlog", None)
     return StationConfig(
         path,
         farm,
@@ -295,4 +305,5 @@ def load_config(path: Path) -> StationConfig:
         fleet,
         aups,
         key,
+        tlog,
     )

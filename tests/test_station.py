@@ -12,6 +12,7 @@ import asyncio
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -36,6 +37,7 @@ from gcs.station import Station, protective_point
 from gcs.station_config import load_config
 from gcs.work import Segment, length_m, remaining, share_out, sortie_m, split
 from sitl_harness.process import SimulatorProcess
+from tests.conftest import read_tlog
 from tests.sitl.sim_process import free_udp_port
 
 SPEEDUP = 30.0
@@ -368,6 +370,60 @@ def test_signing_key_file_signs_the_station_link_with_its_timestamp_in_state_dir
     assert main(["station", str(cfg)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "signing_key_file" in err and "64 hex digits" in err
+
+
+def _no_vehicle_config(folder: Path, **top: str) -> Path:
+    """A one-AUP station on a port nobody sends to: it finds no AUP (3 s of its clock, 0.1 s
+    of wall time) and ends with exit 1."""
+    text = _config_text(bundled_farm(), free_udp_port(), [(27.535, -80.352)])
+    text = text.replace("discovery_timeout_s = 10.0", "discovery_timeout_s = 3.0\n"
+                        "rejoin_wait_s = 3.0")
+    cfg = folder / "station.toml"
+    cfg.write_text("".join(f"{k} = {v}\n" for k, v in top.items()) + text)
+    return cfg
+
+
+def test_the_station_writes_a_tlog_of_its_session_in_state_dir_by_default(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    cfg = _no_vehicle_config(tmp_path)
+    assert main(["station", str(cfg)]) == 1
+    assert "no AUP to fly them" in capsys.readouterr().err
+    (tlog,) = (tmp_path / "state").glob("session-*.tlog")
+    assert re.fullmatch(r"session-\d{8}T\d{6}Z\.tlog", tlog.name)
+    msgs = read_tlog(tlog)
+    assert msgs and {m.get_type() for m in msgs} == {"HEARTBEAT"}  # ours, nobody answered
+    assert all(m.get_srcSystem() == 255 for m in msgs)
+
+
+def test_a_configured_tlog_is_appended_to_and_false_writes_none(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    cfg = _no_vehicle_config(tmp_path, tlog='"logs/station.tlog"')
+    assert main(["station", str(cfg)]) == 1
+    first = len(read_tlog(tmp_path / "logs" / "station.tlog"))
+    assert main(["station", str(cfg)]) == 1  # restarted: the same log goes on
+    assert len(read_tlog(tmp_path / "logs" / "station.tlog")) > first > 0
+    off = tmp_path / "off"
+    off.mkdir()
+    assert main(["station", str(_no_vehicle_config(off, tlog="false"))]) == 1
+    assert not list(off.rglob("*.tlog"))
+    capsys.readouterr()
+
+
+@pytest.mark.parametrize(("value", "message"), [
+    ("3", "tlog=3 must be true (state_dir/session-<UTC time>.tlog), a path"),
+    ('"."', ": tlog: {folder}: Is a directory; fix: give a file name, not a folder"),
+])
+def test_a_bad_tlog_is_one_line_exit_2_before_the_link_opens(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], value: str, message: str
+) -> None:
+    cfg = _no_vehicle_config(tmp_path, tlog=value)
+    assert main(["station", str(cfg)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"haucs: error: {cfg}") and err.count("\n") == 1
+    assert message.format(folder=tmp_path) in err
+    assert not (tmp_path / "state" / "journal.jsonl").exists()  # nothing ran
 
 
 def _small_farm(folder: Path, home: tuple[float, float], ponds: int = 1) -> Path:
