@@ -15,8 +15,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
-from gcs.errors import GcsError, InputError
+from gcs.errors import GcsError, InputError, ParamError, plural
 from gcs.farm import DEFAULT_MAX_EXTENT_M
+from gcs.helpformat import RealDefaultsHelpFormatter as _HelpFormatter
 
 PLAN_DEFAULTS = {
     "swath_m": 10.0,
@@ -25,6 +26,17 @@ PLAN_DEFAULTS = {
     "speed_m_s": 5.0,
     "observation_points": 4,
 }
+
+
+def _version() -> str:
+    """The installed package's version (package metadata), or "unknown" when run from a tree
+    that was never installed."""
+    from importlib import metadata
+
+    try:
+        return metadata.version("haucs-gcs")
+    except metadata.PackageNotFoundError:
+        return "unknown"
 
 
 class _Parser(argparse.ArgumentParser):
@@ -86,18 +98,10 @@ def _count(text: str) -> int:
     return value
 
 
-class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
-    """Defaults in the help, but not "(default: None)" for options that have none."""
-
-    def _get_help_string(self, action: argparse.Action) -> str:
-        if action.default is None or action.default is argparse.SUPPRESS:
-            return action.help or ""
-        return super()._get_help_string(action) or ""
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The ``haucs`` argument parser."""
     parser = _Parser(prog="haucs", description="Ground control for HAUCS fish-farm drones (AUPs).")
+    parser.add_argument("--version", action="version", version=f"haucs {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     p = sub.add_parser(
@@ -205,9 +209,16 @@ def build_parser() -> argparse.ArgumentParser:
         default=DEFAULT_MAX_EXTENT_M / 1000,
         help="refuse farms larger than this corner to corner, km",
     )
-    p.add_argument("--out", type=Path, help="output folder (default: ./<farm name>-plan)")
     p.add_argument(
-        "--json", action="store_true", help="print the plan document on stdout and nothing else"
+        "--out",
+        type=Path,
+        help="output folder (default: ./<farm name>-plan; none with --json unless given)",
+    )
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="print the plan document on stdout and nothing else; write files only if --out "
+        "is given too",
     )
     p.set_defaults(func=_cmd_plan)
     _add_upload_parsers(sub)
@@ -311,7 +322,15 @@ def _connect_url(text: str) -> str:
     return text
 
 
-def _add_link_arguments(p: argparse.ArgumentParser) -> None:
+UPLOAD_TIMEOUT_HELP = "give up on a vehicle after this long (discovery + transfer + read-back), s"
+
+
+def _add_link_arguments(
+    p: argparse.ArgumentParser,
+    *,
+    timeout_s: float = 120.0,
+    timeout_help: str = UPLOAD_TIMEOUT_HELP,
+) -> None:
     p.add_argument(
         "--connect",
         required=True,
@@ -322,8 +341,8 @@ def _add_link_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--timeout-s",
         type=_positive,
-        default=120.0,
-        help="give up on a vehicle after this long (discovery + transfer + read-back)",
+        default=timeout_s,
+        help=timeout_help,
     )
     p.add_argument("--signing-key", metavar="HEX", help="MAVLink 2 signing key, 64 hex digits")
     p.add_argument(
@@ -385,6 +404,11 @@ def _add_upload_parsers(sub: Any) -> None:
     d = sub.add_parser(
         "download",
         help="download a vehicle's mission (QGC WPL 110 file or a summary)",
+        description=(
+            "Read the mission the vehicle with --sysid holds and print a summary of its items "
+            "(with --json: every item); with --out, also write it as a QGC WPL 110 .waypoints "
+            "file for MAVProxy or Mission Planner. Changes nothing on the vehicle."
+        ),
         formatter_class=_HelpFormatter,
     )
     d.add_argument("--sysid", type=_sysid, required=True, help="the vehicle's sysid")
@@ -494,8 +518,8 @@ def _cmd_upload(args: argparse.Namespace) -> int:
             sys.stderr.write(f"haucs: error: {r.name} (sysid {r.sysid}): {r.error}\n")
         elif not args.json:
             print(
-                f"{r.name} (sysid {r.sysid}, {r.flavour}): {r.items} items uploaded and "
-                f"verified in {r.seconds:.2f} s ({r.retries} retries)"
+                f"{r.name} (sysid {r.sysid}, {r.flavour}): {plural(r.items, 'item')} uploaded "
+                f"and verified in {r.seconds:.2f} s ({plural(r.retries, 'retry', 'retries')})"
             )
     return 0 if ok else 1
 
@@ -566,6 +590,8 @@ def _cmd_download(args: argparse.Namespace) -> int:
 
 
 def _add_fly_parser(sub: Any) -> None:
+    from gcs.fly import FlySettings
+
     p = sub.add_parser(
         "fly",
         help="fly each AUP's plan: offboard sliding-mode tracking (or the vehicle's AUTO)",
@@ -595,7 +621,21 @@ def _add_fly_parser(sub: Any) -> None:
         help="also upload (and verify) the mission before an offboard flight",
     )
     p.add_argument("--report", type=Path, metavar="DIR", help="write metrics.json and pictures")
-    _add_link_arguments(p)
+    p.add_argument(
+        "--yes", action="store_true",
+        help="arm and fly without asking (asked only when stdin is a terminal)",
+    )
+    f = FlySettings()
+    _add_link_arguments(
+        p,
+        timeout_s=f.discovery_timeout_s,
+        timeout_help=(
+            "give up on a vehicle whose first HEARTBEAT has not come within this long, s (the "
+            f"flight's own steps have fixed limits: take-off {f.takeoff_timeout_s:g} s, path "
+            f"tracking {f.flight_timeout_s / 60:g} min, landing {f.land_timeout_s:g} s, a lost "
+            f"link {f.resume_timeout_s:g} s, all in vehicle time)"
+        ),
+    )
     p.set_defaults(func=_cmd_fly)
 
 
@@ -640,7 +680,7 @@ def _cmd_fly(args: argparse.Namespace) -> int:
         raise InputError(f"--rate-hz {args.rate_hz:g} must be within 2..50 (target 20-50)")
     settings = FlySettings(controller=args.controller, position_rate_hz=args.rate_hz,
                            upload=args.upload,
-                           discovery_timeout_s=min(args.timeout_s, 10.0))
+                           discovery_timeout_s=args.timeout_s)
     lines = (_StatusLines([(p.sysid, p.name) for p in plans])
              if sys.stderr.isatty() and not args.json else None)
 
@@ -679,6 +719,18 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     return 0 if ok else 1
 
 
+#: PlanParams inputs that `haucs plan` takes as options of the same name (``alt_m``: ``--alt-m``).
+_PLAN_OPTIONS = frozenset(
+    ("swath_m", "margin_m", "alt_m", "speed_m_s", "aups", "observation_points", "dwell_s",
+     "revisit_s", "sample_alt_m")
+)
+
+
+def _plan_option(name: str) -> str:
+    """The `haucs plan` option that sets the PlanParams input ``name`` (else the name itself)."""
+    return "--" + name.replace("_", "-") if name in _PLAN_OPTIONS else name
+
+
 def _cmd_plan(args: argparse.Namespace) -> int:
     from gcs.export import plan_document, render_files, write_files
     from gcs.farm import load_farm
@@ -698,30 +750,38 @@ def _cmd_plan(args: argparse.Namespace) -> int:
             f"{flag} {shown} applies to --mode sampling only; fix: add --mode sampling or drop "
             f"{flag}"
         )
-    params = PlanParams(
-        swath_m=args.swath_m,
-        margin_m=args.margin_m,
-        alt_m=args.alt_m,
-        speed_m_s=args.speed_m_s,
-        observation_points=args.observation_points,
-        aups=args.aups,
-        flavour=args.flavour,
-        homes_lat_lon_deg=tuple(args.home or ()),
-        lands_lat_lon_deg=tuple(args.land or ()),
-        mode=args.mode,
-        **sampling,
-    )
-    farm = load_farm(args.farm, max_extent_m=args.max_extent_km * 1000.0)
-    plan = plan_farm(farm, params)
+    # --json alone prints the document and writes nothing; --out writes the files as well.
+    out_dir: Path | None = args.out
+    if out_dir is None and not args.json:
+        out_dir = Path(f"{args.farm.stem}-plan")
+    if out_dir is not None and out_dir.exists() and not out_dir.is_dir():
+        raise InputError(f"--out: {out_dir}; exists and is not a folder; fix: give a folder path")
+    try:
+        params = PlanParams(
+            swath_m=args.swath_m,
+            margin_m=args.margin_m,
+            alt_m=args.alt_m,
+            speed_m_s=args.speed_m_s,
+            observation_points=args.observation_points,
+            aups=args.aups,
+            flavour=args.flavour,
+            homes_lat_lon_deg=tuple(args.home or ()),
+            lands_lat_lon_deg=tuple(args.land or ()),
+            mode=args.mode,
+            **sampling,
+        )
+        farm = load_farm(args.farm, max_extent_m=args.max_extent_km * 1000.0)
+        plan = plan_farm(farm, params)
+    except ParamError as exc:
+        raise InputError(exc.render(_plan_option(exc.name))) from None
     doc = plan_document(plan)
-    files = render_files(plan, doc)
-    files["plan.png"] = plan_png(plan)
-    out_dir = args.out if args.out is not None else Path(f"{args.farm.stem}-plan")
-    if out_dir.exists() and not out_dir.is_dir():
-        raise InputError(f"--out {out_dir}: exists and is not a folder; fix: give a folder path")
-    write_files(out_dir, files)
     for warning in plan.warnings:
         sys.stderr.write(f"haucs: warning: {warning}\n")
+    files: dict[str, bytes] = {}
+    if out_dir is not None:
+        files = render_files(plan, doc)
+        files["plan.png"] = plan_png(plan)
+        write_files(out_dir, files)
     if args.json:
         sys.stdout.write(json.dumps(doc, allow_nan=False) + "\n")
         return 0
@@ -731,9 +791,9 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         for aup in doc["aups"]:
             lines = sum(a["lines"] for a in doc["areas"] if a["aup"] == aup["name"])
             print(
-                f"{aup['name']}: {len(aup['areas'])} area(s), {lines} lines, "
+                f"{aup['name']}: {len(aup['areas'])} area(s), {plural(lines, 'line')}, "
                 f"{aup['path_length_m'] / 1000:.2f} km, ~{aup['duration_s'] / 60:.1f} min, "
-                f"{len(aup['items'])} mission items ({aup['flavour']})"
+                f"{plural(len(aup['items']), 'mission item')} ({aup['flavour']})"
             )
     print(f"wrote {', '.join(sorted(files))} to {out_dir}/")
     return 0
@@ -847,7 +907,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if argv[:1] == ["sim"]:  # the simulator has its own parser and its own --help
         from sitl_harness.cli import main as sim_main
 
-        return sim_main(argv[1:])
+        return sim_main(argv[1:], prog="haucs sim")
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))

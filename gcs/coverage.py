@@ -24,7 +24,7 @@ import shapely
 from numpy.typing import NDArray
 from shapely.geometry import LineString, Polygon
 
-from gcs.errors import PlanError
+from gcs.errors import ParamError, PlanError
 
 XY = tuple[float, float]
 Array = NDArray[np.float64]
@@ -360,10 +360,11 @@ def plan_area(pond_m: Polygon, swath_m: float, margin_m: float) -> AreaCoverage:
     pond_width = min_width(pond_hull)
     inset = pond_m if margin_m == 0 else pond_m.buffer(-margin_m, join_style="mitre")
     if inset.is_empty or inset.area <= 0:
-        raise PlanError(
-            f"margin_m={margin_m:g} leaves nothing to cover "
-            f"(the pond is {pond_width.width_m:.1f} m "
-            "wide); fix: use a margin below half the pond's width"
+        raise ParamError(
+            "margin_m",
+            margin_m,
+            f"leaves nothing to cover (the pond is {pond_width.width_m:.1f} m wide)",
+            f"give {{name}} below half the pond's width ({pond_width.width_m / 2:.1f} m)",
         )
     hull = convex_hull(np.asarray(shapely.get_coordinates(inset)))
     flight_area = Polygon(hull)

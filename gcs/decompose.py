@@ -33,7 +33,7 @@ from gcs.coverage import (
     line_count,
     min_width,
 )
-from gcs.errors import PlanError
+from gcs.errors import ParamError
 from gcs.routing import best_routes, visit_order
 from gcs.visibility import SafePaths
 
@@ -209,7 +209,9 @@ def cell_routes(
     """
     region = pond_m if margin_m == 0 else pond_m.buffer(-margin_m, join_style="mitre")
     if not isinstance(region, Polygon) or region.is_empty:
-        raise PlanError(f"margin_m={margin_m:g} splits or removes the pond; fix: a smaller margin")
+        raise ParamError(
+            "margin_m", margin_m, "splits or removes the pond", "give a smaller {name}"
+        )
     allowed = allowed_area(region, swath_m)
     if no_fly_m is not None:  # holes of the whole pond next to this part of it
         free = allowed.difference(no_fly_m)

@@ -34,7 +34,7 @@ from gcs.coverage import (
     turning_rad,
 )
 from gcs.decompose import cell_routes
-from gcs.errors import PlanError
+from gcs.errors import ParamError, PlanError, plural
 from gcs.farm import Farm, Pond
 from gcs.fleet import (
     Base,
@@ -51,6 +51,9 @@ log = logging.getLogger(__name__)
 LatLon = tuple[float, float]
 MODES = ("coverage", "sampling")
 SAMPLE_KINDS = ("hover", "land")
+#: Flight altitude ceiling above ground, m: the small-drone limit (EU open category 120 m,
+#: FAA Part 107 400 ft).
+MAX_ALT_M = 120.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -88,24 +91,39 @@ class PlanParams:
     sample_alt_m: float = 1.0
 
     def __post_init__(self) -> None:
-        checks: list[tuple[str, float, bool, str]] = [
-            ("swath_m", self.swath_m, self.swath_m > 0, "must be > 0 (the sensor's strip width)"),
-            ("margin_m", self.margin_m, self.margin_m >= 0, "must be >= 0"),
-            ("alt_m", self.alt_m, 0 < self.alt_m <= 120, "must be in (0, 120] m"),
-            ("speed_m_s", self.speed_m_s, 0 < self.speed_m_s <= 30, "must be in (0, 30] m/s"),
-            ("climb_m_s", self.climb_m_s, 0 < self.climb_m_s <= 10, "must be in (0, 10] m/s"),
-            ("acceptance_radius_m", self.acceptance_radius_m, self.acceptance_radius_m > 0, "> 0"),
-            ("turn_s", self.turn_s, 0 <= self.turn_s <= 60, "must be in [0, 60] s"),
+        # (name, value, ok, why it is refused, the fix); "{name}" in a fix is the input's label
+        checks: list[tuple[str, float, bool, str, str]] = [
+            ("swath_m", self.swath_m, self.swath_m > 0,
+             "the width of the strip one line covers must be > 0 m", "give {name} > 0"),
+            ("margin_m", self.margin_m, self.margin_m >= 0,
+             "a distance inside each pond's edge cannot be negative", "give {name} >= 0"),
+            ("alt_m", self.alt_m, 0 < self.alt_m <= MAX_ALT_M,
+             f"must be in (0, {MAX_ALT_M:g}] m: {MAX_ALT_M:g} m above ground is the ceiling for "
+             "small drones (EU open category; FAA Part 107: 400 ft)",
+             f"give {{name}} at most {MAX_ALT_M:g} (HAUCS drones cruise at 7 m)"),
+            ("speed_m_s", self.speed_m_s, 0 < self.speed_m_s <= 30,
+             "must be in (0, 30] m/s, faster than any multirotor AUP cruises",
+             "give {name} at most 30 (HAUCS drones cruise at 5 m/s)"),
+            ("climb_m_s", self.climb_m_s, 0 < self.climb_m_s <= 10,
+             "must be in (0, 10] m/s", "give {name} within (0, 10]"),
+            ("acceptance_radius_m", self.acceptance_radius_m, self.acceptance_radius_m > 0,
+             "must be > 0 m", "give {name} > 0"),
+            ("turn_s", self.turn_s, 0 <= self.turn_s <= 60,
+             "must be in [0, 60] s", "give {name} within [0, 60]"),
+            ("layer_m", self.layer_m, 0 <= self.layer_m <= 20,
+             "must be in [0, 20] m", "give {name} within [0, 20]"),
         ]
-        for name, value, ok, rule in checks:
-            if not (math.isfinite(value) and ok):
-                raise PlanError(f"{name}={value:g} {rule}")
+        for name, value, ok, reason, fix in checks:
+            if not math.isfinite(value):
+                raise ParamError(name, value, "is not a finite number", "give a number")
+            if not ok:
+                raise ParamError(name, value, reason, fix)
         if self.observation_points < 0:
-            raise PlanError(f"observation_points={self.observation_points} must be >= 0")
+            raise ParamError("observation_points", self.observation_points,
+                             "a count of way-points cannot be negative", "give {name} >= 0")
         if not 1 <= self.aups <= 50:
-            raise PlanError(f"aups={self.aups} must be within 1..50")
-        if not (math.isfinite(self.layer_m) and 0 <= self.layer_m <= 20):
-            raise PlanError(f"layer_m={self.layer_m:g} must be in [0, 20] m")
+            raise ParamError("aups", self.aups, "must be within 1..50 AUPs",
+                             "give {name} within 1..50")
         if self.flavour not in ("px4", "ardupilot"):
             raise PlanError(f"flavour={self.flavour!r} must be 'px4' or 'ardupilot'")
         for name in ("home", "land"):
@@ -138,22 +156,25 @@ class PlanParams:
                 )
         if len(points) not in (0, 1, self.aups):
             raise PlanError(
-                f"--{name} is given {len(points)} times for aups={self.aups}; fix: give --{name} "
-                f"once (every AUP's) or {self.aups} times (one per AUP, in AUP order)"
+                f"--{name} is given {plural(len(points), 'time')} for aups={self.aups}; fix: "
+                f"give --{name} once (every AUP's) or {plural(self.aups, 'time')} (one per AUP, "
+                "in AUP order)"
             )
         object.__setattr__(self, f"{name}s_lat_lon_deg", points)
 
     def _check_sampling(self) -> None:
         if self.sample not in SAMPLE_KINDS:
             raise PlanError(f"sample={self.sample!r} must be 'hover' or 'land'")
-        checks: list[tuple[str, float, bool, str]] = [
-            ("dwell_s", self.dwell_s, 0 <= self.dwell_s <= 3600, "must be in [0, 3600] s"),
-            ("revisit_s", self.revisit_s, self.revisit_s > 0, "must be > 0 s"),
-            ("sample_alt_m", self.sample_alt_m, self.sample_alt_m > 0, "must be > 0 m"),
+        checks: list[tuple[str, float, bool, str, str]] = [
+            ("dwell_s", self.dwell_s, 0 <= self.dwell_s <= 3600,
+             "must be in [0, 3600] s (an hour on one pond)", "give {name} within [0, 3600]"),
+            ("revisit_s", self.revisit_s, self.revisit_s > 0, "must be > 0 s", "give {name} > 0"),
+            ("sample_alt_m", self.sample_alt_m, self.sample_alt_m > 0,
+             "must be > 0 m above home", "give {name} > 0"),
         ]
-        for name, value, ok, rule in checks:
+        for name, value, ok, reason, fix in checks:
             if not (math.isfinite(value) and ok):
-                raise PlanError(f"{name}={value:g} {rule}")
+                raise ParamError(name, value, reason, fix)
         if self.sample == "hover" and self.sample_alt_m >= self.alt_m:
             raise PlanError(
                 f"sample_alt_m={self.sample_alt_m:g} must be below alt_m={self.alt_m:g} (the "
@@ -473,6 +494,9 @@ class _Piece:
 def _cover(piece: _Piece, params: PlanParams) -> AreaCoverage:
     try:
         return cover_pond(piece.polygon_m, params, piece.pond.polygon_m)
+    except ParamError as exc:
+        raise ParamError(exc.name, exc.value, f"pond {piece.name!r}: {exc.reason}", exc.fix) \
+            from None
     except PlanError as exc:
         raise PlanError(f"pond {piece.name!r}: {exc}") from None
 
@@ -570,7 +594,7 @@ def cover_pond(pond_m: Polygon, params: PlanParams, whole_m: Polygon | None = No
     hull_best = min((r for g in hull.candidates for r in g), key=lambda r: r.length_m)
     hull_outside = outside_length_m(whole, hull_best.waypoints, params.swath_m)
     if _is_convex(pond_m) and not pond_m.interiors and hull_outside <= 1e-3:
-        return replace(hull, method="convex", reason="convex: one sweep at its minimum width")
+        return replace(hull, method="convex", reason="one sweep at its minimum width")
     hull_s = estimated_time_s(hull_best, params)
     holes = [Polygon(r) for r in whole.interiors]
     cells = cell_routes(

@@ -21,6 +21,7 @@ from typing import NoReturn
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from gcs.helpformat import RealDefaultsHelpFormatter
 from sitl_harness.faults import FaultSettings
 from sitl_harness.physics import DriftEvent, VehicleLimits, WindSettings, WindStep
 from sitl_harness.sim import (
@@ -181,9 +182,11 @@ def _parse_key(text: str) -> bytes:
     return key
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser (strings only; values are validated in ``parse_settings``)."""
-    p = _Parser(prog=PROG, description="Kinematic MAVLink 2 vehicle simulator (PX4/ArduCopter).")
+def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
+    """The argument parser (strings only; values are validated in ``parse_settings``); ``prog``
+    is the command's name in its usage line (``haucs sim`` when run through ``haucs``)."""
+    p = _Parser(prog=prog, description="Kinematic MAVLink 2 vehicle simulator (PX4/ArduCopter).",
+                formatter_class=RealDefaultsHelpFormatter)
     p.add_argument("--vehicles", default="1", help="number of vehicles (1..50+)")
     p.add_argument("--home", required=True, help="LAT,LON[,ALT] of vehicle 0's home")
     p.add_argument("--home-spacing-m", default="5", help="east offset between vehicle homes")
@@ -219,11 +222,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", default="0", help="seed of wind, noise and link faults")
     p.add_argument("--signing-key", default=None, help="MAVLink 2 signing key, 64 hex digits")
     p.add_argument("--signing-state-dir", default=None,
-                   help="where signing timestamps persist (default ~/.local/state/sitl_harness)")
+                   help="where signing timestamps persist (default: ~/.local/state/sitl_harness)")
     p.add_argument("--gcs-loss-action", default="rtl", help="rtl, hold or none")
     p.add_argument("--gcs-loss-timeout-s", default="5", help="GCS heartbeat loss failsafe (s)")
     p.add_argument("--position-rate-hz", default=None,
-                   help="GLOBAL_POSITION_INT / LOCAL_POSITION_NED rate (default 5 Hz)")
+                   help="GLOBAL_POSITION_INT / LOCAL_POSITION_NED rate (default: 5 Hz)")
     p.add_argument("--physics-hz", default="50", help="physics steps per sim second")
     p.add_argument("--mission-capacity", default="1000",
                    help="mission items the vehicle holds per type (more: MAV_MISSION_NO_SPACE)")
@@ -245,9 +248,10 @@ def _int(name: str, text: str, lo: int, hi: int) -> int:
     return value
 
 
-def parse_settings(argv: Sequence[str]) -> tuple[SimSettings, dict[str, object]]:
+def parse_settings(argv: Sequence[str],
+                   prog: str = PROG) -> tuple[SimSettings, dict[str, object]]:
     """Validate argv into simulation settings plus shell options (listen, gcs, speedup)."""
-    a = build_parser().parse_args(list(argv))
+    a = build_parser(prog).parse_args(list(argv))
     vehicles = _int("--vehicles", a.vehicles, 1, 250)
     sysid_base = _int("--sysid-base", a.sysid_base, 1, 255)
     if sysid_base + vehicles - 1 > 255:
@@ -339,18 +343,19 @@ async def _run(settings: SimSettings, shell: dict[str, object]) -> None:
                 on_ready=lambda addrs: _print_ready(addrs, settings.flavour))
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point; returns the exit status."""
+def main(argv: list[str] | None = None, prog: str = PROG) -> int:
+    """Entry point; returns the exit status. ``prog`` names the command in its usage line and
+    errors (``haucs sim`` when run through ``haucs``)."""
     args = sys.argv[1:] if argv is None else argv
     try:
-        settings, shell = parse_settings(args)
+        settings, shell = parse_settings(args, prog)
     except SystemExit as exc:  # --help
         return int(exc.code or 0) if not isinstance(exc.code, str) else 2
     except UsageError as exc:
-        print(f"{PROG}: error: {exc}", file=sys.stderr, flush=True)
+        print(f"{prog}: error: {exc}", file=sys.stderr, flush=True)
         return 2
     except ValueError as exc:  # a settings dataclass refused a value
-        print(f"{PROG}: error: {exc}", file=sys.stderr, flush=True)
+        print(f"{prog}: error: {exc}", file=sys.stderr, flush=True)
         return 2
     verbose = int(str(shell["verbose"]))
     level = {0: logging.WARNING, 1: logging.INFO}.get(verbose, logging.DEBUG)

@@ -110,12 +110,22 @@ BAD_ARGS = [
     (["plan", "{farm}", "--home", "27.5"], "'27.5' is not LAT,LON"),
     (["plan", "{farm}", "--home", "-80.3,27.5,9"], "is not LAT,LON"),
     (["plan", "{farm}", "--land", "127.5,-80.3"], "out of range"),
+    (["plan", "{farm}", "--aups", "60"], "--aups: 60; must be within 1..50 AUPs; fix: give --aups"),
     (
-        ["plan", "{farm}", "--aups", "60"],
-        "aups=60 must be within 1..50",
+        ["plan", "{farm}", "--alt-m", "500"],
+        "--alt-m: 500; must be in (0, 120] m: 120 m above ground is the ceiling for small drones "
+        "(EU open category; FAA Part 107: 400 ft); fix: give --alt-m at most 120",
+    ),
+    (
+        ["plan", "{farm}", "--aups", "1", "--home", "27.5253,-80.3588", "--home", "27.5253,-80.3"],
+        "--home is given 2 times for aups=1; fix: give --home once (every AUP's) or 1 time (one",
     ),
     (["plan", "{farm}", "--flavour", "inav"], "invalid choice: 'inav'"),
-    (["plan", "{farm}", "--margin-m", "150"], "margin_m=150 leaves nothing to cover"),
+    (
+        ["plan", "{farm}", "--margin-m", "150"],
+        "--margin-m: 150; pond 'Fort Pierce catfish pond 1': leaves nothing to cover (the pond is "
+        "198.0 m wide); fix: give --margin-m below half the pond's width (99.0 m)",
+    ),
     (["plan", "{farm}", "--home", "28.5,-80.3"], "home is 10"),
     (["plan", "{farm}", "--observation-points", "-2"], "'-2' must be >= 0"),
     (
@@ -213,3 +223,59 @@ def test_help_states_real_defaults_only(command: str, capsys: pytest.CaptureFixt
     out = capsys.readouterr().out
     assert "(default: None)" not in out
     assert "(default:" in out
+
+
+def test_json_alone_prints_the_document_and_writes_nothing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    assert main(["plan", str(MISSIONS / "id_hagerman_raceway_37deg.geojson"), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["format"] == "haucs-plan/1"
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_version_comes_from_the_package_metadata(capsys: pytest.CaptureFixture[str]) -> None:
+    from importlib import metadata
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code == 0
+    assert capsys.readouterr().out == f"haucs {metadata.version('haucs-gcs')}\n"
+
+
+def test_sim_help_names_haucs_sim_and_shows_real_defaults(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    assert main(["sim", "--help"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("usage: haucs sim ")
+    assert "(default: udpout:127.0.0.1:14550)" in out and "(default: 3600)" in out
+    assert "(default: None)" not in out and "(default: [])" not in out
+    assert main(["sim", "--vehicles", "0", "--home", "27,-80"]) == 2
+    assert capsys.readouterr().err.startswith("haucs sim: error: --vehicles=0")
+
+
+def test_download_has_a_description_and_fly_a_true_timeout(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    with pytest.raises(SystemExit):
+        main(["download", "--help"])
+    assert "Read the mission the vehicle with --sysid holds" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main(["fly", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "first HEARTBEAT has not come within this long, s" in out
+    assert "(default: 10.0)" in out.split("--timeout-s TIMEOUT_S")[-1].split("--")[0]
+    assert "transfer + read-back" not in out
+
+
+def test_a_one_line_pond_says_1_line_and_a_margin_warning_names_its_method_once(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    farm = str(MISSIONS / "id_hagerman_raceway_37deg.geojson")
+    assert main(["plan", farm, "--swath-m", "40", "--out", str(tmp_path)]) == 0
+    assert ", 1 line, " in capsys.readouterr().out
+    pond = str(MISSIONS / "fl_fort_pierce_single_pond.geojson")
+    assert main(["plan", pond, "--margin-m", "20", "--out", str(tmp_path)]) == 0
+    err = capsys.readouterr().err
+    assert "(convex: one sweep at its minimum width)" in err and "convex: convex" not in err

@@ -203,7 +203,7 @@ def test_margin_shrinks_the_width_and_too_much_margin_is_refused() -> None:
     assert cov.min_width.width_m == pytest.approx(30.0)
     assert cov.pond_min_width_m == pytest.approx(40.0)
     assert len(cov.candidates[0][0].lines) == 3
-    with pytest.raises(PlanError, match="margin_m=20 leaves nothing to cover"):
+    with pytest.raises(PlanError, match="margin_m: 20; leaves nothing to cover"):
         plan_area(rect, 10.0, 20.0)
 
 

@@ -130,13 +130,13 @@ def test_a_hull_sweep_that_leaves_a_non_convex_pond_is_not_chosen() -> None:
 @pytest.mark.parametrize(
     ("kwargs", "words"),
     [
-        ({"aups": 0}, "aups=0 must be within 1..50"),
-        ({"swath_m": -1.0}, "swath_m=-1 must be > 0"),
-        ({"alt_m": 500.0}, "alt_m=500"),
-        ({"speed_m_s": float("nan")}, "speed_m_s=nan"),
+        ({"aups": 0}, "aups: 0; must be within 1..50 AUPs; fix: give aups within 1..50"),
+        ({"swath_m": -1.0}, "swath_m: -1; the width of the strip one line covers must be > 0"),
+        ({"alt_m": 500.0}, "alt_m: 500; must be in (0, 120] m: 120 m above ground is the ceiling"),
+        ({"speed_m_s": float("nan")}, "speed_m_s: nan; is not a finite number"),
         ({"flavour": "inav"}, "flavour='inav'"),
         ({"home_lat_lon_deg": (127.5, -80.35)}, "home=127.5,-80.35 is not LAT,LON"),
-        ({"observation_points": -1}, "observation_points=-1"),
+        ({"observation_points": -1}, "observation_points: -1; a count of way-points"),
     ],
 )
 def test_bad_parameters_are_refused_clearly(kwargs: dict, words: str) -> None:  # type: ignore[type-arg]

@@ -205,8 +205,8 @@ def test_layered_aups_are_split_knowing_their_longer_climbs() -> None:
 @pytest.mark.parametrize(
     ("kwargs", "words"),
     [
-        ({"dwell_s": -1.0}, "dwell_s=-1 must be in [0, 3600] s"),
-        ({"revisit_s": 0.0}, "revisit_s=0 must be > 0 s"),
+        ({"dwell_s": -1.0}, "dwell_s: -1; must be in [0, 3600] s"),
+        ({"revisit_s": 0.0}, "revisit_s: 0; must be > 0 s"),
         ({"sample": "winch"}, "sample='winch' must be 'hover' or 'land'"),
         ({"sample_alt_m": 7.0}, "sample_alt_m=7 must be below alt_m=7"),
         ({"sample": "land"}, "sample='land' with flavour='px4': PX4 disarms"),
