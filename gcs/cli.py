@@ -210,6 +210,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="refuse farms larger than this corner to corner, km",
     )
     p.add_argument(
+        "--allow-polar",
+        action="store_true",
+        help="accept ponds beyond 70 degrees of latitude (refused by default: far more often a "
+        "[lat, lon] swap than a farm)",
+    )
+    p.add_argument(
         "--out",
         type=Path,
         help="output folder (default: ./<farm name>-plan; none with --json unless given)",
@@ -770,7 +776,9 @@ def _cmd_plan(args: argparse.Namespace) -> int:
             mode=args.mode,
             **sampling,
         )
-        farm = load_farm(args.farm, max_extent_m=args.max_extent_km * 1000.0)
+        farm = load_farm(
+            args.farm, max_extent_m=args.max_extent_km * 1000.0, allow_polar=args.allow_polar
+        )
         plan = plan_farm(farm, params)
     except ParamError as exc:
         raise InputError(exc.render(_plan_option(exc.name))) from None

@@ -30,6 +30,10 @@ DEFAULT_MAX_EXTENT_M = 20_000.0
 MIN_MEAN_WIDTH_M = 0.01
 #: Two ponds may share a levee line; an overlap larger than this is an error.
 MAX_OVERLAP_M2 = 0.5
+#: Farms beyond this latitude (either hemisphere) are refused unless allowed: a position there is
+#: far more likely a [lat, lon] swap (a Florida pond written [27.53, -80.36] reads 80.36 S) than
+#: a farm; the rare real one (northern Norway's sea farms reach 71 N) passes ``allow_polar``.
+POLAR_LAT_DEG = 70.0
 
 LonLat = tuple[float, float]
 Ring = tuple[LonLat, ...]
@@ -74,8 +78,12 @@ class _RawPolygon:
     rings: tuple[Ring, ...]
 
 
-def load_farm(path: str | Path, *, max_extent_m: float = DEFAULT_MAX_EXTENT_M) -> Farm:
-    """Read and validate a farm file; raises ``FarmError`` with a one-line message on any defect."""
+def load_farm(
+    path: str | Path, *, max_extent_m: float = DEFAULT_MAX_EXTENT_M, allow_polar: bool = False
+) -> Farm:
+    """Read and validate a farm file; raises ``FarmError`` with a one-line message on any defect.
+    ``max_extent_m``: the largest corner-to-corner extent, m; ``allow_polar``: accept ponds
+    beyond `POLAR_LAT_DEG` of latitude."""
     src = str(path)
     try:
         text = Path(path).read_text(encoding="utf-8")
@@ -89,13 +97,17 @@ def load_farm(path: str | Path, *, max_extent_m: float = DEFAULT_MAX_EXTENT_M) -
         ) from None
     except OSError as exc:
         raise FarmError(f"{src}: cannot read ({exc.strerror}); fix: check the path") from None
-    return parse_farm(text, source=src, max_extent_m=max_extent_m)
+    return parse_farm(text, source=src, max_extent_m=max_extent_m, allow_polar=allow_polar)
 
 
 def parse_farm(
-    text: str, *, source: str = "<farm>", max_extent_m: float = DEFAULT_MAX_EXTENT_M
+    text: str,
+    *,
+    source: str = "<farm>",
+    max_extent_m: float = DEFAULT_MAX_EXTENT_M,
+    allow_polar: bool = False,
 ) -> Farm:
-    """Validate GeoJSON text and build the ``Farm``."""
+    """Validate GeoJSON text and build the ``Farm`` (arguments as `load_farm`'s)."""
     doc = _strict_json(text, source)
     raws = _polygons_of(doc, source)
     if not raws:
@@ -105,6 +117,8 @@ def parse_farm(
     for raw in raws:
         for ring_index, ring in enumerate(raw.rings):
             _check_ring_lonlat(ring, raw, ring_index, source)
+    if not allow_polar:
+        _check_not_polar(raws, source)
     _check_extent(raws, source, max_extent_m)
     georef = GeoReference.centred_on(p for raw in raws for p in raw.rings[0])
     ponds = tuple(_build_pond(raw, georef, source) for raw in raws)
@@ -300,6 +314,29 @@ def _range_problem(lon: float, lat: float) -> str:
             f"fix: use {lon - 360.0:g} (subtract 360)"
         )
     return f"{pair} is outside longitude [-180, 180] / latitude [-90, 90]; fix: check the export"
+
+
+def _check_not_polar(raws: list[_RawPolygon], source: str) -> None:
+    for raw in raws:
+        for i, (lon, lat) in enumerate(raw.rings[0]):
+            if abs(lat) <= POLAR_LAT_DEG:
+                continue
+            where = f"{source}: feature {raw.label!r}: exterior ring position {i}"
+            polar = (
+                f"latitude {lat:g} is beyond {POLAR_LAT_DEG:g} degrees {'N' if lat > 0 else 'S'}, "
+                "where fish farms are rare"
+            )
+            if abs(lon) <= POLAR_LAT_DEG:
+                raise FarmError(
+                    f"{where}: [{lon:g}, {lat:g}]; {polar}, and the pair looks like [lat, lon] "
+                    f"swapped (as [lon, lat] it is {abs(lon):g} degrees "
+                    f"{'N' if lon >= 0 else 'S'}); fix: swap every position to [lon, lat] as "
+                    "RFC 7946 wants, or pass --allow-polar for a real farm there"
+                )
+            raise FarmError(
+                f"{where}: [{lon:g}, {lat:g}]; {polar}; fix: check the export's coordinates, "
+                "or pass --allow-polar for a real farm there"
+            )
 
 
 def _check_extent(raws: list[_RawPolygon], source: str, max_extent_m: float) -> None:

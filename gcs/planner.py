@@ -35,7 +35,7 @@ from gcs.coverage import (
 )
 from gcs.decompose import cell_routes
 from gcs.errors import ParamError, PlanError, plural
-from gcs.farm import Farm, Pond
+from gcs.farm import POLAR_LAT_DEG, Farm, Pond
 from gcs.fleet import (
     Base,
     imbalance,
@@ -44,6 +44,7 @@ from gcs.fleet import (
     split_polygon,
     split_tour,
 )
+from gcs.geo import WGS84_GEOD
 from gcs.routing import best_routes, visit_order
 
 log = logging.getLogger(__name__)
@@ -455,13 +456,9 @@ def aup_bases(farm: Farm, params: PlanParams, aups: int) -> list[Base]:
     i-th given point (counting round again when there are more AUPs than points); without any,
     all take off from the first corner of the first pond; without landing points, each lands
     where it took off. Points more than 5 km from the farm are refused."""
-    geo = farm.georef
     corner = farm.ponds[0].polygon_m.exterior.coords[0]
-    homes = [geo.point_to_local(lon, lat) for lat, lon in params.homes_lat_lon_deg]
-    lands = [geo.point_to_local(lon, lat) for lat, lon in params.lands_lat_lon_deg]
-    for what, points in (("home", homes), ("land", lands)):
-        for point in points:
-            _check_near_farm(farm, what, point)
+    homes = [_near_farm(farm, "home", ll) for ll in params.homes_lat_lon_deg]
+    lands = [_near_farm(farm, "land", ll) for ll in params.lands_lat_lon_deg]
     if not homes:
         homes = [(float(corner[0]), float(corner[1]))]
     bases = []
@@ -561,19 +558,68 @@ def _split(
     return az, best
 
 
-def _check_near_farm(farm: Farm, what: str, point_m: XY) -> None:
-    x0, y0, x1, y1 = farm.ponds[0].polygon_m.bounds
-    for p in farm.ponds[1:]:
-        b = p.polygon_m.bounds
-        x0, y0, x1, y1 = min(x0, b[0]), min(y0, b[1]), max(x1, b[2]), max(y1, b[3])
-    gap = math.hypot(
-        max(x0 - point_m[0], 0, point_m[0] - x1), max(y0 - point_m[1], 0, point_m[1] - y1)
-    )
-    if gap > 5_000.0:
-        raise PlanError(
-            f"{what} is {gap / 1000:.1f} km from the farm; fix: give --{what} LAT,LON at the farm "
-            "(latitude first)"
+#: A take-off or landing point farther than this from every pond is not at the farm, m.
+NEAR_FARM_M = 5_000.0
+
+
+def _gap_m(farm: Farm, lat_lon: LatLon) -> float:
+    """Distance from a point to the farm's bounding box in its local frame, m."""
+    x0, y0, x1, y1 = shapely.total_bounds([p.polygon_m for p in farm.ponds])
+    x, y = farm.georef.point_to_local(lat_lon[1], lat_lon[0])
+    return math.hypot(max(x0 - x, 0, x - x1), max(y0 - y, 0, y - y1))
+
+
+def _swapped_farm_gap_m(farm: Farm, lat_lon: LatLon) -> float:
+    """Distance from a point to the farm as it would be had its file's positions been written
+    [lat, lon] (each read the other way round), m; infinite when that would put it beyond
+    `POLAR_LAT_DEG` (no likelier than the farm as it is)."""
+    lon_lat = [p for pond in farm.ponds for p in pond.exterior_lonlat]
+    lons = [p[0] for p in lon_lat]
+    lats = [p[1] for p in lon_lat]
+    if max(abs(v) for v in lons) > POLAR_LAT_DEG:
+        return math.inf
+    # swapped: the longitudes become latitudes and the other way round
+    lat = min(max(lat_lon[0], min(lons)), max(lons))
+    lon = min(max(lat_lon[1], min(lats)), max(lats))
+    _, _, dist_m = WGS84_GEOD.inv(lat_lon[1], lat_lon[0], lon, lat)
+    return float(dist_m)
+
+
+def _near_farm(farm: Farm, what: str, lat_lon: LatLon) -> XY:
+    """The point in the farm's frame; `PlanError` when it is more than `NEAR_FARM_M` from the
+    farm, naming a latitude/longitude swap (the point's, the farm file's, or either) when undoing
+    it would put the point at the farm."""
+    lat, lon = lat_lon
+    gap = _gap_m(farm, lat_lon)
+    if gap > NEAR_FARM_M:
+        head = (
+            f"{what}: {lat:g},{lon:g}; {gap / 1000:.1f} km from the farm, more than "
+            f"{NEAR_FARM_M / 1000:g} km"
         )
+        # Swapping the point's numbers or the farm's undoes the same mismatch; a swap that
+        # would put the point or the farm beyond POLAR_LAT_DEG is not considered.
+        point_swapped = abs(lon) <= POLAR_LAT_DEG and _gap_m(farm, (lon, lat)) <= NEAR_FARM_M
+        farm_swapped = _swapped_farm_gap_m(farm, lat_lon) <= NEAR_FARM_M
+        if farm_swapped and point_swapped:
+            raise PlanError(
+                f"{head}, but swapping either its numbers ({lon:g},{lat:g}) or those of every "
+                "position of the farm file would put it at the farm; fix: give "
+                f"--{what} {lon:g},{lat:g} if that is the point (LAT,LON, latitude first), else "
+                f"write {farm.source}'s positions as [lon, lat] (RFC 7946)"
+            )
+        if farm_swapped:
+            raise PlanError(
+                f"{head}, but it is at the farm read with each position's numbers the other way "
+                f"round: the farm file looks written [lat, lon]; fix: write {farm.source}'s "
+                "positions as [lon, lat] (RFC 7946)"
+            )
+        if point_swapped:
+            raise PlanError(
+                f"{head}, but {lon:g},{lat:g} is at the farm: LON,LAT was given; fix: give "
+                f"--{what} {lon:g},{lat:g} (LAT,LON, latitude first)"
+            )
+        raise PlanError(f"{head}; fix: give --{what} LAT,LON at the farm (latitude first)")
+    return farm.georef.point_to_local(lon, lat)
 
 
 def _centre(c: AreaCoverage) -> XY:

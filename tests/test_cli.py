@@ -6,11 +6,12 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
 from gcs.cli import main
-from tests.conftest import BAD, MISSIONS, ROOT
+from tests.conftest import BAD, MISSIONS, ROOT, feature
 
 
 def run(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
@@ -126,7 +127,14 @@ BAD_ARGS = [
         "--margin-m: 150; pond 'Fort Pierce catfish pond 1': leaves nothing to cover (the pond is "
         "198.0 m wide); fix: give --margin-m below half the pond's width (99.0 m)",
     ),
-    (["plan", "{farm}", "--home", "28.5,-80.3"], "home is 10"),
+    (
+        ["plan", "{farm}", "--home", "28.5,-80.3"],
+        "home: 28.5,-80.3; 108.0 km from the farm, more than 5 km; fix: give --home LAT,LON",
+    ),
+    (
+        ["plan", "{farm}", "--home", "-80.3588,27.5253"],
+        "but 27.5253,-80.3588 is at the farm: LON,LAT was given; fix: give --home 27.5253,-80.3588",
+    ),
     (["plan", "{farm}", "--observation-points", "-2"], "'-2' must be >= 0"),
     (
         ["plan", "{farm}", "--aups", "3", "--home", "27.5253,-80.3588", "--home", "27.5253,-80.3"],
@@ -279,3 +287,17 @@ def test_a_one_line_pond_says_1_line_and_a_margin_warning_names_its_method_once(
     assert main(["plan", pond, "--margin-m", "20", "--out", str(tmp_path)]) == 0
     err = capsys.readouterr().err
     assert "(convex: one sweep at its minimum width)" in err and "convex: convex" not in err
+
+
+def test_a_swapped_farm_is_refused_unless_allow_polar(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], write_geojson: Any
+) -> None:
+    lat, lon = 27.5253, -80.3588
+    ring = [[lat, lon], [lat, lon + 0.002], [lat + 0.0018, lon + 0.002], [lat, lon]]
+    farm = str(write_geojson(feature([ring], name="P1")))
+    out = tmp_path / "out"
+    assert main(["plan", farm, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "looks like [lat, lon] swapped" in err and not out.exists()
+    assert main(["plan", farm, "--allow-polar", "--out", str(out)]) == 0
+    assert (out / "plan.json").exists()

@@ -264,6 +264,35 @@ def test_any_place_on_earth_loads(lon: float, lat: float) -> None:
         [lon, lat],
     ]
     ring = [[(x + 180.0) % 360.0 - 180.0, y] for x, y in ring]
-    farm = parse_farm(json.dumps(feature([ring])))
+    farm = parse_farm(json.dumps(feature([ring])), allow_polar=abs(lat) > 70)
     pond = farm.ponds[0]
     assert pond.polygon_m.area == pytest.approx(pond.area_m2, rel=1e-5)
+
+
+FLORIDA_SWAPPED = [[[LAT, LON], [LAT, LON + 0.002], [LAT + 0.0018, LON + 0.002], [LAT, LON]]]
+
+
+def test_a_lat_lon_swap_within_70_degrees_of_longitude_is_refused_naming_the_swap() -> None:
+    with pytest.raises(FarmError) as info:
+        parse_farm(json.dumps(feature(FLORIDA_SWAPPED, name="P1")), source="f.geojson")
+    assert str(info.value) == (
+        "f.geojson: feature 'P1': exterior ring position 0: [27.5253, -80.3588]; latitude "
+        "-80.3588 is beyond 70 degrees S, where fish farms are rare, and the pair looks like "
+        "[lat, lon] swapped (as [lon, lat] it is 27.5253 degrees N); fix: swap every position to "
+        "[lon, lat] as RFC 7946 wants, or pass --allow-polar for a real farm there"
+    )
+    polar = parse_farm(json.dumps(feature(FLORIDA_SWAPPED)), allow_polar=True)
+    assert polar.georef.lat_deg == pytest.approx(-80.358, abs=1e-3)
+
+
+def test_a_polar_farm_that_is_no_swap_is_refused_without_naming_one() -> None:
+    svalbard = rect(100.0, 78.2, 0.002, 0.001)  # |lon| > 70: swapped it would be no place either
+    with pytest.raises(FarmError) as info:
+        parse_farm(json.dumps(feature(svalbard)), source="f.geojson")
+    message = str(info.value)
+    assert "latitude 78.2 is beyond 70 degrees N" in message and "swap" not in message
+    assert message.endswith("fix: check the export's coordinates, or pass --allow-polar for a "
+                            "real farm there")
+    assert parse_farm(json.dumps(feature(svalbard)), allow_polar=True).ponds
+    northern_norway = rect(23.0, 69.9, 0.002, 0.001)  # within 70 degrees: no flag needed
+    assert parse_farm(json.dumps(feature(northern_norway))).ponds

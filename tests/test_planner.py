@@ -6,6 +6,7 @@ import itertools
 import json
 import math
 import os
+from pathlib import Path
 
 import pytest
 from shapely.geometry import Polygon
@@ -15,7 +16,7 @@ from gcs.errors import PlanError
 from gcs.farm import load_farm
 from gcs.planner import PlanParams, plan_farm
 from gcs.routing import best_routes, visit_order
-from tests.conftest import DATA, MISSIONS
+from tests.conftest import DATA, MISSIONS, feature
 
 GOLDEN = DATA / "golden" / "lh_farm_60_summary.json"
 
@@ -146,5 +147,47 @@ def test_bad_parameters_are_refused_clearly(kwargs: dict, words: str) -> None:  
 
 def test_home_far_from_the_farm_is_refused() -> None:
     farm = load_farm(MISSIONS / "fl_fort_pierce_single_pond.geojson")
-    with pytest.raises(PlanError, match=r"home is .* km from the farm"):
+    with pytest.raises(PlanError) as info:
         plan_farm(farm, PlanParams(home_lat_lon_deg=(27.0, -80.0)))
+    assert str(info.value) == (
+        "home: 27,-80; 68.1 km from the farm, more than 5 km; fix: give --home LAT,LON at the "
+        "farm (latitude first)"
+    )
+
+
+def test_a_home_given_lon_lat_is_refused_naming_the_swap() -> None:
+    farm = load_farm(MISSIONS / "fl_fort_pierce_single_pond.geojson")
+    with pytest.raises(PlanError) as info:
+        plan_farm(farm, PlanParams(land_lat_lon_deg=(-80.3588, 27.5253)))
+    assert str(info.value).endswith(
+        "from the farm, more than 5 km, but 27.5253,-80.3588 is at the farm: LON,LAT was given; "
+        "fix: give --land 27.5253,-80.3588 (LAT,LON, latitude first)"
+    )
+
+
+def test_a_farm_written_lat_lon_is_named_when_the_home_is_right(tmp_path: Path) -> None:
+    # A pond in Nigeria (lon 8.52, lat 9.07) written [lat, lon]: both numbers are plausible, so
+    # the file loads, 150 km off; the real home gives the swap away.
+    lat, lon = 9.07, 8.52
+    ring = [[lat, lon], [lat + 0.002, lon], [lat + 0.002, lon + 0.002], [lat, lon + 0.002]]
+    path = tmp_path / "ng.geojson"
+    path.write_text(json.dumps(feature([[*ring, ring[0]]])))
+    farm = load_farm(path)
+    with pytest.raises(PlanError) as info:
+        plan_farm(farm, PlanParams(home_lat_lon_deg=(lat, lon)))
+    assert str(info.value).endswith(
+        "km from the farm, more than 5 km, but swapping either its numbers (8.52,9.07) or those "
+        "of every position of the farm file would put it at the farm; fix: give --home 8.52,9.07 "
+        f"if that is the point (LAT,LON, latitude first), else write {path}'s positions as "
+        "[lon, lat] (RFC 7946)"
+    )
+    # The Florida farm written [lat, lon] loads only as polar: then the farm is named alone.
+    lat, lon = 27.5253, -80.3588
+    ring = [[lat, lon], [lat, lon + 0.002], [lat + 0.0018, lon + 0.002], [lat, lon]]
+    path.write_text(json.dumps(feature([ring])))
+    with pytest.raises(PlanError) as info:
+        plan_farm(load_farm(path, allow_polar=True), PlanParams(home_lat_lon_deg=(lat, lon)))
+    assert str(info.value).endswith(
+        "but it is at the farm read with each position's numbers the other way round: the farm "
+        f"file looks written [lat, lon]; fix: write {path}'s positions as [lon, lat] (RFC 7946)"
+    )
