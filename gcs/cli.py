@@ -18,6 +18,7 @@ from typing import Any, NoReturn
 from gcs.errors import GcsError, InputError, ParamError, plural
 from gcs.farm import DEFAULT_MAX_EXTENT_M
 from gcs.helpformat import RealDefaultsHelpFormatter as _HelpFormatter
+from gcs.sanity import DEFAULT_ENDURANCE_MIN, DEFAULT_MAX_ITEMS
 
 PLAN_DEFAULTS = {
     "swath_m": 10.0,
@@ -85,6 +86,16 @@ def _non_negative(text: str) -> float:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
     if not math.isfinite(value) or value < 0:
         raise argparse.ArgumentTypeError(f"{text!r} must be a number >= 0")
+    return value
+
+
+def _whole_positive(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 1")
     return value
 
 
@@ -208,6 +219,25 @@ def build_parser() -> argparse.ArgumentParser:
         type=_positive,
         default=DEFAULT_MAX_EXTENT_M / 1000,
         help="refuse farms larger than this corner to corner, km",
+    )
+    p.add_argument(
+        "--max-items",
+        type=_whole_positive,
+        help="warn when an AUP's mission has more items than this (default: what the autopilot "
+        f"holds: {', '.join(f'{k} {v}' for k, v in DEFAULT_MAX_ITEMS.items())}, home included)",
+    )
+    p.add_argument(
+        "--endurance-min",
+        type=_positive,
+        default=DEFAULT_ENDURANCE_MIN,
+        help="warn when an AUP's estimated flight is longer than this, minutes (a HAUCS-class "
+        "AUP's battery)",
+    )
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="refuse (exit 2, nothing written) instead of warning on --max-items or "
+        "--endurance-min",
     )
     p.add_argument(
         "--allow-polar",
@@ -742,6 +772,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     from gcs.farm import load_farm
     from gcs.planner import PlanParams, plan_farm
     from gcs.plot import plan_png
+    from gcs.sanity import check_inputs, mission_problems
 
     sampling = {
         name: getattr(args, name)
@@ -779,11 +810,16 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         farm = load_farm(
             args.farm, max_extent_m=args.max_extent_km * 1000.0, allow_polar=args.allow_polar
         )
+        check_inputs(farm, params)
         plan = plan_farm(farm, params)
     except ParamError as exc:
         raise InputError(exc.render(_plan_option(exc.name))) from None
     doc = plan_document(plan)
-    for warning in plan.warnings:
+    problems = mission_problems(doc["aups"], args.max_items, args.endurance_min)
+    if problems and args.strict:
+        more = f" (and {plural(len(problems) - 1, 'more problem')})" if len(problems) > 1 else ""
+        raise InputError(problems[0] + more)
+    for warning in (*plan.warnings, *problems):
         sys.stderr.write(f"haucs: warning: {warning}\n")
     files: dict[str, bytes] = {}
     if out_dir is not None:

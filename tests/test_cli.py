@@ -30,7 +30,9 @@ def test_plan_writes_every_file_and_json_prints_only_the_document(tmp_path: Path
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(proc.stdout)  # stdout is exactly one JSON document
     assert doc["format"] == "haucs-plan/1"
-    assert proc.stderr == ""
+    # One AUP takes hours over the paper's farm: the one line of stderr says so.
+    assert proc.stderr.startswith("haucs: warning: aup-1: ~342.7 min estimated flight; more than")
+    assert proc.stderr.count("\n") == 1
     names = sorted(p.name for p in out.iterdir())
     assert names == ["aup-1.plan", "aup-1.waypoints", "plan.geojson", "plan.json", "plan.png"]
     assert (out / "plan.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -281,7 +283,7 @@ def test_a_one_line_pond_says_1_line_and_a_margin_warning_names_its_method_once(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     farm = str(MISSIONS / "id_hagerman_raceway_37deg.geojson")
-    assert main(["plan", farm, "--swath-m", "40", "--out", str(tmp_path)]) == 0
+    assert main(["plan", farm, "--swath-m", "40", "--alt-m", "12", "--out", str(tmp_path)]) == 0
     assert ", 1 line, " in capsys.readouterr().out
     pond = str(MISSIONS / "fl_fort_pierce_single_pond.geojson")
     assert main(["plan", pond, "--margin-m", "20", "--out", str(tmp_path)]) == 0
@@ -301,3 +303,75 @@ def test_a_swapped_farm_is_refused_unless_allow_polar(
     assert err.count("\n") == 1 and "looks like [lat, lon] swapped" in err and not out.exists()
     assert main(["plan", farm, "--allow-polar", "--out", str(out)]) == 0
     assert (out / "plan.json").exists()
+
+
+@pytest.mark.parametrize(
+    ("argv", "words"),
+    [
+        (
+            ["--swath-m", "0.01"],
+            "--swath-m: 0.01; outside 0.5..28 m, what a downward sensor at 7 m can cover",
+        ),
+        (["--swath-m", "5000"], "fix: give --swath-m within 0.5..28, or raise --alt-m"),
+        (["--swath-m", "30", "--alt-m", "5"], "--swath-m: 30; outside 0.5..20 m"),
+        (
+            ["--observation-points", "100000"],
+            "--observation-points: 100000; the plan would hold about 4,000,040 mission items "
+            "(20 lines), more than 100,000; fix: give --observation-points of at most 2499",
+        ),
+    ],
+)
+def test_implausible_swaths_and_unbounded_work_are_refused_before_planning(
+    argv: list[str], words: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    farm = str(MISSIONS / "fl_fort_pierce_single_pond.geojson")
+    out = tmp_path / "out"
+    assert main(["plan", farm, *argv, "--out", str(out)]) == 2
+    captured = capsys.readouterr()
+    assert captured.err.count("\n") == 1 and words in captured.err, captured.err
+    assert not out.exists()
+
+
+def test_the_line_guard_refuses_before_the_heavy_work_with_the_swath_that_fits(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import time
+
+    farm = str(MISSIONS / "lh_farm_60_ponds.geojson")
+    t0 = time.monotonic()
+    assert main(["plan", farm, "--swath-m", "0.5", "--out", str(tmp_path / "o")]) == 2
+    assert time.monotonic() - t0 < 2.0  # planning it would take seconds
+    err = capsys.readouterr().err
+    assert "the farm would need about 10,268 lines (11,285 line-equivalents" in err
+    assert err.endswith("fix: give --swath-m of at least 0.57, or plan the ponds in several "
+                        "files\n")
+
+
+def test_mission_limits_warn_and_strict_refuses_writing_nothing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    farm = str(MISSIONS / "fl_fort_pierce_single_pond.geojson")
+    argv = ["plan", farm, "--flavour", "ardupilot", "--swath-m", "2"]
+    assert main([*argv, "--out", str(tmp_path / "warned")]) == 0
+    warnings = capsys.readouterr().err.splitlines()
+    assert warnings == [
+        "haucs: warning: aup-1: 990 mission items; more than --max-items 650 (the ardupilot "
+        "default), the vehicle would refuse the upload; fix: share the farm among more AUPs "
+        "(--aups), widen --swath-m or lower --observation-points",
+        "haucs: warning: aup-1: ~91.7 min estimated flight; more than --endurance-min 25, its "
+        "battery would run out; fix: share the farm among more AUPs (--aups), or give "
+        "--endurance-min for a bigger battery",
+    ]
+    assert (tmp_path / "warned" / "plan.json").exists()
+    out = tmp_path / "strict"
+    assert main([*argv, "--strict", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("haucs: error: aup-1: 990 mission items; more than --max-items 650")
+    assert err.endswith(" (and 1 more problem)\n") and not out.exists()
+    # px4 holds 2,000; a limit given is the limit; a longer battery silences the other
+    assert main(["plan", farm, "--swath-m", "2", "--endurance-min", "100", "--strict", "--out",
+                 str(out)]) == 0
+    assert capsys.readouterr().err == ""
+    assert main(["plan", farm, "--swath-m", "2", "--endurance-min", "100", "--max-items", "900",
+                 "--out", str(out)]) == 0
+    assert "more than --max-items 900 (given)" in capsys.readouterr().err
