@@ -1,9 +1,10 @@
-"""Load pond boundaries from GeoJSON and validate them loudly.
+"""Load pond boundaries from GeoJSON or KML and validate them loudly.
 
 Accepts RFC 7946 GeoJSON: a FeatureCollection, a Feature, or a bare Polygon / MultiPolygon, rings
-of either orientation, positions ``[lon, lat(, elevation...)]``. Every defect raises ``FarmError``
-with one line that names the file, the feature, the value and a fix; nothing is guessed or
-repaired silently. Each polygon (each part of a MultiPolygon) becomes one ``Pond``.
+of either orientation, positions ``[lon, lat(, elevation...)]``; and KML, whose Placemarks
+`gcs.kml` turns into the same structure first, so both get the same checks. Every defect raises
+``FarmError`` with one line that names the file, the feature, the value and a fix; nothing is
+guessed or repaired silently. Each polygon (each part of a MultiPolygon) becomes one ``Pond``.
 """
 
 from __future__ import annotations
@@ -81,23 +82,78 @@ class _RawPolygon:
 def load_farm(
     path: str | Path, *, max_extent_m: float = DEFAULT_MAX_EXTENT_M, allow_polar: bool = False
 ) -> Farm:
-    """Read and validate a farm file; raises ``FarmError`` with a one-line message on any defect.
-    ``max_extent_m``: the largest corner-to-corner extent, m; ``allow_polar``: accept ponds
-    beyond `POLAR_LAT_DEG` of latitude."""
+    """Read and validate a farm file, GeoJSON or KML (`farm_format`); raises ``FarmError`` with a
+    one-line message on any defect. ``max_extent_m``: the largest corner-to-corner extent, m;
+    ``allow_polar``: accept ponds beyond `POLAR_LAT_DEG` of latitude."""
     src = str(path)
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        data = Path(path).read_bytes()
     except FileNotFoundError:
-        raise FarmError(f"{src}: no such file; fix: give the path of a GeoJSON farm file") from None
-    except IsADirectoryError:
-        raise FarmError(f"{src}: is a directory; fix: give the path of a GeoJSON file") from None
-    except UnicodeDecodeError as exc:
         raise FarmError(
-            f"{src}: not UTF-8 text (byte {exc.start}); fix: export the farm as GeoJSON (UTF-8)"
+            f"{src}: no such file; fix: give the path of a GeoJSON or KML farm file"
+        ) from None
+    except IsADirectoryError:
+        raise FarmError(
+            f"{src}: is a directory; fix: give the path of a GeoJSON or KML file"
         ) from None
     except OSError as exc:
         raise FarmError(f"{src}: cannot read ({exc.strerror}); fix: check the path") from None
-    return parse_farm(text, source=src, max_extent_m=max_extent_m, allow_polar=allow_polar)
+    fmt = farm_format(src, data)
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise FarmError(
+            f"{src}: not UTF-8 text (byte {exc.start}); fix: export the farm as GeoJSON or KML "
+            "(UTF-8)"
+        ) from None
+    return parse_farm(
+        text, source=src, max_extent_m=max_extent_m, allow_polar=allow_polar, fmt=fmt
+    )
+
+
+#: Formats read elsewhere, by file extension: what they are, for the message that says how to
+#: convert them (GDAL's ogr2ogr reads them all).
+_OTHER_FORMATS = {
+    ".shp": "an ESRI shapefile",
+    ".shx": "part of an ESRI shapefile",
+    ".dbf": "part of an ESRI shapefile",
+    ".zip": "a zip archive (a zipped shapefile?)",
+    ".kmz": "a KMZ (zipped KML)",
+    ".gpkg": "a GeoPackage",
+    ".gml": "a GML file",
+    ".gpx": "a GPX file",
+    ".dxf": "a DXF drawing",
+    ".csv": "a CSV table",
+    ".tab": "a MapInfo table",
+}
+
+
+def farm_format(source: str, data: bytes) -> str:
+    """``"kml"`` or ``"geojson"``: the format of a farm file by its extension, else by its first
+    bytes (XML with a ``<kml`` element is KML, anything else is taken as GeoJSON). A file of
+    another format (shapefile, KMZ, GeoPackage, ...) raises ``FarmError`` saying how to convert
+    it."""
+    suffix = Path(source).suffix.lower()
+    head = data[:2048].lstrip(b"\xef\xbb\xbf \t\r\n")
+    kind = _OTHER_FORMATS.get(suffix)
+    if kind is None and head.startswith(b"PK\x03\x04"):
+        kind = "a zip archive (a zipped shapefile or a KMZ?)"
+    if kind is None and head.startswith(b"\x00\x00\x27\x0a"):
+        kind = "an ESRI shapefile"
+    if kind is not None:
+        unzip = " (a KMZ: unzip it and give its doc.kml)" if "KMZ" in kind else ""
+        raise FarmError(
+            f"{source}: {kind}, not GeoJSON or KML; fix: convert it{unzip}: "
+            f"ogr2ogr -f GeoJSON farm.geojson {source}"
+        )
+    if suffix == ".kml" or (head.startswith(b"<") and b"<kml" in data[:4096]):
+        return "kml"
+    if head.startswith(b"<"):
+        raise FarmError(
+            f"{source}: XML but not KML (no <kml> element); fix: export the farm as KML or "
+            f"GeoJSON, or convert it: ogr2ogr -f GeoJSON farm.geojson {source}"
+        )
+    return "geojson"
 
 
 def parse_farm(
@@ -106,9 +162,16 @@ def parse_farm(
     source: str = "<farm>",
     max_extent_m: float = DEFAULT_MAX_EXTENT_M,
     allow_polar: bool = False,
+    fmt: str = "geojson",
 ) -> Farm:
-    """Validate GeoJSON text and build the ``Farm`` (arguments as `load_farm`'s)."""
-    doc = _strict_json(text, source)
+    """Validate GeoJSON (``fmt="geojson"``) or KML (``"kml"``, converted by `gcs.kml` to the
+    same structure first) text and build the ``Farm`` (other arguments as `load_farm`'s)."""
+    if fmt == "kml":
+        from gcs.kml import kml_to_geojson
+
+        doc = kml_to_geojson(text, source)
+    else:
+        doc = _strict_json(text, source)
     raws = _polygons_of(doc, source)
     if not raws:
         raise FarmError(

@@ -375,3 +375,21 @@ def test_mission_limits_warn_and_strict_refuses_writing_nothing(
     assert main(["plan", farm, "--swath-m", "2", "--endurance-min", "100", "--max-items", "900",
                  "--out", str(out)]) == 0
     assert "more than --max-items 900 (given)" in capsys.readouterr().err
+
+
+def test_a_kml_farm_plans_and_a_shapefile_says_how_to_convert(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["plan", str(MISSIONS / "fl_fort_pierce_ponds.kml"), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert sorted(a["pond"] for a in doc["areas"]) == [
+        "North pond", "South pond", "Twin ponds part 0", "Twin ponds part 1"
+    ]
+    shp = tmp_path / "farm.shp"
+    shp.write_bytes(b"\x00\x00\x27\x0a" + bytes(96))
+    assert main(["plan", str(shp), "--out", str(tmp_path / "out")]) == 2
+    assert capsys.readouterr().err == (
+        f"haucs: error: {shp}: an ESRI shapefile, not GeoJSON or KML; fix: convert it: "
+        f"ogr2ogr -f GeoJSON farm.geojson {shp}\n"
+    )
+    assert not (tmp_path / "out").exists()

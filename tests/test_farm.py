@@ -296,3 +296,158 @@ def test_a_polar_farm_that_is_no_swap_is_refused_without_naming_one() -> None:
     assert parse_farm(json.dumps(feature(svalbard)), allow_polar=True).ponds
     northern_norway = rect(23.0, 69.9, 0.002, 0.001)  # within 70 degrees: no flag needed
     assert parse_farm(json.dumps(feature(northern_norway))).ponds
+
+
+# --- KML and other formats ----------------------------------------------------------------------
+
+KML22 = "http://www.opengis.net/kml/2.2"
+
+
+def _kml_polygon(rings: list[list[list[Any]]]) -> str:
+    def coords(ring: list[list[Any]]) -> str:
+        return "<coordinates>" + " ".join(",".join(str(v) for v in p) for p in ring) + (
+            "</coordinates>"
+        )
+
+    inner = "".join(
+        f"<innerBoundaryIs><LinearRing>{coords(r)}</LinearRing></innerBoundaryIs>"
+        for r in rings[1:]
+    )
+    return (
+        f"<Polygon><outerBoundaryIs><LinearRing>{coords(rings[0])}</LinearRing>"
+        f"</outerBoundaryIs>{inner}</Polygon>"
+    )
+
+
+def _kml(*placemarks: tuple[str, list[list[list[Any]]]], ns: str = KML22) -> str:
+    """KML text of named Polygon placemarks, in the namespace given."""
+    body = "".join(
+        f"<Placemark><name>{name}</name>{_kml_polygon(rings)}</Placemark>"
+        for name, rings in placemarks
+    )
+    xmlns = f' xmlns="{ns}"' if ns else ""
+    return f'<?xml version="1.0" encoding="UTF-8"?>\n<kml{xmlns}><Document>{body}</Document></kml>'
+
+
+HOLE = _ring((LON + 0.0005, LAT + 0.0005), (LON + 0.001, LAT + 0.0005), (LON + 0.001, LAT + 0.001))
+BOWTIE = [_ring((LON, LAT), (LON + 0.002, LAT + 0.002), (LON + 0.002, LAT), (LON, LAT + 0.002))]
+
+# (case, rings of one pond 'P1'): each refused with the same message from KML as from GeoJSON
+KML_DEFECTS = [
+    ("unclosed ring", [SQUARE[0][:-1]]),
+    ("three positions", [[*SQUARE[0][:2], SQUARE[0][0]]]),
+    ("nan", [[SQUARE[0][0], [LON + 0.002, float("nan")], *SQUARE[0][2:]]]),
+    ("bow-tie", BOWTIE),
+    (
+        "hole outside",
+        [SQUARE[0], _ring((LON + 0.01, LAT), (LON + 0.011, LAT), (LON + 0.011, LAT + 0.001))],
+    ),
+    ("lat lon swapped", [[[y, x] for x, y in SQUARE[0]]]),
+    ("0-360", rect(279.6412, LAT, 0.002, 0.0018)),
+]
+
+
+@pytest.mark.parametrize(("case", "rings"), KML_DEFECTS, ids=[c for c, _ in KML_DEFECTS])
+def test_kml_defects_get_the_geojson_message(case: str, rings: list[list[list[Any]]]) -> None:
+    with pytest.raises(FarmError) as from_kml:
+        parse_farm(_kml(("P1", rings)), source="f", fmt="kml")
+    # GeoJSON has no NaN: the same position written as a JSON string is refused as not a number
+    text = json.dumps(feature(rings, name="P1")).replace("NaN", '"nan"')
+    with pytest.raises(FarmError) as from_json:
+        parse_farm(text, source="f")
+    if case == "nan":
+        assert "latitude nan is not finite" in str(from_kml.value)
+        assert 'latitude "nan" is not a number' in str(from_json.value)
+    else:
+        assert str(from_kml.value) == str(from_json.value)
+
+
+def test_the_sample_kml_farm_loads_names_holes_and_multigeometry_parts() -> None:
+    farm = load_farm(MISSIONS / "fl_fort_pierce_ponds.kml")
+    names = [p.name for p in farm.ponds]
+    assert names == ["North pond", "South pond", "Twin ponds part 0", "Twin ponds part 1"]
+    north = farm.ponds[0]
+    assert len(north.holes_lonlat) == 1 and north.has_holes
+    assert north.area_m2 == pytest.approx(7640.9, abs=0.1)  # 7662.9 less the 22 m2 aerator
+    assert [p.feature_index for p in farm.ponds] == [0, 1, 2, 2]
+
+
+def test_kml_and_geojson_of_the_same_ponds_give_the_same_farm() -> None:
+    ponds = [("A", [SQUARE[0], HOLE]), ("B", rect(LON + 0.003, LAT, 0.001, 0.001))]
+    from_kml = parse_farm(_kml(*ponds), fmt="kml")
+    from_json = parse_farm(json.dumps(collection(*(feature(r, name=n) for n, r in ponds))))
+    assert [p.name for p in from_kml.ponds] == ["A", "B"]
+    for a, b in zip(from_kml.ponds, from_json.ponds, strict=True):
+        assert a.exterior_lonlat == b.exterior_lonlat and a.holes_lonlat == b.holes_lonlat
+        assert a.area_m2 == b.area_m2
+
+
+@pytest.mark.parametrize("ns", ["http://earth.google.com/kml/2.1", ""], ids=["kml 2.1", "no ns"])
+def test_older_and_namespace_less_kml_is_read_as_kml_22(ns: str, tmp_path: Path) -> None:
+    path = tmp_path / "farm.xml"  # not .kml: found by its content
+    path.write_text(_kml(("old", SQUARE), ns=ns))
+    assert [p.name for p in load_farm(path).ponds] == ["old"]
+
+
+@pytest.mark.parametrize(
+    ("text", "words"),
+    [
+        (f'<kml xmlns="{KML22}"><Document><Placemark>', ["invalid KML (XML) at line 1", "fix:"]),
+        (f'<kml xmlns="{KML22}"><Document></Document></kml>', ["no pond polygons"]),
+        (
+            f'<kml xmlns="{KML22}"><Placemark><name>pump</name><Point><coordinates>{LON},{LAT}'
+            "</coordinates></Point></Placemark></kml>",
+            ["feature 'pump': geometry type 'Point' is not a pond outline"],
+        ),
+        (
+            f'<kml xmlns="{KML22}"><Placemark><name>m</name><MultiGeometry>'
+            f'{_kml_polygon(SQUARE)}<Point><coordinates>{LON},{LAT}</coordinates></Point>'
+            "</MultiGeometry></Placemark></kml>",
+            ["'MultiGeometry of Point, Polygon' is not a pond outline"],
+        ),
+        (
+            f'<kml xmlns="{KML22}"><Placemark><name>e</name></Placemark></kml>',
+            ["feature 'e': geometry is null"],
+        ),
+        (
+            _kml(("x", SQUARE)).replace(str(LAT), "abc", 1),
+            ["unreadable KML (could not convert string to float: 'abc')", "ogr2ogr"],
+        ),
+    ],
+    ids=["truncated", "empty", "point", "multigeometry with a point", "no geometry", "text"],
+)
+def test_bad_kml_is_one_line_with_a_fix(text: str, words: list[str], tmp_path: Path) -> None:
+    path = tmp_path / "farm.kml"
+    path.write_text(text)
+    with pytest.raises(FarmError) as info:
+        load_farm(path)
+    message = str(info.value)
+    assert "\n" not in message and message.startswith(f"{path}: ") and "fix:" in message
+    for w in words:
+        assert w in message, message
+
+
+@pytest.mark.parametrize(
+    ("name", "data", "words"),
+    [
+        ("farm.shp", b"\x00\x00\x27\x0a" + bytes(96), "an ESRI shapefile, not GeoJSON or KML"),
+        ("ponds.zip", b"PK\x03\x04rest", "a zip archive (a zipped shapefile?)"),
+        ("farm.kmz", b"PK\x03\x04rest", "a KMZ (zipped KML), not GeoJSON or KML; fix: convert it "
+         "(a KMZ: unzip it and give its doc.kml)"),
+        ("farm.geojson", b"PK\x03\x04rest", "a zip archive (a zipped shapefile or a KMZ?)"),
+        ("farm.gpkg", b"SQLite format 3\x00", "a GeoPackage"),
+        ("track.gpx", b"<gpx></gpx>", "a GPX file"),
+        ("farm.xml", b"<gpx></gpx>", "XML but not KML (no <kml> element)"),
+    ],
+)
+def test_other_formats_get_one_line_saying_how_to_convert(
+    name: str, data: bytes, words: str, tmp_path: Path
+) -> None:
+    path = tmp_path / name
+    path.write_bytes(data)
+    with pytest.raises(FarmError) as info:
+        load_farm(path)
+    message = str(info.value)
+    assert message.startswith(f"{path}: ") and words in message, message
+    if "XML" not in words:
+        assert message.endswith(f"ogr2ogr -f GeoJSON farm.geojson {path}")
