@@ -695,6 +695,35 @@ class _StatusLines:
         self._drawn = True
 
 
+def _stdin_is_terminal() -> bool:
+    """True when a person may be at the keyboard (never under a script, a pipe or a test)."""
+    return sys.stdin is not None and sys.stdin.isatty()
+
+
+def _confirm_flight(args: argparse.Namespace, plans: Sequence[Any]) -> bool:
+    """Say on stderr what `haucs fly` is about to do and ask; True only for "y" or "yes"."""
+    how = (
+        "upload its mission and fly it in the vehicle's AUTO mode"
+        if args.controller == "auto"
+        else f"track its way-points with offboard setpoints ({args.controller})"
+    )
+    lines = [
+        f"haucs fly: {args.plan} over {args.connect}: each vehicle below will be ARMED, TAKE "
+        f"OFF, {how}, land at its landing point and disarm:"
+    ]
+    for p in plans:
+        samples = p.kinds.count("sample")
+        what = plural(samples, "sample point") if samples else plural(len(p.kinds), "way-point")
+        lines.append(
+            f"  {p.name} (sysid {p.sysid}): {what} at {p.alt_m:g} m, {p.speed_m_s:g} m/s"
+        )
+    sys.stderr.write("\n".join(lines) + f"\narm and take off {plural(len(plans), 'vehicle')}? "
+                     "[y/N] ")
+    sys.stderr.flush()
+    answer = sys.stdin.readline()
+    return answer.strip().lower() in ("y", "yes")
+
+
 def _cmd_fly(args: argparse.Namespace) -> int:
     from gcs import aio
     from gcs.fly import FlySettings, fly_fleet, load_fly_plans
@@ -714,6 +743,9 @@ def _cmd_fly(args: argparse.Namespace) -> int:
         plans = tuple(chosen)
     if not 2.0 <= args.rate_hz <= 50.0:
         raise InputError(f"--rate-hz {args.rate_hz:g} must be within 2..50 (target 20-50)")
+    if not args.yes and _stdin_is_terminal() and not _confirm_flight(args, plans):
+        sys.stderr.write("haucs: not flown: nothing was armed (answer y to fly, or pass --yes)\n")
+        return 1
     settings = FlySettings(controller=args.controller, position_rate_hz=args.rate_hz,
                            upload=args.upload,
                            discovery_timeout_s=args.timeout_s)

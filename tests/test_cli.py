@@ -393,3 +393,56 @@ def test_a_kml_farm_plans_and_a_shapefile_says_how_to_convert(
         f"ogr2ogr -f GeoJSON farm.geojson {shp}\n"
     )
     assert not (tmp_path / "out").exists()
+
+
+class _Keyboard:
+    """A terminal stdin that answers ``answer`` (or, with None, fails the test if read)."""
+
+    def __init__(self, answer: str | None, tty: bool = True) -> None:
+        self.answer, self.tty, self.asked = answer, tty, 0
+
+    def isatty(self) -> bool:
+        return self.tty
+
+    def readline(self) -> str:
+        self.asked += 1
+        assert self.answer is not None, "haucs fly asked without a terminal"
+        return self.answer
+
+
+@pytest.mark.parametrize(
+    ("answer", "tty", "extra", "asked", "flown"),
+    [
+        ("n\n", True, [], 1, False),
+        ("", True, [], 1, False),  # end of input is no
+        ("y\n", True, [], 1, True),
+        (None, True, ["--yes"], 0, True),
+        (None, False, [], 0, True),  # a script or a pipe: never asked
+    ],
+    ids=["no", "eof", "yes", "--yes", "not a terminal"],
+)
+def test_fly_asks_before_arming_only_at_a_terminal(
+    answer: str | None, tty: bool, extra: list[str], asked: int, flown: bool,
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import socket
+
+    farm = str(MISSIONS / "fl_fort_pierce_single_pond.geojson")
+    assert main(["plan", farm, "--out", str(tmp_path)]) == 0
+    capsys.readouterr()
+    keyboard = _Keyboard(answer, tty)
+    monkeypatch.setattr(sys, "stdin", keyboard)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    argv = ["fly", str(tmp_path / "plan.json"), "--connect", f"udpin:127.0.0.1:{port}",
+            "--timeout-s", "0.2", *extra]
+    assert main(argv) == 1  # no vehicle there: flying fails fast; declining is 1 too
+    err = capsys.readouterr().err
+    assert keyboard.asked == asked
+    if asked:
+        assert "each vehicle below will be ARMED, TAKE OFF, track its way-points" in err
+        assert "  aup-1 (sysid 1): 196 way-points at 7 m, 5 m/s\n" in err
+        assert "arm and take off 1 vehicle? [y/N] " in err
+    assert ("no HEARTBEAT" in err) is flown
+    assert ("haucs: not flown: nothing was armed" in err) is not flown
