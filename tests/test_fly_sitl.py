@@ -130,7 +130,8 @@ def test_smc_holds_the_lines_in_wind_and_gusts(
     capsys.readouterr()  # the plan's own output
     t0 = time.monotonic()
     code = main(["fly", str(plan_path), "--connect", f"udpin:127.0.0.1:{port}", "--speedup",
-                 str(SPEEDUP), "--rate-hz", str(RATE_HZ), "--report", str(report), "--json"])
+                 str(SPEEDUP), "--rate-hz", str(RATE_HZ), "--report", str(report), "--json",
+                 "--yes"])  # --yes: `pytest -s` at a terminal must not stop to ask
     wall_s = time.monotonic() - t0
     out = capsys.readouterr()
     assert code == 0, out.err
@@ -643,7 +644,7 @@ def test_cli_no_vehicle_is_exit_1(tmp_path: Path, capsys: pytest.CaptureFixture[
     capsys.readouterr()
     port = free_udp_port()
     assert main(["fly", str(plan), "--connect", f"udpin:127.0.0.1:{port}", "--timeout-s",
-                 "0.5"]) == 1
+                 "0.5", "--yes"]) == 1
     err = capsys.readouterr().err
     assert err.startswith("haucs: error: aup-1 (sysid 1): failed: no HEARTBEAT")
     assert err.count("\n") == 1
