@@ -27,11 +27,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from gcs.errors import ParamError
-from gcs.farm import Farm
-from gcs.planner import PlanParams
+
+if TYPE_CHECKING:  # the command line imports the limits before it needs the planner
+    from gcs.farm import Farm
+    from gcs.planner import PlanParams
 
 MIN_SWATH_M = 0.5
 MAX_SWATH_PER_ALT_M = 4.0
