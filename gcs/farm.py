@@ -1,9 +1,10 @@
-"""Load pond boundaries from GeoJSON and validate them loudly.
+"""Load pond boundaries from GeoJSON or KML and validate them loudly.
 
 Accepts RFC 7946 GeoJSON: a FeatureCollection, a Feature, or a bare Polygon / MultiPolygon, rings
-of either orientation, positions ``[lon, lat(, elevation...)]``. Every defect raises ``FarmError``
-with one line that names the file, the feature, the value and a fix; nothing is guessed or
-repaired silently. Each polygon (each part of a MultiPolygon) becomes one ``Pond``.
+of either orientation, positions ``[lon, lat(, elevation...)]``; and KML, whose Placemarks
+`gcs.kml` turns into the same structure first, so both get the same checks. Every defect raises
+``FarmError`` with one line that names the file, the feature, the value and a fix; nothing is
+guessed or repaired silently. Each polygon (each part of a MultiPolygon) becomes one ``Pond``.
 """
 
 from __future__ import annotations
@@ -30,6 +31,10 @@ DEFAULT_MAX_EXTENT_M = 20_000.0
 MIN_MEAN_WIDTH_M = 0.01
 #: Two ponds may share a levee line; an overlap larger than this is an error.
 MAX_OVERLAP_M2 = 0.5
+#: Farms beyond this latitude (either hemisphere) are refused unless allowed: a position there is
+#: far more likely a [lat, lon] swap (a Florida pond written [27.53, -80.36] reads 80.36 S) than
+#: a farm; the rare real one (northern Norway's sea farms reach 71 N) passes ``allow_polar``.
+POLAR_LAT_DEG = 70.0
 
 LonLat = tuple[float, float]
 Ring = tuple[LonLat, ...]
@@ -74,29 +79,99 @@ class _RawPolygon:
     rings: tuple[Ring, ...]
 
 
-def load_farm(path: str | Path, *, max_extent_m: float = DEFAULT_MAX_EXTENT_M) -> Farm:
-    """Read and validate a farm file; raises ``FarmError`` with a one-line message on any defect."""
+def load_farm(
+    path: str | Path, *, max_extent_m: float = DEFAULT_MAX_EXTENT_M, allow_polar: bool = False
+) -> Farm:
+    """Read and validate a farm file, GeoJSON or KML (`farm_format`); raises ``FarmError`` with a
+    one-line message on any defect. ``max_extent_m``: the largest corner-to-corner extent, m;
+    ``allow_polar``: accept ponds beyond `POLAR_LAT_DEG` of latitude."""
     src = str(path)
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        data = Path(path).read_bytes()
     except FileNotFoundError:
-        raise FarmError(f"{src}: no such file; fix: give the path of a GeoJSON farm file") from None
-    except IsADirectoryError:
-        raise FarmError(f"{src}: is a directory; fix: give the path of a GeoJSON file") from None
-    except UnicodeDecodeError as exc:
         raise FarmError(
-            f"{src}: not UTF-8 text (byte {exc.start}); fix: export the farm as GeoJSON (UTF-8)"
+            f"{src}: no such file; fix: give the path of a GeoJSON or KML farm file"
+        ) from None
+    except IsADirectoryError:
+        raise FarmError(
+            f"{src}: is a directory; fix: give the path of a GeoJSON or KML file"
         ) from None
     except OSError as exc:
         raise FarmError(f"{src}: cannot read ({exc.strerror}); fix: check the path") from None
-    return parse_farm(text, source=src, max_extent_m=max_extent_m)
+    fmt = farm_format(src, data)
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise FarmError(
+            f"{src}: not UTF-8 text (byte {exc.start}); fix: export the farm as GeoJSON or KML "
+            "(UTF-8)"
+        ) from None
+    return parse_farm(
+        text, source=src, max_extent_m=max_extent_m, allow_polar=allow_polar, fmt=fmt
+    )
+
+
+#: Formats read elsewhere, by file extension: what they are, for the message that says how to
+#: convert them (GDAL's ogr2ogr reads them all).
+_OTHER_FORMATS = {
+    ".shp": "an ESRI shapefile",
+    ".shx": "part of an ESRI shapefile",
+    ".dbf": "part of an ESRI shapefile",
+    ".zip": "a zip archive (a zipped shapefile?)",
+    ".kmz": "a KMZ (zipped KML)",
+    ".gpkg": "a GeoPackage",
+    ".gml": "a GML file",
+    ".gpx": "a GPX file",
+    ".dxf": "a DXF drawing",
+    ".csv": "a CSV table",
+    ".tab": "a MapInfo table",
+}
+
+
+def farm_format(source: str, data: bytes) -> str:
+    """``"kml"`` or ``"geojson"``: the format of a farm file by its extension, else by its first
+    bytes (XML with a ``<kml`` element is KML, anything else is taken as GeoJSON). A file of
+    another format (shapefile, KMZ, GeoPackage, ...) raises ``FarmError`` saying how to convert
+    it."""
+    suffix = Path(source).suffix.lower()
+    head = data[:2048].lstrip(b"\xef\xbb\xbf \t\r\n")
+    kind = _OTHER_FORMATS.get(suffix)
+    if kind is None and head.startswith(b"PK\x03\x04"):
+        kind = "a zip archive (a zipped shapefile or a KMZ?)"
+    if kind is None and head.startswith(b"\x00\x00\x27\x0a"):
+        kind = "an ESRI shapefile"
+    if kind is not None:
+        unzip = " (a KMZ: unzip it and give its doc.kml)" if "KMZ" in kind else ""
+        raise FarmError(
+            f"{source}: {kind}, not GeoJSON or KML; fix: convert it{unzip}: "
+            f"ogr2ogr -f GeoJSON farm.geojson {source}"
+        )
+    if suffix == ".kml" or (head.startswith(b"<") and b"<kml" in data[:4096]):
+        return "kml"
+    if head.startswith(b"<"):
+        raise FarmError(
+            f"{source}: XML but not KML (no <kml> element); fix: export the farm as KML or "
+            f"GeoJSON, or convert it: ogr2ogr -f GeoJSON farm.geojson {source}"
+        )
+    return "geojson"
 
 
 def parse_farm(
-    text: str, *, source: str = "<farm>", max_extent_m: float = DEFAULT_MAX_EXTENT_M
+    text: str,
+    *,
+    source: str = "<farm>",
+    max_extent_m: float = DEFAULT_MAX_EXTENT_M,
+    allow_polar: bool = False,
+    fmt: str = "geojson",
 ) -> Farm:
-    """Validate GeoJSON text and build the ``Farm``."""
-    doc = _strict_json(text, source)
+    """Validate GeoJSON (``fmt="geojson"``) or KML (``"kml"``, converted by `gcs.kml` to the
+    same structure first) text and build the ``Farm`` (other arguments as `load_farm`'s)."""
+    if fmt == "kml":
+        from gcs.kml import kml_to_geojson
+
+        doc = kml_to_geojson(text, source)
+    else:
+        doc = _strict_json(text, source)
     raws = _polygons_of(doc, source)
     if not raws:
         raise FarmError(
@@ -105,6 +180,8 @@ def parse_farm(
     for raw in raws:
         for ring_index, ring in enumerate(raw.rings):
             _check_ring_lonlat(ring, raw, ring_index, source)
+    if not allow_polar:
+        _check_not_polar(raws, source)
     _check_extent(raws, source, max_extent_m)
     georef = GeoReference.centred_on(p for raw in raws for p in raw.rings[0])
     ponds = tuple(_build_pond(raw, georef, source) for raw in raws)
@@ -300,6 +377,29 @@ def _range_problem(lon: float, lat: float) -> str:
             f"fix: use {lon - 360.0:g} (subtract 360)"
         )
     return f"{pair} is outside longitude [-180, 180] / latitude [-90, 90]; fix: check the export"
+
+
+def _check_not_polar(raws: list[_RawPolygon], source: str) -> None:
+    for raw in raws:
+        for i, (lon, lat) in enumerate(raw.rings[0]):
+            if abs(lat) <= POLAR_LAT_DEG:
+                continue
+            where = f"{source}: feature {raw.label!r}: exterior ring position {i}"
+            polar = (
+                f"latitude {lat:g} is beyond {POLAR_LAT_DEG:g} degrees {'N' if lat > 0 else 'S'}, "
+                "where fish farms are rare"
+            )
+            if abs(lon) <= POLAR_LAT_DEG:
+                raise FarmError(
+                    f"{where}: [{lon:g}, {lat:g}]; {polar}, and the pair looks like [lat, lon] "
+                    f"swapped (as [lon, lat] it is {abs(lon):g} degrees "
+                    f"{'N' if lon >= 0 else 'S'}); fix: swap every position to [lon, lat] as "
+                    "RFC 7946 wants, or pass --allow-polar for a real farm there"
+                )
+            raise FarmError(
+                f"{where}: [{lon:g}, {lat:g}]; {polar}; fix: check the export's coordinates, "
+                "or pass --allow-polar for a real farm there"
+            )
 
 
 def _check_extent(raws: list[_RawPolygon], source: str, max_extent_m: float) -> None:

@@ -34,8 +34,8 @@ from gcs.coverage import (
     turning_rad,
 )
 from gcs.decompose import cell_routes
-from gcs.errors import PlanError
-from gcs.farm import Farm, Pond
+from gcs.errors import ParamError, PlanError, plural
+from gcs.farm import POLAR_LAT_DEG, Farm, Pond
 from gcs.fleet import (
     Base,
     imbalance,
@@ -44,6 +44,7 @@ from gcs.fleet import (
     split_polygon,
     split_tour,
 )
+from gcs.geo import WGS84_GEOD
 from gcs.routing import best_routes, visit_order
 
 log = logging.getLogger(__name__)
@@ -51,6 +52,9 @@ log = logging.getLogger(__name__)
 LatLon = tuple[float, float]
 MODES = ("coverage", "sampling")
 SAMPLE_KINDS = ("hover", "land")
+#: Flight altitude ceiling above ground, m: the small-drone limit (EU open category 120 m,
+#: FAA Part 107 400 ft).
+MAX_ALT_M = 120.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -88,24 +92,39 @@ class PlanParams:
     sample_alt_m: float = 1.0
 
     def __post_init__(self) -> None:
-        checks: list[tuple[str, float, bool, str]] = [
-            ("swath_m", self.swath_m, self.swath_m > 0, "must be > 0 (the sensor's strip width)"),
-            ("margin_m", self.margin_m, self.margin_m >= 0, "must be >= 0"),
-            ("alt_m", self.alt_m, 0 < self.alt_m <= 120, "must be in (0, 120] m"),
-            ("speed_m_s", self.speed_m_s, 0 < self.speed_m_s <= 30, "must be in (0, 30] m/s"),
-            ("climb_m_s", self.climb_m_s, 0 < self.climb_m_s <= 10, "must be in (0, 10] m/s"),
-            ("acceptance_radius_m", self.acceptance_radius_m, self.acceptance_radius_m > 0, "> 0"),
-            ("turn_s", self.turn_s, 0 <= self.turn_s <= 60, "must be in [0, 60] s"),
+        # (name, value, ok, why it is refused, the fix); "{name}" in a fix is the input's label
+        checks: list[tuple[str, float, bool, str, str]] = [
+            ("swath_m", self.swath_m, self.swath_m > 0,
+             "the width of the strip one line covers must be > 0 m", "give {name} > 0"),
+            ("margin_m", self.margin_m, self.margin_m >= 0,
+             "a distance inside each pond's edge cannot be negative", "give {name} >= 0"),
+            ("alt_m", self.alt_m, 0 < self.alt_m <= MAX_ALT_M,
+             f"must be in (0, {MAX_ALT_M:g}] m: {MAX_ALT_M:g} m above ground is the ceiling for "
+             "small drones (EU open category; FAA Part 107: 400 ft)",
+             f"give {{name}} at most {MAX_ALT_M:g} (HAUCS drones cruise at 7 m)"),
+            ("speed_m_s", self.speed_m_s, 0 < self.speed_m_s <= 30,
+             "must be in (0, 30] m/s, faster than any multirotor AUP cruises",
+             "give {name} at most 30 (HAUCS drones cruise at 5 m/s)"),
+            ("climb_m_s", self.climb_m_s, 0 < self.climb_m_s <= 10,
+             "must be in (0, 10] m/s", "give {name} within (0, 10]"),
+            ("acceptance_radius_m", self.acceptance_radius_m, self.acceptance_radius_m > 0,
+             "must be > 0 m", "give {name} > 0"),
+            ("turn_s", self.turn_s, 0 <= self.turn_s <= 60,
+             "must be in [0, 60] s", "give {name} within [0, 60]"),
+            ("layer_m", self.layer_m, 0 <= self.layer_m <= 20,
+             "must be in [0, 20] m", "give {name} within [0, 20]"),
         ]
-        for name, value, ok, rule in checks:
-            if not (math.isfinite(value) and ok):
-                raise PlanError(f"{name}={value:g} {rule}")
+        for name, value, ok, reason, fix in checks:
+            if not math.isfinite(value):
+                raise ParamError(name, value, "is not a finite number", "give a number")
+            if not ok:
+                raise ParamError(name, value, reason, fix)
         if self.observation_points < 0:
-            raise PlanError(f"observation_points={self.observation_points} must be >= 0")
+            raise ParamError("observation_points", self.observation_points,
+                             "a count of way-points cannot be negative", "give {name} >= 0")
         if not 1 <= self.aups <= 50:
-            raise PlanError(f"aups={self.aups} must be within 1..50")
-        if not (math.isfinite(self.layer_m) and 0 <= self.layer_m <= 20):
-            raise PlanError(f"layer_m={self.layer_m:g} must be in [0, 20] m")
+            raise ParamError("aups", self.aups, "must be within 1..50 AUPs",
+                             "give {name} within 1..50")
         if self.flavour not in ("px4", "ardupilot"):
             raise PlanError(f"flavour={self.flavour!r} must be 'px4' or 'ardupilot'")
         for name in ("home", "land"):
@@ -138,22 +157,25 @@ class PlanParams:
                 )
         if len(points) not in (0, 1, self.aups):
             raise PlanError(
-                f"--{name} is given {len(points)} times for aups={self.aups}; fix: give --{name} "
-                f"once (every AUP's) or {self.aups} times (one per AUP, in AUP order)"
+                f"--{name} is given {plural(len(points), 'time')} for aups={self.aups}; fix: "
+                f"give --{name} once (every AUP's) or {plural(self.aups, 'time')} (one per AUP, "
+                "in AUP order)"
             )
         object.__setattr__(self, f"{name}s_lat_lon_deg", points)
 
     def _check_sampling(self) -> None:
         if self.sample not in SAMPLE_KINDS:
             raise PlanError(f"sample={self.sample!r} must be 'hover' or 'land'")
-        checks: list[tuple[str, float, bool, str]] = [
-            ("dwell_s", self.dwell_s, 0 <= self.dwell_s <= 3600, "must be in [0, 3600] s"),
-            ("revisit_s", self.revisit_s, self.revisit_s > 0, "must be > 0 s"),
-            ("sample_alt_m", self.sample_alt_m, self.sample_alt_m > 0, "must be > 0 m"),
+        checks: list[tuple[str, float, bool, str, str]] = [
+            ("dwell_s", self.dwell_s, 0 <= self.dwell_s <= 3600,
+             "must be in [0, 3600] s (an hour on one pond)", "give {name} within [0, 3600]"),
+            ("revisit_s", self.revisit_s, self.revisit_s > 0, "must be > 0 s", "give {name} > 0"),
+            ("sample_alt_m", self.sample_alt_m, self.sample_alt_m > 0,
+             "must be > 0 m above home", "give {name} > 0"),
         ]
-        for name, value, ok, rule in checks:
+        for name, value, ok, reason, fix in checks:
             if not (math.isfinite(value) and ok):
-                raise PlanError(f"{name}={value:g} {rule}")
+                raise ParamError(name, value, reason, fix)
         if self.sample == "hover" and self.sample_alt_m >= self.alt_m:
             raise PlanError(
                 f"sample_alt_m={self.sample_alt_m:g} must be below alt_m={self.alt_m:g} (the "
@@ -434,13 +456,9 @@ def aup_bases(farm: Farm, params: PlanParams, aups: int) -> list[Base]:
     i-th given point (counting round again when there are more AUPs than points); without any,
     all take off from the first corner of the first pond; without landing points, each lands
     where it took off. Points more than 5 km from the farm are refused."""
-    geo = farm.georef
     corner = farm.ponds[0].polygon_m.exterior.coords[0]
-    homes = [geo.point_to_local(lon, lat) for lat, lon in params.homes_lat_lon_deg]
-    lands = [geo.point_to_local(lon, lat) for lat, lon in params.lands_lat_lon_deg]
-    for what, points in (("home", homes), ("land", lands)):
-        for point in points:
-            _check_near_farm(farm, what, point)
+    homes = [_near_farm(farm, "home", ll) for ll in params.homes_lat_lon_deg]
+    lands = [_near_farm(farm, "land", ll) for ll in params.lands_lat_lon_deg]
     if not homes:
         homes = [(float(corner[0]), float(corner[1]))]
     bases = []
@@ -473,6 +491,9 @@ class _Piece:
 def _cover(piece: _Piece, params: PlanParams) -> AreaCoverage:
     try:
         return cover_pond(piece.polygon_m, params, piece.pond.polygon_m)
+    except ParamError as exc:
+        raise ParamError(exc.name, exc.value, f"pond {piece.name!r}: {exc.reason}", exc.fix) \
+            from None
     except PlanError as exc:
         raise PlanError(f"pond {piece.name!r}: {exc}") from None
 
@@ -537,19 +558,68 @@ def _split(
     return az, best
 
 
-def _check_near_farm(farm: Farm, what: str, point_m: XY) -> None:
-    x0, y0, x1, y1 = farm.ponds[0].polygon_m.bounds
-    for p in farm.ponds[1:]:
-        b = p.polygon_m.bounds
-        x0, y0, x1, y1 = min(x0, b[0]), min(y0, b[1]), max(x1, b[2]), max(y1, b[3])
-    gap = math.hypot(
-        max(x0 - point_m[0], 0, point_m[0] - x1), max(y0 - point_m[1], 0, point_m[1] - y1)
-    )
-    if gap > 5_000.0:
-        raise PlanError(
-            f"{what} is {gap / 1000:.1f} km from the farm; fix: give --{what} LAT,LON at the farm "
-            "(latitude first)"
+#: A take-off or landing point farther than this from every pond is not at the farm, m.
+NEAR_FARM_M = 5_000.0
+
+
+def _gap_m(farm: Farm, lat_lon: LatLon) -> float:
+    """Distance from a point to the farm's bounding box in its local frame, m."""
+    x0, y0, x1, y1 = shapely.total_bounds([p.polygon_m for p in farm.ponds])
+    x, y = farm.georef.point_to_local(lat_lon[1], lat_lon[0])
+    return math.hypot(max(x0 - x, 0, x - x1), max(y0 - y, 0, y - y1))
+
+
+def _swapped_farm_gap_m(farm: Farm, lat_lon: LatLon) -> float:
+    """Distance from a point to the farm as it would be had its file's positions been written
+    [lat, lon] (each read the other way round), m; infinite when that would put it beyond
+    `POLAR_LAT_DEG` (no likelier than the farm as it is)."""
+    lon_lat = [p for pond in farm.ponds for p in pond.exterior_lonlat]
+    lons = [p[0] for p in lon_lat]
+    lats = [p[1] for p in lon_lat]
+    if max(abs(v) for v in lons) > POLAR_LAT_DEG:
+        return math.inf
+    # swapped: the longitudes become latitudes and the other way round
+    lat = min(max(lat_lon[0], min(lons)), max(lons))
+    lon = min(max(lat_lon[1], min(lats)), max(lats))
+    _, _, dist_m = WGS84_GEOD.inv(lat_lon[1], lat_lon[0], lon, lat)
+    return float(dist_m)
+
+
+def _near_farm(farm: Farm, what: str, lat_lon: LatLon) -> XY:
+    """The point in the farm's frame; `PlanError` when it is more than `NEAR_FARM_M` from the
+    farm, naming a latitude/longitude swap (the point's, the farm file's, or either) when undoing
+    it would put the point at the farm."""
+    lat, lon = lat_lon
+    gap = _gap_m(farm, lat_lon)
+    if gap > NEAR_FARM_M:
+        head = (
+            f"{what}: {lat:g},{lon:g}; {gap / 1000:.1f} km from the farm, more than "
+            f"{NEAR_FARM_M / 1000:g} km"
         )
+        # Swapping the point's numbers or the farm's undoes the same mismatch; a swap that
+        # would put the point or the farm beyond POLAR_LAT_DEG is not considered.
+        point_swapped = abs(lon) <= POLAR_LAT_DEG and _gap_m(farm, (lon, lat)) <= NEAR_FARM_M
+        farm_swapped = _swapped_farm_gap_m(farm, lat_lon) <= NEAR_FARM_M
+        if farm_swapped and point_swapped:
+            raise PlanError(
+                f"{head}, but swapping either its numbers ({lon:g},{lat:g}) or those of every "
+                "position of the farm file would put it at the farm; fix: give "
+                f"--{what} {lon:g},{lat:g} if that is the point (LAT,LON, latitude first), else "
+                f"write {farm.source}'s positions as [lon, lat] (RFC 7946)"
+            )
+        if farm_swapped:
+            raise PlanError(
+                f"{head}, but it is at the farm read with each position's numbers the other way "
+                f"round: the farm file looks written [lat, lon]; fix: write {farm.source}'s "
+                "positions as [lon, lat] (RFC 7946)"
+            )
+        if point_swapped:
+            raise PlanError(
+                f"{head}, but {lon:g},{lat:g} is at the farm: LON,LAT was given; fix: give "
+                f"--{what} {lon:g},{lat:g} (LAT,LON, latitude first)"
+            )
+        raise PlanError(f"{head}; fix: give --{what} LAT,LON at the farm (latitude first)")
+    return farm.georef.point_to_local(lon, lat)
 
 
 def _centre(c: AreaCoverage) -> XY:
@@ -570,7 +640,7 @@ def cover_pond(pond_m: Polygon, params: PlanParams, whole_m: Polygon | None = No
     hull_best = min((r for g in hull.candidates for r in g), key=lambda r: r.length_m)
     hull_outside = outside_length_m(whole, hull_best.waypoints, params.swath_m)
     if _is_convex(pond_m) and not pond_m.interiors and hull_outside <= 1e-3:
-        return replace(hull, method="convex", reason="convex: one sweep at its minimum width")
+        return replace(hull, method="convex", reason="one sweep at its minimum width")
     hull_s = estimated_time_s(hull_best, params)
     holes = [Polygon(r) for r in whole.interiors]
     cells = cell_routes(
