@@ -154,6 +154,7 @@ _PREARM_PREFIXES = ("PreArm:", "Arm:", "Preflight Fail", "Preflight fail")
 # Ground speed under this (and altitude under ground_alt_m) counts as sitting still, m/s.
 _STILL_M_S = 0.3
 _ACCEPTED = int(M.MAV_RESULT_ACCEPTED)
+_UNSUPPORTED = int(M.MAV_RESULT_UNSUPPORTED)
 _FORCE = 21196.0  # COMPONENT_ARM_DISARM param2: force (common.xml)
 _REFUSED = (
     int(M.MAV_RESULT_DENIED),
@@ -606,6 +607,7 @@ class _Flight:
     arm_refusals: list[str] = field(default_factory=list)  # the vehicle's pre-arm reasons
     arm_refusals_noted: bool = False
     still_since_t_s: float | None = None  # vehicle time since it sits low and still
+    mission_seq: int | None = None  # MISSION_CURRENT.seq, once the vehicle sends it
     auto_events: list[WaypointEvent] = field(default_factory=list)
     acks: dict[int, asyncio.Future[int]] = field(default_factory=dict)
     waiter: asyncio.Future[None] | None = None
@@ -695,8 +697,10 @@ class _Flight:
                     self.note("vehicle: " + text)
             else:
                 self.note("vehicle: " + text)
-        elif kind == "MISSION_CURRENT" and self.phase == "auto":
-            self._observe_samples(int(msg.seq))
+        elif kind == "MISSION_CURRENT":
+            self.mission_seq = int(msg.seq)
+            if self.phase == "auto":
+                self._observe_samples(self.mission_seq)
         elif kind == "MISSION_ITEM_REACHED" and self.phase == "auto":
             seq = int(msg.seq)
             if seq in self.plan.seqs:
@@ -1219,17 +1223,22 @@ class _Flight:
                     f"{self.plan.sysid} is {info.flavour}; re-plan with --flavour {info.flavour}"
                 ),
             )
-        interval_us = 1e6 / s.position_rate_hz
-        await self.command(
-            M.MAV_CMD_SET_MESSAGE_INTERVAL,
-            (float(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT), interval_us),
-            "position stream rate",
+        # An autopilot streams only what is asked for (ArduPilot: nothing but HEARTBEAT on a
+        # fresh link). Position and landed state are needed; the others are asked for too.
+        streams = (
+            (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 1e6 / s.position_rate_hz, "position", True),
+            (M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2e5, "landed-state", True),
+            (M.MAVLINK_MSG_ID_MISSION_CURRENT, 5e5, "mission-progress", False),
+            (M.MAVLINK_MSG_ID_SYS_STATUS, 1e6, "battery", False),
         )
-        await self.command(
-            M.MAV_CMD_SET_MESSAGE_INTERVAL,
-            (float(M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE), 2e5),
-            "landed-state stream rate",
-        )
+        for msgid, interval_us, what, needed in streams:
+            result = await self.command(
+                M.MAV_CMD_SET_MESSAGE_INTERVAL, (float(msgid), interval_us),
+                f"{what} stream rate",
+                accept=(_ACCEPTED,) if needed else (_ACCEPTED, _UNSUPPORTED, *_REFUSED),
+            )
+            if result != _ACCEPTED:
+                self.note(f"{what} stream refused ({result}): going on without it")
         await self.wait(
             lambda: self.pos_n_e_m is not None and self.custom_mode is not None,
             5.0,
@@ -1588,12 +1597,27 @@ class _Flight:
         self.tracking_t_s = self.t_s
         self.note("flying the mission in AUTO")
         n = len(self.plan.waypoints_n_e_m)
+        final_s = self.plan.items[-1].seq if self.plan.items else 0
+
+        def on_final_leg() -> bool:
+            # Way-points reached is not enough: a vehicle standing on the water for a sample
+            # has reached them too. The mission must be at its last item (the landing).
+            return self.mission_seq is None or self.mission_seq >= final_s
+
         await self.wait(
-            lambda: (len(self.auto_events) >= n and self.visit is None)
+            lambda: (len(self.auto_events) >= n and self.visit is None and on_final_leg())
             or (self.alt_m < 0.2 and not self.armed),
             s.flight_timeout_s,
             "AUTO mission",
         )
+        if not self.armed and self.mission_seq is not None and self.mission_seq < final_s and (
+                len(self.auto_events) < n or self.visit is not None):
+            raise _Abort(
+                "failed",
+                f"vehicle {self.plan.sysid} disarmed on the ground at mission item "
+                f"{self.mission_seq} of {final_s} (a mission landing disarms ArduCopter unless "
+                "MIS_OPTIONS has ContinueAfterLand and a NAV_TAKEOFF follows)",
+            )
         if self.visit is not None:  # it landed for good during a sample
             self._record(self.visit)
             self.visit = None

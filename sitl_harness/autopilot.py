@@ -335,7 +335,12 @@ class Autopilot:
         self._mission_started = False
         self._drift_fired: set[int] = set()
         # Streams.
-        self._intervals: dict[int, float | None] = dict(_DEFAULT_STREAMS_S)
+        # ArduCopter streams nothing but HEARTBEAT to a new GCS until asked (its SITL, measured:
+        # SET_MESSAGE_INTERVAL or REQUEST_DATA_STREAM); PX4 starts its link's default streams.
+        self._intervals: dict[int, float | None] = (
+            dict(_DEFAULT_STREAMS_S) if self._px4 else
+            {mid: (s if mid == M.MAVLINK_MSG_ID_HEARTBEAT else None)
+             for mid, s in _DEFAULT_STREAMS_S.items()})
         for msgid, interval in settings.stream_overrides_s:
             self._intervals[msgid] = interval
         self._next_due: dict[int, float] = {}

@@ -44,6 +44,18 @@ class MemoryGcs:
         self.raw: list[bytes] = []
         self.heartbeat_hz = 0.0
         self._next_hb_s = 0.0
+        if self.ap.settings.flavour == "ardupilot":
+            self.request_streams()
+
+    def request_streams(self) -> None:
+        """Ask for every stream at its default rate, as a GCS must ask ArduPilot (it streams
+        only HEARTBEAT unasked); the ACKs are not kept."""
+        for name in ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "ATTITUDE", "SYS_STATUS",
+                     "EXTENDED_SYS_STATE", "GPS_RAW_INT", "BATTERY_STATUS", "MISSION_CURRENT",
+                     "HOME_POSITION", "VFR_HUD"):
+            msgid = getattr(mavlink2, f"MAVLINK_MSG_ID_{name}")
+            self.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, float(msgid), 0.0)
+        self.clear()
 
     @property
     def vehicle(self) -> Any:
