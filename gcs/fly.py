@@ -142,6 +142,7 @@ _AP_LAND = 9
 _VELOCITY_ONLY_MASK = 0x7 | 0x1C0 | 0x400 | 0x800
 # Position with velocity feed-forward: ignore acceleration, yaw and yaw rate.
 _POSITION_VELOCITY_MASK = 0x1C0 | 0x400 | 0x800
+_POSITION_ONLY_MASK = _POSITION_VELOCITY_MASK | 0x38  # and ignore velocity (bits 3-5)
 _SAMPLE_MODES = ("hover", "land")
 # Landing to sample, LAND takes over this high above the water (below, our position hold):
 # LAND holds position less tightly in gusts, for a shorter time from here.
@@ -608,6 +609,7 @@ class _Flight:
     arm_refusals_noted: bool = False
     still_since_t_s: float | None = None  # vehicle time since it sits low and still
     mission_seq: int | None = None  # MISSION_CURRENT.seq, once the vehicle sends it
+    ground_speed_m_s: float = 0.0  # horizontal, from the last position message
     auto_events: list[WaypointEvent] = field(default_factory=list)
     acks: dict[int, asyncio.Future[int]] = field(default_factory=dict)
     waiter: asyncio.Future[None] | None = None
@@ -792,7 +794,8 @@ class _Flight:
         self.pos_n_e_m = pos
         self.alt_m = msg.relative_alt / 1000.0
         self.amsl_m = msg.alt / 1000.0
-        speed_m_s = math.sqrt(msg.vx**2 + msg.vy**2 + msg.vz**2) / 100.0
+        self.ground_speed_m_s = math.hypot(msg.vx, msg.vy) / 100.0
+        speed_m_s = math.hypot(self.ground_speed_m_s, msg.vz / 100.0)
         still = self.alt_m < self.settings.ground_alt_m and speed_m_s < _STILL_M_S
         if not still:
             self.still_since_t_s = None
@@ -992,6 +995,11 @@ class _Flight:
         )
         k = min(1.0, max(s.gains.k2_m_s) / max(math.hypot(*fb), 1e-9))
         ff = (fb[0] * k, fb[1] * k)
+        mask = _POSITION_VELOCITY_MASK
+        if self.flavour == "ardupilot":
+            # ArduCopter's own position controller holds the point (AUTO: 0.02 m); with this
+            # feed-forward on top the hold went into a +-5 m, 8.5 s limit cycle on its SITL.
+            ff, vz, mask = (0.0, 0.0), 0.0, _POSITION_ONLY_MASK
         self._send_setpoint(
             t,
             M.MAVLink_set_position_target_global_int_message(
@@ -999,7 +1007,7 @@ class _Flight:
                 self.plan.sysid,
                 self.compid,
                 M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                _POSITION_VELOCITY_MASK,
+                mask,
                 v.lat_e7,
                 v.lon_e7,
                 v.alt_sp_m,
@@ -1453,8 +1461,10 @@ class _Flight:
         v = self.visit
         assert v is not None
         self.note(f"sampling at way-point {v.index + 1} ({plan.sample})")
+        # Settled, not just passing: ArduCopter overshot a 5 m/s approach by 3 m, and a descent
+        # (or LAND, which lands at its stopping point) begun at speed ended 4.5 m off the point.
         await self.wait(
-            lambda: self._off_point_m(v) <= s.sample_tolerance_m,
+            lambda: self._settled(v),
             self._off_point_m(v) / plan.speed_m_s + s.sample_timeout_s,
             "approach of the sample point",
             suspendable=True,
@@ -1466,6 +1476,11 @@ class _Flight:
         self._record(v)
         self.visit = None
         self.phase = "track"
+
+    def _settled(self, v: _Visit) -> bool:
+        """Within the sample tolerance of the point and (nearly) at rest over it."""
+        return self._off_point_m(v) <= self.settings.sample_tolerance_m and (
+            self.ground_speed_m_s <= _STILL_M_S)
 
     def _off_point_m(self, v: _Visit) -> float:
         p = self.pos_n_e_m
@@ -1494,6 +1509,8 @@ class _Flight:
         and take-off."""
         s = self.settings
         await self._to_altitude(v, _LAND_FROM_M, "descent before landing")
+        await self.wait(lambda: self._settled(v), s.sample_timeout_s, "settling before landing",
+                        suspendable=True)
         v.landing = True
         v.streaming = False
         self.last_send_clock_s = None  # the setpoint stream pauses on purpose: not a stall

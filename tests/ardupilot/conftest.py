@@ -23,7 +23,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 SITL = Path(os.environ.get("HAUCS_ARDUPILOT_SITL", ROOT.parent / "shared" / "ardupilot" / "sitl"))
-SPEEDUP = 5.0
+SPEEDUP = 10.0
 INSTANCES = range(10)  # what `sitl` accepts
 
 

@@ -81,21 +81,26 @@ def test_the_cli_flies_it_too(start_sitl: StartSitl, tmp_path: Path,
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("controller", ["smc", "auto"])
-def test_sampling_lands_on_the_water_and_takes_off_again(
-        start_sitl: StartSitl, tmp_path: Path, controller: str) -> None:
+@pytest.mark.parametrize(("controller", "sample"), [("smc", "land"), ("auto", "land"),
+                                                    ("smc", "hover")])
+def test_sampling_on_the_water_or_hovering_and_on_again(
+        start_sitl: StartSitl, tmp_path: Path, controller: str, sample: str) -> None:
     sitl = start_sitl(*HOME, params=SAMPLING)
     plan = plan_pond(tmp_path, HOME, 60, 40, "--flavour", "ardupilot", "--mode", "sampling",
-                     "--sample", "land", "--dwell-s", "10")
+                     "--sample", sample, "--dwell-s", "10", "--sample-alt-m", "1.5")
     r = _fly(sitl.endpoint, plan, controller=controller)
     _landed_well(r)
-    (sample,) = r.pond_samples
-    print(f"{controller}: {sample.held_s:.1f} s on the water, touched down "
-          f"{sample.max_error_m:.2f} m from the point")
-    assert sample.held_s >= 9.0  # AUTO's NAV_DELAY is timed by the vehicle from its landing
-    assert sample.max_error_m < 5.0
-    # It stood on the water mid-mission and flew on: the final landing came after.
-    assert r.landed_t_s is not None and r.landed_t_s > sample.end_t_s
+    (taken,) = r.pond_samples
+    print(f"{controller} {sample}: {taken.held_s:.1f} s in place, {taken.rms_error_m:.2f} m RMS "
+          f"({taken.max_error_m:.2f} m max) from the point, altitude {taken.alt_m:.2f} m")
+    # AUTO's NAV_DELAY is timed by the vehicle from its own landing detection.
+    assert taken.complete or (controller == "auto" and taken.held_s >= 9.0)
+    assert taken.max_error_m < 1.0  # it settles over the point before it goes down
+    if sample == "land":
+        # It stood on the water mid-mission and flew on: the final landing came after.
+        assert r.landed_t_s is not None and r.landed_t_s > taken.end_t_s
+    else:
+        assert abs(taken.alt_m - 1.5) < 0.3
 
 
 @pytest.mark.slow
