@@ -90,6 +90,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from gcs.clockcheck import ClockCheck
 from gcs.commands import command_params
 from gcs.control import (
     ControlState,
@@ -480,6 +481,7 @@ class FlyStatus:
     w_hat_n_e_m_s: Vec2
     position_n_e_m: Vec2 | None = None  # last position in the plan's frame
     alt_m: float = math.nan  # above home
+    note: str = ""  # the last notice (what the vehicle said or the loop noticed)
 
 
 class FlightControl:
@@ -622,6 +624,7 @@ class _Flight:
     tracking_t_s: float | None = None
     landed_t_s: float | None = None
     last_status_s: float = -math.inf
+    clock_check: ClockCheck = field(default_factory=ClockCheck)  # is --speedup right?
 
     def _wake(self) -> None:
         if self.waiter is not None and not self.waiter.done():
@@ -788,6 +791,9 @@ class _Flight:
             return  # duplicate or reordered
         self.position_step_s = t - self.t_s if self.t_s is not None else 0.0
         self.t_s = t
+        problem = self.clock_check.add(t, self.link.clock(), self.link.time_scale)
+        if problem is not None and self.stop is None:  # --speedup is wrong (gcs.clockcheck)
+            self._halt("failed", problem)
         pos = self.plan.to_local(msg.lat / 1e7, msg.lon / 1e7)
         self.pos_n_e_m = pos
         self.alt_m = msg.relative_alt / 1000.0
@@ -1059,6 +1065,7 @@ class _Flight:
                 (last.w_hat_n_m_s, last.w_hat_e_m_s) if last is not None else (math.nan, math.nan),
                 self.pos_n_e_m,
                 self.alt_m,
+                self.notices[-1].text if self.notices else "",
             )
         )
 
@@ -1244,6 +1251,9 @@ class _Flight:
             5.0,
             "first position and heartbeat",
         )
+        if not self.airborne():  # before arming: is --speedup right? (gcs.clockcheck)
+            await self.wait(lambda: self.clock_check.settled,
+                            self.clock_check.wait_s(self.link.time_scale), "vehicle clock check")
         if s.controller == "auto" or s.upload:
             job = VehicleJob(self.plan.sysid, self.plan.name, self.plan.flavour, self.plan.items)
             report = await upload_and_verify(self.link, job)
