@@ -317,7 +317,9 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     if not args.json:
         print(f"haucs demo: planning, simulating {args.aups} AUP(s), uploading and flying ...",
               flush=True)
-    summary = run_demo(settings)
+    mode = _progress_mode(args)
+    summary = run_demo(settings, progress=sys.stderr if mode is not None else None,
+                       live=bool(mode))
     if args.json:
         sys.stdout.write(json.dumps(summary, allow_nan=False) + "\n")
     else:
@@ -328,7 +330,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
             print(f"{m['name']}: {m['waypoints_reached']}/{m['waypoints_total']} way-points, "
                   f"RMS cross-track {m['rms_cross_track_m']} m, max {m['max_cross_track_m']} m, "
                   f"wind estimate ({m['wind_estimate_n_m_s']}, {m['wind_estimate_e_m_s']}) m/s, "
-                  f"flight {m['flight_time_s']} s")
+                  f"flight {_vehicle_s(m['flight_time_s'], args.speedup)}")
         verdict = "all checks passed" if summary["ok"] else "; ".join(summary["problems"])
         print(f"report in {summary['out']}/ ({summary['wall_s']} s): {verdict}")
     for problem in summary["problems"]:
@@ -488,50 +490,38 @@ def _select_jobs(args: argparse.Namespace) -> Any:
     )
 
 
-class _ProgressBars:
-    """One bar per vehicle on stderr, redrawn in place (only used on a terminal)."""
+def _progress_mode(args: argparse.Namespace) -> bool | None:
+    """How a long command shows its progress on stderr: True live rows (a terminal), False
+    plain log lines (a pipe, a file, a journal, or -v whose log lines would break the rows),
+    None nothing (--json: machine-readable output only)."""
+    if getattr(args, "json", False):
+        return None
+    return sys.stderr.isatty() and not getattr(args, "verbose", 0)
 
-    def __init__(self, jobs: Sequence[Any]) -> None:
-        self._order = [job.sysid for job in jobs]
-        self._names = {job.sysid: job.name for job in jobs}
-        self._state: dict[int, tuple[str, float]] = {s: ("discover", 0.0) for s in self._order}
-        self._drawn = False
-        self._last_s = 0.0
 
-    def update(self, sysid: int, stage: str, fraction: float) -> None:
-        import time
+def _vehicle_s(vehicle_s: float | None, speedup: float) -> str:
+    """A duration in vehicle seconds (a flight), shown as `_elapsed` shows it."""
+    return "n/a" if vehicle_s is None else _elapsed(vehicle_s, speedup)
 
-        self._state[sysid] = (stage, fraction)
-        now_s = time.monotonic()
-        if stage in ("done", "failed") or now_s - self._last_s >= 0.1:
-            self._last_s = now_s
-            self.draw()
 
-    def draw(self) -> None:
-        lines = []
-        for sysid in self._order:
-            stage, fraction = self._state[sysid]
-            filled = round(30 * fraction)
-            bar = "#" * filled + "-" * (30 - filled)
-            lines.append(
-                f"{self._names[sysid]:>8} (sysid {sysid:3d}) {stage:>8} [{bar}] "
-                f"{100 * fraction:5.1f}%"
-            )
-        up = f"\x1b[{len(lines)}F" if self._drawn else ""
-        sys.stderr.write(up + "".join(f"\x1b[2K{line}\n" for line in lines))
-        sys.stderr.flush()
-        self._drawn = True
+def _elapsed(link_s: float, speedup: float) -> str:
+    """A duration measured on the link's clock, in wall seconds, with the vehicle (simulator)
+    seconds beside it, labelled, when --speedup makes them differ."""
+    wall = f"{link_s / speedup:.2f} s"
+    return wall if speedup == 1.0 else f"{wall} ({link_s:.2f} s of vehicle time at {speedup:g}x)"
 
 
 def _cmd_upload(args: argparse.Namespace) -> int:
     from gcs import aio
     from gcs.link import MavlinkLink
+    from gcs.progress import UploadBoard
     from gcs.upload import upload_fleet
 
     _configure_logging(args.verbose)
     jobs = _select_jobs(args)
     settings = _link_settings(args)
-    bars = _ProgressBars(jobs) if sys.stderr.isatty() and not args.json else None
+    mode = _progress_mode(args)
+    bars = UploadBoard(sys.stderr, jobs, live=mode) if mode is not None else None
 
     async def run() -> Any:
         async with MavlinkLink(args.connect, settings, time_scale=args.speedup) as link:
@@ -554,7 +544,8 @@ def _cmd_upload(args: argparse.Namespace) -> int:
         elif not args.json:
             print(
                 f"{r.name} (sysid {r.sysid}, {r.flavour}): {plural(r.items, 'item')} uploaded "
-                f"and verified in {r.seconds:.2f} s ({plural(r.retries, 'retry', 'retries')})"
+                f"and verified in {_elapsed(r.seconds, args.speedup)} "
+                f"({plural(r.retries, 'retry', 'retries')})"
             )
     return 0 if ok else 1
 
@@ -608,7 +599,8 @@ def _cmd_download(args: argparse.Namespace) -> int:
             "flavour": got.flavour,
             "items": rows,
             "home": home,
-            "seconds": round(got.seconds, 3),
+            "seconds": round(got.seconds / args.speedup, 3),  # wall
+            "vehicle_seconds": round(got.seconds, 3),  # the link's clock (--speedup)
             "retries": got.retries,
             "out": str(args.out) if args.out is not None and rows else None,
         }
@@ -683,26 +675,6 @@ def _add_fly_parser(sub: Any) -> None:
     p.set_defaults(func=_cmd_fly)
 
 
-class _StatusLines:
-    """One live status line per AUP on stderr (only used on a terminal)."""
-
-    def __init__(self, names: Sequence[tuple[int, str]]) -> None:
-        self._order = [sysid for sysid, _ in names]
-        self._lines = {sysid: f"{name:>8} (sysid {sysid:3d}) waiting" for sysid, name in names}
-        self._drawn = False
-
-    def update(self, st: Any) -> None:
-        self._lines[st.sysid] = (
-            f"{st.name:>8} (sysid {st.sysid:3d}) {st.phase:>9} t={st.t_s:7.1f} s "
-            f"wp {st.waypoints_done:3d}/{st.waypoints_total:<3d} xte {st.cross_track_m:+6.2f} m "
-            f"wind ({st.w_hat_n_e_m_s[0]:+5.1f}, {st.w_hat_n_e_m_s[1]:+5.1f}) m/s"
-        )
-        up = f"\x1b[{len(self._order)}F" if self._drawn else ""
-        sys.stderr.write(up + "".join(f"\x1b[2K{self._lines[s]}\n" for s in self._order))
-        sys.stderr.flush()
-        self._drawn = True
-
-
 def _stdin_is_terminal() -> bool:
     """True when a person may be at the keyboard (never under a script, a pipe or a test)."""
     return sys.stdin is not None and sys.stdin.isatty()
@@ -736,6 +708,7 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     from gcs import aio
     from gcs.fly import FlySettings, fly_fleet, load_fly_plans
     from gcs.link import MavlinkLink
+    from gcs.progress import FlyBoard
     from gcs.tlog import TlogRecorder
 
     _configure_logging(args.verbose)
@@ -758,8 +731,9 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     settings = FlySettings(controller=args.controller, position_rate_hz=args.rate_hz,
                            upload=args.upload, arm_timeout_s=args.arm_timeout_s,
                            discovery_timeout_s=args.timeout_s)
-    lines = (_StatusLines([(p.sysid, p.name) for p in plans])
-             if sys.stderr.isatty() and not args.json else None)
+    mode = _progress_mode(args)
+    lines = (FlyBoard(sys.stderr, plans, live=mode, speedup=args.speedup)
+             if mode is not None else None)
     link_settings = _link_settings(args)
     tlog = TlogRecorder.open(args.tlog) if args.tlog is not None else None  # the last check
 
@@ -800,7 +774,7 @@ def _cmd_fly(args: argparse.Namespace) -> int:
                 f"{r.name} (sysid {r.sysid}, {r.controller}): landed; "
                 f"{m['waypoints_reached']}/{m['waypoints_total']} way-points, {samples}RMS "
                 f"cross-track {rms if rms is not None else 'n/a'} m, max "
-                f"{m['max_cross_track_m']} m, flight {m['flight_time_s']} s"
+                f"{m['max_cross_track_m']} m, flight {_vehicle_s(m['flight_time_s'], args.speedup)}"
             )
     return 0 if ok else 1
 
@@ -939,23 +913,12 @@ def _add_station_parser(sub: Any) -> None:
     p.set_defaults(func=_cmd_station)
 
 
-def _station_line(doc: dict[str, Any]) -> str:
-    parts = [f"t={doc['t_s']:.0f}s {doc['resolved']}/{doc['total']} wp"]
-    if doc["farm_wind_n_m_s"] is not None:
-        parts.append(f"wind ({doc['farm_wind_n_m_s']:+.1f},{doc['farm_wind_e_m_s']:+.1f}) m/s")
-    if doc["protect"]:
-        parts.append("ON WATER (wind)" + (f", probe {doc['probe']}" if doc["probe"] else ""))
-    for a in doc["aups"]:
-        bat = f" {a['battery_pct']}%" if a["battery_pct"] is not None else ""
-        parts.append(f"{a['name']}:{a['phase'] or a['state']}{bat}")
-    return " | ".join(parts)
-
-
 def _cmd_station(args: argparse.Namespace) -> int:
     import asyncio
     import signal
 
     from gcs import aio
+    from gcs.progress import StationBoard
     from gcs.station import Station, read_status
     from gcs.station_config import load_config
 
@@ -964,11 +927,13 @@ def _cmd_station(args: argparse.Namespace) -> int:
         sys.stdout.write(json.dumps(read_status(config), allow_nan=False) + "\n")
         return 0
     _configure_logging(args.verbose)
-    tty = sys.stderr.isatty() and not args.json
+    mode = _progress_mode(args)
+    board = (StationBoard(sys.stderr, [(a.sysid, a.name) for a in config.aups], live=mode)
+             if mode is not None else None)
 
     def on_status(doc: dict[str, Any]) -> None:
-        if tty and doc["t_s"] is not None:
-            sys.stderr.write(_station_line(doc) + "\n")
+        if board is not None and doc["t_s"] is not None:
+            board.update(doc)
 
     async def run() -> Any:
         # SIGTERM (a service manager's stop) ends the station like Ctrl-C: the AUPs in the air

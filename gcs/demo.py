@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 from gcs import aio
 from gcs.errors import OperationError
@@ -61,14 +61,19 @@ def _free_udp_port() -> int:
         return int(s.getsockname()[1])
 
 
-def run_demo(settings: DemoSettings) -> dict[str, Any]:
-    """Plan, simulate, upload, fly and report; returns the summary (also in summary.json)."""
+def run_demo(
+    settings: DemoSettings, *, progress: TextIO | None = None, live: bool = False
+) -> dict[str, Any]:
+    """Plan, simulate, upload, fly and report; returns the summary (also in summary.json).
+    `progress`: where to show each AUP's upload and flight as they go (`gcs.progress`: rows
+    redrawn in place when `live`, else plain log lines); None: nothing."""
     from gcs.export import plan_document, render_files, write_files
     from gcs.farm import load_farm
     from gcs.fly import FlySettings, fly_fleet, load_fly_plans
     from gcs.link import MavlinkLink
     from gcs.planner import PlanParams, plan_farm
     from gcs.plot import plan_png
+    from gcs.progress import FlyBoard, UploadBoard
     from gcs.report import flight_metrics, write_report
     from gcs.upload import load_plan, upload_fleet
 
@@ -127,13 +132,20 @@ def run_demo(settings: DemoSettings) -> dict[str, Any]:
         jobs = load_plan(plan_path)
         fly_plans = load_fly_plans(plan_path)
         fly_settings = FlySettings(controller="smc", position_rate_hz=settings.rate_hz)
+        up = (UploadBoard(progress, jobs, live=live, prefix="haucs demo: upload")
+              if progress is not None else None)
+        flying = (FlyBoard(progress, fly_plans, live=live, speedup=settings.speedup,
+                           prefix="haucs demo: fly") if progress is not None else None)
 
         async def mission() -> tuple[Any, Any]:
             async with MavlinkLink(f"udpin:127.0.0.1:{port}", time_scale=settings.speedup) as link:
-                uploads = await upload_fleet(link, jobs)
+                uploads = await upload_fleet(
+                    link, jobs, on_progress=up.update if up is not None else None)
                 if not all(u.ok for u in uploads):
                     return uploads, ()
-                return uploads, await fly_fleet(link, fly_plans, fly_settings)
+                return uploads, await fly_fleet(
+                    link, fly_plans, fly_settings,
+                    on_status=flying.update if flying is not None else None)
 
         uploads, flights = aio.run(mission())
     finally:

@@ -31,7 +31,11 @@ Contract
 6. ends when no work is left (``finished`` in the journal) or no AUP is left to do it (after
    waiting ``fleet.rejoin_wait_s`` for one lost with its link to come back). Status:
    ``state_dir/status.json`` (rewritten every ``fleet.status_interval_s``) and the `on_status`
-   callback. Every MAVLink frame of the station's own link goes to a ``.tlog`` (`open_tlog`).
+   callback: the local ``time_of_day`` and ``updated_at``, ``started_at``, ``elapsed_s`` (wall
+   seconds since this start), ``elapsed_sim_s`` (link seconds, only when ``time_scale`` is not
+   1), ``t_s`` (the link's raw clock, as in the journal), progress, wind and each AUP's state,
+   phase and sortie way-points. Every MAVLink frame of the station's own link goes to a
+   ``.tlog`` (`open_tlog`).
 
 Everything runs on the link's clock (sim time against a simulator with ``--speedup``, given as
 ``time_scale``). Cancelling `run` (Ctrl-C) makes every flying AUP hold, then land (`gcs.fly`).
@@ -145,8 +149,13 @@ class Station:
         *,
         link: MavlinkLink | None = None,
         on_status: Callable[[dict[str, Any]], None] | None = None,
+        wall_clock: Callable[[], float] = time.time,
     ) -> None:
+        """`wall_clock`: seconds since the Unix epoch (injected in tests), for the status's
+        time of day and the wall time since the start."""
         self.config = config
+        self._wall = wall_clock
+        self._started: tuple[float, float] | None = None  # (wall s, link clock s) at the start
         self._link = link
         self._on_status = on_status
         self._aups: dict[int, _Aup] = {}
@@ -545,12 +554,24 @@ class Station:
                     "alt_m": _round(st.alt_m) if st else None,
                     "battery_pct": a.battery_pct,
                     "queued_m": round(self._left_m(a), 1),
+                    "waypoints_done": st.waypoints_done if st and a.state == "flying" else None,
+                    "waypoints_total": st.waypoints_total if st and a.state == "flying" else None,
                     "why": a.why or None,
                 }
             )
         wind = self.farm_wind
+        now = self._wall()
+        start_wall, start_link = self._started or (now, None)
+        sim = start_link is not None and self.config.time_scale != 1.0
         return {
             "t_s": round(self._clock(), 2) if self._link is not None else None,
+            "time_of_day": time.strftime("%H:%M:%S", time.localtime(now)),
+            "updated_at": _local_iso(now),
+            "started_at": _local_iso(start_wall) if self._started else None,
+            "elapsed_s": round(now - start_wall, 1) if self._started else None,  # wall
+            "elapsed_sim_s": (
+                round(self._clock() - start_link, 1) if sim and start_link is not None else None
+            ),  # the link's clock, when time_scale makes it differ from wall time
             "resolved": done,
             "total": total,
             "protect": self.protect,
@@ -694,6 +715,7 @@ class Station:
         link, cfg = self._link, self.config
         self._cond = asyncio.Condition()
         self._journal = Journal(cfg.state_dir / "journal.jsonl", link.clock)
+        self._started = (self._wall(), link.clock())
         done, total = self.totals()
         self._log(
             "start",
@@ -860,6 +882,11 @@ class Station:
             message,
             self.round,
         )
+
+
+def _local_iso(wall_s: float) -> str:
+    """Seconds since the epoch as local ISO 8601 time with its UTC offset, to the second."""
+    return dt.datetime.fromtimestamp(wall_s).astimezone().isoformat(timespec="seconds")
 
 
 def _wall_s(iso: str) -> float:

@@ -94,6 +94,8 @@ class UploadReport:
     ok: uploaded, read back and matching (then `verified` is True). stage: where it ended
     (discover, flavour, upload, verify, done). retries: re-sent messages of upload plus
     read-back. differences: the read-back's mismatches (at most the first 20 lines).
+    seconds: how long it took on the link's clock (vehicle seconds: against a simulator run
+    with --speedup K, K times the wall seconds); time_scale: that K (`wall_s`).
     """
 
     sysid: int
@@ -107,6 +109,12 @@ class UploadReport:
     error: str | None = None
     differences: tuple[str, ...] = ()
     vehicle_items: int | None = None
+    time_scale: float = 1.0
+
+    @property
+    def wall_s(self) -> float:
+        """How long it took in wall seconds."""
+        return self.seconds / self.time_scale
 
     @property
     def ok(self) -> bool:
@@ -119,7 +127,8 @@ class UploadReport:
             "sysid": self.sysid,
             "name": self.name,
             "items": self.items,
-            "seconds": round(self.seconds, 3),
+            "seconds": round(self.wall_s, 3),  # wall
+            "vehicle_seconds": round(self.seconds, 3),  # the link's clock (--speedup)
             "retries": self.retries,
             "verified": self.verified,
             "flavour": self.flavour,
@@ -346,6 +355,7 @@ async def upload_and_verify(
             error,
             tuple(differences[:20]),
             vehicle_items,
+            link.time_scale,
         )
 
     progress("discover", 0.0)

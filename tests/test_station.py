@@ -595,3 +595,22 @@ def test_sampling_rounds_with_a_lost_aup_sample_every_pond(tmp_path: Path) -> No
         elif e["event"] == "progress":
             sampled.setdefault(e["plan"], set()).update(range(e["from"], e["upto"] + 1))
     _assert_whole_farm_covered(cfg)
+
+
+def test_status_says_local_time_wall_time_since_the_start_and_sim_time_labelled(
+    tmp_path: Path,
+) -> None:
+    import datetime as dt
+
+    cfg = load_config(_no_vehicle_config(tmp_path))
+    times = iter([1000.0])  # the start; every later reading is 12.5 s on
+
+    summary = asyncio.run(Station(cfg, wall_clock=lambda: next(times, 1012.5)).run())
+    assert not summary.finished  # nobody answered: it stopped after discovery
+    doc = json.loads((tmp_path / "state" / "status.json").read_text())
+    assert doc["elapsed_s"] == 12.5  # wall seconds, not the link's clock
+    assert doc["started_at"] == dt.datetime.fromtimestamp(1000.0).astimezone().isoformat(
+        timespec="seconds")
+    assert doc["time_of_day"] == time.strftime("%H:%M:%S", time.localtime(1012.5))
+    assert doc["elapsed_sim_s"] >= 3.0  # time_scale 30: the discovery's 3 s of sim time
+    assert doc["t_s"] > doc["elapsed_sim_s"]  # the raw link clock, kept for the journal
