@@ -1260,8 +1260,14 @@ class _Flight:
             "first position and heartbeat",
         )
         if not self.airborne():  # before arming: is --speedup right? (gcs.clockcheck)
-            await self.wait(lambda: self.clock_check.settled,
+            await self.wait(lambda: self.clock_check.settled or self.lost,
                             self.clock_check.wait_s(self.link.time_scale), "vehicle clock check")
+            if self.lost:  # it went silent on the ground: nothing was armed
+                raise _Abort(
+                    "link-lost",
+                    f"vehicle {self.plan.sysid} went silent before take-off (no heartbeat); "
+                    "nothing was armed",
+                )
         if s.controller == "auto" or s.upload:
             job = VehicleJob(self.plan.sysid, self.plan.name, self.plan.flavour, self.plan.items)
             report = await upload_and_verify(self.link, job)

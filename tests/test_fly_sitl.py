@@ -695,3 +695,51 @@ def test_cli_a_tlog_write_error_is_one_warning_not_a_failure(
     assert err[0] == ("haucs: warning: --tlog: /dev/full: No space left on device; recording "
                       "stopped after 1 frame(s) (the link went on)")
     assert err[1].startswith("haucs: error: aup-1 (sysid 1): failed: no HEARTBEAT")
+
+
+# ---- what the real autopilot taught (docs/ardupilot.md), against the ArduPilot flavour ------
+
+
+def _notes(r: FlightResult) -> list[str]:
+    return [n.text for n in r.notices]
+
+
+def test_ardupilot_just_booted_is_armed_once_it_is_armable(
+        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]) -> None:
+    (plan,) = load_fly_plans(_pond(tmp_path, 30, 20, "--flavour", "ardupilot"))
+    _, port = sim_factory("--flavour", "ardupilot", "--ekf-settle-s", "20")
+    (r,) = _run(_fly(port, [plan], [FlySettings(position_rate_hz=RATE_HZ)]))
+    assert r.ok, (r.outcome, r.message)
+    notes = _notes(r)
+    assert "vehicle: Arm: Need Position Estimate" in notes
+    assert notes.count("vehicle: Arm: Need Position Estimate") == 1  # each reason once
+    assert r.takeoff_t_s is not None and r.takeoff_t_s >= 20.0
+
+
+def test_ardupilot_never_armable_fails_with_its_reasons(
+        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]) -> None:
+    (plan,) = load_fly_plans(_pond(tmp_path, 30, 20, "--flavour", "ardupilot"))
+    _, port = sim_factory("--flavour", "ardupilot", "--ekf-settle-s", "1000")
+    (r,) = _run(_fly(port, [plan], [FlySettings(position_rate_hz=RATE_HZ, arm_timeout_s=15)]))
+    assert r.outcome == "failed"
+    assert "not armable within --arm-timeout-s 15 s" in r.message
+    assert "Arm: Need Position Estimate" in r.message
+
+
+def test_a_landing_the_vehicle_never_detects_ends_in_a_forced_disarm(
+        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]) -> None:
+    (plan,) = load_fly_plans(_pond(tmp_path, 30, 20, "--flavour", "ardupilot"))
+    _, port = sim_factory("--flavour", "ardupilot", "--ekf-settle-s", "0",
+                          "--no-land-detect")
+    (r,) = _run(_fly(port, [plan], [FlySettings(position_rate_hz=RATE_HZ)]))
+    assert r.ok, (r.outcome, r.message)
+    assert any("force-disarmed by us" in t for t in _notes(r)), _notes(r)[-5:]
+
+
+def test_a_vehicle_that_dies_is_reported_as_not_answering(
+        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]) -> None:
+    (plan,) = load_fly_plans(_pond(tmp_path, 30, 20))
+    _, port = sim_factory("--fail", "0:0.1")
+    (r,) = _run(_fly(port, [plan], [FlySettings(position_rate_hz=RATE_HZ)]))
+    assert r.outcome == "link-lost", (r.outcome, r.message)
+    assert "stopped answering" in r.message and "crashed, rebooted" in r.message

@@ -208,6 +208,17 @@ def test_a_vehicle_is_lost_after_3_s_without_heartbeat_and_recovers_on_the_next(
         ("found", 3, 10.0), ("lost", 3, 13.0), ("recovered", 3, 21.0)]
 
 
+def test_a_stream_closed_by_the_peer_closes_every_vehicle_heard_on_it() -> None:
+    link, _, events = core()
+    link.receive(frame(heartbeat(), 3), A1, 10.0)
+    link.receive(frame(heartbeat(), 4), A1, 10.5)
+    link.peer_closed(11.0)
+    assert [(e.kind, e.sysid) for e in events if e.kind == "closed"] == [("closed", 3),
+                                                                          ("closed", 4)]
+    v = link.vehicle(3)
+    assert v is not None and v.lost
+
+
 def test_a_removed_event_listener_gets_no_more_events() -> None:
     link, _, events = core()
     mine: list[LinkEvent] = []

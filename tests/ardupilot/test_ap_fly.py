@@ -133,3 +133,24 @@ def test_a_radio_cut_mid_flight_lets_the_failsafe_act_then_fly_resumes(
     texts = _texts(r)
     assert any("link lost" in t for t in texts) and any("link recovered" in t for t in texts)
     _landed_well(r)
+
+
+@pytest.mark.slow
+def test_an_autopilot_that_dies_mid_flight_is_reported_as_closing_the_link(
+        start_sitl: StartSitl, tmp_path: Path) -> None:
+    sitl = start_sitl(*HOME)
+    plan = plan_pond(tmp_path, HOME, 60, 40, "--flavour", "ardupilot")
+
+    async def run() -> FlightResult:
+        async with MavlinkLink(sitl.endpoint, time_scale=SPEEDUP) as link:
+            def on_status(st: Any) -> None:
+                if st.phase == "track" and st.waypoints_done >= 2:
+                    sitl.kill()  # the process dies: its TCP port closes
+
+            (r,) = await fly_fleet(link, load_fly_plans(plan), FlySettings(),
+                                   on_status=on_status)
+            return r
+
+    r = asyncio.run(asyncio.wait_for(run(), WALL_LIMIT_S))
+    assert r.outcome == "link-lost", (r.outcome, r.message)
+    assert "vehicle 1 closed the link (crashed or rebooted?)" in r.message
