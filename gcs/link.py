@@ -1102,7 +1102,11 @@ class MavlinkLink:
 
     async def _read_stream(self, reader: asyncio.StreamReader) -> None:
         while True:
-            data = await reader.read(65536)
+            try:
+                data = await reader.read(65536)
+            except OSError as exc:  # a peer that died while we sent: RST, not FIN
+                log.warning("link %s: connection reset by the peer: %s", self.url, exc)
+                data = b""
             if not data:
                 log.warning("link %s: connection closed by the peer", self.url)
                 self.core.peer_closed(self.clock())

@@ -217,7 +217,7 @@ class AutopilotSettings:
     drift_events: tuple[DriftEvent, ...] = ()
     mission_capacity_items: int = 1000  # per mission type; a larger MISSION_COUNT gets NO_SPACE
     mission_ready_s: float = 0.0  # a MISSION_COUNT before this sim time gets NO_SPACE
-    # Not armable (arming FAILED with pre-arm STATUSTEXTs, GUIDED refused) until the estimator
+    # Not armable (arming FAILED with a pre-arm STATUSTEXT; GUIDED is accepted) until the estimator
     # has a position this long after boot (ArduCopter 4.7 SITL: about 40 s).
     ekf_settle_s: float = 0.0
     # False: the landing is never detected (ArduCopter in ground wind): no auto-disarm, the
@@ -396,9 +396,6 @@ class Autopilot:
 
     def _request_mode(self, mode: Mode) -> int:
         """Mode change asked by a GCS; returns a MAV_RESULT."""
-        if mode == Mode.OFFBOARD and not self._px4 and not self._estimator_ready():
-            self._statustext(M.MAV_SEVERITY_WARNING, "Mode change failed: requires position")
-            return int(M.MAV_RESULT_FAILED)
         if mode == Mode.OFFBOARD and self._px4 and not self._offboard_stream_ok():
             self._statustext(M.MAV_SEVERITY_WARNING, "Offboard denied: no setpoint stream")
             return int(M.MAV_RESULT_TEMPORARILY_REJECTED)

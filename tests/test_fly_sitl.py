@@ -713,7 +713,8 @@ def test_ardupilot_just_booted_is_armed_once_it_is_armable(
     notes = _notes(r)
     assert "vehicle: Arm: Need Position Estimate" in notes
     assert notes.count("vehicle: Arm: Need Position Estimate") == 1  # each reason once
-    assert r.takeoff_t_s is not None and r.takeoff_t_s >= 20.0
+    took_off = [n.t_s for n in r.notices if n.text.startswith("taking off")]
+    assert took_off and took_off[0] >= 20.0  # armed once it could be, not before
 
 
 def test_ardupilot_never_armable_fails_with_its_reasons(

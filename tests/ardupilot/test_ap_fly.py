@@ -107,7 +107,7 @@ def test_sampling_on_the_water_or_hovering_and_on_again(
 def test_a_radio_cut_mid_flight_lets_the_failsafe_act_then_fly_resumes(
         start_sitl: StartSitl, tmp_path: Path) -> None:
     sitl = start_sitl(*HOME, params=GCS_FAILSAFE)
-    plan = plan_pond(tmp_path, HOME, 40, 30, "--flavour", "ardupilot")
+    plan = plan_pond(tmp_path, HOME, 60, 40, "--flavour", "ardupilot")
     host, port = sitl.endpoint.removeprefix("tcp:").rsplit(":", 1)
 
     async def run() -> tuple[FlightResult, int]:
@@ -120,7 +120,7 @@ def test_a_radio_cut_mid_flight_lets_the_failsafe_act_then_fly_resumes(
 
             def on_status(st: Any) -> None:
                 if st.phase == "track" and not radio._cuts:
-                    radio.cut(st.t_s + 5.0, 9.0)  # 5 s into tracking, for 9 s
+                    radio.cut(st.t_s + 10.0, 9.0)  # 10 s into tracking, for 9 s
 
             (r,) = await fly_fleet(link, load_fly_plans(plan), FlySettings(), on_status=on_status)
             flown = [m for i, m in enumerate(modes) if i == 0 or m != modes[i - 1]]

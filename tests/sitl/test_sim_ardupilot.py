@@ -56,14 +56,13 @@ def test_not_armable_until_the_estimator_has_settled() -> None:
     g = MemoryGcs(make_sim(flavour="ardupilot", ekf_settle_s=40.0))
     g.heartbeat_hz = 1.0
     g.step()
-    assert g.set_mode_ap(4) == M.MAV_RESULT_FAILED  # GUIDED needs a position
+    assert g.set_mode_ap(4) == M.MAV_RESULT_ACCEPTED  # GUIDED, as ArduCopter SITL took it
     assert g.arm() == M.MAV_RESULT_FAILED
     texts = [bytes(m.text, "latin-1") if isinstance(m.text, str) else bytes(m.text)
              for m in g.of_type("STATUSTEXT")]
     assert any(t.startswith(b"Arm: Need Position Estimate") for t in texts), texts
     assert not g.ap.armed
     g.advance(40.0)
-    assert g.set_mode_ap(4) == M.MAV_RESULT_ACCEPTED
     assert g.arm() == M.MAV_RESULT_ACCEPTED and g.ap.armed
 
 
