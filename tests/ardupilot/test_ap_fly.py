@@ -119,7 +119,7 @@ def test_a_radio_cut_mid_flight_lets_the_failsafe_act_then_fly_resumes(
                 else None, 1)
 
             def on_status(st: Any) -> None:
-                if st.phase == "track" and not radio._cuts:
+                if st.phase == "track" and not radio.cuts:
                     radio.cut(st.t_s + 10.0, 9.0)  # 10 s into tracking, for 9 s
 
             (r,) = await fly_fleet(link, load_fly_plans(plan), FlySettings(), on_status=on_status)

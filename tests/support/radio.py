@@ -25,7 +25,7 @@ class CuttableRadio:
         self._parser = mavlink2.MAVLink(None)
         self._parser.robust_parsing = True
         self.vehicle_t_s = 0.0
-        self._cuts: list[tuple[float, float]] = []
+        self.cuts: list[tuple[float, float]] = []  # (from, to) vehicle seconds
         self.dropped_bytes = 0
         self.port = 0
 
@@ -35,10 +35,10 @@ class CuttableRadio:
 
     def cut(self, start_s: float, duration_s: float) -> None:
         """Silence the radio from vehicle time `start_s` for `duration_s` vehicle seconds."""
-        self._cuts.append((start_s, start_s + duration_s))
+        self.cuts.append((start_s, start_s + duration_s))
 
     def is_cut(self) -> bool:
-        return any(a <= self.vehicle_t_s < b for a, b in self._cuts)
+        return any(a <= self.vehicle_t_s < b for a, b in self.cuts)
 
     async def __aenter__(self) -> CuttableRadio:
         self._server = await asyncio.start_server(self._serve, "127.0.0.1", 0)
