@@ -1447,10 +1447,8 @@ class _Flight:
         self.phase = "land"
         assert self.pos_n_e_m is not None
         self.note("diverted point reached: landing" if self.diverted else "path done: landing")
-        lat_lon = self.plan.georef.point_to_geo(self.pos_n_e_m[1], self.pos_n_e_m[0])
-        await self.command(
-            M.MAV_CMD_NAV_LAND, (0.0, 0.0, 0.0, math.nan, lat_lon[1], lat_lon[0], 0.0), "land"
-        )
+        await self.command(M.MAV_CMD_NAV_LAND, (0.0, 0.0, 0.0, math.nan, *self.here_deg(), 0.0),
+                           "land")
         await self._wait_landed()
 
     async def _follow(self) -> None:
