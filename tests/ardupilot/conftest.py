@@ -2,29 +2,20 @@
 
 Every test here is marked `ardupilot` and runs by default. It skips, saying why, only where the
 SITL launcher (`../shared/ardupilot/sitl` beside the checkout, or `$HAUCS_ARDUPILOT_SITL`) is
-absent. Each instance gets its own index (its TCP ports 5760 + 10 I, 5762 + 10 I, 5763 + 10 I
-must be free), a run directory under the test's tmp path, and is stopped in teardown by its own
-`sitl stop I`. ArduPilot runs in lock-step with its own clock, so at `SPEEDUP` it is as
-deterministic in its own time as at real time; our link runs on the same scale.
+absent. Instances come from `tests.support.sitl.launch`, each with a run directory under the
+test's tmp path, and are stopped in teardown; our link runs on their clock's scale.
 """
 
 from __future__ import annotations
 
-import os
-import signal
-import socket
-import subprocess
-import tempfile
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
-SITL = Path(os.environ.get("HAUCS_ARDUPILOT_SITL", ROOT.parent / "shared" / "ardupilot" / "sitl"))
+from tests.support.sitl import SITL, Sitl, SitlError, launch
+
 SPEEDUP = 10.0
-INSTANCES = range(10)  # what `sitl` accepts
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
@@ -32,68 +23,6 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
         if here in Path(str(item.fspath)).parents:
             item.add_marker(pytest.mark.ardupilot)
-
-
-def _ports_free(index: int) -> bool:
-    for port in (5760 + 10 * index, 5762 + 10 * index, 5763 + 10 * index):
-        with socket.socket() as s:
-            try:
-                s.bind(("127.0.0.1", port))
-            except OSError:
-                return False
-    return True
-
-
-@dataclass
-class Sitl:
-    """One running ArduCopter SITL instance."""
-
-    index: int
-    sysid: int
-    run_root: Path
-    env: dict[str, str]
-    endpoint: str = ""  # tcp:127.0.0.1:5760+10I (SERIAL0)
-    endpoint_2: str = ""  # tcp:127.0.0.1:5762+10I (SERIAL1)
-    stopped: bool = field(default=False)
-
-    @property
-    def run_dir(self) -> Path:
-        return self.run_root / str(self.index)
-
-    @property
-    def log(self) -> str:
-        """The instance's sitl.log (ArduPilot's own output)."""
-        path = self.run_dir / "sitl.log"
-        return path.read_text(errors="replace") if path.exists() else ""
-
-    def pid(self) -> int | None:
-        try:
-            return int((self.run_dir / "pid").read_text())
-        except (OSError, ValueError):
-            return None
-
-    def alive(self) -> bool:
-        pid = self.pid()
-        if pid is None:
-            return False
-        try:
-            state = Path(f"/proc/{pid}/stat").read_text().split()[2]
-        except OSError:
-            return False
-        return state != "Z"
-
-    def kill(self) -> None:
-        """Die at once, like a vehicle whose battery fell out (SIGKILL, no goodbye)."""
-        pid = self.pid()
-        if pid is not None and self.alive():
-            os.kill(pid, signal.SIGKILL)
-
-    def stop(self) -> None:
-        if not self.stopped:
-            self.stopped = True
-            subprocess.run([str(SITL), "stop", str(self.index)], env=self.env,
-                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=30,
-                           check=False)
 
 
 StartSitl = Callable[..., Sitl]
@@ -110,34 +39,12 @@ def start_sitl(tmp_path: Path) -> Iterator[StartSitl]:
 
     def start(lat: float, lon: float, *, sysid: int = 1, udp_port: int | None = None,
               params: dict[str, float] | None = None, speedup: float = SPEEDUP) -> Sitl:
-        used = {s.index for s in started}
-        index = next((i for i in INSTANCES if i not in used and _ports_free(i)), None)
-        if index is None:
-            pytest.fail("no free ArduCopter SITL instance (0-9): their TCP ports are taken")
-        env = dict(os.environ, SPEEDUP=f"{speedup:g}", SYSID=str(sysid),
-                   SITL_RUN_DIR=str(tmp_path / "sitl"))
-        env.pop("EXTRA_PARM", None)
-        env.pop("UDP_PORT", None)
-        if udp_port is not None:
-            env["UDP_PORT"] = str(udp_port)
-        if params:
-            parm = tmp_path / f"extra-{index}.parm"
-            parm.write_text("".join(f"{k} {v:g}\n" for k, v in params.items()))
-            env["EXTRA_PARM"] = str(parm)
-        sitl = Sitl(index, sysid, tmp_path / "sitl", env)
+        try:
+            sitl = launch(lat, lon, tmp_path / "sitl", sysid=sysid, udp_port=udp_port,
+                          params=params, speedup=speedup, taken={s.index for s in started})
+        except SitlError as e:
+            pytest.fail(str(e))
         started.append(sitl)
-        # A file, not a pipe, for its output: the SITL it leaves running would hold a pipe open.
-        with tempfile.TemporaryFile("w+") as out:
-            done = subprocess.run([str(SITL), "start", f"{lat:.7f}", f"{lon:.7f}", str(index)],
-                                  env=env, stdout=out, stderr=subprocess.STDOUT, timeout=120,
-                                  check=False)
-            out.seek(0)
-            text = out.read()
-        if done.returncode != 0:
-            pytest.fail(f"sitl start failed ({done.returncode}): {text[-2000:]}")
-        lines = dict(line.split("=", 1) for line in text.splitlines() if "=" in line)
-        sitl.endpoint = lines["MAVLINK_ENDPOINT"]
-        sitl.endpoint_2 = lines["MAVLINK_ENDPOINT_2"]
         return sitl
 
     yield start
