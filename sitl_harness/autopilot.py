@@ -978,8 +978,9 @@ class Autopilot:
             vn, ve = dn / dist * v, de / dist * v
         else:
             vn = ve = 0.0
-        vn -= self._wind_est[0]
-        ve -= self._wind_est[1]
+        if k.response is None:  # an autopilot's response rejects the wind itself
+            vn -= self._wind_est[0]
+            ve -= self._wind_est[1]
         vd = -g * (alt - k.alt_m)
         return (vn, ve, vd)
 
@@ -1045,7 +1046,8 @@ class Autopilot:
                     cmd = (cmd[0] + sp.vel[0], cmd[1] + sp.vel[1], cmd[2] + sp.vel[2])
                 return cmd
             if sp.vel is not None:
-                return sp.vel  # eq. 1: p_dot = v + W, no wind compensation
+                # eq. 1: p_dot = v + W, no wind compensation (or the plant's own, see _goto)
+                return sp.vel
             return (0.0, 0.0, 0.0)
         return (0.0, 0.0, 0.0)
 

@@ -24,6 +24,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from gcs.helpformat import RealDefaultsHelpFormatter
 from sitl_harness.faults import FaultSettings
 from sitl_harness.physics import DriftEvent, VehicleLimits, WindSettings, WindStep
+from sitl_harness.plant import PLANTS
 from sitl_harness.sim import (
     RadioOutage,
     SimSettings,
@@ -197,6 +198,10 @@ def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
     p.add_argument("--listen-host", default="127.0.0.1", help=argparse.SUPPRESS)
     p.add_argument("--sysid-base", default="1", help="vehicle i has sysid SYSID_BASE+i")
     p.add_argument("--flavour", "--flavor", default="px4", help="px4 or ardupilot")
+    p.add_argument("--plant", default=None,
+                   help="horizontal velocity response: kinematic (the paper's p_dot = v + w), "
+                   "ardupilot or px4 (the autopilot's own position controller, docs/plant.md; "
+                   "default: kinematic for both flavours)")
     p.add_argument("--wind-n-m-s", default="0", help="mean wind towards north (m/s)")
     p.add_argument("--wind-e-m-s", default="0", help="mean wind towards east (m/s)")
     p.add_argument("--gust-m-s", default="0", help="gust intensity (std dev, m/s)")
@@ -273,6 +278,9 @@ def parse_settings(argv: Sequence[str],
     flavour = a.flavour.lower()
     if flavour not in ("px4", "ardupilot"):
         raise UsageError(f"--flavour={a.flavour!r} must be px4 or ardupilot")
+    plant = None if a.plant is None else a.plant.lower()
+    if plant is not None and plant not in PLANTS:
+        raise UsageError(f"--plant={a.plant!r} must be kinematic, ardupilot or px4")
     action = a.gcs_loss_action.lower()
     if action not in ("rtl", "hold", "none"):
         raise UsageError(f"--gcs-loss-action={a.gcs_loss_action!r} must be rtl, hold or none")
@@ -326,7 +334,8 @@ def parse_settings(argv: Sequence[str],
         battery_swap_s=_float("--battery-swap-s", a.battery_swap_s, lo=0.0),
         wind_steps=_parse_wind_steps(a.wind_step),
         failures=tuple(_parse_failure(f, vehicles) for f in a.fail),
-        radio_outages=tuple(_parse_radio_outage(r, vehicles) for r in a.radio_out))
+        radio_outages=tuple(_parse_radio_outage(r, vehicles) for r in a.radio_out),
+        plant=plant)
     shell: dict[str, object] = {
         "listen_host": a.listen_host, "listen_base": listen_base,
         "gcs": _parse_address(a.gcs),

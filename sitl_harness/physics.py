@@ -7,6 +7,9 @@ per axis, discretised exactly (so their statistics do not depend on ``dt``). A s
 (``push``) displaces the vehicle by exactly D metres over a short time, on top of everything else.
 The mean wind can change mid-flight (``set_mean_wind``, for scripted ``WindStep`` events); the
 gusts carry on unchanged on top of it.
+With an autopilot's velocity response (``response``, `sitl_harness.plant`), the horizontal
+command is instead a ground-velocity target that the autopilot's own position controller tracks,
+rejecting the wind as that autopilot does (docs/plant.md); the vertical axis is unchanged.
 Wind only acts while airborne; reaching altitude 0 while descending is a landing (on ground or on
 water alike). Positions are metres in a local NED frame around home; ``LocalTangentPlane``
 converts to latitude/longitude.
@@ -18,6 +21,10 @@ import dataclasses
 import math
 import random
 from dataclasses import dataclass
+
+import numpy as np
+
+from sitl_harness.plant import ResponseParams, ResponseState
 
 __all__ = [
     "DriftEvent",
@@ -180,12 +187,14 @@ class Kinematics:
         "_push_dir",
         "_push_left_m",
         "_push_speed_m_s",
+        "_response_state",
         "down_m",
         "east_m",
         "limits",
         "north_m",
         "on_ground",
         "push_total_m",
+        "response",
         "vd_m_s",
         "ve_m_s",
         "vn_m_s",
@@ -193,8 +202,11 @@ class Kinematics:
     )
 
     def __init__(self, limits: VehicleLimits, wind: WindSettings, rng: random.Random,
-                 north_m: float = 0.0, east_m: float = 0.0) -> None:
+                 north_m: float = 0.0, east_m: float = 0.0,
+                 response: ResponseParams | None = None) -> None:
         self.limits = limits
+        self.response = response  # None: the paper's kinematic model
+        self._response_state: ResponseState | None = None  # while airborne
         self.wind = wind
         self._gust_n = GaussMarkov(wind.gust_sigma_m_s, wind.gust_tau_s, rng)
         self._gust_e = GaussMarkov(wind.gust_sigma_m_s, wind.gust_tau_s, rng)
@@ -268,19 +280,19 @@ class Kinematics:
             cmd_vn_m_s *= k
             cmd_ve_m_s *= k
         cmd_vd_m_s = min(max(cmd_vd_m_s, -lim.max_climb_m_s), lim.max_descent_m_s)
-        # First-order response, then the horizontal acceleration limit.
         alpha = 1.0 - math.exp(-dt_s / lim.velocity_tau_s)
-        dvn = (cmd_vn_m_s - self.vn_m_s) * alpha
-        dve = (cmd_ve_m_s - self.ve_m_s) * alpha
-        dv = math.hypot(dvn, dve)
-        dv_max = lim.max_accel_m_s2 * dt_s
-        if dv > dv_max:
-            dvn *= dv_max / dv
-            dve *= dv_max / dv
-        self.vn_m_s += dvn
-        self.ve_m_s += dve
-        self.vd_m_s += (cmd_vd_m_s - self.vd_m_s) * alpha
         wn, we = self.wind_n_e()
+        if self.response is None:
+            self._kinematic_step(dt_s, alpha, cmd_vn_m_s, cmd_ve_m_s)
+        else:
+            if self._response_state is None:
+                self._response_state = ResponseState(self.response, dt_s,
+                                                      wind_m_s=np.array((wn, we)))
+            vg = self._response_state.step(dt_s, np.array((cmd_vn_m_s, cmd_ve_m_s)),
+                                           np.array((wn, we)))
+            self.vn_m_s = float(vg[0]) - wn
+            self.ve_m_s = float(vg[1]) - we
+        self.vd_m_s += (cmd_vd_m_s - self.vd_m_s) * alpha
         self.north_m += (self.vn_m_s + wn) * dt_s
         self.east_m += (self.ve_m_s + we) * dt_s
         self.down_m += self.vd_m_s * dt_s
@@ -290,8 +302,24 @@ class Kinematics:
             self.east_m += self._push_dir[1] * d
             self._push_left_m -= d
             self.push_total_m += d
+            if self._response_state is not None:
+                self._response_state.displace(np.array(self._push_dir) * d)
         if self.down_m >= 0.0:
             # Touch down: ground or water surface at home altitude counts as landed.
             self.down_m = 0.0
             self.on_ground = True
+            self._response_state = None
             self.vn_m_s = self.ve_m_s = self.vd_m_s = 0.0
+
+    def _kinematic_step(self, dt_s: float, alpha: float, cmd_vn_m_s: float,
+                        cmd_ve_m_s: float) -> None:
+        """The paper's own velocity: first-order response, then the acceleration limit."""
+        dvn = (cmd_vn_m_s - self.vn_m_s) * alpha
+        dve = (cmd_ve_m_s - self.ve_m_s) * alpha
+        dv = math.hypot(dvn, dve)
+        dv_max = self.limits.max_accel_m_s2 * dt_s
+        if dv > dv_max:
+            dvn *= dv_max / dv
+            dve *= dv_max / dv
+        self.vn_m_s += dvn
+        self.ve_m_s += dve

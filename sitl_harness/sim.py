@@ -45,6 +45,7 @@ from sitl_harness.physics import (
     WindSettings,
     WindStep,
 )
+from sitl_harness.plant import FLAVOUR_PLANT, plant_params
 from sitl_harness.signing import TimestampStore
 from sitl_harness.transport import Address, MavlinkCodec, UdpEndpoint
 
@@ -122,6 +123,9 @@ class SimSettings:
     wind_steps: tuple[WindStep, ...] = ()  # in increasing time order
     failures: tuple[VehicleFailure, ...] = ()
     radio_outages: tuple[RadioOutage, ...] = ()
+    # The horizontal velocity response: "kinematic" (the paper's p_dot = v + w), "ardupilot"
+    # or "px4" (the autopilot's own position controller, docs/plant.md); None: the flavour's.
+    plant: str | None = None
 
     def __post_init__(self) -> None:
         if not 1 <= self.vehicles <= 250:
@@ -139,6 +143,13 @@ class SimSettings:
             for e in events:
                 if e.index >= self.vehicles:
                     raise ValueError(f"{name}: index={e.index} must be < vehicles={self.vehicles}")
+        if self.plant is not None:
+            plant_params(self.plant)
+
+    @property
+    def plant_name(self) -> str:
+        """The plant in use (``plant``, else the flavour's)."""
+        return self.plant if self.plant is not None else FLAVOUR_PLANT[self.flavour]
 
     def autopilot_settings(self, index: int) -> AutopilotSettings:
         """Autopilot settings of vehicle ``index``."""
@@ -175,7 +186,8 @@ class SimVehicle:
         seed = settings.seed
         # String seeds are hashed deterministically by random.Random (no PYTHONHASHSEED issue).
         self.kin = Kinematics(settings.limits, settings.wind,
-                              random.Random(f"{seed}:wind:{self.sysid}"))
+                              random.Random(f"{seed}:wind:{self.sysid}"),
+                              response=plant_params(settings.plant_name))
         ts_store: TimestampStore | None = None
         if settings.signing_key is not None:
             path = (settings.signing_state_dir / f"signing-ts-{self.sysid}.txt"
