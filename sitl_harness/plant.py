@@ -144,11 +144,15 @@ ARDUPILOT = ResponseParams(delay_s=0.12, accel_max_m_s2=2.5102, jerk_max_m_s3=5.
                            pos_p_1_s=0.4436, pos_error_max_m=0.7336, vel_p_1_s=4.4693,
                            vel_i_1_s2=3.113, att_tau_s=0.049, drag_1_s=0.2666,
                            drag_quad_1_m=0.0201, lean_max_deg=40.0584)
-#: PX4's documented multicopter defaults (docs/plant.md): OFFBOARD velocity is not shaped nor
-#: integrated into a position.
-PX4 = ResponseParams(delay_s=0.05, accel_max_m_s2=3.0, jerk_max_m_s3=8.0, pos_p_1_s=0.0,
-                     pos_error_max_m=1.0, vel_p_1_s=1.8, vel_i_1_s2=0.4, att_tau_s=0.15,
-                     drag_1_s=0.12, drag_quad_1_m=0.016, lean_max_deg=45.0)
+#: PX4's documented multicopter defaults (docs/plant.md): MPC_ACC_HOR 3 m/s^2 and MPC_JERK_AUTO
+#: 4 m/s^3 shape the target, MPC_XY_VEL_P_ACC 1.8 and MPC_XY_VEL_I_ACC 0.4 the velocity loop,
+#: MPC_TILTMAX_AIR 45 deg; no position target (OFFBOARD velocity-only leaves the position
+#: setpoint unset, so MPC_XY_P is unused); attitude lag 1 / MC_ROLL_P (6.5); the delay a guess,
+#: the drag the identified airframe's.
+PX4 = ResponseParams(delay_s=0.05, accel_max_m_s2=3.0, jerk_max_m_s3=4.0, pos_p_1_s=0.0,
+                     pos_error_max_m=2.0, vel_p_1_s=1.8, vel_i_1_s2=0.4, att_tau_s=0.15,
+                     drag_1_s=ARDUPILOT.drag_1_s, drag_quad_1_m=ARDUPILOT.drag_quad_1_m,
+                     lean_max_deg=45.0)
 #: The plants the simulator offers: the paper's kinematic model or an autopilot's response.
 PLANTS: dict[str, ResponseParams | None] = {"kinematic": None, "ardupilot": ARDUPILOT,
                                              "px4": PX4}
