@@ -22,8 +22,6 @@ import math
 import random
 from dataclasses import dataclass
 
-import numpy as np
-
 from sitl_harness.plant import ResponseParams, ResponseState
 
 __all__ = [
@@ -287,11 +285,11 @@ class Kinematics:
         else:
             if self._response_state is None:
                 self._response_state = ResponseState(self.response, dt_s,
-                                                      wind_m_s=np.array((wn, we)))
-            vg = self._response_state.step(dt_s, np.array((cmd_vn_m_s, cmd_ve_m_s)),
-                                           np.array((wn, we)))
-            self.vn_m_s = float(vg[0]) - wn
-            self.ve_m_s = float(vg[1]) - we
+                                                      wind_m_s=complex(wn, we))
+            vg = self._response_state.step(dt_s, complex(cmd_vn_m_s, cmd_ve_m_s),
+                                           complex(wn, we))
+            self.vn_m_s = float(vg.real) - wn
+            self.ve_m_s = float(vg.imag) - we
         self.vd_m_s += (cmd_vd_m_s - self.vd_m_s) * alpha
         self.north_m += (self.vn_m_s + wn) * dt_s
         self.east_m += (self.ve_m_s + we) * dt_s
@@ -303,7 +301,7 @@ class Kinematics:
             self._push_left_m -= d
             self.push_total_m += d
             if self._response_state is not None:
-                self._response_state.displace(np.array(self._push_dir) * d)
+                self._response_state.displace(complex(*self._push_dir) * d)
         if self.down_m >= 0.0:
             # Touch down: ground or water surface at home altitude counts as landed.
             self.down_m = 0.0

@@ -17,23 +17,27 @@ identification on ArduCopter SITL and PX4's documented defaults):
    airspeed ``v - w`` (``drag_1_s`` linear plus ``drag_quad_1_m`` quadratic) is what the wind
    does to the vehicle, and with the tilt limit it sets the most airspeed it can hold.
 
-`ResponseState.step` works on numpy arrays of shape (..., 2) (north, east), so one vehicle (the
-simulator) and many experiments at once (the identification's fit) run the same code.
+`ResponseState.step` works on vectors north + 1j * east: a complex number for one vehicle (the
+simulator, with Python's arithmetic) or a numpy array of them (the identification's fit, every
+experiment at once), with the same code.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 __all__ = ["FLAVOUR_PLANT", "PLANTS", "ResponseParams", "ResponseState", "plant_params"]
 
 G_M_S2 = 9.80665
-Array = NDArray[np.float64]
+#: A horizontal vector north + 1j * east (m, m/s, m/s^2): a complex number for one vehicle, a
+#: numpy array of them for a batch; numpy's functions take both.
+Vec = Any
 
 
 @dataclass(frozen=True, slots=True)
@@ -69,71 +73,86 @@ class ResponseParams:
         """The most horizontal acceleration the tilt limit allows."""
         return G_M_S2 * math.tan(math.radians(self.lean_max_deg))
 
-    def drag_m_s2(self, air_m_s: Array) -> Array:
-        """The deceleration drag gives at airspeed ``air_m_s`` (vectors, m/s)."""
-        speed = np.hypot(air_m_s[..., 0], air_m_s[..., 1])[..., None]
-        return (self.drag_1_s + self.drag_quad_1_m * speed) * air_m_s
+    def drag_m_s2(self, air_m_s: Vec) -> Vec:
+        """The deceleration drag gives at airspeed ``air_m_s``."""
+        return (self.drag_1_s + self.drag_quad_1_m * abs(air_m_s)) * air_m_s
 
 
-def _limit(v: Array, max_len: float | Array) -> Array:
-    """v with each (north, east) vector shortened to at most max_len."""
-    n = np.hypot(v[..., 0], v[..., 1])[..., None]
-    return np.where(n > max_len, v * (max_len / np.maximum(n, 1e-12)), v)
+@dataclass(frozen=True, slots=True)
+class _Ops:
+    """The element-wise functions the plant needs: Python's for one vehicle (fast on
+    scalars), numpy's for a batch."""
+
+    minimum: Callable[[Any, Any], Any]
+    maximum: Callable[[Any, Any], Any]
+    sqrt: Callable[[Any], Any]
+    where: Callable[[Any, Any, Any], Any]
 
 
-def _sqrt_controller(error: Array, p: float, second_ord_lim: float) -> Array:
+_SCALAR = _Ops(min, max, math.sqrt, lambda c, a, b: a if c else b)
+_NUMPY = _Ops(np.minimum, np.maximum, np.sqrt, np.where)
+
+
+def _limit(ops: _Ops, v: Vec, max_len: float) -> Vec:
+    """v with each vector shortened to at most max_len."""
+    return v * ops.minimum(1.0, max_len / ops.maximum(abs(v), 1e-12))
+
+
+def _sqrt_controller(ops: _Ops, error: Vec, p: float, second_ord_lim: float) -> Vec:
     """ArduPilot's sqrt_controller on vectors: p * error near zero, sqrt(2 D |e|) beyond."""
-    n = np.hypot(error[..., 0], error[..., 1])[..., None]
+    n = abs(error)
     linear = second_ord_lim / (p * p)
-    out_len = np.where(n <= linear, p * n,
-                       np.sqrt(2.0 * second_ord_lim * np.maximum(n - linear / 2.0, 0.0)))
-    return error * (out_len / np.maximum(n, 1e-12))
+    out_len = ops.where(n <= linear, p * n,
+                        ops.sqrt(2.0 * second_ord_lim * ops.maximum(n - linear / 2.0, 0.0)))
+    return error * (out_len / ops.maximum(n, 1e-12))
 
 
 class ResponseState:
-    """The plant's state for a batch of vehicles (shape (..., 2) arrays, north/east)."""
+    """The plant's state: one vehicle's (complex numbers) or a batch's (numpy arrays of them),
+    as the velocity and wind it starts with are."""
 
-    __slots__ = ("accel", "accel_t", "i_term", "params", "pos_err", "queue", "vel", "vel_t")
+    __slots__ = ("_ops", "accel", "accel_t", "i_term", "params", "pos_err", "queue", "vel",
+                 "vel_t")
 
-    def __init__(self, params: ResponseParams, dt_s: float, shape: tuple[int, ...] = (),
-                 vel_m_s: Array | None = None, wind_m_s: Array | None = None) -> None:
-        """At rest relative to the given velocity and steady in the given wind."""
+    def __init__(self, params: ResponseParams, dt_s: float, vel_m_s: Vec = 0j,
+                 wind_m_s: Vec = 0j) -> None:
+        """At rest relative to the given ground velocity and steady in the given wind."""
         self.params = params
-        z = np.zeros((*shape, 2))
-        self.vel = z.copy() if vel_m_s is None else np.array(vel_m_s, dtype=float)
-        w = z if wind_m_s is None else np.asarray(wind_m_s, dtype=float)
+        self.vel: Vec = vel_m_s + 0 * wind_m_s
+        self._ops = _SCALAR if isinstance(self.vel, complex) else _NUMPY
         # Steady: the integrator holds the drag of the airspeed (the tilt into the wind).
-        self.accel = params.drag_m_s2(self.vel - w)
-        self.i_term = self.accel.copy()
-        self.vel_t = self.vel.copy()
-        self.accel_t = z.copy()
-        self.pos_err = z.copy()
-        n = max(0, round(params.delay_s / dt_s))
-        self.queue = [self.vel.copy() for _ in range(n)]
+        self.accel: Vec = params.drag_m_s2(self.vel - wind_m_s)
+        self.i_term: Vec = self.accel
+        self.vel_t: Vec = self.vel
+        self.accel_t: Vec = 0 * self.vel
+        self.pos_err: Vec = 0 * self.vel
+        self.queue = [self.vel] * max(0, round(params.delay_s / dt_s))
 
-    def displace(self, d_m: Array) -> None:
+    def displace(self, d_m: Vec) -> None:
         """The vehicle was moved by d_m (a scripted drift): its position error grows by it."""
         self.pos_err = self.pos_err - d_m
 
-    def step(self, dt_s: float, cmd_m_s: Array, wind_m_s: Array) -> Array:
+    def step(self, dt_s: float, cmd_m_s: Vec, wind_m_s: Vec) -> Vec:
         """Advance dt_s with a commanded ground velocity and the wind; returns the ground
         velocity (m/s)."""
         p = self.params
-        self.queue.append(np.asarray(cmd_m_s, dtype=float))
+        ops = self._ops
+        self.queue.append(cmd_m_s)
         cmd = self.queue.pop(0)
         # Shaping of the velocity target (jerk- and acceleration-limited).
-        a_des = _limit(_sqrt_controller(cmd - self.vel_t, p.jerk_max_m_s3 / p.accel_max_m_s2,
-                                        p.jerk_max_m_s3), p.accel_max_m_s2)
-        self.accel_t = self.accel_t + _limit(a_des - self.accel_t, p.jerk_max_m_s3 * dt_s)
+        a_des = _limit(ops, _sqrt_controller(ops, cmd - self.vel_t,
+                                             p.jerk_max_m_s3 / p.accel_max_m_s2,
+                                             p.jerk_max_m_s3), p.accel_max_m_s2)
+        self.accel_t = self.accel_t + _limit(ops, a_des - self.accel_t, p.jerk_max_m_s3 * dt_s)
         self.vel_t = self.vel_t + self.accel_t * dt_s
         # Position target: integrated velocity target, the error clamped.
         if p.pos_p_1_s > 0:
-            self.pos_err = _limit(self.pos_err + (self.vel_t - self.vel) * dt_s,
+            self.pos_err = _limit(ops, self.pos_err + (self.vel_t - self.vel) * dt_s,
                                   p.pos_error_max_m)
         vel_err = self.vel_t + p.pos_p_1_s * self.pos_err - self.vel
         lean = p.accel_lean_m_s2
-        self.i_term = _limit(self.i_term + p.vel_i_1_s2 * vel_err * dt_s, lean)
-        a_cmd = _limit(self.accel_t + p.vel_p_1_s * vel_err + self.i_term, lean)
+        self.i_term = _limit(ops, self.i_term + p.vel_i_1_s2 * vel_err * dt_s, lean)
+        a_cmd = _limit(ops, self.accel_t + p.vel_p_1_s * vel_err + self.i_term, lean)
         self.accel = self.accel + (a_cmd - self.accel) * (1.0 - math.exp(-dt_s / p.att_tau_s))
         self.vel = self.vel + (self.accel - p.drag_m_s2(self.vel - wind_m_s)) * dt_s
         return self.vel

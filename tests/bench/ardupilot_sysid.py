@@ -337,18 +337,24 @@ def traces(rec: dict[str, Any]) -> list[Trace]:
     return out
 
 
+def _complex(v: np.ndarray) -> np.ndarray:
+    return v[..., 0] + 1j * v[..., 1]
+
+
 def simulate(params: ResponseParams, runs: Sequence[Trace]) -> list[np.ndarray]:
     """Every run's ground velocity at its sample times, all runs in one batch."""
     steps = max(len(r.cmd) for r in runs)
-    cmd = np.stack([np.pad(r.cmd, ((0, steps - len(r.cmd)), (0, 0)), mode="edge") for r in runs])
-    wind = np.stack([np.pad(r.wind, ((0, steps - len(r.wind)), (0, 0)), mode="edge")
-                     for r in runs])
-    state = ResponseState(params, DT_S, (len(runs),), vel_m_s=np.stack([r.vel[0] for r in runs]),
+    cmd = _complex(np.stack([np.pad(r.cmd, ((0, steps - len(r.cmd)), (0, 0)), mode="edge")
+                             for r in runs]))
+    wind = _complex(np.stack([np.pad(r.wind, ((0, steps - len(r.wind)), (0, 0)), mode="edge")
+                              for r in runs]))
+    state = ResponseState(params, DT_S, vel_m_s=_complex(np.stack([r.vel[0] for r in runs])),
                           wind_m_s=wind[:, 0])
     v = np.empty_like(cmd)
     for i in range(steps):
         v[:, i] = state.step(DT_S, cmd[:, i], wind[:, i])
-    return [v[j, r.index] for j, r in enumerate(runs)]
+    return [np.stack([v[j, r.index].real, v[j, r.index].imag], axis=-1)
+            for j, r in enumerate(runs)]
 
 
 def rms_m_s(sim: np.ndarray, real: np.ndarray) -> float:

@@ -28,11 +28,12 @@ def run(params: ResponseParams, seconds: float, cmd: tuple[float, float],
         ) -> tuple[np.ndarray, np.ndarray]:
     """Ground velocity and shaped-target acceleration at every step, from a steady hover in
     wind0, the wind then ``wind``."""
-    s = ResponseState(params, DT_S, wind_m_s=np.array(wind0))
+    s = ResponseState(params, DT_S, wind_m_s=complex(*wind0))
     vel, acc = [], []
     for _ in range(round(seconds / DT_S)):
-        vel.append(s.step(DT_S, np.array(cmd), np.array(wind)).copy())
-        acc.append(s.accel_t.copy())
+        v = s.step(DT_S, complex(*cmd), complex(*wind))
+        vel.append((v.real, v.imag))
+        acc.append((s.accel_t.real, s.accel_t.imag))
     return np.array(vel), np.array(acc)
 
 
@@ -74,7 +75,7 @@ def test_lean_limit_caps_the_airspeed() -> None:
     """Into a wind it cannot beat, the ground speed falls short by the airspeed the tilt
     limit allows against the drag."""
     vel, _ = run(ARDUPILOT, 20.0, (8.0, 0.0), wind=(-8.0, 0.0), wind0=(-8.0, 0.0))
-    air_max = float(ARDUPILOT.drag_m_s2(np.array([vel[-1, 0] + 8.0, 0.0]))[0])
+    air_max = ARDUPILOT.drag_m_s2(complex(vel[-1, 0] + 8.0, 0.0)).real
     assert air_max == pytest.approx(ARDUPILOT.accel_lean_m_s2, rel=0.02)
     assert vel[-1, 0] < 8.0
 
