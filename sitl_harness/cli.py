@@ -24,7 +24,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from gcs.helpformat import RealDefaultsHelpFormatter
 from sitl_harness.faults import FaultSettings
 from sitl_harness.physics import DriftEvent, VehicleLimits, WindSettings, WindStep
-from sitl_harness.plant import PLANTS
+from sitl_harness.plant import FLAVOUR_PLANT, PLANTS
 from sitl_harness.sim import (
     RadioOutage,
     SimSettings,
@@ -201,7 +201,7 @@ def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
     p.add_argument("--plant", default=None,
                    help="horizontal velocity response: kinematic (the paper's p_dot = v + w), "
                    "ardupilot or px4 (the autopilot's own position controller, docs/plant.md; "
-                   "default: kinematic for both flavours)")
+                   "default: " + ", ".join(f"{v} for {k}" for k, v in FLAVOUR_PLANT.items()) + ")")
     p.add_argument("--wind-n-m-s", default="0", help="mean wind towards north (m/s)")
     p.add_argument("--wind-e-m-s", default="0", help="mean wind towards east (m/s)")
     p.add_argument("--gust-m-s", default="0", help="gust intensity (std dev, m/s)")

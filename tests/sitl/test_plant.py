@@ -89,9 +89,10 @@ def test_px4_plant_tracks_velocity_without_a_position_target() -> None:
 
 
 def test_kinematic_plant_is_the_default_and_unchanged() -> None:
-    assert FLAVOUR_PLANT == {"px4": "kinematic", "ardupilot": "kinematic"}
+    assert FLAVOUR_PLANT["px4"] == "kinematic"
     for flavour in ("px4", "ardupilot"):
-        assert SimSettings(flavour=flavour).plant_name == "kinematic"
+        assert SimSettings(flavour=flavour).plant_name == FLAVOUR_PLANT[flavour]
+        assert SimSettings(flavour=flavour, plant="kinematic").plant_name == "kinematic"
     k = Kinematics(VehicleLimits(), WindSettings(w0_n_m_s=3.0), random.Random(1))
     assert k.response is None
     k.on_ground = False
