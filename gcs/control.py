@@ -77,6 +77,7 @@ from typing import Literal
 from gcs.errors import InputError
 
 __all__ = [
+    "POSITION_GAINS",
     "VARIANTS",
     "ControlState",
     "PathController",
@@ -193,6 +194,20 @@ class SmcGains:
             )
         if max(self.k2_m_s) >= self.v_max_m_s:
             raise InputError(f"{owner}: k2_m_s={self.k2_m_s} must be < v_max_m_s={self.v_max_m_s}")
+
+
+#: The law's gains on an autopilot that tracks a position target with velocity feed-forward
+#: (``haucs fly --setpoints position``: ArduCopter GUIDED). Its own loop already closes the
+#: position error at 400 Hz and rejects the wind (docs/plant.md), so the law adds a little on
+#: top: small-signal slope K1 + K2/phi = 0.5 1/s next to the autopilot's own, and an adaptation
+#: that learns only what the autopilot leaves (0.05 1/s^2). docs/tracking.md has the stability
+#: argument on the identified plant and the margin.
+POSITION_GAINS = SmcGains(
+    k1_per_s=(0.2, 0.2),
+    k2_m_s=(0.3, 0.3),
+    phi_m=1.0,
+    adapt_per_s2=0.05,
+)
 
 
 @dataclass(frozen=True, slots=True)
@@ -488,9 +503,14 @@ class PathController:
         return ControlState(None, w, arc, 0.0, nxt, None, ())
 
     def step(
-        self, t_s: float, position_n_e_m: Vec2, state: ControlState
+        self,
+        t_s: float,
+        position_n_e_m: Vec2,
+        state: ControlState,
+        pace_cap_m_s: float = math.inf,
     ) -> tuple[Vec2, ControlState, StepDiagnostics]:
-        """One control step at vehicle time ``t_s`` with the measured horizontal position."""
+        """One control step at vehicle time ``t_s`` with the measured horizontal position;
+        ``pace_cap_m_s`` caps the reference's pace (`gcs.lean`: the autopilot's tilt)."""
         pn, pe = position_n_e_m
         if not (math.isfinite(pn) and math.isfinite(pe) and math.isfinite(t_s)):
             raise InputError(f"control step: t_s={t_s}, position={position_n_e_m} must be finite")
@@ -557,7 +577,7 @@ class PathController:
             target = reference_speed_limit(
                 (t_n, t_e), w_hat, g.v_max_m_s - g.v_reserve_m_s, ref.cruise_m_s
             )
-            target = max(target, ref.creep_fraction * ref.cruise_m_s)
+            target = max(min(target, pace_cap_m_s), ref.creep_fraction * ref.cruise_m_s)
             i_stop = bisect.bisect_left(path.stop_arcs_m, arc + 1e-9)
             to_stop = path.stop_arcs_m[min(i_stop, len(path.stop_arcs_m) - 1)] - arc
             # Brake to stop at the next main way-point; a small floor so it gets there.
