@@ -617,7 +617,7 @@ def _cmd_download(args: argparse.Namespace) -> int:
 
 
 def _add_fly_parser(sub: Any) -> None:
-    from gcs.fly import FlySettings
+    from gcs.fly import SETPOINTS, FlySettings
 
     p = sub.add_parser(
         "fly",
@@ -642,6 +642,17 @@ def _add_fly_parser(sub: Any) -> None:
     p.add_argument(
         "--rate-hz", type=_positive, default=25.0,
         help="position messages and setpoints per second (20-50)",
+    )
+    p.add_argument(
+        "--setpoints", choices=SETPOINTS,
+        help="what the offboard loop sends: velocity only, or the reference point as a position "
+        "target with the law's velocity as feed-forward (default: position on ArduPilot, "
+        "velocity on PX4)",
+    )
+    p.add_argument(
+        "--tilt-limit-deg", type=_positive, metavar="DEG",
+        help="the vehicle's tilt limit for the lean governor (default: read ANGLE_MAX / "
+        "MPC_TILTMAX_AIR from the vehicle)",
     )
     p.add_argument(
         "--upload", action="store_true",
@@ -730,7 +741,8 @@ def _cmd_fly(args: argparse.Namespace) -> int:
         return 1
     settings = FlySettings(controller=args.controller, position_rate_hz=args.rate_hz,
                            upload=args.upload, arm_timeout_s=args.arm_timeout_s,
-                           discovery_timeout_s=args.timeout_s)
+                           discovery_timeout_s=args.timeout_s, setpoints=args.setpoints,
+                           tilt_limit_deg=args.tilt_limit_deg)
     mode = _progress_mode(args)
     lines = (FlyBoard(sys.stderr, plans, live=mode, speedup=args.speedup)
              if mode is not None else None)

@@ -93,6 +93,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from gcs.clockcheck import ClockCheck
 from gcs.commands import command_params
 from gcs.control import (
+    POSITION_GAINS,
     ControlState,
     PathController,
     ReferencePath,
@@ -104,6 +105,7 @@ from gcs.control import (
 )
 from gcs.errors import InputError
 from gcs.geo import GeoReference
+from gcs.lean import LeanGovernor, LeanSettings
 from gcs.link import LinkEvent, MavlinkLink
 from gcs.mission import MissionItem
 from gcs.upload import VehicleJob, load_plan, upload_and_verify
@@ -127,6 +129,14 @@ __all__ = [
 
 Vec2 = tuple[float, float]
 CONTROLLERS: tuple[str, ...] = ("smc", "smc-fixed", "p", "auto")
+#: What the offboard loop sends: "velocity" (velocity only, the paper's plant) or "position"
+#: (the reference point as a position target with the law's velocity as feed-forward).
+SETPOINTS: tuple[str, ...] = ("velocity", "position")
+#: Per flavour when not told: ArduCopter tracks a position target itself (verified on its
+#: SITL, docs/tracking.md); PX4 keeps velocity setpoints (verified in our simulator only).
+FLAVOUR_SETPOINTS = {"ardupilot": "position", "px4": "velocity"}
+#: The vehicle's tilt limit: parameter name and its unit in degrees.
+_TILT_LIMIT_PARAM = {"ardupilot": ("ANGLE_MAX", 0.01), "px4": ("MPC_TILTMAX_AIR", 1.0)}
 
 M = mavlink2
 _CUSTOM = float(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
@@ -193,6 +203,11 @@ class FlyPlan:
         """A latitude/longitude -> (north, east) metres in the plan's frame."""
         e, n = self.georef.point_to_local(lon_deg, lat_deg)
         return (n, e)
+
+    def to_geo_deg(self, point_n_e_m: Vec2) -> tuple[float, float]:
+        """(north, east) metres in the plan's frame -> (latitude, longitude) degrees."""
+        lon, lat = self.georef.point_to_geo(point_n_e_m[1], point_n_e_m[0])
+        return lat, lon
 
     def with_sysid(self, sysid: int) -> FlyPlan:
         """The same plan for another vehicle."""
@@ -383,13 +398,29 @@ class FlySettings:
     # Slack on each step of a sample beyond its expected time (approach at cruise speed,
     # descent and climb at the plan's vertical speed, the dwell), vehicle seconds.
     sample_timeout_s: float = 60.0
-    gains: SmcGains = field(default_factory=SmcGains)
+    gains: SmcGains = field(default_factory=SmcGains)  # with velocity setpoints
+    position_gains: SmcGains = POSITION_GAINS  # with position setpoints
     reference: ReferenceSettings = field(default_factory=ReferenceSettings)
+    setpoints: str | None = None  # velocity | position; None: FLAVOUR_SETPOINTS
+    # With position setpoints: slow the reference before the tilt limit (None: never).
+    lean: LeanSettings | None = field(default_factory=LeanSettings)
+    tilt_limit_deg: float | None = None  # None: read from the vehicle (ANGLE_MAX ...)
 
     def __post_init__(self) -> None:
         if self.controller not in CONTROLLERS:
             raise InputError(
                 f"controller={self.controller!r} must be one of {', '.join(CONTROLLERS)}"
+            )
+        if self.setpoints is not None and self.setpoints not in SETPOINTS:
+            raise InputError(
+                f"setpoints={self.setpoints!r} must be one of {', '.join(SETPOINTS)}"
+            )
+        if self.tilt_limit_deg is not None and not (
+            math.isfinite(self.tilt_limit_deg) and 5.0 <= self.tilt_limit_deg < 90.0
+        ):
+            raise InputError(
+                f"tilt_limit_deg={self.tilt_limit_deg} must be within 5..90 degrees (the "
+                "vehicle's ANGLE_MAX / MPC_TILTMAX_AIR)"
             )
         if not (math.isfinite(self.position_rate_hz) and 2.0 <= self.position_rate_hz <= 50.0):
             raise InputError(
@@ -578,6 +609,9 @@ class _Flight:
     custom_mode: int | None = None
     armed: bool = False
     landed_state: int | None = None
+    setpoints: str = "velocity"  # what the loop sends (FlySettings.setpoints, resolved)
+    lean: LeanGovernor | None = None  # position setpoints with a known tilt limit
+    param_values: dict[str, float] = field(default_factory=dict)  # PARAM_VALUEs asked for
     t_s: float | None = None  # vehicle time of the last position
     pos_n_e_m: Vec2 | None = None
     alt_m: float = 0.0
@@ -692,6 +726,13 @@ class _Flight:
                 fut.set_result(int(msg.result))
         elif kind == "EXTENDED_SYS_STATE":
             self.landed_state = int(msg.landed_state)
+            self._wake()
+        elif kind == "ATTITUDE":
+            if self.lean is not None:
+                self.lean.observe(int(msg.time_boot_ms) / 1000.0, msg.roll, msg.pitch)
+        elif kind == "PARAM_VALUE":
+            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
+            self.param_values[name.rstrip("\0")] = float(msg.param_value)
             self._wake()
         elif kind == "STATUSTEXT":
             raw = bytes(msg.text, "latin-1") if isinstance(msg.text, str) else bytes(msg.text)
@@ -835,8 +876,16 @@ class _Flight:
         assert self.controller is not None and self.state is not None
         if self.control is not None and self.control.divert_n_e_m is not None and not self.diverted:
             self._divert(pos, self.control.divert_n_e_m)
-        cmd, self.state, d = self.controller.step(t, pos, self.state)
-        self._send_velocity(t, cmd, now_s)
+        cap = math.inf
+        if self.lean is not None:
+            _, leg = self.controller.path.point_at(self.state.ref_arc_m)
+            dt = min(self.position_step_s, self.controller.gains.max_dt_s)
+            cap = self.lean.step(dt, self.controller.path.tangents[leg])
+        cmd, self.state, d = self.controller.step(t, pos, self.state, pace_cap_m_s=cap)
+        if self.setpoints == "position":
+            self._send_position(t, d.ref_n_e_m, cmd)
+        else:
+            self._send_velocity(t, cmd, now_s)
         self.samples.append(
             FlightSample(
                 t,
@@ -878,7 +927,7 @@ class _Flight:
     def _new_visit(self, index: int, goal_alt_m: float, *, observed: bool = False) -> _Visit:
         """A visit of sample way-point ``index`` starting now, from the current altitude."""
         n, e = self.plan.waypoints_n_e_m[index]
-        lon, lat = self.plan.georef.point_to_geo(e, n)
+        lat, lon = self.plan.to_geo_deg((n, e))
         t = self.t_s if self.t_s is not None else math.nan
         return _Visit(
             index,
@@ -970,6 +1019,32 @@ class _Flight:
                 v_n_e[0],
                 v_n_e[1],
                 vz,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+            ),
+        )
+
+    def _send_position(self, t: float, ref_n_e: Vec2, v_n_e: Vec2) -> None:
+        """The reference point at the plan's altitude as a position target, the law's command
+        as velocity feed-forward (position setpoints, see `FLAVOUR_SETPOINTS`)."""
+        lat, lon = self.plan.to_geo_deg(ref_n_e)
+        self._send_setpoint(
+            t,
+            M.MAVLink_set_position_target_global_int_message(
+                int(t * 1000) & 0xFFFFFFFF,
+                self.plan.sysid,
+                self.compid,
+                M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                _POSITION_VELOCITY_MASK,
+                round(lat * 1e7),
+                round(lon * 1e7),
+                self.plan.alt_m,
+                v_n_e[0],
+                v_n_e[1],
+                0.0,
                 0.0,
                 0.0,
                 0.0,
@@ -1245,6 +1320,7 @@ class _Flight:
             (M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2e5, "landed-state", True),
             (M.MAVLINK_MSG_ID_MISSION_CURRENT, 5e5, "mission-progress", False),
             (M.MAVLINK_MSG_ID_SYS_STATUS, 1e6, "battery", False),
+            (M.MAVLINK_MSG_ID_ATTITUDE, 1e5, "attitude", False),  # for the lean governor
         )
         for msgid, interval_us, what, needed in streams:
             result = await self.command(
@@ -1279,11 +1355,38 @@ class _Flight:
         else:
             await self._fly_offboard()
 
+    async def _read_tilt_limit_deg(self) -> float | None:
+        """The vehicle's tilt limit (ANGLE_MAX / MPC_TILTMAX_AIR), degrees; None, with a note,
+        when it does not answer (an unknown name gets no answer at all)."""
+        name, unit_deg = _TILT_LIMIT_PARAM.get(self.flavour, _TILT_LIMIT_PARAM["px4"])
+        s = self.settings
+        for _ in range(s.command_attempts):
+            self.link.send(
+                M.MAVLink_param_request_read_message(
+                    self.plan.sysid, self.compid, name.encode(), -1
+                ),
+                self.plan.sysid,
+            )
+            try:
+                await self.wait(lambda: name in self.param_values, s.command_timeout_s,
+                                f"parameter {name}")
+            except _Abort:
+                if self.stop is not None:
+                    raise
+                continue
+            value = self.param_values[name] * unit_deg
+            if 5.0 <= value < 90.0:
+                return value
+            self.note(f"{name}={self.param_values[name]:g} is no tilt limit: the pace is not "
+                      "governed by the tilt (set --tilt-limit-deg)")
+            return None
+        self.note(f"{name} not answered: the pace is not governed by the tilt (set "
+                  "--tilt-limit-deg)")
+        return None
+
     def here_deg(self) -> tuple[float, float]:
         """(latitude, longitude) of the last position, degrees (the frame origin before one)."""
-        n, e = self.pos_n_e_m if self.pos_n_e_m is not None else (0.0, 0.0)
-        lon, lat = self.plan.georef.point_to_geo(e, n)
-        return lat, lon
+        return self.plan.to_geo_deg(self.pos_n_e_m if self.pos_n_e_m is not None else (0.0, 0.0))
 
     def airborne(self) -> bool:
         return self.armed and self.alt_m > self.settings.alt_tolerance_m and (
@@ -1379,7 +1482,8 @@ class _Flight:
             else ("smc-fixed" if s.controller == "smc-fixed" else "p")
         )
         ref = replace(s.reference, cruise_m_s=plan.speed_m_s)
-        self.controller = PathController(ReferencePath.build(pts, kinds), s.gains, ref, variant)
+        gains = s.position_gains if self.setpoints == "position" else s.gains
+        self.controller = PathController(ReferencePath.build(pts, kinds), gains, ref, variant)
         self.state = self.controller.initial_state()
 
     async def _engage(self) -> None:
@@ -1433,10 +1537,19 @@ class _Flight:
 
     async def _fly_offboard(self) -> None:
         s = self.settings
+        self.setpoints = s.setpoints or FLAVOUR_SETPOINTS.get(self.flavour, "velocity")
+        how = f"{self.setpoints} setpoints"
+        if self.setpoints == "position" and s.lean is not None:
+            limit = s.tilt_limit_deg
+            if limit is None:
+                limit = await self._read_tilt_limit_deg()
+            if limit is not None:
+                self.lean = LeanGovernor(limit, self.plan.speed_m_s, s.lean)
+                how += f", pace kept {s.lean.margin_deg:g} deg below the {limit:.3g} deg tilt limit"
         await self._takeoff()
         assert self.pos_n_e_m is not None
         self._build_controller(self.pos_n_e_m)
-        self.note(f"tracking with {s.controller}")
+        self.note(f"tracking with {s.controller} ({how})")
         while True:
             await self._engage()
             try:
