@@ -46,6 +46,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from sitl_harness.physics import DriftEvent, Kinematics, LocalTangentPlane
 
+_G_M_S2 = 9.80665
+
 __all__ = [
     "AP_MODES",
     "PX4_MODES",
@@ -744,6 +746,24 @@ class Autopilot:
             return
         self._accept_setpoint(_Setpoint(vel=vel, pos=pos))
 
+    def tilt_limit_param(self) -> tuple[str, float]:
+        """The flavour's tilt-limit parameter and its value (ANGLE_MAX in centidegrees,
+        MPC_TILTMAX_AIR in degrees): the plant's lean limit, or the autopilot's default."""
+        plant = self.kin.response
+        if self._px4:
+            return "MPC_TILTMAX_AIR", plant.lean_max_deg if plant is not None else 45.0
+        return "ANGLE_MAX", 100.0 * (plant.lean_max_deg if plant is not None else 30.0)
+
+    def _on_param_request_read(self, msg: Any) -> None:
+        """Only the tilt limit is known; like ArduPilot, an unknown name gets no answer."""
+        if not self._for_us(msg.target_system, msg.target_component):
+            return
+        pid = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
+        name, value = self.tilt_limit_param()
+        if pid.rstrip("\0") == name or msg.param_index == 0:
+            self._send(M.MAVLink_param_value_message(
+                name.encode(), value, M.MAV_PARAM_TYPE_REAL32, 1, 0))
+
     def _on_timesync(self, msg: Any) -> None:
         if msg.tc1 == 0:
             now_ns = int((self._boot_unix_s + self.now_s) * 1e9)
@@ -756,6 +776,7 @@ class Autopilot:
         "SET_POSITION_TARGET_LOCAL_NED": _on_sp_local,
         "SET_POSITION_TARGET_GLOBAL_INT": _on_sp_global,
         "TIMESYNC": _on_timesync,
+        "PARAM_REQUEST_READ": _on_param_request_read,
     }
 
     # ------------------------------------------------------------------ mission execution
@@ -1196,12 +1217,21 @@ class Autopilot:
     def _b_attitude(self) -> Any:
         k = self.kin
         c, s = math.cos(self._yaw_rad), math.sin(self._yaw_rad)
-        fwd = k.vn_m_s * c + k.ve_m_s * s
-        right = -k.vn_m_s * s + k.ve_m_s * c
         yaw = math.atan2(s, c)
-        # Tilt roughly proportional to airspeed (a multicopter leans into its motion).
-        return M.MAVLink_attitude_message(self._boot_ms(), 0.03 * right, -0.03 * fwd, yaw,
-                                          0.0, 0.0, 0.0)
+        accel = k.thrust_accel_n_e()
+        if accel is None:
+            # Tilt roughly proportional to airspeed (a multicopter leans into its motion).
+            fwd = k.vn_m_s * c + k.ve_m_s * s
+            right = -k.vn_m_s * s + k.ve_m_s * c
+            return M.MAVLink_attitude_message(self._boot_ms(), 0.03 * right, -0.03 * fwd, yaw,
+                                              0.0, 0.0, 0.0)
+        # The autopilot's response: the tilt whose thrust gives that horizontal acceleration
+        # (acos(cos roll cos pitch) = atan(|a| / g) exactly).
+        a_fwd = accel[0] * c + accel[1] * s
+        a_right = -accel[0] * s + accel[1] * c
+        pitch = -math.atan2(a_fwd, _G_M_S2)
+        roll = math.atan2(a_right, math.hypot(_G_M_S2, a_fwd))
+        return M.MAVLink_attitude_message(self._boot_ms(), roll, pitch, yaw, 0.0, 0.0, 0.0)
 
     def _b_gps_raw_int(self) -> Any:
         n, e, d = self.kin.measured_position()

@@ -234,6 +234,14 @@ class Kinematics:
         """From now on the mean wind is (w0_n_m_s, w0_e_m_s) m/s; the gusts are unchanged."""
         self.wind = dataclasses.replace(self.wind, w0_n_m_s=w0_n_m_s, w0_e_m_s=w0_e_m_s)
 
+    def thrust_accel_n_e(self) -> tuple[float, float] | None:
+        """With an autopilot's response: the horizontal acceleration its thrust gives (what
+        sets the tilt), m/s^2 north/east; None with the kinematic model or on the ground."""
+        st = self._response_state
+        if st is None:
+            return None
+        return (float(st.accel.real), float(st.accel.imag))
+
     def ground_velocity(self) -> tuple[float, float, float]:
         """Velocity over ground (m/s, NED), excluding scripted pushes."""
         if self.on_ground:

@@ -176,7 +176,7 @@ PX4 = ResponseParams(delay_s=0.05, accel_max_m_s2=3.0, jerk_max_m_s3=4.0, pos_p_
 PLANTS: dict[str, ResponseParams | None] = {"kinematic": None, "ardupilot": ARDUPILOT,
                                              "px4": PX4}
 #: Each flavour's plant unless told otherwise.
-FLAVOUR_PLANT = {"px4": "kinematic", "ardupilot": "kinematic"}
+FLAVOUR_PLANT = {"px4": "kinematic", "ardupilot": "ardupilot"}
 
 
 def plant_params(name: str) -> ResponseParams | None:
