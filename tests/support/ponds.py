@@ -38,3 +38,20 @@ def plan_pond(tmp_path: Path, home: tuple[float, float], width_e_m: float, heigh
     r = ring(home[0] + 0.0003, home[1] + 0.0003, width_e_m, height_n_m)
     return plan_farm(tmp_path, f"{width_e_m:g}x{height_n_m:g}", [r], home, "--swath-m", "10",
                      *plan_args)
+
+
+def rotated_ring(lat0: float, lon0: float, length_m: float, width_m: float,
+                 azimuth_deg: float) -> list[list[float]]:
+    """A rectangle centred on (lat0, lon0) degrees, its long side ``length_m`` towards
+    ``azimuth_deg`` (clockwise from north), as a GeoJSON ring."""
+    az = math.radians(azimuth_deg)
+    along = (math.cos(az), math.sin(az))  # (north, east)
+    across = (-along[1], along[0])
+    m_lat = 111_000.0
+    m_lon = 111_000.0 * math.cos(math.radians(lat0))
+    ring_ = []
+    for sa, sc in ((-1, -1), (1, -1), (1, 1), (-1, 1), (-1, -1)):
+        n = sa * length_m / 2 * along[0] + sc * width_m / 2 * across[0]
+        e = sa * length_m / 2 * along[1] + sc * width_m / 2 * across[1]
+        ring_.append([lon0 + e / m_lon, lat0 + n / m_lat])
+    return ring_
