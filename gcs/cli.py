@@ -18,7 +18,12 @@ from typing import Any, NoReturn
 from gcs.errors import GcsError, InputError, ParamError, plural
 from gcs.farm import DEFAULT_MAX_EXTENT_M
 from gcs.helpformat import RealDefaultsHelpFormatter as _HelpFormatter
-from gcs.sanity import DEFAULT_ENDURANCE_MIN, DEFAULT_MAX_ITEMS
+from gcs.sanity import (
+    DEFAULT_ENDURANCE_MIN,
+    DEFAULT_MAX_ITEMS,
+    DEFAULT_RESERVE_PCT,
+    DEFAULT_SWAP_MIN,
+)
 
 PLAN_DEFAULTS = {
     "swath_m": 10.0,
@@ -86,6 +91,16 @@ def _non_negative(text: str) -> float:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
     if not math.isfinite(value) or value < 0:
         raise argparse.ArgumentTypeError(f"{text!r} must be a number >= 0")
+    return value
+
+
+def _reserve_pct(text: str) -> float:
+    value = _non_negative(text)
+    if value >= 100:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} must be below 100 (the share of the battery every sortie lands with); "
+            "fix: give e.g. 25"
+        )
     return value
 
 
@@ -229,8 +244,22 @@ def build_parser() -> argparse.ArgumentParser:
         "--endurance-min",
         type=_positive,
         default=DEFAULT_ENDURANCE_MIN,
-        help="warn when an AUP's estimated flight is longer than this, minutes (a HAUCS-class "
-        "AUP's battery)",
+        help="flight time of a full battery, minutes (a HAUCS-class AUP flies 20-30): the work is "
+        "cut into sorties that each land with --reserve-pct left; more than one warns",
+    )
+    p.add_argument(
+        "--reserve-pct",
+        type=_reserve_pct,
+        default=DEFAULT_RESERVE_PCT,
+        help="charge every sortie lands with, %% of a full battery (the station's "
+        "fleet.battery_reserve_pct, default %(default)g)",
+    )
+    p.add_argument(
+        "--swap-min",
+        type=_non_negative,
+        default=DEFAULT_SWAP_MIN,
+        help="time on the ground between two sorties to swap or charge the battery, minutes "
+        "(default %(default)g)",
     )
     p.add_argument(
         "--strict",
@@ -829,6 +858,9 @@ def _cmd_plan(args: argparse.Namespace) -> int:
             homes_lat_lon_deg=tuple(args.home or ()),
             lands_lat_lon_deg=tuple(args.land or ()),
             mode=args.mode,
+            endurance_s=args.endurance_min * 60.0,
+            reserve_pct=args.reserve_pct,
+            swap_s=args.swap_min * 60.0,
             **sampling,
         )
         farm = load_farm(
@@ -839,7 +871,9 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     except ParamError as exc:
         raise InputError(exc.render(_plan_option(exc.name))) from None
     doc = plan_document(plan)
-    problems = mission_problems(doc["aups"], args.max_items, args.endurance_min)
+    problems = mission_problems(
+        doc["aups"], args.max_items, args.endurance_min, args.reserve_pct
+    )
     if problems and args.strict:
         more = f" (and {plural(len(problems) - 1, 'more problem')})" if len(problems) > 1 else ""
         raise InputError(problems[0] + more)
@@ -868,28 +902,34 @@ def _cmd_plan(args: argparse.Namespace) -> int:
 
 
 def _print_sampling(doc: dict[str, Any]) -> None:
-    """The sampling summary: each AUP's round, the whole round, the revisit verdict, the fleet."""
-    s = doc["sampling"]
+    """The sampling summary: each AUP's round and its sorties, the whole round with its sorties
+    and battery swaps, the revisit verdict, the fleet."""
+    s, p = doc["sampling"], doc["params"]
     for aup, timing in zip(doc["aups"], s["aups"], strict=True):
         print(
             f"{aup['name']}: {timing['ponds']} pond(s), {aup['path_length_m'] / 1000:.2f} km, "
-            f"round ~{timing['round_s'] / 60:.1f} min, {len(aup['items'])} mission items "
-            f"({aup['flavour']})"
+            f"round ~{timing['round_s'] / 60:.1f} min in {plural(timing['sorties'], 'sortie')}, "
+            f"{len(aup['items'])} mission items ({aup['flavour']})"
         )
     ponds = sum(t["ponds"] for t in s["aups"])
     verdict = "met" if s["met"] else "NOT met"
+    last = s["round_s_by_aups"][-1]
+    last_min = "--" if last is None else f"{last / 60:.1f}"
     if s["aups_needed"] is not None:
-        needed = (
-            f"{s['aups_needed']} AUP(s) needed (round ~{s['round_s_by_aups'][-1] / 60:.1f} min)"
-        )
+        needed = f"{s['aups_needed']} AUP(s) needed (round ~{last_min} min)"
     else:
         needed = (
-            f"not met even with {s['max_aups']} AUPs (round ~{s['round_s_by_aups'][-1] / 60:.1f}"
+            f"not met even with {s['max_aups']} AUPs (round ~{last_min}"
             f" min{', one AUP per pond' if s['max_aups'] == ponds else ''})"
         )
+    battery = (
+        f"{p['endurance_s'] / 60:g} min battery, {p['reserve_pct']:g} % reserve, "
+        f"{p['swap_s'] / 60:g} min swaps"
+    )
     print(
         f"round of all {ponds} pond(s) with {len(doc['aups'])} AUP(s): ~{s['round_s'] / 60:.1f} "
-        f"min; revisit every {s['revisit_s'] / 60:g} min: {verdict}; {needed}"
+        f"min in {plural(s['sorties'], 'sortie')} and {plural(s['swaps'], 'battery swap')} "
+        f"({battery}); revisit every {s['revisit_s'] / 60:g} min: {verdict}; {needed}"
     )
 
 

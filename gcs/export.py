@@ -19,6 +19,7 @@ from gcs.geo import GeoReference
 from gcs.mission import MAV_CMD_NAV_WAYPOINT, MAV_FRAME_GLOBAL, MissionItem, mission_items
 from gcs.planner import AupPlan, FarmPlan, LatLon, PlanParams
 from gcs.sampling import SAMPLE_TOLERANCE_M
+from gcs.sorties import Sortie
 
 PLAN_FORMAT = "haucs-plan/1"
 #: QGroundControl firmware and vehicle types (MAV_AUTOPILOT, MAV_TYPE) for the .plan header.
@@ -111,6 +112,7 @@ def plan_document(plan: FarmPlan) -> dict[str, Any]:
                 "alt_m": aup.alt_m,
                 "path_length_m": round(aup.path_length_m, 2),
                 "duration_s": round(aup.duration_s, 1),
+                "sorties": [_sortie_dict(aup, so) for so in aup.sorties],
                 "items": [item_dict(i) for i in items],
             }
         )
@@ -137,6 +139,9 @@ def plan_document(plan: FarmPlan) -> dict[str, Any]:
             "homes_lat_lon_deg": [list(ll) for ll in p.homes_lat_lon_deg],
             "lands_lat_lon_deg": [list(ll) for ll in p.lands_lat_lon_deg],
             "mode": p.mode,
+            "endurance_s": p.endurance_s,
+            "reserve_pct": p.reserve_pct,
+            "swap_s": p.swap_s,
             **(_sampling_params(p) if plan.sampling is not None else {}),
         },
         "warnings": list(plan.warnings),
@@ -160,15 +165,39 @@ def plan_document(plan: FarmPlan) -> dict[str, Any]:
             "clearance_tolerance_m": SAMPLE_TOLERANCE_M,
             "round_s": round(s.round_s, 1),
             "aups": [
-                {"name": a.name, "round_s": round(a.duration_s, 1), "ponds": len(a.visits)}
+                {
+                    "name": a.name,
+                    "round_s": round(a.duration_s, 1),
+                    "ponds": len(a.visits),
+                    "sorties": len(a.sorties),
+                }
                 for a in plan.aups
             ],
             "met": s.met,
             "aups_needed": s.aups_needed,
             "max_aups": s.max_aups,
-            "round_s_by_aups": [round(t, 1) for t in s.round_s_by_aups],
+            # null: a fleet of that size leaves a pond beyond a full battery from its AUP's home
+            "round_s_by_aups": [round(t, 1) if math.isfinite(t) else None
+                                for t in s.round_s_by_aups],
+            "sorties": s.sorties,
+            "swaps": s.swaps,
         }
     return doc
+
+
+def _sortie_dict(aup: AupPlan, sortie: Sortie) -> dict[str, Any]:
+    """One sortie: the way-points it flies (indices into the AUP's way-points in flight order,
+    inclusive), the ponds it samples (sampling), take-off and landing since the AUP's first
+    take-off, s, and the share of a full battery it uses, %."""
+    out: dict[str, Any] = {"first": sortie.first, "last": sortie.last}
+    if aup.visits:
+        out["ponds"] = [v.area_id for v in aup.visits[sortie.first : sortie.last + 1]]
+    out |= {
+        "start_s": round(sortie.start_s, 1),
+        "end_s": round(sortie.end_s, 1),
+        "energy_pct": round(sortie.energy_pct, 1),
+    }
+    return out
 
 
 def _shared(points: tuple[LatLon, ...]) -> list[float] | None:

@@ -142,13 +142,17 @@ def split_tour(
     bases: Sequence[Base],
     speed_m_s: float,
     fixed_s: Sequence[float] | None = None,
+    battery: tuple[float, float] | None = None,
 ) -> list[list[int]]:
     """The points each AUP visits (list ``a`` for the AUP with base ``bases[a]``, in tour order),
     balancing estimated time: transit at ``speed_m_s`` from the AUP's own take-off point, between
     its points and to its own landing point, the time ``work_s[a][p]`` AUP ``a`` spends at each of
     its points ``p``, and its ``fixed_s[a]`` (e.g. take-off and landing; default 0). One short
     tour from the first AUP's take-off to the last one's landing (AUPs in `base_order`) is cut
-    into one contiguous run per AUP by `partition_run`, so the longest AUP's time is smallest."""
+    into one contiguous run per AUP by `partition_run`, so the longest AUP's time is smallest.
+    With ``battery`` = (the longest sortie, the swap between two), s, each run is counted as
+    flown in sorties (cut greedily in tour order, each from the landing point after the first,
+    with its own ``fixed_s``), swaps included."""
     order = base_order(bases)
     tour = visit_order(points, bases[order[0]][0], bases[order[-1]][1])
     pts = [points[t] for t in tour]
@@ -157,12 +161,46 @@ def split_tour(
     prefix_h = list(itertools.accumulate(hop))
     fixed = [0.0] * len(bases) if fixed_s is None else fixed_s
 
+    def flight_s(a: int, launch: XY, i: int, j: int) -> float:
+        """AUP ``a`` from ``launch`` over tour points i..j-1 to its landing point."""
+        transit = distance_m(launch, pts[i]) + prefix_h[j - 1] - prefix_h[i]
+        transit += distance_m(pts[j - 1], bases[a][1])
+        return fixed[a] + prefix_w[a][j] - prefix_w[a][i] + transit / speed_m_s
+
+    rows: dict[tuple[int, int], list[float]] = {}
+    from_land: dict[int, list[float]] = {}  # by AUP: time from its landing point to each point
+
+    def in_sorties_s(a: int, i: int, j: int) -> float:
+        """Tour points i..j-1 flown by AUP ``a`` in greedy sorties, swaps included. Every run
+        from one start at once: whether a sortie closes before a point does not depend on
+        where the run ends."""
+        assert battery is not None
+        if (a, i) not in rows:
+            longest_s, swap_s = battery
+            home, land = bases[a]
+            w, f = prefix_w[a], fixed[a]
+            if a not in from_land:
+                from_land[a] = [distance_m(land, p) / speed_m_s for p in pts]
+            back = from_land[a]
+            row = [0.0] * (len(pts) + 1)
+            first, closed, out_s = i, 0.0, distance_m(home, pts[i]) / speed_m_s
+            for end in range(i + 1, len(pts) + 1):
+                # the sortie first..end-1: out, along, back, its work and fixed time
+                t = f + out_s + (prefix_h[end - 1] - prefix_h[first]) / speed_m_s
+                t += back[end - 1] + w[end] - w[first]
+                if t > longest_s and end - 1 > first:
+                    closed = row[end - 1] + swap_s
+                    first, out_s = end - 1, back[end - 1]
+                    t = f + 2.0 * out_s + w[end] - w[first]
+                row[end] = closed + t
+            rows[a, i] = row
+        return rows[a, i][j]
+
     def cost(r: int, i: int, j: int) -> float:
         a = order[r]
-        home, land = bases[a]
-        transit = distance_m(home, pts[i]) + prefix_h[j - 1] - prefix_h[i]
-        transit += distance_m(pts[j - 1], land)
-        return fixed[a] + prefix_w[a][j] - prefix_w[a][i] + transit / speed_m_s
+        if battery is not None:
+            return in_sorties_s(a, i, j)
+        return flight_s(a, bases[a][0], i, j)
 
     runs = partition_run(cost, len(points), len(bases))
     members: list[list[int]] = [[] for _ in bases]

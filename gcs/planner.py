@@ -46,6 +46,8 @@ from gcs.fleet import (
 )
 from gcs.geo import WGS84_GEOD
 from gcs.routing import best_routes, visit_order
+from gcs.sanity import DEFAULT_ENDURANCE_MIN, DEFAULT_RESERVE_PCT, DEFAULT_SWAP_MIN
+from gcs.sorties import Sortie, budget_s, cut_sorties
 
 log = logging.getLogger(__name__)
 
@@ -90,6 +92,17 @@ class PlanParams:
     # sampling: hover altitude, relative to home like every altitude (a levee home stands a
     # little above the water, so the AUP hovers that much higher above the water)
     sample_alt_m: float = 1.0
+    # The battery (both modes): a sortie may use (100 - reserve_pct) % of endurance_s of flight,
+    # and swap_s on the ground (a battery swap or charge) comes between two sorties; defaults and
+    # their source in gcs.sanity (a HAUCS-class battery, docs/battery.md).
+    endurance_s: float = DEFAULT_ENDURANCE_MIN * 60.0
+    reserve_pct: float = DEFAULT_RESERVE_PCT
+    swap_s: float = DEFAULT_SWAP_MIN * 60.0
+    # sampling time model, measured in the simulator (docs/battery.md): per pond, slowing down
+    # over the point and settling before the descent; per sortie, arming, the climb-out checks,
+    # landing detection and disarming
+    settle_s: float = 7.0
+    sortie_overhead_s: float = 20.0
 
     def __post_init__(self) -> None:
         # (name, value, ok, why it is refused, the fix); "{name}" in a fix is the input's label
@@ -113,6 +126,17 @@ class PlanParams:
              "must be in [0, 60] s", "give {name} within [0, 60]"),
             ("layer_m", self.layer_m, 0 <= self.layer_m <= 20,
              "must be in [0, 20] m", "give {name} within [0, 20]"),
+            ("endurance_s", self.endurance_s, self.endurance_s > 0,
+             "a battery's flight time must be > 0 s", "give {name} > 0 (HAUCS-class AUPs: 20-30 "
+             "min)"),
+            ("reserve_pct", self.reserve_pct, 0 <= self.reserve_pct < 100,
+             "the charge left at every landing must be in [0, 100) %",
+             "give {name} within [0, 100) (the station's default: 25)"),
+            ("swap_s", self.swap_s, self.swap_s >= 0,
+             "a battery swap cannot take negative time", "give {name} >= 0"),
+            ("settle_s", self.settle_s, self.settle_s >= 0, "must be >= 0 s", "give {name} >= 0"),
+            ("sortie_overhead_s", self.sortie_overhead_s, self.sortie_overhead_s >= 0,
+             "must be >= 0 s", "give {name} >= 0"),
         ]
         for name, value, ok, reason, fix in checks:
             if not math.isfinite(value):
@@ -231,6 +255,7 @@ class AupPlan:
     duration_s: float
     alt_m: float
     visits: tuple[SampleVisit, ...] = ()
+    sorties: tuple[Sortie, ...] = ()  # battery-sized flights over its way-points, in order
 
     @property
     def waypoints(self) -> tuple[tuple[XY, str], ...]:
@@ -256,6 +281,8 @@ class SamplingSummary:
     aups_needed: int | None  # the fewest AUPs in 1..max_aups whose round meets revisit_s
     max_aups: int  # the largest fleet tried: 50, or one AUP per pond if there are fewer
     round_s_by_aups: tuple[float, ...]  # the round with 1, 2, ... AUPs, as far as was tried
+    sorties: int  # sorties flown in one round, over every AUP
+    swaps: int  # battery swaps in one round (a swap between two sorties of one AUP)
 
 
 @dataclass(frozen=True, slots=True)
@@ -428,11 +455,7 @@ def _assemble(
             warnings.extend(area.warnings)
         path = [home_m] + [p for a in areas for p in a.route.waypoints] + [land_m]
         length = float(sum(distance_m(a, b) for a, b in itertools.pairwise(path)))
-        duration = (
-            length / params.speed_m_s
-            + turning_rad(path) / math.pi * params.turn_s
-            + 2.0 * params.alt_m / params.climb_m_s
-        )
+        duration = coverage_flight_s(length, turning_rad(path), params, params.alt_m)
         aups.append(
             AupPlan(
                 f"aup-{k + 1}", k + 1, home_m, land_m, tuple(areas), length, duration, params.alt_m
@@ -442,13 +465,45 @@ def _assemble(
     plan = FarmPlan(
         farm,
         params,
-        tuple(replace(a, alt_m=alt) for a, alt in zip(aups, alts, strict=True)),
+        tuple(
+            replace(a, alt_m=alt, sorties=_coverage_sorties(a, params, alt))
+            for a, alt in zip(aups, alts, strict=True)
+        ),
         tuple(warnings),
         imbalance=imbalance([a.duration_s for a in aups]),
         min_separation_m=separation,
         layered=len(set(alts)) > 1,
     )
     return plan, [list(m) for m in shares]
+
+
+def coverage_flight_s(
+    length_m: float, turn_rad: float, params: PlanParams, alt_m: float
+) -> float:
+    """Estimated coverage flight: ``length_m`` at cruise speed, the time lost turning by
+    ``turn_rad`` in all, the take-off to ``alt_m`` and the landing."""
+    return (
+        length_m / params.speed_m_s
+        + turn_rad / math.pi * params.turn_s
+        + 2.0 * alt_m / params.climb_m_s
+    )
+
+
+def _coverage_sorties(aup: AupPlan, params: PlanParams, alt_m: float) -> tuple[Sortie, ...]:
+    """`aup`'s coverage cut into battery-sized sorties (`gcs.sorties`), each resuming at the
+    way-point where the last one stopped; a sortie's time as `AupPlan.duration_s` counts it."""
+    return cut_sorties(
+        [p for p, _ in aup.waypoints],
+        aup.home_m,
+        aup.land_m,
+        lambda length_m, turn_rad, _visits: coverage_flight_s(length_m, turn_rad, params, alt_m),
+        budget=budget_s(params.endurance_s, params.reserve_pct),
+        endurance_s=params.endurance_s,
+        swap_s=params.swap_s,
+        resume_at_last=True,
+        turns=True,
+        what=lambda i: f"{aup.name}: way-point {i}",
+    )
 
 
 def aup_bases(farm: Farm, params: PlanParams, aups: int) -> list[Base]:

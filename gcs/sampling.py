@@ -10,19 +10,24 @@ ponds are split among the AUPs balancing estimated time (`gcs.fleet.split_tour`,
 its own take-off point) and each AUP's ponds are ordered by `gcs.routing.visit_order`.
 
 Time model (an estimate, in still air): horizontal legs at ``speed_m_s``; every climb and descent
-(take-off, each pond's descent and climb, the final landing) at ``climb_m_s``; ``dwell_s`` at each
-pond. Accelerations and turns (the AUP stops above every point anyway) and battery swaps are not
-counted. One round is the longest AUP's time from take-off to landing; the revisit period is met
-when a round takes no longer than ``revisit_s``: an AUP that flies its round again and again then
-samples each of its ponds at least that often. The fleet needed is the smallest K in 1..50 (no
-more than one AUP per pond: more cannot help, a pond is sampled by one AUP) whose split meets it;
-each fleet tried is planned in full, layers included, with AUP i taking off from the i-th given
-home (the first K of them, or round again when K is more).
+(take-off, each pond's descent and climb, every landing) at ``climb_m_s``; ``dwell_s`` at each
+pond; ``settle_s`` per pond (slowing down over the point and settling there before the descent)
+and ``sortie_overhead_s`` per sortie (arming, landing detection, disarming), both measured in the
+simulator (docs/battery.md). Each AUP's ponds are flown in battery-sized sorties
+(`gcs.sorties`): a sortie ends at its landing point with ``reserve_pct`` of the battery left,
+and ``swap_s`` on the ground comes between two sorties. One round is the longest AUP's time
+from its first take-off to its last landing, sorties and swaps included; the revisit period is
+met when a round takes no longer than ``revisit_s``: an AUP that flies its round again and
+again then samples each of its ponds at least that often. The fleet needed is the smallest K in
+1..50 (no more than one AUP per pond: more cannot help, a pond is sampled by one AUP) whose
+split meets it; each fleet tried is planned in full, layers and sorties included, with AUP i
+taking off from the i-th given home (the first K of them, or round again when K is more).
 """
 
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import replace
 
 import shapely
@@ -42,6 +47,7 @@ from gcs.planner import (
     fleet_altitudes_m,
 )
 from gcs.routing import visit_order
+from gcs.sorties import Sortie, budget_s, cut_sorties
 
 #: How close to the best possible clearance each sample point is found, metres.
 SAMPLE_TOLERANCE_M = 0.05
@@ -59,17 +65,38 @@ def sample_point(pond_m: Polygon) -> tuple[XY, float]:
 
 
 def visit_s(params: PlanParams, alt_m: float) -> float:
-    """Time at one pond: descent from ``alt_m``, the dwell, and the climb back."""
-    return 2.0 * (alt_m - params.sample_at_m) / params.climb_m_s + params.dwell_s
+    """Time at one pond: settling over the point, the descent from ``alt_m``, the dwell, and
+    the climb back."""
+    return params.settle_s + 2.0 * (alt_m - params.sample_at_m) / params.climb_m_s + params.dwell_s
 
 
-def round_s(length_m: float, ponds: int, params: PlanParams, alt_m: float) -> float:
-    """Time of one round: take-off to ``alt_m``, ``length_m`` of horizontal legs, ``ponds``
-    visits, and the landing."""
+def sortie_s(length_m: float, ponds: int, params: PlanParams, alt_m: float) -> float:
+    """Flight time of one sortie: its overhead, take-off to ``alt_m``, ``length_m`` of
+    horizontal legs, ``ponds`` visits, and the landing."""
     return (
-        2.0 * alt_m / params.climb_m_s
+        params.sortie_overhead_s
+        + 2.0 * alt_m / params.climb_m_s
         + length_m / params.speed_m_s
         + ponds * visit_s(params, alt_m)
+    )
+
+
+def sampling_sorties(
+    names: list[str], points: list[XY], home: XY, land: XY, params: PlanParams, alt_m: float
+) -> tuple[Sortie, ...]:
+    """An AUP's sample points (in visiting order; ``names`` of their ponds) cut into
+    battery-sized sorties."""
+    return cut_sorties(
+        points,
+        home,
+        land,
+        lambda length_m, _turn, ponds: sortie_s(length_m, ponds, params, alt_m),
+        budget=budget_s(params.endurance_s, params.reserve_pct),
+        endurance_s=params.endurance_s,
+        swap_s=params.swap_s,
+        resume_at_last=False,
+        turns=False,
+        what=lambda i: f"pond {names[i]!r}",
     )
 
 
@@ -92,16 +119,22 @@ def plan_sampling(farm: Farm, params: PlanParams) -> FarmPlan:
         if k == params.aups:
             rounds.append(round_now_s)
         else:
-            rounds.append(max(a.duration_s for a in _fleet_plan(farm, params, points, k).aups))
+            try:
+                rounds.append(max(a.duration_s for a in _fleet_plan(farm, params, points, k).aups))
+            except PlanError:  # a pond beyond a full battery from the home it would fly from
+                rounds.append(math.inf)
         if rounds[-1] <= params.revisit_s:
             needed = k
             break
+    sorties = sum(len(a.sorties) for a in plan.aups)
     summary = SamplingSummary(
         round_s=round_now_s,
         met=round_now_s <= params.revisit_s,
         aups_needed=needed,
         max_aups=max_aups,
         round_s_by_aups=tuple(rounds),
+        sorties=sorties,
+        swaps=sorties - len(plan.aups),
     )
     return replace(plan, sampling=summary)
 
@@ -126,6 +159,8 @@ def _fleet_plan(
             n_area += 1
             visits.append(SampleVisit(f"A{n_area}", farm.ponds[m], *points[m]))
         length_m = sum(distance_m(a, b) for a, b in itertools.pairwise(path))
+        names = [v.pond.name for v in visits]
+        sorties = sampling_sorties(names, path[1:-1], path[0], path[-1], params, alt_m)
         aups_out.append(
             AupPlan(
                 f"aup-{k + 1}",
@@ -134,9 +169,10 @@ def _fleet_plan(
                 path[-1],
                 (),
                 length_m,
-                round_s(length_m, len(visits), params, alt_m),
+                sorties[-1].end_s,
                 alt_m,
                 tuple(visits),
+                sorties,
             )
         )
     return FarmPlan(
@@ -147,6 +183,19 @@ def _fleet_plan(
         min_separation_m=separation,
         layered=len(set(alts)) > 1,
     )
+
+
+def _round_in_sorties_s(
+    points: list[XY], home: XY, land: XY, params: PlanParams, alt_m: float
+) -> float:
+    """The round of an AUP visiting ``points`` in this order, sorties and swaps included, s;
+    infinite when a point is beyond a full battery."""
+    try:
+        return sampling_sorties(
+            [""] * len(points), points, home, land, params, alt_m
+        )[-1].end_s
+    except PlanError:
+        return math.inf
 
 
 def _routes(
@@ -162,11 +211,21 @@ def _routes(
         [[visit_s(params, alt_m)] * len(points) for alt_m in alts_m],
         bases,
         params.speed_m_s,
-        [2.0 * alt_m / params.climb_m_s for alt_m in alts_m],
+        [params.sortie_overhead_s + 2.0 * alt_m / params.climb_m_s for alt_m in alts_m],
+        battery=(budget_s(params.endurance_s, params.reserve_pct), params.swap_s),
     )
     routes = []
-    for members, (home_m, land_m) in zip(shares, bases, strict=True):
+    for members, (home_m, land_m), alt_m in zip(shares, bases, alts_m, strict=True):
         order = visit_order([points[m][0] for m in members], home_m, land_m)
-        routes.append([members[i] for i in order])
+        # The shortest path is not always the quickest in sorties: the split's own order may be.
+        routes.append(
+            min(
+                [members[i] for i in order],
+                members,
+                key=lambda r: _round_in_sorties_s(
+                    [points[m][0] for m in r], home_m, land_m, params, alt_m
+                ),
+            )
+        )
     paths = [[h, *(points[m][0] for m in r), d] for r, (h, d) in zip(routes, bases, strict=True)]
     return routes, paths

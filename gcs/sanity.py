@@ -20,7 +20,10 @@ Every limit, with its source:
   included (measured); PX4 keeps 2,000 (``NUM_MISSIONS_SUPPORTED`` in
   ``src/modules/navigator/navigation.h`` for flight controllers with an SD card; PX4 SITL holds
   65,534).
-- endurance: `DEFAULT_ENDURANCE_MIN` (25 min), the flight time of a HAUCS-class AUP's battery.
+- battery: `DEFAULT_ENDURANCE_MIN` (25 min), the flight time of a HAUCS-class AUP's battery
+  (20-30 min, docs/battery.md); `DEFAULT_RESERVE_PCT` (25 %) left at every landing, the
+  station's ``fleet.battery_reserve_pct``; `DEFAULT_SWAP_MIN` (5 min) on the ground between two
+  sorties for a battery swap by the crew.
 """
 
 from __future__ import annotations
@@ -42,6 +45,8 @@ NONCONVEX_LINE_COST = 10
 MAX_ITEMS = 100_000
 DEFAULT_MAX_ITEMS = {"ardupilot": 650, "px4": 2000}
 DEFAULT_ENDURANCE_MIN = 25.0
+DEFAULT_RESERVE_PCT = 25.0
+DEFAULT_SWAP_MIN = 5.0
 
 
 def check_inputs(farm: Farm, params: PlanParams) -> None:
@@ -103,11 +108,14 @@ def estimated_lines(farm: Farm, swath_m: float) -> tuple[int, int]:
 
 
 def mission_problems(
-    aups: Sequence[Mapping[str, Any]], max_items: int | None, endurance_min: float
+    aups: Sequence[Mapping[str, Any]],
+    max_items: int | None,
+    endurance_min: float,
+    reserve_pct: float,
 ) -> list[str]:
     """One line per AUP of a plan document (``doc["aups"]``) whose mission has more items than
-    ``max_items`` (None: `DEFAULT_MAX_ITEMS` of its flavour) or whose estimated flight
-    (``duration_s``) exceeds ``endurance_min`` minutes."""
+    ``max_items`` (None: `DEFAULT_MAX_ITEMS` of its flavour) or whose work takes more than one
+    battery (``endurance_min`` minutes less the ``reserve_pct`` reserve): more than one sortie."""
     problems = []
     for aup in aups:
         items = len(aup["items"])
@@ -120,11 +128,15 @@ def mission_problems(
                 "the vehicle would refuse the upload; fix: share the farm among more AUPs "
                 "(--aups), widen --swath-m or lower --observation-points"
             )
-        minutes = float(aup["duration_s"]) / 60.0
-        if minutes > endurance_min:
+        sorties = aup["sorties"]
+        if len(sorties) > 1:
             problems.append(
-                f"{aup['name']}: ~{minutes:.1f} min estimated flight; more than --endurance-min "
-                f"{endurance_min:g}, its battery would run out; fix: share the farm among more "
-                "AUPs (--aups), or give --endurance-min for a bigger battery"
+                f"{aup['name']}: ~{float(aup['duration_s']) / 60.0:.1f} min estimated flight; "
+                f"more than one battery (--endurance-min {endurance_min:g} with a {reserve_pct:g} "
+                f"% reserve): {len(sorties)} sorties, ~{float(sorties[-1]['end_s']) / 60:.1f} "
+                "min with the ways home and out again and a battery swap between each two (haucs "
+                "station flies them; haucs fly or an AUTO mission flies it at once and would run "
+                "the battery out); fix: share the farm among more AUPs (--aups), or give "
+                "--endurance-min for a bigger battery"
             )
     return problems

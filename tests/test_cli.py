@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import itertools
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -53,27 +55,77 @@ def test_sampling_summary_says_the_rounds_the_verdict_and_the_fleet_needed(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     farm = str(MISSIONS / "lh_farm_60_ponds.geojson")
-    assert main(["plan", farm, "--mode", "sampling", "--out", str(tmp_path), "--json"]) == 0
+    battery = ["--endurance-min", "40", "--reserve-pct", "25", "--swap-min", "5"]
+    assert main(["plan", farm, "--mode", "sampling", *battery, "--out", str(tmp_path),
+                 "--json"]) == 0  # fmt: skip
     doc = json.loads(capsys.readouterr().out)
     s = doc["sampling"]
-    assert s["aups_needed"] == 2 and s["met"] is False and len(doc["aups"]) == 1
+    assert s["aups_needed"] == 3 and s["met"] is False and len(doc["aups"]) == 1
     assert [w["kind"] for a in doc["areas"] for w in a["waypoints"]] == ["sample"] * 60
     assert doc["aups"][0]["areas"] == [a["id"] for a in doc["areas"]]
-    argv = ["plan", farm, "--mode", "sampling", "--aups", "2", "--dwell-s", "60"]
+    argv = ["plan", farm, "--mode", "sampling", "--aups", "3", "--dwell-s", "60", *battery]
     assert main([*argv, "--revisit-s", "3600", "--out", str(tmp_path)]) == 0
     lines = capsys.readouterr().out.splitlines()
     doc = json.loads((tmp_path / "plan.json").read_text())
-    for line, aup in zip(lines, doc["sampling"]["aups"], strict=False):
-        assert line.startswith(f"{aup['name']}: {aup['ponds']} pond(s), ")
-        assert f"round ~{aup['round_s'] / 60:.1f} min" in line
+    assert doc["params"] | {"endurance_s": 2400.0, "reserve_pct": 25.0, "swap_s": 300.0} == (
+        doc["params"]
+    )
+    for line, aup, timing in zip(lines, doc["aups"], doc["sampling"]["aups"], strict=False):
+        assert line.startswith(f"{aup['name']}: {timing['ponds']} pond(s), ")
+        sorties = aup["sorties"]
+        assert f"round ~{timing['round_s'] / 60:.1f} min in {len(sorties)} sortie" in line
+        # The sorties fly the AUP's ponds in order, each landing with the reserve left, a 5 min
+        # swap between two; the last landing ends the round.
+        assert [p for so in sorties for p in so["ponds"]] == aup["areas"]
+        assert all(so["energy_pct"] <= 75.0 for so in sorties)
+        gaps = [b["start_s"] - a["end_s"] for a, b in itertools.pairwise(sorties)]
+        assert gaps == pytest.approx([300.0] * (len(sorties) - 1), abs=0.11)
+        assert sorties[-1]["end_s"] == timing["round_s"]
+    total = sum(len(a["sorties"]) for a in doc["aups"])
+    assert total > 3 and doc["sampling"]["sorties"] == total
+    assert doc["sampling"]["swaps"] == total - 3
     round_min = doc["sampling"]["round_s"] / 60
-    assert lines[2] == (
-        f"round of all 60 pond(s) with 2 AUP(s): ~{round_min:.1f} min; revisit every 60 min: met; "
-        f"2 AUP(s) needed (round ~{round_min:.1f} min)"
+    assert lines[3] == (
+        f"round of all 60 pond(s) with 3 AUP(s): ~{round_min:.1f} min in {total} sorties and "
+        f"{total - 3} battery swaps (40 min battery, 25 % reserve, 5 min swaps); revisit every "
+        f"60 min: met; 3 AUP(s) needed (round ~{round_min:.1f} min)"
     )
     assert main(["plan", farm, "--mode", "sampling", "--revisit-s", "600", "--out",
                  str(tmp_path)]) == 0
     assert "NOT met; not met even with 50 AUPs" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("option", "value", "words"),
+    [
+        ("--endurance-min", "-3", "argument --endurance-min: '-3' must be a number > 0"),
+        ("--reserve-pct", "100", "argument --reserve-pct: '100' must be below 100"),
+        ("--swap-min", "-1", "argument --swap-min: '-1' must be a number >= 0"),
+    ],
+)
+def test_bad_battery_options_are_one_line_naming_the_option_and_the_value(
+    capsys: pytest.CaptureFixture[str], option: str, value: str, words: str
+) -> None:
+    farm = str(MISSIONS / "fl_fort_pierce_single_pond.geojson")
+    with pytest.raises(SystemExit) as stop:
+        main(["plan", farm, "--mode", "sampling", option, value])
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"haucs: error: {words}") and err.count("\n") == 1
+
+
+def test_a_pond_beyond_a_full_battery_is_refused_naming_it_and_the_fix(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    farm = str(MISSIONS / "lh_farm_60_ponds.geojson")
+    assert main(["plan", farm, "--mode", "sampling", "--endurance-min", "10", "--json"]) == 2
+    err = capsys.readouterr().err
+    assert re.fullmatch(
+        r"haucs: error: pond '[^']+': a sortie to it takes ~[\d.]+ min, more than the 7.5 min a "
+        r"full battery allows with the reserve left; fix: give a longer --endurance-min or a "
+        r"smaller --reserve-pct, or a home nearer to it\n",
+        err,
+    ), err
 
 
 def test_southern_and_western_coordinates_are_values(tmp_path: Path) -> None:
@@ -358,9 +410,11 @@ def test_mission_limits_warn_and_strict_refuses_writing_nothing(
         "haucs: warning: aup-1: 990 mission items; more than --max-items 650 (the ardupilot "
         "default), the vehicle would refuse the upload; fix: share the farm among more AUPs "
         "(--aups), widen --swath-m or lower --observation-points",
-        "haucs: warning: aup-1: ~91.7 min estimated flight; more than --endurance-min 25, its "
-        "battery would run out; fix: share the farm among more AUPs (--aups), or give "
-        "--endurance-min for a bigger battery",
+        "haucs: warning: aup-1: ~91.7 min estimated flight; more than one battery "
+        "(--endurance-min 25 with a 25 % reserve): 6 sorties, ~122.2 min with the ways home and "
+        "out again and a battery swap between each two (haucs station flies them; haucs fly or "
+        "an AUTO mission flies it at once and would run the battery out); fix: share the farm "
+        "among more AUPs (--aups), or give --endurance-min for a bigger battery",
     ]
     assert (tmp_path / "warned" / "plan.json").exists()
     out = tmp_path / "strict"
@@ -368,11 +422,12 @@ def test_mission_limits_warn_and_strict_refuses_writing_nothing(
     err = capsys.readouterr().err
     assert err.startswith("haucs: error: aup-1: 990 mission items; more than --max-items 650")
     assert err.endswith(" (and 1 more problem)\n") and not out.exists()
-    # px4 holds 2,000; a limit given is the limit; a longer battery silences the other
-    assert main(["plan", farm, "--swath-m", "2", "--endurance-min", "100", "--strict", "--out",
+    # px4 holds 2,000; a limit given is the limit; a battery for it all (with the reserve: 130
+    # min x 0.75 > 91.7 min) silences the other
+    assert main(["plan", farm, "--swath-m", "2", "--endurance-min", "130", "--strict", "--out",
                  str(out)]) == 0
     assert capsys.readouterr().err == ""
-    assert main(["plan", farm, "--swath-m", "2", "--endurance-min", "100", "--max-items", "900",
+    assert main(["plan", farm, "--swath-m", "2", "--endurance-min", "130", "--max-items", "900",
                  "--out", str(out)]) == 0
     assert "more than --max-items 900 (given)" in capsys.readouterr().err
 

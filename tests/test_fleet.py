@@ -209,7 +209,9 @@ def test_an_aup_from_a_far_home_is_given_less_work_so_times_balance() -> None:
     x0, y0, x1, _ = union.bounds
     near = farm.georef.point_to_geo(x0 - 20.0, y0 - 20.0)
     far = farm.georef.point_to_geo((x0 + x1) / 2, y0 - 2000.0)
-    params = PlanParams(aups=2, homes_lat_lon_deg=((near[1], near[0]), (far[1], far[0])))
+    # (A battery for any leg: from 2 km away a 25 min one could not reach every line.)
+    params = PlanParams(aups=2, homes_lat_lon_deg=((near[1], near[0]), (far[1], far[0])),
+                        endurance_s=1e5)  # fmt: skip
     plan = plan_farm(farm, params)
     # Work = the coverage routes themselves, without the transit from and to home.
     work = [sum(a.route.length_m for a in aup.areas) for aup in plan.aups]

@@ -139,7 +139,10 @@ def test_every_pond_is_sampled_once_inside_it_and_the_times_are_the_missions_own
     name: str, kwargs: dict,  # type: ignore[type-arg]
 ) -> None:
     farm = load_farm(MISSIONS / name)
-    _check_plan(farm, plan_farm(farm, PlanParams(mode="sampling", **kwargs)))
+    # One battery for the whole round and no measured overheads: the plan's time is the
+    # mission's own (the sorties are checked against the time model below).
+    one_battery = {"endurance_s": 1e6, "settle_s": 0.0, "sortie_overhead_s": 0.0}
+    _check_plan(farm, plan_farm(farm, PlanParams(mode="sampling", **kwargs, **one_battery)))
 
 
 def test_an_islands_pond_is_sampled_off_the_island_as_far_from_every_edge_as_can_be() -> None:
@@ -153,16 +156,19 @@ def test_an_islands_pond_is_sampled_off_the_island_as_far_from_every_edge_as_can
     assert visit.clearance_m >= best - SAMPLE_TOLERANCE_M
 
 
-@pytest.mark.parametrize("revisit_s", [3600.0, 2500.0, 2000.0])
+# A 40 min battery: a few AUPs, each round in several sorties (the default 25 min battery from the
+# farm's corner needs 9 AUPs, whose search takes long; the README's figures).
+@pytest.mark.parametrize("revisit_s", [3600.0, 2500.0])
 def test_the_fleet_needed_is_the_smallest_that_meets_the_revisit_period(revisit_s: float) -> None:
     farm = load_farm(FARM_60)
-    one = plan_farm(farm, PlanParams(mode="sampling", revisit_s=revisit_s))
+    battery = {"endurance_s": 2400.0}
+    one = plan_farm(farm, PlanParams(mode="sampling", revisit_s=revisit_s, **battery))
     assert one.sampling is not None and not one.sampling.met
     k = one.sampling.aups_needed
     assert k is not None and k > 1
     # Each fleet planned on its own: K - 1 AUPs take longer than the period, K do not.
     fewer, enough = (
-        plan_farm(farm, PlanParams(mode="sampling", revisit_s=revisit_s, aups=n))
+        plan_farm(farm, PlanParams(mode="sampling", revisit_s=revisit_s, aups=n, **battery))
         for n in (k - 1, k)
     )
     assert fewer.sampling is not None and enough.sampling is not None
@@ -170,7 +176,7 @@ def test_the_fleet_needed_is_the_smallest_that_meets_the_revisit_period(revisit_
     assert not fewer.sampling.met and enough.sampling.met
     assert enough.sampling.aups_needed == k
     assert one.sampling.round_s_by_aups == pytest.approx(
-        [plan_farm(farm, PlanParams(mode="sampling", aups=n)).sampling.round_s  # type: ignore[union-attr]
+        [plan_farm(farm, PlanParams(mode="sampling", aups=n, **battery)).sampling.round_s  # type: ignore[union-attr]
          for n in range(1, k + 1)]
     )
 
@@ -196,8 +202,9 @@ def test_layered_aups_are_split_knowing_their_longer_climbs() -> None:
     # A shared take-off point puts the AUPs on layers 3 m apart; the higher an AUP flies, the
     # longer each pond takes it (6 m more climbing per layer): the split must know, or the rounds
     # come out uneven (19 % apart for these three when split as if all flew at 7 m).
+    # (One battery for the whole round: sorties and swaps come in steps of minutes.)
     farm = load_farm(FARM_60)
-    plan = plan_farm(farm, PlanParams(mode="sampling", aups=3))
+    plan = plan_farm(farm, PlanParams(mode="sampling", aups=3, endurance_s=1e6))
     assert plan.layered and [a.alt_m for a in plan.aups] == [7.0, 10.0, 13.0]
     assert plan.imbalance < 0.05
 
@@ -240,7 +247,9 @@ def test_the_simulated_autopilot_flies_a_hover_sampling_mission_as_planned(
         for i, j in itertools.product(range(2), range(2))
     ]
     farm = load_farm(write_geojson(collection(*ponds)))
-    params = PlanParams(mode="sampling", flavour=flavour, homes_lat_lon_deg=(home,), dwell_s=10.0)
+    # The autopilot's own mission mode has none of our offboard loop's measured overheads.
+    params = PlanParams(mode="sampling", flavour=flavour, homes_lat_lon_deg=(home,), dwell_s=10.0,
+                        settle_s=0.0, sortie_overhead_s=0.0)  # fmt: skip
     (aup,) = plan_farm(farm, params).aups
     items = mission_items(aup, params, farm.georef)
     limits = VehicleLimits(max_climb_m_s=params.climb_m_s, max_descent_m_s=params.climb_m_s)

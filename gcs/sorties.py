@@ -1,0 +1,129 @@
+"""Battery-sized sorties: an AUP's way-points cut into flights that each end with the reserve left.
+
+An AUP's work (its way-points in flight order) is flown in sorties: take-off, a run of
+consecutive way-points, back to its landing point, landing; the battery is swapped (or charged)
+on the ground between two sorties, which takes ``swap_s``. Battery use is counted in flight
+time, as a HAUCS-class battery's endurance is stated: a sortie of ``t`` seconds uses
+``t / endurance_s`` of a full charge, and may use at most ``1 - reserve_pct / 100`` of it, so
+every sortie lands with the reserve left (`budget_s`). The first sortie takes off from the AUP's
+home, every later one from its landing point, where it was swapped.
+
+The cut is greedy in flight order: each sortie takes as many way-points as its battery allows.
+Sampling way-points are places (a pond is sampled in one sortie: the next sortie starts at the
+next pond); coverage way-points are ends of legs, so the next sortie resumes at the way-point
+where the last one stopped and flies the leg from there on (``resume_at_last``). A piece that
+no full battery can fly (one pond too far away, or one leg too long) is a `PlanError`.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+from gcs.coverage import XY, turning_rad
+from gcs.errors import PlanError
+
+__all__ = ["Sortie", "budget_s", "cut_sorties", "turn_rad"]
+
+
+@dataclass(frozen=True, slots=True)
+class Sortie:
+    """One flight of an AUP: way-points ``first..last`` (inclusive, indices into its way-points
+    in flight order), its take-off and landing times since the AUP's first take-off (swaps
+    before it included), and the share of a full battery it uses."""
+
+    first: int
+    last: int
+    start_s: float
+    end_s: float
+    energy_pct: float
+
+    @property
+    def flight_s(self) -> float:
+        """Take-off to landing, s."""
+        return self.end_s - self.start_s
+
+
+def budget_s(endurance_s: float, reserve_pct: float) -> float:
+    """The longest sortie that lands with ``reserve_pct`` of a full battery left, s."""
+    return endurance_s * (1.0 - reserve_pct / 100.0)
+
+
+def turn_rad(a: XY, b: XY, c: XY) -> float:
+    """The heading change at ``b`` on the way a -> b -> c, radians."""
+    return turning_rad((a, b, c))
+
+
+class _Path:
+    """Prefix sums over the way-points: length and heading changes between any two of them."""
+
+    def __init__(self, points: Sequence[XY], turns: bool) -> None:
+        hops = [math.dist(a, b) for a, b in itertools.pairwise(points)]
+        self.length = list(itertools.accumulate(hops, initial=0.0))
+        triples = zip(points, points[1:], points[2:], strict=False)
+        at = [turn_rad(a, b, c) for a, b, c in triples] if turns else [0.0] * (len(points) - 2)
+        self.turning = list(itertools.accumulate(at, initial=0.0))  # at points 1..n-2
+
+    def along_m(self, first: int, last: int) -> float:
+        return self.length[last] - self.length[first]
+
+    def inner_turn_rad(self, first: int, last: int) -> float:
+        """Heading changes at the way-points strictly between ``first`` and ``last``."""
+        return self.turning[last - 1] - self.turning[first] if last - first >= 2 else 0.0
+
+
+def cut_sorties(
+    points: Sequence[XY],
+    home: XY,
+    land: XY,
+    flight_s: Callable[[float, float, int], float],
+    *,
+    budget: float,
+    endurance_s: float,
+    swap_s: float,
+    resume_at_last: bool,
+    turns: bool,
+    what: Callable[[int], str],
+) -> tuple[Sortie, ...]:
+    """The sorties that fly ``points`` in order (see the module doc). ``flight_s(length_m,
+    turning_rad, visits)`` is the flight time of a sortie with that horizontal path (take-off
+    point, its way-points, landing point), heading change (0 unless ``turns``) and number of
+    way-points; ``what(i)`` names way-point i in the error when no full battery can fly it."""
+    n = len(points)
+    if n == 0:
+        return ()
+    path = _Path(points, turns)
+
+    def sortie_s(first: int, last: int) -> float:
+        launch = home if first == 0 else land
+        p = points
+        length = math.dist(launch, p[first]) + path.along_m(first, last) + math.dist(p[last], land)
+        turning = path.inner_turn_rad(first, last)
+        if turns and last > first:
+            turning += turn_rad(launch, p[first], p[first + 1])
+            turning += turn_rad(p[last - 1], p[last], land)
+        elif turns:
+            turning += turn_rad(launch, p[first], land)
+        return flight_s(length, turning, last - first + 1)
+
+    out: list[Sortie] = []
+    first, clock = 0, 0.0
+    while True:
+        least = first + 1 if resume_at_last and first + 1 < n else first
+        if sortie_s(first, least) > budget:
+            raise PlanError(
+                f"{what(least)}: a sortie to it takes ~{sortie_s(first, least) / 60:.1f} min, more "
+                f"than the {budget / 60:.1f} min a full battery allows with the reserve left; fix: "
+                "give a longer --endurance-min or a smaller --reserve-pct, or a home nearer to it"
+            )
+        last = least
+        while last + 1 < n and sortie_s(first, last + 1) <= budget:
+            last += 1
+        t = sortie_s(first, last)
+        out.append(Sortie(first, last, clock, clock + t, 100.0 * t / endurance_s))
+        if last == n - 1:
+            return tuple(out)
+        clock += t + swap_s
+        first = last if resume_at_last else last + 1
