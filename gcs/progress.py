@@ -291,10 +291,21 @@ def station_rows(doc: dict[str, Any]) -> list[tuple[int, str, str]]:
             parts.append(f"battery {a['battery_pct']}%")
         if a.get("queued_m"):
             parts.append(f"queued {a['queued_m'] / 1000:.2f} km")
+        if a.get("charging"):
+            parts.append(_charging_text(a["charging"]))
         if a.get("why"):
             parts.append(str(a["why"]))
         rows.append((int(a["sysid"]), f"{a['state']}/{what}", " | ".join(parts)))
     return rows
+
+
+def _charging_text(c: dict[str, Any]) -> str:
+    """What a charging AUP waits for: ``ready in 4m10s (swap), then aup-1[10-19] (10 ponds)``."""
+    if c.get("ready_in_s") is not None:
+        text = f"ready in {duration(c['ready_in_s'])} ({c['ready_by']})"
+    else:
+        text = f"no rise in charge yet, gives up in {duration(c.get('gives_up_in_s'))}"
+    return text + (f", then {c['next']}" if c.get("next") else "")
 
 
 class StationBoard:

@@ -46,7 +46,9 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import datetime as dt
+import enum
 import hashlib
+import itertools
 import json
 import logging
 import math
@@ -61,7 +63,8 @@ from pymavlink.dialects.v20 import common as M
 from shapely.geometry import Point
 from shapely.ops import nearest_points, unary_union
 
-from gcs.errors import InputError, OperationError
+from gcs.coverage import turning_rad
+from gcs.errors import InputError, OperationError, plural
 from gcs.fly import (
     FlightControl,
     FlightResult,
@@ -73,10 +76,12 @@ from gcs.fly import (
 )
 from gcs.journal import Journal, Replay, replay
 from gcs.link import LinkSettings, MavlinkLink
+from gcs.planner import coverage_flight_s
+from gcs.sampling import sortie_s
 from gcs.station_config import AupConfig, StationConfig
 from gcs.tlog import TlogRecorder
 from gcs.upload import VehicleJob, load_plan, upload_and_verify
-from gcs.work import Segment, length_m, remaining, share_out, sortie_m, split
+from gcs.work import Segment, cut_at, length_m, remaining, share_out, sortie_m, split
 
 log = logging.getLogger(__name__)
 
@@ -99,12 +104,25 @@ def protective_point(water_m: Any, position_n_e_m: Vec2) -> Vec2:
     return (float(q.y), float(q.x))
 
 
+class AupState(str, enum.Enum):
+    """What an AUP is doing (its value is what status.json and the summary say)."""
+
+    WAITING = "waiting"  # for its first sortie of the round
+    FLYING = "flying"
+    ON_WATER = "on-water"  # landed on a pond, waiting out high wind
+    HOME = "home"  # landed at home between sorties
+    CHARGING = "charging"  # at home, waiting for a charge or a swap
+    STRANDED = "stranded"  # at home and nothing charges it: out of this round
+    LOST = "lost"
+    DONE = "done"
+
+
 @dataclass(slots=True)
 class _Aup:
     config: AupConfig
     plan: FlyPlan  # its own plan (home = its landing point)
     queue: list[Segment] = field(default_factory=list)
-    state: str = "waiting"  # waiting | flying | on-water | home | lost | done
+    state: AupState = AupState.WAITING
     why: str = ""
     status: FlyStatus | None = None
     status_clock_s: float = -math.inf
@@ -115,6 +133,18 @@ class _Aup:
     sorties: int = 0
     segment: Segment | None = None
     lost_outcome: str = ""  # the flight outcome that lost it ("": lost at discovery or upload)
+    charge: _Charge | None = None  # while it waits at home for a charge or a swap
+
+
+@dataclass(slots=True)
+class _Charge:
+    """A wait at home for a charge or a swap: since when (link s), the charge then (%), and the
+    charge seen first after it rose and last (link s, %), for the rate."""
+
+    since_s: float
+    from_pct: int | None
+    rise: tuple[float, int] | None = None
+    last: tuple[float, int] | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -174,6 +204,7 @@ class Station:
         self.next_round_wall_s: float | None = None
         self._background: set[asyncio.Task[None]] = set()
         self._sampling = False
+        self._sorties: dict[str, list[tuple[int, int]]] = {}  # the plan's, by plan name
 
     # ---- preparation (no network) ----------------------------------------------------------
 
@@ -213,6 +244,7 @@ class Station:
         )
         self._digest = digest
         self._sampling = cfg.plan.mode == "sampling"
+        self._sorties = {a.name: [(s.first, s.last) for s in a.sorties] for a in farm_plan.aups}
         return past
 
     # ---- helpers ---------------------------------------------------------------------------
@@ -237,9 +269,10 @@ class Station:
             await self._cond.wait_for(pred)
 
     def _left(self, plan: str) -> list[Segment]:
-        """What is left of a plan in this round."""
+        """What is left of a plan in this round, a piece per planned sortie."""
         n = len(self._plans[plan].waypoints_n_e_m)
-        return remaining(plan, n, self._resolved.get(plan, set()), lead_in=not self._sampling)
+        left = remaining(plan, n, self._resolved.get(plan, set()), lead_in=not self._sampling)
+        return cut_at(left, self._sorties.get(plan, []), places=self._sampling)
 
     def _left_m(self, aup: _Aup) -> float:
         return sum(length_m(s, self._plans[s.plan].waypoints_n_e_m) for s in aup.queue)
@@ -259,7 +292,7 @@ class Station:
 
     def _busy(self) -> bool:
         """Work is queued or flying somewhere (so an idle AUP may still be given some)."""
-        return any(a.queue or a.state == "flying" for a in self._aups.values())
+        return any(a.queue or a.state == AupState.FLYING for a in self._aups.values())
 
     def totals(self) -> tuple[int, int]:
         """(resolved, total) way-points over every plan."""
@@ -317,13 +350,15 @@ class Station:
         assert self._link is not None
         sysid = aup.config.sysid
         while True:
-            await self._wait_for(lambda: bool(aup.queue) or not self._busy() or aup.state == "lost")
-            if aup.state == "lost" and self._busy():  # it may yet come back (`_rejoin`)
-                await self._wait_for(lambda: aup.state != "lost" or not self._busy())
+            await self._wait_for(
+                lambda: bool(aup.queue) or not self._busy() or aup.state == AupState.LOST
+            )
+            if aup.state == AupState.LOST and self._busy():  # it may yet come back (`_rejoin`)
+                await self._wait_for(lambda: aup.state != AupState.LOST or not self._busy())
                 continue
-            if aup.state == "lost" or not aup.queue:
-                if aup.state != "lost":
-                    aup.state = "done"
+            if aup.state in (AupState.LOST, AupState.STRANDED) or not aup.queue:
+                if aup.state not in (AupState.LOST, AupState.STRANDED):
+                    aup.state = AupState.DONE
                 await self._changed()
                 return
             await self._wait_for(lambda: not self.protect or self.probe == sysid)
@@ -331,15 +366,22 @@ class Station:
                 aup.battery_pct is not None
                 and aup.battery_pct < self.config.fleet.battery_reserve_pct
             )
-            if aup.state == "charging" or low:  # sent home on a low battery, or it is low now
-                aup.state = "charging"
+            if aup.state == AupState.CHARGING or low:  # sent home on a low battery, or low now
+                aup.state = AupState.CHARGING
                 self._hand_over(aup, [])  # the others fly its work meanwhile, if there are any
                 await self._changed()
                 if not aup.queue:
                     continue
-                await self._wait_for(lambda: self._charged(aup))
+            if not self._can_fly(aup, aup.queue[0]):  # the next sortie needs a fresh battery
+                if not await self._charge(aup):
+                    self._strand(aup)
+                    await self._changed()
+                    continue
+                if not aup.queue:  # the work it waited for went to another AUP meanwhile
+                    aup.state = AupState.HOME
+                    continue
             seg = aup.queue.pop(0)
-            aup.segment, aup.state, aup.sorties = seg, "flying", aup.sorties + 1
+            aup.segment, aup.state, aup.sorties = seg, AupState.FLYING, aup.sorties + 1
             aup.control = FlightControl()
             if self.protect and self.probe == sysid:
                 self._log("probe", sysid=sysid)
@@ -376,24 +418,128 @@ class Station:
             )
             rest = self._rest_of(seg)
             if result.outcome == "landed":
-                aup.state = "home"
+                aup.state = AupState.HOME
                 aup.queue[:0] = rest  # missed way-points (none when every one was reached)
             elif result.outcome == "diverted" and aup.returning:
-                aup.state, aup.returning = "charging", False
+                aup.state, aup.returning = AupState.CHARGING, False
                 self._hand_over(aup, rest)
             elif result.outcome == "diverted":
-                aup.state = "on-water"
+                aup.state = AupState.ON_WATER
                 aup.queue[:0] = rest
             else:
-                aup.state, aup.why, aup.lost_outcome = "lost", result.message, result.outcome
+                aup.state, aup.why, aup.lost_outcome = AupState.LOST, result.message, result.outcome
                 self._log("lost", sysid=sysid, reason=result.message)
                 self._reassign(sysid, rest + aup.queue)
                 aup.queue = []
             await self._changed()
 
-    def _charged(self, aup: _Aup) -> bool:
-        pct = aup.battery_pct
-        return pct is None or pct >= self.config.fleet.battery_ready_pct
+    def _need_pct(self, aup: _Aup, seg: Segment) -> float:
+        """The share of a full battery `aup` would use flying `seg` from and back to its home,
+        %, by the plan's time model."""
+        p = self.config.plan
+        points = self._plans[seg.plan].waypoints_n_e_m[seg.start : seg.end + 1]
+        home = aup.plan.land_n_e_m
+        path = [home, *points, home]
+        length = sum(math.dist(a, b) for a, b in itertools.pairwise(path))
+        if self._sampling:
+            flight = sortie_s(length, len(points), p, aup.plan.alt_m)
+        else:
+            flight = coverage_flight_s(length, turning_rad(path), p, aup.plan.alt_m)
+        return 100.0 * flight / p.endurance_s
+
+    def _can_fly(self, aup: _Aup, seg: Segment) -> bool:
+        """`aup`'s charge lasts for `seg` with the reserve left, or it is charged (from
+        ``fleet.battery_ready_pct`` on: a piece more than a battery is flown on a full one)."""
+        pct, fleet = aup.battery_pct, self.config.fleet
+        if pct is None or pct >= fleet.battery_ready_pct:
+            return True
+        return pct - self._need_pct(aup, seg) >= fleet.battery_reserve_pct
+
+    def _ready_in_s(self, aup: _Aup, now_s: float) -> tuple[float | None, str]:
+        """A charging AUP's time until it can fly its next sortie, link s, and what the estimate
+        comes from: ``rate`` (the rise of its charge seen so far), ``swap`` (the plan's
+        ``swap_s`` since it landed), or ``unknown`` (no swap planned and no rise yet)."""
+        c, pct = aup.charge, aup.battery_pct
+        if c is None or pct is None or not aup.queue:
+            return None, "unknown"
+        fleet = self.config.fleet
+        target = min(fleet.battery_ready_pct, self._need_pct(aup, aup.queue[0]) +
+                     fleet.battery_reserve_pct)
+        if c.rise is not None and c.last is not None and c.last[0] > c.rise[0]:
+            rate = (c.last[1] - c.rise[1]) / (c.last[0] - c.rise[0])
+            return max(0.0, (target - pct) / rate), "rate"
+        swap_s = self.config.plan.swap_s
+        if swap_s > 0:
+            return max(0.0, c.since_s + swap_s - now_s), "swap"
+        return None, "unknown"
+
+    def _charge_view(self, aup: _Aup, now_s: float) -> dict[str, Any]:
+        """What a charging AUP waits for: its charge, the time until it is ready and why, when
+        the station gives up on a charge that does not rise, and its next sortie."""
+        c = aup.charge
+        if c is None:
+            return {}
+        ready_s, by = self._ready_in_s(aup, now_s)
+        give_up_s = c.since_s + self.config.plan.swap_s + self.config.fleet.charge_wait_s - now_s
+        nxt = aup.queue[0] if aup.queue else None
+        return {
+            "battery_pct": aup.battery_pct,
+            "ready_in_s": None if ready_s is None else round(ready_s, 1),
+            "ready_by": by,
+            "gives_up_in_s": None if c.rise is not None else round(max(0.0, give_up_s), 1),
+            "next": None if nxt is None else self._describe(nxt),
+        }
+
+    def _describe(self, seg: Segment) -> str:
+        """A sortie's work in words: ``aup-1[10-19] (10 ponds)``."""
+        n = seg.end - seg.start + 1
+        what = plural(n, "pond") if self._sampling else plural(n, "way-point")
+        return f"{seg.plan}[{seg.start}-{seg.end}] ({what})"
+
+    async def _charge(self, aup: _Aup) -> bool:
+        """Wait at home until `aup` can fly the next piece of its queue (`_can_fly`): a swap, or
+        a charge that rises. False when its charge has not risen within the plan's ``swap_s``
+        and ``fleet.charge_wait_s`` more: nothing charges it."""
+        assert self._link is not None
+        aup.state = AupState.CHARGING
+        aup.charge = _Charge(self._clock(), aup.battery_pct)
+        self._log("charging", sysid=aup.config.sysid, **self._charge_view(aup, self._clock()))
+        await self._changed()
+        give_up_s = self.config.plan.swap_s + self.config.fleet.charge_wait_s
+
+        def ready() -> bool:
+            return not aup.queue or self._can_fly(aup, aup.queue[0])
+
+        while not ready():
+            c = aup.charge
+            left_s = c.since_s + give_up_s - self._clock()
+            if c.rise is None and left_s <= 0:
+                return False
+            # Wake on every change of charge (`_on_message`), or in time to give up.
+            wait_s = left_s if c.rise is None else give_up_s
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._wait_for(ready), wait_s / self._link.time_scale)
+        aup.charge = None
+        return True
+
+    def _strand(self, aup: _Aup) -> None:
+        """Nothing charges `aup`: it is out of this round, its work goes to the others."""
+        c = aup.charge
+        assert c is not None
+        swap_s, wait_s = self.config.plan.swap_s, self.config.fleet.charge_wait_s
+        expected = (
+            f"a swap was due within {swap_s:g} s and" if swap_s > 0 else "no battery swap planned,"
+        )
+        aup.why = (
+            f"nothing charges it: its charge stayed at {aup.battery_pct} % for "
+            f"{self._clock() - c.since_s:.0f} s at home ({expected} no rise in charge "
+            f"{wait_s:g} s after); fix: swap its battery or check its charger"
+        )
+        aup.state, aup.charge = AupState.STRANDED, None
+        self._log("not_charging", sysid=aup.config.sysid, battery_pct=aup.battery_pct,
+                  reason=aup.why)  # fmt: skip
+        work, aup.queue = aup.queue, []
+        self._reassign(aup.config.sysid, work)
 
     def _rest_of(self, seg: Segment) -> list[Segment]:
         """What is left of a sortie's segment after it."""
@@ -406,7 +552,8 @@ class Station:
 
     def _hand_over(self, aup: _Aup, rest: list[Segment]) -> None:
         """A charging AUP's work goes to the others; it keeps it when there are none."""
-        if any(a.state not in ("lost", "charging") for a in self._aups.values() if a is not aup):
+        out = (AupState.LOST, AupState.CHARGING, AupState.STRANDED)
+        if any(a.state not in out for a in self._aups.values() if a is not aup):
             self._reassign(aup.config.sysid, rest + aup.queue)
             aup.queue = []
         else:
@@ -429,9 +576,15 @@ class Station:
     def _reassign(self, from_sysid: int, work: list[Segment]) -> None:
         """Cut `work` into a piece per AUP in service and share the pieces out by the flight
         each has ahead (`share_out`, sorties from and back to each one's home)."""
-        alive = {s: a for s, a in self._aups.items() if a.state not in ("lost", "charging")}
         if not work:
             return
+        # In service: those that can fly now first, else those waiting for a battery.
+        serving = {
+            s: a
+            for s, a in self._aups.items()
+            if a.state not in (AupState.LOST, AupState.STRANDED) and s != from_sysid
+        }
+        alive = {s: a for s, a in serving.items() if a.state != AupState.CHARGING} or serving
         if not alive:
             self._log("unassigned", segments=[[s.plan, s.start, s.end] for s in work])
             return
@@ -462,7 +615,7 @@ class Station:
         sources = [
             a
             for a in self._aups.values()
-            if a.state == "flying"
+            if a.state == AupState.FLYING
             and a.tracking_since_s is not None
             and now - a.tracking_since_s >= w.converge_s
             and a.status is not None
@@ -477,7 +630,7 @@ class Station:
 
     def _divert_all(self) -> None:
         for a in self._aups.values():
-            if a.state == "flying" and a.control is not None:
+            if a.state == AupState.FLYING and a.control is not None:
                 pos = a.status.position_n_e_m if a.status is not None else None
                 if pos is None:
                     pos = a.plan.land_n_e_m
@@ -510,10 +663,10 @@ class Station:
                     await self._changed()
                 continue
             if self.probe is None:
-                flying = any(a.state == "flying" for a in self._aups.values())
+                flying = any(a.state == AupState.FLYING for a in self._aups.values())
                 assert self.protect_since_s is not None
                 if not flying and now - self.protect_since_s >= w.wait_s:
-                    ready = [a for a in self._aups.values() if a.queue and a.state != "lost"]
+                    ready = [a for a in self._aups.values() if a.queue and a.state != AupState.LOST]
                     if ready:
                         self.probe = min(ready, key=lambda a: a.config.sysid).config.sysid
                         await self._changed()
@@ -527,7 +680,7 @@ class Station:
                 self._log("resume", wind_m_s=round(speed, 2), resume_m_s=w.resume_m_s)
                 self.protect, self.protect_since_s, self.probe = False, None, None
                 await self._changed()
-            elif self._aups[self.probe].state != "flying" and not self._aups[self.probe].queue:
+            elif (probe := self._aups[self.probe]).state != AupState.FLYING and not probe.queue:
                 self.probe = None  # it finished or was lost before it could tell: pick another
                 self.protect_since_s = now - w.wait_s
                 await self._changed()
@@ -540,12 +693,13 @@ class Station:
         aups = []
         for a in self._aups.values():
             st = a.status
+            flying = a.state == AupState.FLYING
             aups.append(
                 {
                     "sysid": a.config.sysid,
                     "name": a.config.name,
-                    "state": a.state,
-                    "phase": st.phase if st is not None and a.state == "flying" else None,
+                    "state": a.state.value,
+                    "phase": st.phase if st is not None and flying else None,
                     "sortie": (
                         [a.segment.plan, a.segment.start, a.segment.end] if a.segment else None
                     ),
@@ -554,9 +708,10 @@ class Station:
                     "alt_m": _round(st.alt_m) if st else None,
                     "battery_pct": a.battery_pct,
                     "queued_m": round(self._left_m(a), 1),
-                    "waypoints_done": st.waypoints_done if st and a.state == "flying" else None,
-                    "waypoints_total": st.waypoints_total if st and a.state == "flying" else None,
+                    "waypoints_done": st.waypoints_done if st and flying else None,
+                    "waypoints_total": st.waypoints_total if st and flying else None,
                     "why": a.why or None,
+                    "charging": self._charge_view(a, self._clock()) if a.charge else None,
                 }
             )
         wind = self.farm_wind
@@ -604,15 +759,22 @@ class Station:
             return
         if kind == "HEARTBEAT" and int(msg.autopilot) != M.MAV_AUTOPILOT_INVALID:
             armed = int(msg.base_mode) & M.MAV_MODE_FLAG_SAFETY_ARMED
-            if aup.state == "lost" and aup.lost_outcome in _REJOIN_AFTER and not armed:
+            if aup.state == AupState.LOST and aup.lost_outcome in _REJOIN_AFTER and not armed:
                 self._rejoin(aup)
             return
         if kind != "SYS_STATUS" or int(msg.battery_remaining) < 0:
             return
         before, aup.battery_pct = aup.battery_pct, int(msg.battery_remaining)
         fleet = self.config.fleet
+        c = aup.charge
+        if c is not None and aup.battery_pct != before:  # a charging AUP's charge changed
+            now = self._clock()
+            if c.rise is None and c.from_pct is not None and aup.battery_pct > c.from_pct:
+                c.rise = (now, aup.battery_pct)
+            c.last = (now, aup.battery_pct)
+            self._notify()
         if (
-            aup.state == "flying"
+            aup.state == AupState.FLYING
             and aup.battery_pct < fleet.battery_reserve_pct
             and aup.control is not None
             and not aup.returning
@@ -621,7 +783,8 @@ class Station:
             self._log("battery_low", sysid=aup.config.sysid, battery_pct=aup.battery_pct)
             aup.control.divert(aup.plan.land_n_e_m)  # home, to land and charge or swap
         ready = fleet.battery_ready_pct
-        if aup.state == "charging" and before is not None and before < ready <= aup.battery_pct:
+        charging = aup.state == AupState.CHARGING
+        if charging and before is not None and before < ready <= aup.battery_pct:
             self._log("battery_ready", sysid=aup.config.sysid, battery_pct=aup.battery_pct)
             self._notify()
 
@@ -660,7 +823,7 @@ class Station:
             ]
             other.queue = [seg for seg in other.queue if seg.plan == other.plan.name]
         aup.queue = sorted(back, key=lambda seg: seg.start) + nobodys
-        aup.state, aup.why, aup.lost_outcome = "home", "", ""
+        aup.state, aup.why, aup.lost_outcome = AupState.HOME, "", ""
         self._log(
             "rejoined",
             sysid=aup.config.sysid,
@@ -791,11 +954,11 @@ class Station:
     async def _fly_round(self) -> StationSummary:
         """Fly what is left of this round; the summary says whether all of it was flown."""
         for aup in self._aups.values():
-            aup.queue = [] if aup.state == "lost" else self._left(aup.plan.name)
-            if aup.state not in ("lost", "charging"):
-                aup.state = "waiting"
+            aup.queue = [] if aup.state == AupState.LOST else self._left(aup.plan.name)
+            if aup.state not in (AupState.LOST, AupState.CHARGING):
+                aup.state, aup.why = AupState.WAITING, ""  # a stranded one is tried again
         for aup in self._aups.values():
-            if aup.state == "lost":
+            if aup.state == AupState.LOST:
                 self._reassign(aup.config.sysid, self._left(aup.plan.name))
         while True:
             await asyncio.gather(*(self._worker(a) for a in self._aups.values()))
@@ -807,7 +970,9 @@ class Station:
         """Work is left and no AUP in service: wait up to ``fleet.rejoin_wait_s`` for one lost
         with its link to be back (`_rejoin`); False when none may come back or none did."""
         waiting = [
-            a for a in self._aups.values() if a.state == "lost" and a.lost_outcome in _REJOIN_AFTER
+            a
+            for a in self._aups.values()
+            if a.state == AupState.LOST and a.lost_outcome in _REJOIN_AFTER
         ]
         if not waiting:
             return False
@@ -816,10 +981,10 @@ class Station:
         assert self._link is not None
         with contextlib.suppress(TimeoutError):
             await asyncio.wait_for(
-                self._wait_for(lambda: any(a.state != "lost" for a in waiting)),
+                self._wait_for(lambda: any(a.state != AupState.LOST for a in waiting)),
                 wait_s / self._link.time_scale,
             )
-        return any(a.state != "lost" for a in waiting)
+        return any(a.state != AupState.LOST for a in waiting)
 
     async def _discover_and_upload(self, past: Replay) -> None:
         assert self._link is not None
@@ -838,12 +1003,12 @@ class Station:
                     self._log("uploaded", sysid=sysid, items=report.items)
                     return
                 why = f"mission upload: {report.error}"
-            aup.state, aup.why = "lost", why
+            aup.state, aup.why = AupState.LOST, why
             self._log("lost", sysid=sysid, reason=why)
 
         await asyncio.gather(*(one(a) for a in self._aups.values()))
         for aup in self._aups.values():
-            if aup.state == "lost":
+            if aup.state == AupState.LOST:
                 self._reassign(aup.config.sysid, aup.queue)
                 aup.queue = []
 
@@ -855,11 +1020,13 @@ class Station:
             )
         left = [[s.plan, s.start, s.end] for name in self._plans for s in self._left(name)]
         self._log("stopped", round=self.round, resolved=done, total=total, left=left)
+        out = "; ".join(f"{a.config.name}: {a.why}" for a in self._aups.values() if a.why)
         return self._summary(
             False,
             (
-                f"round {self.round}: {total - done} of {total} way-points left and no AUP to fly "
-                "them; fix the AUPs and run the station again: it goes on from its journal"
+                f"round {self.round}: {total - done} of {total} way-points left and no AUP can "
+                f"go on{f' ({out})' if out else ''}; fix the AUPs and run the station again: it "
+                "goes on from its journal"
             ),
         )
 
@@ -873,7 +1040,7 @@ class Station:
                 {
                     "sysid": a.config.sysid,
                     "name": a.config.name,
-                    "state": a.state,
+                    "state": a.state.value,
                     "sorties": a.sorties,
                     "why": a.why or None,
                 }

@@ -31,7 +31,10 @@ have defaults)::
     status_interval_s = 5.0
     discovery_timeout_s = 30.0
     battery_reserve_pct = 25.0     # below this in flight: home to charge; its work to the others
-    battery_ready_pct = 90.0       # ... and flies again from this charge on
+    battery_ready_pct = 90.0       # ... and flies again from this charge on (or sooner
+                                   # when its charge lasts for its next sortie)
+    charge_wait_s = 120.0          # no rise in charge this long after plan.swap_s: nothing
+                                   # charges it; its work goes to the others
 
     [[aup]]
     sysid = 1
@@ -51,6 +54,7 @@ import tomllib
 from gcs.errors import InputError, PlanError
 from gcs.link import parse_signing_key
 from gcs.planner import PlanParams
+from gcs.sanity import DEFAULT_RESERVE_PCT
 
 __all__ = ["AupConfig", "FleetLimits", "StationConfig", "WindLimits", "load_config"]
 
@@ -70,6 +74,8 @@ _PLAN_KEYS = (
     "revisit_s",
     "sample",
     "sample_alt_m",
+    "endurance_s",
+    "swap_s",
 )
 
 
@@ -102,8 +108,10 @@ class FleetLimits:
     position_rate_hz: float = 20.0
     status_interval_s: float = 5.0
     discovery_timeout_s: float = 30.0
-    battery_reserve_pct: float = 25.0  # below this in flight: home to charge, work to others
+    battery_reserve_pct: float = DEFAULT_RESERVE_PCT  # below this in flight: home to charge
     battery_ready_pct: float = 90.0  # a charging AUP flies again from this charge on
+    # no rise in a charging AUP's charge this long after the plan's swap_s: nothing charges it
+    charge_wait_s: float = 120.0
     rounds: int = 1  # rounds of the farm, one every plan.revisit_s; 0: until stopped
 
 
@@ -232,14 +240,6 @@ def load_config(path: Path) -> StationConfig:
 
     plan_t = r.table(doc, "plan")
     r.known(plan_t, _PLAN_KEYS, "plan.")
-    try:
-        plan = PlanParams(
-            **plan_t,
-            aups=len(aups),
-            homes_lat_lon_deg=tuple(a.home_lat_lon_deg for a in aups),
-        )
-    except (PlanError, TypeError) as exc:
-        raise InputError(f"{path}: [plan]: {exc}") from None
 
     wind_t = r.table(doc, "wind")
     r.known(wind_t, tuple(f.name for f in fields(WindLimits)), "wind.")
@@ -274,6 +274,15 @@ def load_config(path: Path) -> StationConfig:
         )
     if not 2.0 <= fleet.position_rate_hz <= 50.0:
         raise r.fail("fleet.position_rate_hz", fleet.position_rate_hz, "must be within 2..50 Hz")
+    try:  # every sortie of the plan lands with the station's reserve left
+        plan = PlanParams(
+            **plan_t,
+            aups=len(aups),
+            homes_lat_lon_deg=tuple(a.home_lat_lon_deg for a in aups),
+            reserve_pct=fleet.battery_reserve_pct,
+        )
+    except (PlanError, TypeError) as exc:
+        raise InputError(f"{path}: [plan]: {exc}") from None
     key = None
     if "signing_key_file" in doc:
         key_path = r.path(doc, "signing_key_file", None)

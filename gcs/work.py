@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 Vec2 = tuple[float, float]
 
-__all__ = ["Segment", "length_m", "remaining", "share_out", "sortie_m", "split"]
+__all__ = ["Segment", "cut_at", "length_m", "remaining", "share_out", "sortie_m", "split"]
 
 
 @dataclass(frozen=True, slots=True, order=True)
@@ -62,6 +62,24 @@ def remaining(
             start = max(i - 1, 0)
             out.append(Segment(plan, start, max(j, min(start + 1, n_waypoints - 1))))
         i = j + 1
+    return out
+
+
+def cut_at(
+    segments: Sequence[Segment], sorties: Sequence[tuple[int, int]], *, places: bool
+) -> list[Segment]:
+    """The segments cut where the plan's sorties (way-points ``first..last``, in order) begin
+    and end, so that each piece is flown within one battery. Coverage sorties share the
+    way-point where one ends and the next resumes, and a coverage piece needs a leg; a sampling
+    piece (``places``) may be one way-point. No sorties: the segments as they are."""
+    if not sorties:
+        return list(segments)
+    out: list[Segment] = []
+    for seg in segments:
+        for first, last in sorties:
+            lo, hi = max(seg.start, first), min(seg.end, last)
+            if hi > lo or (places and hi == lo):
+                out.append(Segment(seg.plan, lo, hi))
     return out
 
 
