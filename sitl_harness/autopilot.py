@@ -225,6 +225,7 @@ class AutopilotSettings:
     land_detect: bool = True
     endurance_s: float = 3600.0  # armed time from a full battery to an empty one
     battery_swap_s: float = 0.0  # disarmed on the ground this long: a full battery (0: never)
+    charge_s: float = 0.0  # a charging pad: disarmed on the ground, empty to full in this (0: none)
 
     def __post_init__(self) -> None:
         if self.flavour not in ("px4", "ardupilot"):
@@ -1050,13 +1051,15 @@ class Autopilot:
         return (0.0, 0.0, 0.0)
 
     def _battery_step(self, now_s: float, dt_s: float) -> None:
-        """Drain while armed; a charging pad or a crew swaps it after battery_swap_s on the
-        ground disarmed."""
+        """Drain while armed; disarmed on the ground, a charging pad fills it steadily (empty to
+        full in charge_s) and a crew swaps it for a full one after battery_swap_s."""
         s = self.settings
         if self.armed:
             self._battery = max(0.0, self._battery - dt_s / s.endurance_s)
             self._ground_since_s = None
         elif self.kin.on_ground:
+            if s.charge_s > 0:
+                self._battery = min(1.0, self._battery + dt_s / s.charge_s)
             if self._ground_since_s is None:
                 self._ground_since_s = now_s
             elif (s.battery_swap_s > 0 and self._battery < 1.0

@@ -244,6 +244,9 @@ def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
                    help="armed seconds from a full battery to an empty one")
     p.add_argument("--battery-swap-s", default="0",
                    help="a vehicle disarmed on the ground this long gets a full battery (0: never)")
+    p.add_argument("--charge-s", default="0",
+                   help="a charging pad: a vehicle disarmed on the ground charges from empty to "
+                   "full in this many seconds, steadily (0: none)")
     p.add_argument("-v", "--verbose", action="count", default=0, help="log to stderr")
     return p
 
@@ -324,6 +327,7 @@ def parse_settings(argv: Sequence[str],
         land_detect=not a.no_land_detect,
         endurance_s=_float("--endurance-s", a.endurance_s, lo=0.0, lo_open=True),
         battery_swap_s=_float("--battery-swap-s", a.battery_swap_s, lo=0.0),
+        charge_s=_float("--charge-s", a.charge_s, lo=0.0),
         wind_steps=_parse_wind_steps(a.wind_step),
         failures=tuple(_parse_failure(f, vehicles) for f in a.fail),
         radio_outages=tuple(_parse_radio_outage(r, vehicles) for r in a.radio_out))

@@ -119,6 +119,7 @@ class SimSettings:
     land_detect: bool = True  # False: landings go undetected (ArduCopter in ground wind)
     endurance_s: float = 3600.0
     battery_swap_s: float = 0.0
+    charge_s: float = 0.0
     wind_steps: tuple[WindStep, ...] = ()  # in increasing time order
     failures: tuple[VehicleFailure, ...] = ()
     radio_outages: tuple[RadioOutage, ...] = ()
@@ -154,7 +155,8 @@ class SimSettings:
             drift_events=self.drift_events, stream_overrides_s=self.stream_overrides_s,
             mission_capacity_items=capacity, mission_ready_s=ready_s, ekf_settle_s=settle_s,
             land_detect=self.land_detect,
-            endurance_s=self.endurance_s, battery_swap_s=self.battery_swap_s)
+            endurance_s=self.endurance_s, battery_swap_s=self.battery_swap_s,
+            charge_s=self.charge_s)
 
 
 class SimVehicle:
