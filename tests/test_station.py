@@ -614,3 +614,180 @@ def test_status_says_local_time_wall_time_since_the_start_and_sim_time_labelled(
     assert doc["time_of_day"] == time.strftime("%H:%M:%S", time.localtime(1012.5))
     assert doc["elapsed_sim_s"] >= 3.0  # time_scale 30: the discovery's 3 s of sim time
     assert doc["t_s"] > doc["elapsed_sim_s"]  # the raw link clock, kept for the journal
+
+
+# ---- batteries: sorties, swaps and charges ----------------------------------------------------
+
+
+class _ManualLink:
+    """The station's link as far as waiting for a charge needs it: a clock the test moves (link
+    seconds) and a speed-up so large that every wait is over at once in wall time."""
+
+    time_scale = 1e6
+
+    def __init__(self) -> None:
+        self.now_s = 0.0
+
+    def clock(self) -> float:
+        return self.now_s
+
+
+class _SysStatus:
+    """A SYS_STATUS from `sysid` with `pct` % of charge, as `Station._on_message` reads it."""
+
+    def __init__(self, sysid: int, pct: int) -> None:
+        self.battery_remaining, self._sysid = pct, sysid
+
+    def get_type(self) -> str:
+        return "SYS_STATUS"
+
+    def get_srcSystem(self) -> int:
+        return self._sysid
+
+
+def _charging_station(tmp_path: Path, swap_s: float) -> tuple[Station, _ManualLink]:
+    """Two AUPs sampling four ponds with 3 min batteries, prepared (no network), on a manual
+    clock; AUP 1 is at home with 30 % and its next sortie queued."""
+    home = (27.535, -80.352)
+    step = 20.0 / (111_320.0 * math.cos(math.radians(home[0])))
+    homes = [home, (home[0], home[1] + step)]
+    text = _config_text(_small_farm(tmp_path, home, ponds=4), 14999, homes)
+    text = text.replace("swath_m = 100.0", 'swath_m = 10.0\nmode = "sampling"\ndwell_s = 10.0\n'
+                        f"sample_alt_m = 1.5\nendurance_s = 180.0\nswap_s = {swap_s}")
+    text = text.replace("[fleet]\n", "[fleet]\ncharge_wait_s = 60.0\n")
+    cfg = tmp_path / "station.toml"
+    cfg.write_text(text)
+    station = Station(load_config(cfg))
+    station.prepare()
+    link = _ManualLink()
+    station._link = link  # type: ignore[assignment]
+    station._cond = asyncio.Condition()
+    (tmp_path / "state").mkdir(exist_ok=True)
+    station._journal = Journal(tmp_path / "state" / "journal.jsonl", link.clock)
+    for a in station._aups.values():
+        a.queue = station._left(a.plan.name)
+    station._aups[1].battery_pct = 30
+    return station, link
+
+
+def test_a_charging_aup_says_when_it_is_ready_from_the_rise_it_sees(tmp_path: Path) -> None:
+    """No swap planned, a charging pad at 0.5 %/s: once the charge rises, the time until ready
+    is the charge still needed over that rate; it may fly once its next sortie fits."""
+    station, link = _charging_station(tmp_path, swap_s=0.0)
+    aup = station._aups[1]
+    need = station._need_pct(aup, aup.queue[0])
+    target = min(90.0, need + 25.0)
+    views: list[dict[str, Any]] = []
+
+    async def pad() -> None:
+        while aup.charge is None:
+            await asyncio.sleep(0)
+        views.append(station._charge_view(aup, link.now_s))
+        pct = 30
+        while aup.charge is not None:  # 5 % every 10 s until the station is done waiting
+            link.now_s += 10.0
+            pct = min(100, pct + 5)
+            station._on_message(_SysStatus(1, pct), link.now_s)
+            if len(views) == 1 and pct == 40:
+                views.append(station._charge_view(aup, link.now_s))
+            await asyncio.sleep(0)
+
+    async def both() -> bool:
+        charged, _ = await asyncio.gather(station._charge(aup), pad())
+        return charged
+
+    assert asyncio.run(both())
+    assert views[0]["ready_by"] == "unknown" and views[0]["gives_up_in_s"] == 60.0
+    assert views[0]["next"] == "aup-1[0-1] (2 ponds)" and views[0]["battery_pct"] == 30
+    assert views[1]["ready_by"] == "rate" and views[1]["gives_up_in_s"] is None
+    assert views[1]["ready_in_s"] == pytest.approx((target - 40) / 0.5, abs=0.1)
+    # It may fly from the charge its next sortie needs with the reserve left.
+    for pct, ok in ((math.ceil(need + 25.0), True), (math.ceil(need + 25.0) - 1, False)):
+        aup.battery_pct = pct
+        assert station._can_fly(aup, aup.queue[0]) is ok
+
+
+def test_an_aup_nothing_charges_is_stranded_at_once_and_its_work_goes_to_the_other(
+    tmp_path: Path,
+) -> None:
+    """A 30 s swap planned that never comes: 30 s + fleet.charge_wait_s (60 s) without a rise
+    and the station says so, and AUP 2 gets AUP 1's sorties."""
+    station, link = _charging_station(tmp_path, swap_s=30.0)
+    aup, other = station._aups[1], station._aups[2]
+    work = list(aup.queue)
+    views: list[dict[str, Any]] = []
+
+    async def later() -> None:
+        while aup.charge is None:
+            await asyncio.sleep(0)
+        views.append(station._charge_view(aup, link.now_s))
+        link.now_s = 89.0  # not yet
+        station._on_message(_SysStatus(1, 30), link.now_s)
+        await asyncio.sleep(0)
+        views.append(station._charge_view(aup, link.now_s))
+        link.now_s = 91.0
+
+    async def both() -> bool:
+        charged, _ = await asyncio.gather(station._charge(aup), later())
+        return charged
+
+    assert not asyncio.run(both())
+    assert views[0]["ready_by"] == "swap" and views[0]["ready_in_s"] == 30.0
+    assert views[0]["gives_up_in_s"] == 90.0
+    assert views[1]["ready_in_s"] == 0.0 and views[1]["gives_up_in_s"] == 1.0
+    station._strand(aup)
+    assert aup.state == "stranded" and not aup.queue
+    assert aup.why == (
+        "nothing charges it: its charge stayed at 30 % for 91 s at home (a swap was due within "
+        "30 s and no rise in charge 60 s after); fix: swap its battery or check its charger"
+    )
+    assert {i for s in other.queue for i in s.indices() if s.plan == "aup-1"} == {
+        i for s in work for i in s.indices()
+    }
+    station._journal.close()  # type: ignore[union-attr]
+    ev = _events(tmp_path / "station.toml")
+    assert [e["event"] for e in ev] == ["charging", "not_charging"] + ["reassign"] * (
+        len(ev) - 2
+    )
+
+
+@pytest.mark.slow
+def test_a_sampling_round_is_flown_in_the_plans_sorties_with_a_swap_and_takes_the_plans_time(
+    tmp_path: Path,
+) -> None:
+    """One AUP, three ponds, a 200 s battery with a 25 % reserve and 20 s swaps (the simulator's
+    --endurance-s and --battery-swap-s): the plan cuts the round into sorties; the station flies
+    exactly those, waits at home for each swap (saying so), samples every pond once, and the
+    round takes the plan's estimate within 10 %."""
+    home = (27.535, -80.352)
+    port = free_udp_port()
+    with _simulator(tmp_path, port, home, 1, "--wind-e-m-s", "2", "--endurance-s", "200",
+                    "--battery-swap-s", "20"):  # fmt: skip
+        text = _config_text(_small_farm(tmp_path, home, ponds=3), port, [home])
+        # 5 m/s, the HAUCS cruise speed the plan's overheads were measured at (docs/battery.md)
+        text = text.replace("speed_m_s = 10.0", "speed_m_s = 5.0")
+        text = text.replace("swath_m = 100.0", 'swath_m = 10.0\nmode = "sampling"\ndwell_s = 5.0\n'
+                            "sample_alt_m = 1.5\nendurance_s = 200.0\nswap_s = 20.0")
+        cfg = tmp_path / "station.toml"
+        cfg.write_text(text)
+        summary = _run_station(cfg)
+    assert summary.finished, summary.message
+    doc = json.loads((cfg.parent / "state" / "plan" / "plan.json").read_text())
+    planned = doc["aups"][0]["sorties"]
+    assert len(planned) >= 2 and doc["sampling"]["swaps"] == len(planned) - 1
+    ev = _events(cfg)
+    flown = [e for e in ev if e["event"] == "sortie"]
+    assert [(e["start"], e["end"]) for e in flown] == [(s["first"], s["last"]) for s in planned]
+    waits = [e for e in ev if e["event"] == "charging"]
+    assert len(waits) == len(planned) - 1
+    assert all(w["ready_by"] == "swap" and 0 < w["ready_in_s"] <= 20.0 for w in waits)
+    assert [w["next"].split(" ")[0] for w in waits] == [
+        f"aup-1[{s['first']}-{s['last']}]" for s in planned[1:]
+    ]
+    assert all(e["battery_pct"] == 100 for e in flown)  # each sortie on a fresh battery
+    assert not [e for e in ev if e["event"] == "battery_low"]  # none cut into the reserve
+    ends = [e for e in ev if e["event"] == "sortie_end"]
+    assert all(e["outcome"] == "landed" for e in ends)
+    measured_s = ends[-1]["t_s"] - flown[0]["t_s"]
+    assert measured_s == pytest.approx(doc["sampling"]["round_s"], rel=0.10)
+    _assert_whole_farm_covered(cfg)
