@@ -33,6 +33,7 @@ from gcs.errors import InputError
 from gcs.farm import load_farm
 from gcs.fly import load_fly_plans
 from gcs.journal import Journal, replay
+from gcs.planner import plan_farm
 from gcs.station import Station, protective_point
 from gcs.station_config import load_config
 from gcs.work import Segment, length_m, remaining, share_out, sortie_m, split
@@ -353,6 +354,15 @@ def test_the_shipped_example_configuration_is_valid() -> None:
     cfg = load_config(Path(__file__).parent.parent / "missions" / "station_paper_farm.toml")
     assert cfg.farm.is_file() and len(cfg.aups) == 3
     assert cfg.plan.homes_lat_lon_deg == tuple(a.home_lat_lon_deg for a in cfg.aups)
+
+
+def test_the_sampling_example_has_the_aups_its_plan_says_hourly_sampling_needs() -> None:
+    cfg = load_config(Path(__file__).parent.parent / "missions" / "station_lh_farm_sampling.toml")
+    p = cfg.plan
+    assert (p.endurance_s, p.reserve_pct, p.swap_s) == (1500.0, 25.0, 300.0)  # HAUCS-class
+    plan = plan_farm(load_farm(cfg.farm), p)
+    assert plan.sampling is not None and plan.sampling.met
+    assert plan.sampling.aups_needed == len(cfg.aups) == 7 and plan.sampling.swaps > 0
 
 
 def test_signing_key_file_signs_the_station_link_with_its_timestamp_in_state_dir(
