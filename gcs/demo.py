@@ -6,6 +6,10 @@ with read-back verification, flies all AUPs at once with the adaptive sliding-mo
 writes a report folder: the plan files, ``metrics.json`` per AUP, the per-AUP pictures and a
 fleet map. The demo checks its own report (every AUP landed with every main way-point reached,
 tracking within the corridor) and says so; the simulator is always stopped, whatever happens.
+The simulated AUPs carry a HAUCS-class battery (25 min, `gcs.sanity.DEFAULT_ENDURANCE_MIN`;
+docs/battery.md), and each AUP's flight must be one sortie of it with the plan's 25 % reserve
+left: the demo flies every AUP once (`haucs fly`), so a plan of more sorties is refused before
+anything starts, with the fix (more AUPs).
 """
 
 from __future__ import annotations
@@ -20,7 +24,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from gcs import aio
-from gcs.errors import OperationError
+from gcs.errors import InputError, OperationError
 from sitl_harness.process import SimulatorProcess, SimulatorStartError
 
 log = logging.getLogger(__name__)
@@ -87,6 +91,14 @@ def run_demo(
         aups=settings.aups,
     )
     plan = plan_farm(farm, params)
+    over = [a for a in plan.aups if len(a.sorties) > 1]
+    if over:
+        raise InputError(
+            f"{over[0].name}: ~{over[0].duration_s / 60:.1f} min of flight takes "
+            f"{len(over[0].sorties)} sorties of a {params.endurance_s / 60:g} min battery with "
+            f"a {params.reserve_pct:g} % reserve, and the demo flies each AUP once; fix: give "
+            "more --aups or a wider --swath-m"
+        )
     doc = plan_document(plan)
     files = render_files(plan, doc)
     files["plan.png"] = plan_png(plan)
@@ -121,6 +133,8 @@ def run_demo(
                 f"{settings.rate_hz:g}",
                 "--gcs-loss-action",
                 "none",
+                "--endurance-s",
+                f"{params.endurance_s:g}",
                 "--seed",
                 str(settings.seed),
             ],

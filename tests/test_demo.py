@@ -42,3 +42,16 @@ def test_demo_bad_arguments_exit_2_with_one_line(capsys: pytest.CaptureFixture[s
     assert main(["demo", "--aups", "12"]) == 2
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 1 and "--aups 12 must be within 1..10" in err[0]
+
+
+def test_a_demo_flight_longer_than_one_battery_is_refused_before_anything_flies(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "demo"
+    assert main(["demo", "--aups", "1", "--out", str(out), "--json"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert err == [
+        "haucs: error: aup-1: ~36.9 min of flight takes 3 sorties of a 25 min battery with a 25 % "
+        "reserve, and the demo flies each AUP once; fix: give more --aups or a wider --swath-m"
+    ]
+    assert not out.exists()  # no simulator started, nothing written
