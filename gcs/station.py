@@ -582,7 +582,7 @@ class Station:
         serving = {
             s: a
             for s, a in self._aups.items()
-            if a.state not in (AupState.LOST, AupState.STRANDED) and s != from_sysid
+            if a.state not in (AupState.LOST, AupState.STRANDED)
         }
         alive = {s: a for s, a in serving.items() if a.state != AupState.CHARGING} or serving
         if not alive:
@@ -1024,8 +1024,8 @@ class Station:
         return self._summary(
             False,
             (
-                f"round {self.round}: {total - done} of {total} way-points left and no AUP can "
-                f"go on{f' ({out})' if out else ''}; fix the AUPs and run the station again: it "
+                f"round {self.round}: {total - done} of {total} way-points left and no AUP to fly "
+                f"them{f' ({out})' if out else ''}; fix the AUPs and run the station again: it "
                 "goes on from its journal"
             ),
         )

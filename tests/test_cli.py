@@ -90,9 +90,12 @@ def test_sampling_summary_says_the_rounds_the_verdict_and_the_fleet_needed(
         f"{total - 3} battery swaps (40 min battery, 25 % reserve, 5 min swaps); revisit every "
         f"60 min: met; 3 AUP(s) needed (round ~{round_min:.1f} min)"
     )
-    assert main(["plan", farm, "--mode", "sampling", "--revisit-s", "600", "--out",
-                 str(tmp_path)]) == 0
-    assert "NOT met; not met even with 50 AUPs" in capsys.readouterr().out
+    # Not met with as many AUPs as ponds (the 50-AUP limit: tests/test_sampling.py).
+    one_pond = str(MISSIONS / "fl_fort_pierce_single_pond.geojson")
+    assert main(["plan", one_pond, "--mode", "sampling", "--revisit-s", "30", "--out",
+                 str(tmp_path)]) == 0  # fmt: skip
+    assert re.search(r"NOT met; not met even with 1 AUPs \(round ~[\d.]+ min, one AUP per pond\)$",
+                     capsys.readouterr().out.splitlines()[-2])  # fmt: skip
 
 
 @pytest.mark.parametrize(

@@ -27,6 +27,8 @@ from tests.conftest import MISSIONS
 
 
 def _plan(flavour: str, farm: str = "fl_irregular_convex_pond.geojson", **kwargs):  # type: ignore[no-untyped-def]
+    if kwargs.get("mode") == "sampling":  # the files, not the fleet: its search stops at 1 AUP
+        kwargs.setdefault("revisit_s", 1e6)
     params = PlanParams(flavour=flavour, swath_m=20.0, **kwargs)
     plan = plan_farm(load_farm(MISSIONS / farm), params)
     doc = plan_document(plan)
