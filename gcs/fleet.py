@@ -25,6 +25,7 @@ from shapely.geometry.base import BaseGeometry
 
 from gcs.coverage import convex_hull, distance_m, min_width
 from gcs.routing import visit_order
+from gcs.sorties import Battery
 
 XY = tuple[float, float]
 Base = tuple[XY, XY]  # an AUP's take-off and landing points
@@ -142,7 +143,7 @@ def split_tour(
     bases: Sequence[Base],
     speed_m_s: float,
     fixed_s: Sequence[float] | None = None,
-    battery: tuple[float, float] | None = None,
+    battery: Battery | None = None,
 ) -> list[list[int]]:
     """The points each AUP visits (list ``a`` for the AUP with base ``bases[a]``, in tour order),
     balancing estimated time: transit at ``speed_m_s`` from the AUP's own take-off point, between
@@ -150,9 +151,9 @@ def split_tour(
     its points ``p``, and its ``fixed_s[a]`` (e.g. take-off and landing; default 0). One short
     tour from the first AUP's take-off to the last one's landing (AUPs in `base_order`) is cut
     into one contiguous run per AUP by `partition_run`, so the longest AUP's time is smallest.
-    With ``battery`` = (the longest sortie, the swap between two), s, each run is counted as
-    flown in sorties (cut greedily in tour order, each from the landing point after the first,
-    with its own ``fixed_s``), swaps included."""
+    With a ``battery``, each run is counted as flown in sorties of at most its ``budget_s``
+    (cut greedily in tour order, each from the landing point after the first, with its own
+    ``fixed_s``), its swaps included."""
     order = base_order(bases)
     tour = visit_order(points, bases[order[0]][0], bases[order[-1]][1])
     pts = [points[t] for t in tour]
@@ -176,7 +177,7 @@ def split_tour(
         where the run ends."""
         assert battery is not None
         if (a, i) not in rows:
-            longest_s, swap_s = battery
+            longest_s, swap_s = battery.budget_s, battery.swap_s
             home, land = bases[a]
             w, f = prefix_w[a], fixed[a]
             if a not in from_land:

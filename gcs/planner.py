@@ -47,7 +47,7 @@ from gcs.fleet import (
 from gcs.geo import WGS84_GEOD
 from gcs.routing import best_routes, visit_order
 from gcs.sanity import DEFAULT_ENDURANCE_MIN, DEFAULT_RESERVE_PCT, DEFAULT_SWAP_MIN
-from gcs.sorties import Sortie, budget_s, cut_sorties
+from gcs.sorties import Battery, Sortie, cut_sorties
 
 log = logging.getLogger(__name__)
 
@@ -157,6 +157,11 @@ class PlanParams:
             raise PlanError(f"mode={self.mode!r} must be 'coverage' or 'sampling'")
         if self.mode == "sampling":
             self._check_sampling()
+
+    @property
+    def battery(self) -> Battery:
+        """The battery every sortie is cut for."""
+        return Battery(self.endurance_s, self.reserve_pct, self.swap_s)
 
     @property
     def sample_at_m(self) -> float:
@@ -497,11 +502,8 @@ def _coverage_sorties(aup: AupPlan, params: PlanParams, alt_m: float) -> tuple[S
         aup.home_m,
         aup.land_m,
         lambda length_m, turn_rad, _visits: coverage_flight_s(length_m, turn_rad, params, alt_m),
-        budget=budget_s(params.endurance_s, params.reserve_pct),
-        endurance_s=params.endurance_s,
-        swap_s=params.swap_s,
-        resume_at_last=True,
-        turns=True,
+        params.battery,
+        places=False,
         what=lambda i: f"{aup.name}: way-point {i}",
     )
 

@@ -47,7 +47,7 @@ from gcs.planner import (
     fleet_altitudes_m,
 )
 from gcs.routing import visit_order
-from gcs.sorties import Sortie, budget_s, cut_sorties
+from gcs.sorties import Sortie, cut_sorties
 
 #: How close to the best possible clearance each sample point is found, metres.
 SAMPLE_TOLERANCE_M = 0.05
@@ -91,11 +91,8 @@ def sampling_sorties(
         home,
         land,
         lambda length_m, _turn, ponds: sortie_s(length_m, ponds, params, alt_m),
-        budget=budget_s(params.endurance_s, params.reserve_pct),
-        endurance_s=params.endurance_s,
-        swap_s=params.swap_s,
-        resume_at_last=False,
-        turns=False,
+        params.battery,
+        places=True,
         what=lambda i: f"pond {names[i]!r}",
     )
 
@@ -212,7 +209,7 @@ def _routes(
         bases,
         params.speed_m_s,
         [params.sortie_overhead_s + 2.0 * alt_m / params.climb_m_s for alt_m in alts_m],
-        battery=(budget_s(params.endurance_s, params.reserve_pct), params.swap_s),
+        battery=params.battery,
     )
     routes = []
     for members, (home_m, land_m), alt_m in zip(shares, bases, alts_m, strict=True):

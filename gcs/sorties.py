@@ -5,13 +5,13 @@ consecutive way-points, back to its landing point, landing; the battery is swapp
 on the ground between two sorties, which takes ``swap_s``. Battery use is counted in flight
 time, as a HAUCS-class battery's endurance is stated: a sortie of ``t`` seconds uses
 ``t / endurance_s`` of a full charge, and may use at most ``1 - reserve_pct / 100`` of it, so
-every sortie lands with the reserve left (`budget_s`). The first sortie takes off from the AUP's
-home, every later one from its landing point, where it was swapped.
+every sortie lands with the reserve left (`Battery.budget_s`). The first sortie takes off from
+the AUP's home, every later one from its landing point, where it was swapped.
 
 The cut is greedy in flight order: each sortie takes as many way-points as its battery allows.
 Sampling way-points are places (a pond is sampled in one sortie: the next sortie starts at the
 next pond); coverage way-points are ends of legs, so the next sortie resumes at the way-point
-where the last one stopped and flies the leg from there on (``resume_at_last``). A piece that
+where the last one stopped and flies the leg from there on. A piece that
 no full battery can fly (one pond too far away, or one leg too long) is a `PlanError`.
 """
 
@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from gcs.coverage import XY, turning_rad
 from gcs.errors import PlanError
 
-__all__ = ["Sortie", "budget_s", "cut_sorties", "turn_rad"]
+__all__ = ["Battery", "Sortie", "cut_sorties", "turn_rad"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -46,9 +46,19 @@ class Sortie:
         return self.end_s - self.start_s
 
 
-def budget_s(endurance_s: float, reserve_pct: float) -> float:
-    """The longest sortie that lands with ``reserve_pct`` of a full battery left, s."""
-    return endurance_s * (1.0 - reserve_pct / 100.0)
+@dataclass(frozen=True, slots=True)
+class Battery:
+    """A full battery's flight time, the share of it every landing keeps, and the time on the
+    ground between two sorties (a swap or a charge)."""
+
+    endurance_s: float
+    reserve_pct: float
+    swap_s: float
+
+    @property
+    def budget_s(self) -> float:
+        """The longest sortie that lands with the reserve left, s."""
+        return self.endurance_s * (1.0 - self.reserve_pct / 100.0)
 
 
 def turn_rad(a: XY, b: XY, c: XY) -> float:
@@ -79,21 +89,20 @@ def cut_sorties(
     home: XY,
     land: XY,
     flight_s: Callable[[float, float, int], float],
+    battery: Battery,
     *,
-    budget: float,
-    endurance_s: float,
-    swap_s: float,
-    resume_at_last: bool,
-    turns: bool,
+    places: bool,
     what: Callable[[int], str],
 ) -> tuple[Sortie, ...]:
-    """The sorties that fly ``points`` in order (see the module doc). ``flight_s(length_m,
-    turning_rad, visits)`` is the flight time of a sortie with that horizontal path (take-off
-    point, its way-points, landing point), heading change (0 unless ``turns``) and number of
-    way-points; ``what(i)`` names way-point i in the error when no full battery can fly it."""
+    """The sorties that fly ``points`` in order (see the module doc): sampling ``places``, or
+    coverage way-points, ends of legs. ``flight_s(length_m, turning_rad, visits)`` is the flight
+    time of a sortie with that horizontal path (take-off point, its way-points, landing point),
+    heading change (0 for places: the AUP stops at each anyway) and number of way-points;
+    ``what(i)`` names way-point i in the error when no full battery can fly it."""
     n = len(points)
     if n == 0:
         return ()
+    turns, budget = not places, battery.budget_s
     path = _Path(points, turns)
 
     def sortie_s(first: int, last: int) -> float:
@@ -111,7 +120,7 @@ def cut_sorties(
     out: list[Sortie] = []
     first, clock = 0, 0.0
     while True:
-        least = first + 1 if resume_at_last and first + 1 < n else first
+        least = first + 1 if not places and first + 1 < n else first
         if sortie_s(first, least) > budget:
             raise PlanError(
                 f"{what(least)}: a sortie to it takes ~{sortie_s(first, least) / 60:.1f} min, more "
@@ -122,8 +131,8 @@ def cut_sorties(
         while last + 1 < n and sortie_s(first, last + 1) <= budget:
             last += 1
         t = sortie_s(first, last)
-        out.append(Sortie(first, last, clock, clock + t, 100.0 * t / endurance_s))
+        out.append(Sortie(first, last, clock, clock + t, 100.0 * t / battery.endurance_s))
         if last == n - 1:
             return tuple(out)
-        clock += t + swap_s
-        first = last if resume_at_last else last + 1
+        clock += t + battery.swap_s
+        first = last + 1 if places else last

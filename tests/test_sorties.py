@@ -12,7 +12,6 @@ from gcs.coverage import turning_rad
 from gcs.farm import load_farm
 from gcs.planner import AupPlan, PlanParams, coverage_flight_s, plan_farm
 from gcs.sampling import sortie_s
-from gcs.sorties import budget_s
 from gcs.work import Segment, cut_at
 from tests.conftest import MISSIONS
 
@@ -33,7 +32,7 @@ def test_every_sampling_sortie_lands_with_the_reserve_and_the_round_counts_the_s
     params = PlanParams(mode="sampling", aups=3, endurance_s=1500.0, reserve_pct=25.0,
                         swap_s=300.0)  # fmt: skip
     plan = plan_farm(farm, params)
-    limit_s = budget_s(params.endurance_s, params.reserve_pct)
+    limit_s = params.battery.budget_s
     assert limit_s == 1125.0
     for aup in plan.aups:
         sorties = aup.sorties
@@ -74,7 +73,7 @@ def test_a_pond_too_big_for_one_battery_is_covered_in_sorties_resuming_where_one
         path = _path_m(aup, so.first, so.last)
         expected_s = coverage_flight_s(_length_m(path), turning_rad(path), params, aup.alt_m)
         assert so.flight_s == pytest.approx(expected_s)
-        assert so.flight_s <= budget_s(params.endurance_s, params.reserve_pct)
+        assert so.flight_s <= params.battery.budget_s
     # One battery for it all: one sortie, as long as the AUP's estimated flight.
     (whole,) = plan_farm(farm, PlanParams(swath_m=2.0, endurance_s=1e5)).aups
     assert len(whole.sorties) == 1

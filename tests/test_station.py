@@ -515,20 +515,28 @@ def test_rounds_repeat_the_farm_every_revisit_period(tmp_path: Path) -> None:
     assert all(e["round"] in (1, 2) for e in ev if e["event"] == "progress")
 
 
+def _battery_run(tmp_path: Path, swap_s: str, *edits: tuple[str, str]) -> tuple[Any, Path]:
+    """One AUP over three ponds with a 200 s battery, a full one after `swap_s` at home
+    (simulator --endurance-s, --battery-swap-s), the configuration edited by `edits` (old,
+    new): the station's summary and configuration file."""
+    home = (27.535, -80.352)
+    port = free_udp_port()
+    with _simulator(tmp_path, port, home, 1, "--wind-e-m-s", "2", "--endurance-s", "200",
+                    "--battery-swap-s", swap_s):  # fmt: skip
+        text = _config_text(_small_farm(tmp_path, home, ponds=3), port, [home])
+        for old, new in edits:
+            text = text.replace(old, new)
+        cfg = tmp_path / "station.toml"
+        cfg.write_text(text)
+        return _run_station(cfg), cfg
+
+
 @pytest.mark.slow
 def test_a_low_battery_sends_the_aup_home_and_it_goes_on_after_the_swap(tmp_path: Path) -> None:
     """One AUP with a 200 s battery (simulator --endurance-s) and a 10 s swap at home: below
     the 40 % reserve it is sent home, lands, and once charged (>= 90 %) flies the rest."""
-    home = (27.535, -80.352)
-    port = free_udp_port()
-    with _simulator(tmp_path, port, home, 1, "--wind-e-m-s", "2", "--endurance-s", "200",
-                    "--battery-swap-s", "10"):  # fmt: skip
-        text = _config_text(_small_farm(tmp_path, home, ponds=3), port, [home])
-        text = text.replace("swath_m = 100.0", "swath_m = 10.0")
-        text = text.replace("[fleet]\n", "[fleet]\nbattery_reserve_pct = 40.0\n")
-        cfg = tmp_path / "station.toml"
-        cfg.write_text(text)
-        summary = _run_station(cfg)
+    summary, cfg = _battery_run(tmp_path, "10", ("swath_m = 100.0", "swath_m = 10.0"),
+                                ("[fleet]\n", "[fleet]\nbattery_reserve_pct = 40.0\n"))  # fmt: skip
     assert summary.finished, summary.message
     ev = _events(cfg)
     kinds = [e["event"] for e in ev]
@@ -769,18 +777,14 @@ def test_a_sampling_round_is_flown_in_the_plans_sorties_with_a_swap_and_takes_th
     --endurance-s and --battery-swap-s): the plan cuts the round into sorties; the station flies
     exactly those, waits at home for each swap (saying so), samples every pond once, and the
     round takes the plan's estimate within 10 %."""
-    home = (27.535, -80.352)
-    port = free_udp_port()
-    with _simulator(tmp_path, port, home, 1, "--wind-e-m-s", "2", "--endurance-s", "200",
-                    "--battery-swap-s", "20"):  # fmt: skip
-        text = _config_text(_small_farm(tmp_path, home, ponds=3), port, [home])
+    summary, cfg = _battery_run(
+        tmp_path,
+        "20",
         # 5 m/s, the HAUCS cruise speed the plan's overheads were measured at (docs/battery.md)
-        text = text.replace("speed_m_s = 10.0", "speed_m_s = 5.0")
-        text = text.replace("swath_m = 100.0", 'swath_m = 10.0\nmode = "sampling"\ndwell_s = 5.0\n'
-                            "sample_alt_m = 1.5\nendurance_s = 200.0\nswap_s = 20.0")
-        cfg = tmp_path / "station.toml"
-        cfg.write_text(text)
-        summary = _run_station(cfg)
+        ("speed_m_s = 10.0", "speed_m_s = 5.0"),
+        ("swath_m = 100.0", 'swath_m = 10.0\nmode = "sampling"\ndwell_s = 5.0\n'
+         "sample_alt_m = 1.5\nendurance_s = 200.0\nswap_s = 20.0"),
+    )
     assert summary.finished, summary.message
     doc = json.loads((cfg.parent / "state" / "plan" / "plan.json").read_text())
     planned = doc["aups"][0]["sorties"]
