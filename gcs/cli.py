@@ -94,6 +94,16 @@ def _non_negative(text: str) -> float:
     return value
 
 
+def _endurance_min(text: str) -> float:
+    try:
+        return _positive(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} must be a number of minutes > 0 (a full battery's flight time; a "
+            "HAUCS-class AUP flies 20-30); fix: give e.g. 25"
+        ) from None
+
+
 def _reserve_pct(text: str) -> float:
     value = _non_negative(text)
     if value >= 100:
@@ -242,7 +252,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--endurance-min",
-        type=_positive,
+        type=_endurance_min,
         default=DEFAULT_ENDURANCE_MIN,
         help="flight time of a full battery, minutes (a HAUCS-class AUP flies 20-30): the work is "
         "cut into sorties that each land with --reserve-pct left; more than one warns",

@@ -101,7 +101,7 @@ def test_sampling_summary_says_the_rounds_the_verdict_and_the_fleet_needed(
 @pytest.mark.parametrize(
     ("option", "value", "words"),
     [
-        ("--endurance-min", "-3", "argument --endurance-min: '-3' must be a number > 0"),
+        ("--endurance-min", "-3", "argument --endurance-min: '-3' must be a number of minutes > 0"),
         ("--reserve-pct", "100", "argument --reserve-pct: '100' must be below 100"),
         ("--swap-min", "-1", "argument --swap-min: '-1' must be a number >= 0"),
     ],
