@@ -205,6 +205,20 @@ def test_station_rows_show_local_time_wall_time_up_sim_time_labelled_and_each_au
                                      "wind (+1.0, -3.0) m/s | ON WATER (wind), probe 2")
 
 
+def test_a_charging_aups_row_says_when_it_is_ready_and_what_it_flies_next() -> None:
+    def row(charging: dict[str, object]) -> str:
+        aup = {"sysid": 2, "name": "aup-2", "state": "charging", "phase": None,
+               "battery_pct": 29, "queued_m": 0.0, "why": None, "charging": charging}
+        return station_rows(_station_doc(aups=[aup]))[1][2]
+
+    swap = {"ready_in_s": 250.0, "ready_by": "swap", "gives_up_in_s": 370.0,
+            "next": "aup-2[4-6] (3 ponds)"}
+    assert row(swap) == ("aup-2 (sysid 2) charging  | battery 29% | ready in 4m10s (swap), then "
+                         "aup-2[4-6] (3 ponds)")
+    unknown = {"ready_in_s": None, "ready_by": "unknown", "gives_up_in_s": 95.0, "next": None}
+    assert row(unknown).endswith("| battery 29% | no rise in charge yet, gives up in 1m35s")
+
+
 def test_station_board_draws_the_farm_and_every_aup_in_one_redraw() -> None:
     out = io.StringIO()
     board = StationBoard(out, [(1, "aup-1"), (3, "aup-3")], live=True, width=lambda: 200)
