@@ -13,8 +13,13 @@ Contract
    (`gcs.upload.upload_and_verify`), once per journal; one that does not verify is not flown.
 3. flies every AUP's work with the offboard loop (`gcs.fly.fly`, the configured controller):
    a sortie per `gcs.work.Segment`, from its home (or from where it is: on the water, or in
-   the air after a station restart) to its home. Progress (resolved way-points) goes into the
-   journal as it happens.
+   the air after a station restart) to its home, what is left of each plan cut where the
+   plan's battery-sized sorties begin and end (`gcs.sorties`). Before each, an AUP whose charge
+   does not last for it with ``fleet.battery_reserve_pct`` left waits at home (``charging``:
+   its charge, the time until ready from the rise it sees or the plan's ``swap_s``, its next
+   sortie); no rise within ``swap_s`` + ``fleet.charge_wait_s``: ``stranded``, its work to the
+   others (docs/battery.md). Progress (resolved way-points) goes into the journal as it
+   happens.
 4. watches: per-AUP phase, position, battery (SYS_STATUS), progress; the *farm wind* is the
    mean of the adaptive wind estimates of the AUPs that have tracked for ``wind.converge_s``.
    Above ``wind.limit_m_s`` for ``wind.hold_s``, every flying AUP is diverted to its
