@@ -21,8 +21,12 @@ ends of that leg and only while the lines are flown (from the first way-point to
 ``flight_time_s`` (take-off command to touch-down, vehicle time); ``waypoints_reached`` of
 ``waypoints_total`` and ``in_order``; the outcome. Per case the ratios SMC / AUTO.
 
-Run: ``python tests/bench/ardupilot_track_bench.py [--cases still,cross] [--speedup 10]``
-(about 1 min of wall time per case at speed-up 10 on 2 cores).
+``--on sim`` flies the same cases on our simulator (``python -m sitl_harness --flavour
+ardupilot``: the identified ArduCopter plant, docs/plant.md) instead, two vehicles per case, the
+wind the same vector and SIM_WIND_TURB 2 as gusts of 2 m/s (std dev, 2 s correlation).
+
+Run: ``python tests/bench/ardupilot_track_bench.py [--on ardupilot|sim] [--cases still,cross]
+[--speedup 4]`` (about 2-3 min of wall time per case at speed-up 4 on 2 cores).
 """
 
 from __future__ import annotations
@@ -44,6 +48,7 @@ from gcs.fly import FlightResult, FlySettings, fly_fleet, load_fly_plans
 from gcs.lean import LeanSettings
 from gcs.link import MavlinkLink
 from gcs.report import flight_metrics
+from tests.sitl.sim_process import SimProcess, free_udp_port
 from tests.support.ponds import plan_farm, rotated_ring
 from tests.support.sitl import Sitl, launch
 
@@ -60,6 +65,17 @@ class Case:
     name: str
     from_rel_deg: float | None  # where the wind blows from, relative to the lines; None: still
     turbulence: float = 0.0
+
+    def sim_args(self, lines_azimuth_deg: float) -> list[str]:
+        """The same wind for our simulator (a vector towards north/east, gusts)."""
+        if self.from_rel_deg is None:
+            return []
+        towards = math.radians(lines_azimuth_deg + self.from_rel_deg + 180.0)
+        args = ["--wind-n-m-s", f"{WIND_M_S * math.cos(towards):.3f}",
+                "--wind-e-m-s", f"{WIND_M_S * math.sin(towards):.3f}"]
+        if self.turbulence:
+            args += ["--gust-m-s", f"{self.turbulence:g}", "--gust-tau-s", "2"]
+        return args
 
     def params(self, lines_azimuth_deg: float) -> dict[str, float]:
         if self.from_rel_deg is None:
@@ -123,8 +139,8 @@ def _summary(r: FlightResult) -> dict[str, Any]:
     }
 
 
-async def _fly(sitl: Sitl, plan: Path, settings: FlySettings, speedup: float) -> FlightResult:
-    async with MavlinkLink(sitl.endpoint, time_scale=speedup) as link:
+async def _fly(url: str, plan: Path, settings: FlySettings, speedup: float) -> FlightResult:
+    async with MavlinkLink(url, time_scale=speedup) as link:
         (r,) = await fly_fleet(link, load_fly_plans(plan), settings)
         return r
 
@@ -137,26 +153,41 @@ def _lines_azimuth_deg(plan: Path) -> float:
     return math.degrees(math.atan2(b[1] - a[1], b[0] - a[0])) % 180.0
 
 
-async def run_case(case: Case, work: Path, speedup: float, smc: FlySettings) -> dict[str, Any]:
+async def run_case(case: Case, work: Path, speedup: float, smc: FlySettings,
+                   on: str) -> dict[str, Any]:
     with contextlib.redirect_stdout(sys.stderr):  # `haucs plan`'s summary is not the JSON
         plan = plan_farm(work, "pond",
                          [rotated_ring(*POND_CENTRE, LENGTH_M, WIDTH_M, AZIMUTH_DEG)], HOME,
                          "--swath-m", "10", "--alt-m", "10", "--flavour", "ardupilot")
     azimuth = _lines_azimuth_deg(plan)
-    params = case.params(azimuth)
-    sitls: list[Sitl] = []
-    try:
-        for _ in range(2):
-            sitls.append(launch(*HOME, work / "sitl", params=params, speedup=speedup,
-                                taken={s.index for s in sitls}))
+    wind: dict[str, Any] | list[str]
+    with contextlib.ExitStack() as stack:
+        if on == "ardupilot":
+            wind = case.params(azimuth)
+            urls = []
+            sitls: list[Sitl] = []
+            for _ in range(2):
+                sitl = launch(*HOME, work / "sitl", params=wind, speedup=speedup,
+                              taken={s.index for s in sitls})
+                stack.callback(sitl.stop)
+                sitls.append(sitl)
+                urls.append(sitl.endpoint)
+        else:
+            wind = case.sim_args(azimuth)
+            urls = []  # udpin: the simulator sends to us
+            for _ in range(2):
+                port = free_udp_port()
+                sim = SimProcess("--home", f"{HOME[0]},{HOME[1]}", "--flavour", "ardupilot",
+                                 "--gcs", f"udpout:127.0.0.1:{port}", "--speedup",
+                                 f"{speedup:g}", "--listen-base", "0", "--seed", "7", *wind,
+                                 cwd=work)
+                stack.callback(sim.stop)
+                urls.append(f"udpin:127.0.0.1:{port}")
         smc_r, auto_r = await asyncio.wait_for(asyncio.gather(
-            _fly(sitls[0], plan, smc, speedup),
-            _fly(sitls[1], plan, FlySettings(controller="auto"), speedup)),
+            _fly(urls[0], plan, smc, speedup),
+            _fly(urls[1], plan, FlySettings(controller="auto"), speedup)),
             WALL_LIMIT_S)
-    finally:
-        for s in sitls:
-            s.stop()
-    out: dict[str, Any] = {"wind": params, "lines_azimuth_deg": round(azimuth, 1),
+    out: dict[str, Any] = {"wind": wind, "lines_azimuth_deg": round(azimuth, 1),
                            "smc": _summary(smc_r), "auto": _summary(auto_r)}
     a, s = out["auto"], out["smc"]
     if a["straight_rms_m"] and s["straight_rms_m"] is not None:
@@ -170,7 +201,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", default=",".join(CASES),
                     help=f"comma-separated, of {', '.join(CASES)}")
-    ap.add_argument("--speedup", type=float, default=10.0)
+    ap.add_argument("--on", choices=("ardupilot", "sim"), default="ardupilot",
+                    help="ArduCopter SITL, or our simulator with its identified plant")
+    ap.add_argument("--speedup", type=float, default=4.0)
     ap.add_argument("--lean-margin-deg", type=float, default=LeanSettings().margin_deg,
                     help="the lean governor's margin below the tilt limit")
     a = ap.parse_args(argv)
@@ -181,11 +214,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"ardupilot_track_bench: --cases {','.join(unknown)} unknown; choose from "
               f"{', '.join(CASES)}", file=sys.stderr)
         return 2
-    result: dict[str, Any] = {"speedup": a.speedup, "lean_margin_deg": a.lean_margin_deg,
-                              "cases": {}}
+    result: dict[str, Any] = {"on": a.on, "speedup": a.speedup,
+                              "lean_margin_deg": a.lean_margin_deg, "cases": {}}
     with tempfile.TemporaryDirectory(prefix="haucs-track-bench-") as tmp:
         for n in names:
-            result["cases"][n] = asyncio.run(run_case(CASES[n], Path(tmp) / n, a.speedup, smc))
+            result["cases"][n] = asyncio.run(run_case(CASES[n], Path(tmp) / n, a.speedup, smc,
+                                                        a.on))
             print(json.dumps({n: result["cases"][n]}), file=sys.stderr)
     print(json.dumps(result, indent=1))
     return 0
