@@ -24,9 +24,13 @@ of the calling task propagates, after the vehicle was told to hold and land). In
    OFFBOARD (PX4 custom mode 393216; ArduPilot is in GUIDED already);
 3. on every GLOBAL_POSITION_INT of that vehicle (vehicle time from ``time_boot_ms``, so the loop
    is the same at any simulator speed-up) run `PathController.step` on the path
-   ``[start] + way-points + [landing point]`` and answer at once with one
+   ``[start] + way-points + [landing point]`` and answer at once with one setpoint
+   (``setpoints``, per flavour by default: `FLAVOUR_SETPOINTS`): "velocity", one
    SET_POSITION_TARGET_LOCAL_NED (MAV_FRAME_LOCAL_NED, velocity only, ``vz`` holding the plan's
-   altitude). The setpoint rate is the position rate (20-50 Hz);
+   altitude); "position", one SET_POSITION_TARGET_GLOBAL_INT with the reference point at the
+   plan's altitude and the law's command as velocity feed-forward, the law with
+   ``position_gains`` and the reference's pace capped by `gcs.lean` from the vehicle's ATTITUDE
+   and tilt limit (docs/tracking.md). The setpoint rate is the position rate (20-50 Hz);
 4. when the controller reaches a ``sample`` way-point (within its acceptance radius), tracking
    stops for the sample (phase ``sample``), then goes on along the path with the wind estimate
    it had. Hover: on every position, one SET_POSITION_TARGET_GLOBAL_INT

@@ -18,7 +18,9 @@ from tests.support.ponds import plan_pond
 from tests.support.radio import CuttableRadio
 
 HOME = (27.535, -80.352)
-WIND = {"SIM_WIND_SPD": 3.0, "SIM_WIND_DIR": 90.0}  # from the east, across the lines
+# From the east, across the lines, at full strength at every height (SIM_WIND_T 1; the default
+# fades it to a sixth at 10 m).
+WIND = {"SIM_WIND_SPD": 3.0, "SIM_WIND_DIR": 90.0, "SIM_WIND_T": 1.0}
 # Sampling by landing in AUTO (ArduCopter: carry on after a mission landing; no auto-disarm
 # during the dwell); the GCS failsafe on (RTL), as a field AUP has it.
 SAMPLING = {"MIS_OPTIONS": 4.0, "DISARM_DELAY": 0.0}
@@ -63,7 +65,11 @@ def test_fly_from_boot_to_disarmed(start_sitl: StartSitl, tmp_path: Path,
                for t in texts), texts[:10]
     m = _landed_well(r)
     if controller == "smc":
-        assert m["rms_cross_track_m"] < 0.5 and m["max_cross_track_m"] < 1.5
+        # position setpoints with the lean governor (docs/tracking.md). Corners count here
+        # (distance to the polyline): measured 0.20-0.22 m RMS, 0.64-0.75 m max, AUTO 0.12 m.
+        assert any("position setpoints, pace kept 2 deg below the 30 deg tilt limit" in t
+                   for t in texts), texts
+        assert m["rms_cross_track_m"] < 0.3 and m["max_cross_track_m"] < 1.0
     assert sitl.alive()  # nothing we sent hurt it
 
 
