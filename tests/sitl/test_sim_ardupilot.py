@@ -9,6 +9,7 @@ import math
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
+from sitl_harness.physics import WindSettings
 from sitl_harness.sim import SimSettings
 from tests.conftest import DATA
 from tests.sitl.sim_fixtures import MemoryGcs, flying, make_sim
@@ -85,3 +86,34 @@ def test_an_undetected_landing_needs_a_forced_disarm() -> None:
     assert g.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0) == M.MAV_RESULT_DENIED
     assert g.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196) == M.MAV_RESULT_ACCEPTED
     assert not g.ap.armed
+
+
+def _param(g: MemoryGcs, name: str) -> list[float]:
+    g.clear()
+    g.send(M.MAVLink_param_request_read_message(g.target, 1, name.encode(), -1))
+    g.advance(0.5)
+    return [float(m.param_value) for m in g.of_type("PARAM_VALUE")
+            if m.param_id.rstrip("\0") == name]
+
+
+def test_the_tilt_limit_is_answered_and_an_unknown_name_is_not() -> None:
+    g = MemoryGcs(make_sim(flavour="ardupilot"))
+    g.step()
+    plant = g.vehicle.kin.response
+    assert plant is not None  # the flavour flies the identified ArduCopter plant
+    assert _param(g, "ANGLE_MAX") == [pytest.approx(100.0 * plant.lean_max_deg, abs=0.01)]
+    assert _param(g, "NO_SUCH_PARAM") == []  # ArduCopter answers nothing
+
+
+def test_attitude_shows_the_tilt_of_the_plant_into_the_wind() -> None:
+    g = flying("ardupilot", wind=WindSettings(w0_e_m_s=8.0))
+    g.request_streams()
+    for _ in range(100):  # 2 s at 50 Hz of zero velocity: it leans into the wind
+        g.velocity_sp(0.0, 0.0, 0.0)
+        g.step()
+    att = g.last("ATTITUDE")
+    accel = g.vehicle.kin.thrust_accel_n_e()
+    assert accel is not None and att is not None
+    tilt = math.acos(math.cos(att.roll) * math.cos(att.pitch))
+    assert tilt == pytest.approx(math.atan(math.hypot(*accel) / 9.80665), abs=0.01)
+    assert math.degrees(tilt) > 3.0  # holding station against 8 m/s takes a lean
