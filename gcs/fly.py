@@ -1035,6 +1035,13 @@ class _Flight:
         """The reference point at the plan's altitude as a position target, the law's command
         as velocity feed-forward (position setpoints, see `FLAVOUR_SETPOINTS`)."""
         lat, lon = self.plan.to_geo_deg(ref_n_e)
+        self._send_global_target(t, _POSITION_VELOCITY_MASK, round(lat * 1e7), round(lon * 1e7),
+                                 self.plan.alt_m, v_n_e, 0.0)
+
+    def _send_global_target(self, t: float, mask: int, lat_e7: int, lon_e7: int, alt_m: float,
+                            v_n_e: Vec2, vz_m_s: float) -> None:
+        """One SET_POSITION_TARGET_GLOBAL_INT (relative altitude) answering the position
+        stamped ``t``."""
         self._send_setpoint(
             t,
             M.MAVLink_set_position_target_global_int_message(
@@ -1042,13 +1049,13 @@ class _Flight:
                 self.plan.sysid,
                 self.compid,
                 M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                _POSITION_VELOCITY_MASK,
-                round(lat * 1e7),
-                round(lon * 1e7),
-                self.plan.alt_m,
+                mask,
+                lat_e7,
+                lon_e7,
+                alt_m,
                 v_n_e[0],
                 v_n_e[1],
-                0.0,
+                vz_m_s,
                 0.0,
                 0.0,
                 0.0,
@@ -1085,27 +1092,7 @@ class _Flight:
             # ArduCopter's own position controller holds the point (AUTO: 0.02 m); with this
             # feed-forward on top the hold went into a +-5 m, 8.5 s limit cycle on its SITL.
             ff, vz, mask = (0.0, 0.0), 0.0, _POSITION_ONLY_MASK
-        self._send_setpoint(
-            t,
-            M.MAVLink_set_position_target_global_int_message(
-                int(t * 1000) & 0xFFFFFFFF,
-                self.plan.sysid,
-                self.compid,
-                M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                mask,
-                v.lat_e7,
-                v.lon_e7,
-                v.alt_sp_m,
-                ff[0],
-                ff[1],
-                vz,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-            ),
-        )
+        self._send_global_target(t, mask, v.lat_e7, v.lon_e7, v.alt_sp_m, ff, vz)
         return ff
 
     def _send_setpoint(self, t: float, msg: Any) -> None:
