@@ -158,11 +158,12 @@ class ResponseState:
         return self.vel
 
 
-#: Identified on ArduCopter 4.7 SITL by tests/bench/ardupilot_sysid.py (docs/plant.md).
-ARDUPILOT = ResponseParams(delay_s=0.12, accel_max_m_s2=2.5102, jerk_max_m_s3=5.6428,
-                           pos_p_1_s=0.4436, pos_error_max_m=0.7336, vel_p_1_s=4.4693,
-                           vel_i_1_s2=3.113, att_tau_s=0.049, drag_1_s=0.2666,
-                           drag_quad_1_m=0.0201, lean_max_deg=40.0584)
+#: Identified on ArduCopter 4.7 SITL by tests/bench/ardupilot_sysid.py (docs/plant.md), in the
+#: full wind at 10 m (SIM_WIND_T 1); lean_max_deg is the read-back ANGLE_MAX, not fitted.
+ARDUPILOT = ResponseParams(delay_s=0.12, accel_max_m_s2=2.607, jerk_max_m_s3=6.4116,
+                           pos_p_1_s=0.3343, pos_error_max_m=0.4775, vel_p_1_s=2.1623,
+                           vel_i_1_s2=2.4031, att_tau_s=0.0012, drag_1_s=0.2356,
+                           drag_quad_1_m=0.0315, lean_max_deg=30.0)
 #: PX4's documented multicopter defaults (docs/plant.md): MPC_ACC_HOR 3 m/s^2 and MPC_JERK_AUTO
 #: 4 m/s^3 shape the target, MPC_XY_VEL_P_ACC 1.8 and MPC_XY_VEL_I_ACC 0.4 the velocity loop,
 #: MPC_TILTMAX_AIR 45 deg; no position target (OFFBOARD velocity-only leaves the position

@@ -5,14 +5,15 @@ still air and in wind (steps of SIM_WIND_SPD, SIM_WIND_TURB), sending velocity-o
 SET_POSITION_TARGET_LOCAL_NED on every LOCAL_POSITION_NED at 25 Hz, as `gcs/fly.py` does;
 records command, velocity and position on the vehicle's clock; then fits the plant of
 `sitl_harness/plant.py` (delay, jerk/acceleration-limited shaping, position and velocity loop,
-attitude lag, drag, lean limit) by Nelder-Mead on the velocity response, and prints JSON: the
-autopilot's parameters, the fit, RMS per experiment and kind, and the position-hold findings.
-See docs/plant.md.
+attitude lag, drag; the lean limit is the read-back ANGLE_MAX) by Nelder-Mead on the velocity
+response, and prints JSON: the autopilot's parameters, the fit, RMS per experiment and kind,
+and the position-hold findings. See docs/plant.md.
 
 Run: ``python tests/bench/ardupilot_sysid.py [--out DIR] [--recording DIR/recording.json]
-[--iterations N] [--write-model tests/data/ardupilot/velocity_response.json]``: about 2 minutes
-of flying (two SITL instances at SPEEDUP 5) and 5 of fitting; ``--recording`` refits a
-recording without flying, ``--iterations 0`` evaluates the committed model instead.
+[--iterations N] [--write-model tests/data/ardupilot/velocity_response.json]``: about 1 minute
+of flying (two SITL instances at SPEEDUP 5, with SIM_WIND_T 1) and 2 of fitting;
+``--recording`` refits a recording without flying, ``--iterations 0`` evaluates the committed
+model instead.
 """
 
 from __future__ import annotations
@@ -51,7 +52,13 @@ _GUIDED = 4
 PARAMS_READ = ("WPNAV_ACCEL", "WPNAV_SPEED", "WPNAV_JERK", "PSC_JERK_XY", "PSC_JERK_NE",
                "ANGLE_MAX", "PSC_ANGLE_MAX", "PSC_POSXY_P", "PSC_NE_POS_P", "PSC_VELXY_P",
                "PSC_NE_VEL_P", "PSC_VELXY_I", "PSC_NE_VEL_I", "PSC_VELXY_D", "PSC_NE_VEL_D",
-               "ATC_INPUT_TC", "GUID_OPTIONS", "GUID_TIMEOUT", "LOIT_ACC_MAX")
+               "ATC_INPUT_TC", "GUID_OPTIONS", "GUID_TIMEOUT", "LOIT_ACC_MAX", "SIM_WIND_T",
+               "SIM_WIND_T_ALT")
+# SITL's default SIM_WIND_T 0 fades the wind linearly to nothing below SIM_WIND_T_ALT (60 m):
+# at the experiments' 10 m, SIM_WIND_SPD 8 would be only about 1.3 m/s. SIM_WIND_T 1 gives the
+# full SIM_WIND_SPD at every height, so the wind the fit replays is the wind that blew (read
+# back above: SIM_WIND_T, SIM_WIND_T_ALT).
+SITL_PARAMS = {"SIM_WIND_T": 1.0}
 
 # A segment: (duration_s, speed_m_s, heading_deg, ramp), the command ramping linearly from the
 # previous segment's end value when ramp, else a step; wind events: (t_s, name, value).
@@ -264,7 +271,7 @@ def record(run_root: Path) -> dict[str, Any]:
     try:
         for _ in GROUPS:
             sitls.append(launch(HOME_LAT_DEG, HOME_LON_DEG, run_root, speedup=SPEEDUP,
-                                taken={s.index for s in sitls}))
+                                params=SITL_PARAMS, taken={s.index for s in sitls}))
         threads = [threading.Thread(target=run, args=(g, s)) for g, s in zip(GROUPS, sitls,
                                                                              strict=True)]
         for t in threads:
@@ -282,7 +289,13 @@ def record(run_root: Path) -> dict[str, Any]:
 DT_S = 0.02  # the simulator's physics step (50 Hz)
 FIT_KINDS = ("step", "reversal", "ramp", "wind_step", "lean")  # gusts: unknown realisation
 _FITTED = ("accel_max_m_s2", "jerk_max_m_s3", "pos_p_1_s", "pos_error_max_m", "vel_p_1_s",
-           "vel_i_1_s2", "att_tau_s", "drag_1_s", "drag_quad_1_m", "lean_max_deg")
+           "vel_i_1_s2", "att_tau_s", "drag_1_s", "drag_quad_1_m")
+# The lean limit is not fitted but is the autopilot's ANGLE_MAX as read back (the recording's
+# lean-limited runs hold exactly that tilt): left free, the velocity RMS is flat along a valley
+# from about 18 to 33 deg (the model's isotropic limit and its shaped target, which runs on
+# while the vehicle is lean-limited, are not ArduPilot's: docs/plant.md), and Nelder-Mead wanders
+# along it to loop gains and drag the tilt contradicts. Fixed, the drag is what holds the
+# measured airspeed at that tilt.
 # The fit starts from the committed model (a refit of a new recording converges from there;
 # --iterations 0 evaluates it as it is).
 _START = PLANTS["ardupilot"]
@@ -397,17 +410,17 @@ def nelder_mead(f: Callable[[np.ndarray], float], x0: np.ndarray, step: float, i
     return simplex[best], values[best]
 
 
-def fit(runs: Sequence[Trace], iters: int) -> ResponseParams:
-    """Nelder-Mead on the log of the fitted parameters, then a scan of the delay, then again
-    (no iterations: the committed model as it is)."""
+def fit(runs: Sequence[Trace], iters: int, lean_max_deg: float) -> ResponseParams:
+    """Nelder-Mead on the log of the fitted parameters, then a scan of the delay, then again,
+    with the lean limit ``lean_max_deg`` (no iterations: the committed model as it is)."""
     if iters <= 0:
         return _START
     fitted = [r for r in runs if r.kind in FIT_KINDS]
 
     def params_of(x: np.ndarray, delay_s: float) -> ResponseParams:
         values = dict(zip(_FITTED, np.exp(x), strict=True))
-        values["lean_max_deg"] = min(values["lean_max_deg"], 70.0)
-        return dataclasses.replace(_START, delay_s=delay_s, **values)
+        return dataclasses.replace(_START, delay_s=delay_s, lean_max_deg=lean_max_deg,
+                                   **values)
 
     def cost(delay_s: float) -> Callable[[np.ndarray], float]:
         return lambda x: _overall(params_of(x, delay_s), fitted)
@@ -526,11 +539,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         (out / "recording.json").write_text(json.dumps(rec))
         print(f"recording: {out / 'recording.json'}", file=sys.stderr)
     runs = traces(rec)
-    params = fit(runs, a.iterations)
+    angle_max_cdeg = [g["params"].get("ANGLE_MAX") for g in rec.values()]
+    lean_max_deg = (angle_max_cdeg[0] / 100.0 if angle_max_cdeg[0] is not None
+                    else _START.lean_max_deg)
+    params = fit(runs, a.iterations, lean_max_deg)
     sims = simulate(params, runs)
     rms = {r.name: round(rms_m_s(s, r.vel), 3) for r, s in zip(runs, sims, strict=True)}
     fitted = [r for r in runs if r.kind in FIT_KINDS]
-    sim_rms = {r.name: round(rms_m_s(through_simulator(_START, r), r.vel), 3) for r in runs}
+    sim_rms = {r.name: round(rms_m_s(through_simulator(params, r), r.vel), 3) for r in runs}
     model = {k: round(float(v), 4) for k, v in dataclasses.asdict(params).items()}
     result = {
         "autopilot_params": {g: rec[g]["params"] for g in rec},

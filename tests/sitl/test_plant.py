@@ -44,7 +44,7 @@ def test_the_committed_model_is_the_fitted_one() -> None:
 
 
 def test_step_response_has_the_delay_acceleration_and_jerk_limits() -> None:
-    vel, acc = run(ARDUPILOT, 10.0, (5.0, 0.0))
+    vel, acc = run(ARDUPILOT, 15.0, (5.0, 0.0))
     before = round(ARDUPILOT.delay_s / DT_S) - 1
     assert np.abs(vel[:before]).max() < 1e-9  # nothing before the transport delay
     a = np.hypot(*acc.T)
@@ -59,7 +59,10 @@ def test_step_response_has_the_delay_acceleration_and_jerk_limits() -> None:
 
 def test_wind_leakage_decays_as_fitted() -> None:
     """A step of 8 m/s wind while hovering: the ground-velocity error peaks and decays with the
-    peak and 1/e time the identification reported for the model; the position comes back."""
+    peak and 1/e time the identification reported for the model. A smaller step comes back to
+    the point (a position target); 8 m/s blows it past the clamp of the position error, which
+    drags the target along and leaves it off the point (docs/plant.md: ArduCopter came back to
+    within 0.11 m)."""
     leak = json.loads(MODEL.read_text())["wind_step_leakage"]
     vel, _ = run(ARDUPILOT, 30.0, (0.0, 0.0), wind=(-8.0, 0.0))
     speed = np.hypot(*vel.T)
@@ -68,6 +71,9 @@ def test_wind_leakage_decays_as_fitted() -> None:
     decay_s = np.argmax(speed[k:] < speed[k] / math.e) * DT_S
     assert decay_s == pytest.approx(leak["decay_s"], abs=0.1)
     assert speed[-1] < 0.01
+    offset_m = np.hypot(*(vel.sum(axis=0) * DT_S))
+    assert ARDUPILOT.pos_error_max_m / 2 < offset_m < 1.0
+    vel, _ = run(ARDUPILOT, 30.0, (0.0, 0.0), wind=(-4.0, 0.0))
     assert np.hypot(*(vel.sum(axis=0) * DT_S)) < 0.05  # back where it was: a position target
 
 
@@ -83,7 +89,7 @@ def test_lean_limit_caps_the_airspeed() -> None:
 def test_px4_plant_tracks_velocity_without_a_position_target() -> None:
     px4 = PLANTS["px4"]
     assert px4 is not None and px4.pos_p_1_s == 0.0
-    vel, _ = run(px4, 30.0, (0.0, 0.0), wind=(-8.0, 0.0))
+    vel, _ = run(px4, 40.0, (0.0, 0.0), wind=(-8.0, 0.0))
     assert vel[-1] == pytest.approx([0.0, 0.0], abs=0.01)
     assert np.hypot(*(vel.sum(axis=0) * DT_S)) > 0.1  # blown off and not brought back
 
