@@ -12,7 +12,8 @@ identification on ArduCopter SITL and PX4's documented defaults):
 3. the target is integrated into a position target (``pos_p_1_s`` > 0; the error is clamped to
    ``pos_error_max_m``, the target dragged along beyond) and tracked by a PI velocity loop
    whose output, with the target acceleration as feed-forward, is the commanded acceleration,
-   limited by the tilt ``lean_max_deg``;
+   limited by the tilt ``lean_max_deg`` with its part across the velocity target kept first
+   (ArduPilot's ``limit_accel_xy``);
 4. the achieved acceleration follows it with the attitude loop's lag ``att_tau_s``; drag on the
    airspeed ``v - w`` (``drag_1_s`` linear plus ``drag_quad_1_m`` quadratic) is what the wind
    does to the vehicle, and with the tilt limit it sets the most airspeed it can hold.
@@ -98,6 +99,19 @@ def _limit(ops: _Ops, v: Vec, max_len: float) -> Vec:
     return v * ops.minimum(1.0, max_len / ops.maximum(abs(v), 1e-12))
 
 
+def _limit_cross_first(ops: _Ops, a: Vec, direction: Vec, max_len: float) -> Vec:
+    """a limited to max_len keeping its part across ``direction`` first (ArduPilot's
+    ``limit_accel_xy``: the cross-track acceleration is honoured, the along-track one gives
+    way); a plain length limit where there is no direction."""
+    n = abs(direction)
+    u = direction / ops.maximum(n, 1e-12)
+    rel = a * u.conjugate()  # (along, cross) as a complex number
+    cross = ops.minimum(ops.maximum(rel.imag, -max_len), max_len)
+    room = ops.sqrt(ops.maximum(max_len * max_len - cross * cross, 0.0))
+    along = ops.minimum(ops.maximum(rel.real, -room), room)
+    return ops.where(n > 1e-6, (along + 1j * cross) * u, _limit(ops, a, max_len))
+
+
 def _sqrt_controller(ops: _Ops, error: Vec, p: float, second_ord_lim: float) -> Vec:
     """ArduPilot's sqrt_controller on vectors: p * error near zero, sqrt(2 D |e|) beyond."""
     n = abs(error)
@@ -152,7 +166,8 @@ class ResponseState:
         vel_err = self.vel_t + p.pos_p_1_s * self.pos_err - self.vel
         lean = p.accel_lean_m_s2
         self.i_term = _limit(ops, self.i_term + p.vel_i_1_s2 * vel_err * dt_s, lean)
-        a_cmd = _limit(ops, self.accel_t + p.vel_p_1_s * vel_err + self.i_term, lean)
+        a_cmd = _limit_cross_first(ops, self.accel_t + p.vel_p_1_s * vel_err + self.i_term,
+                                   self.vel_t, lean)
         self.accel = self.accel + (a_cmd - self.accel) * (1.0 - math.exp(-dt_s / p.att_tau_s))
         self.vel = self.vel + (self.accel - p.drag_m_s2(self.vel - wind_m_s)) * dt_s
         return self.vel
@@ -160,10 +175,10 @@ class ResponseState:
 
 #: Identified on ArduCopter 4.7 SITL by tests/bench/ardupilot_sysid.py (docs/plant.md), in the
 #: full wind at 10 m (SIM_WIND_T 1); lean_max_deg is the read-back ANGLE_MAX, not fitted.
-ARDUPILOT = ResponseParams(delay_s=0.12, accel_max_m_s2=2.607, jerk_max_m_s3=6.4116,
-                           pos_p_1_s=0.3343, pos_error_max_m=0.4775, vel_p_1_s=2.1623,
-                           vel_i_1_s2=2.4031, att_tau_s=0.0012, drag_1_s=0.2356,
-                           drag_quad_1_m=0.0315, lean_max_deg=30.0)
+ARDUPILOT = ResponseParams(delay_s=0.12, accel_max_m_s2=2.5823, jerk_max_m_s3=6.1368,
+                           pos_p_1_s=0.3666, pos_error_max_m=0.477, vel_p_1_s=3.3834,
+                           vel_i_1_s2=2.6375, att_tau_s=0.0007, drag_1_s=0.2349,
+                           drag_quad_1_m=0.0317, lean_max_deg=30.0)
 #: PX4's documented multicopter defaults (docs/plant.md): MPC_ACC_HOR 3 m/s^2 and MPC_JERK_AUTO
 #: 4 m/s^3 shape the target, MPC_XY_VEL_P_ACC 1.8 and MPC_XY_VEL_I_ACC 0.4 the velocity loop,
 #: MPC_TILTMAX_AIR 45 deg; no position target (OFFBOARD velocity-only leaves the position
