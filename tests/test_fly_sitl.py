@@ -740,7 +740,10 @@ def test_a_landing_the_vehicle_never_detects_ends_in_a_forced_disarm(
 def test_a_vehicle_that_dies_is_reported_as_not_answering(
         tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]) -> None:
     (plan,) = load_fly_plans(_pond(tmp_path, 30, 20))
-    _, port = sim_factory("--fail", "0:0.1")
-    (r,) = _run(_fly(port, [plan], [FlySettings(position_rate_hz=RATE_HZ)]))
+    # Real time, so that its first heartbeat (t = 0) finds us listening before it dies at 0.3 s.
+    _, port = sim_factory("--fail", "0:0.3", speedup=1.0)
+    (r,) = _run(_fly(port, [plan], [FlySettings(position_rate_hz=RATE_HZ)], speedup=1.0))
     assert r.outcome == "link-lost", (r.outcome, r.message)
-    assert "stopped answering" in r.message and "crashed, rebooted" in r.message
+    # Dead while we set up its streams, or a moment later during the clock check.
+    assert ("stopped answering" in r.message and "crashed, rebooted" in r.message) or (
+        "went silent before take-off" in r.message and "nothing was armed" in r.message)
