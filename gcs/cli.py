@@ -775,6 +775,12 @@ def _cmd_fly(args: argparse.Namespace) -> int:
         plans = tuple(chosen)
     if not 2.0 <= args.rate_hz <= 50.0:
         raise InputError(f"--rate-hz {args.rate_hz:g} must be within 2..50 (target 20-50)")
+    if args.tilt_limit_deg is not None and not 5.0 <= args.tilt_limit_deg < 90.0:
+        raise InputError(
+            f"--tilt-limit-deg {args.tilt_limit_deg:g} must be within 5..90 (the vehicle's "
+            "ANGLE_MAX in degrees, e.g. 30 on ArduCopter); fix: give it, or leave it out to "
+            "read it from the vehicle"
+        )
     if not args.yes and _stdin_is_terminal() and not _confirm_flight(args, plans):
         sys.stderr.write("haucs: not flown: nothing was armed (answer y to fly, or pass --yes)\n")
         return 1

@@ -504,3 +504,15 @@ def test_fly_asks_before_arming_only_at_a_terminal(
         assert "arm and take off 1 vehicle? [y/N] " in err
     assert ("no HEARTBEAT" in err) is flown
     assert ("haucs: not flown: nothing was armed" in err) is not flown
+
+
+def test_fly_refuses_a_tilt_limit_that_cannot_be(tmp_path: Path,
+                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    farm = str(MISSIONS / "fl_fort_pierce_single_pond.geojson")
+    assert main(["plan", farm, "--out", str(tmp_path)]) == 0
+    capsys.readouterr()
+    assert main(["fly", str(tmp_path / "plan.json"), "--connect", "udpin:127.0.0.1:14550",
+                 "--tilt-limit-deg", "95", "--yes"]) == 2
+    err = capsys.readouterr().err
+    assert "--tilt-limit-deg 95 must be within 5..90" in err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
