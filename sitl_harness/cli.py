@@ -206,6 +206,8 @@ def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
     p.add_argument("--wind-e-m-s", default="0", help="mean wind towards east (m/s)")
     p.add_argument("--gust-m-s", default="0", help="gust intensity (std dev, m/s)")
     p.add_argument("--gust-tau-s", default="5", help="gust correlation time (s)")
+    p.add_argument("--turbulence-m-s", default="0",
+                   help="turbulence as ArduPilot SITL's SIM_WIND_TURB (m/s; docs/plant.md)")
     p.add_argument("--wind-step", action="append", default=[],
                    help="T_S:N_M_S,E_M_S: from sim time T_S (s since start) the mean wind is "
                         "(N, E) m/s, gusts on top; repeatable, in increasing time order")
@@ -292,7 +294,8 @@ def parse_settings(argv: Sequence[str],
         w0_n_m_s=_float("--wind-n-m-s", a.wind_n_m_s),
         w0_e_m_s=_float("--wind-e-m-s", a.wind_e_m_s),
         gust_sigma_m_s=_float("--gust-m-s", a.gust_m_s, lo=0.0),
-        gust_tau_s=_float("--gust-tau-s", a.gust_tau_s, lo=0.0, lo_open=True))
+        gust_tau_s=_float("--gust-tau-s", a.gust_tau_s, lo=0.0, lo_open=True),
+        turbulence_m_s=_float("--turbulence-m-s", a.turbulence_m_s, lo=0.0))
     limits = VehicleLimits(max_speed_m_s=_float("--max-speed-m-s", a.max_speed_m_s, lo=0.0,
                                                 lo_open=True),
                            gps_noise_m=_float("--gps-noise-m", a.gps_noise_m, lo=0.0))

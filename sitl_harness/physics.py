@@ -6,7 +6,9 @@ speed, climb/descent and acceleration limits. Gusts are a seeded first-order Gau
 per axis, discretised exactly (so their statistics do not depend on ``dt``). A scripted drift
 (``push``) displaces the vehicle by exactly D metres over a short time, on top of everything else.
 The mean wind can change mid-flight (``set_mean_wind``, for scripted ``WindStep`` events); the
-gusts carry on unchanged on top of it.
+gusts carry on unchanged on top of it. ``turbulence_m_s`` is ArduPilot SITL's SIM_WIND_TURB as
+SITL computes it (docs/plant.md, "Turbulence"): a fresh random direction every physics tick, so
+over one of our steps it is the mean of many independent vectors, white and small.
 With an autopilot's velocity response (``response``, `sitl_harness.plant`), the horizontal
 command is instead a ground-velocity target that the autopilot's own position controller tracks,
 rejecting the wind as that autopilot does (docs/plant.md); the vertical axis is unchanged.
@@ -46,19 +48,31 @@ def _require_finite(obj: object, *names: str) -> None:
             raise ValueError(f"{name}={getattr(obj, name)} must be a finite number")
 
 
+#: ArduPilot SITL's multicopter physics rate (Hz): its turbulence changes direction this often.
+SITL_PHYSICS_RATE_HZ = 1200.0
+#: SITL's turbulence speed is an IIR filter (coefficient 0.98) of N(0, 10 * SIM_WIND_TURB)
+#: samples weighted 0.02: stationary variance (0.2 T)^2 / (1 - 0.98^2) = this times T^2.
+_SITL_TURB_VARIANCE_PER_T2 = 0.04 / (1.0 - 0.98**2)
+
+
 @dataclass(frozen=True, slots=True)
 class WindSettings:
-    """Mean wind (towards north/east, m/s) plus Gauss-Markov gusts (std dev, correlation time)."""
+    """Mean wind (towards north/east, m/s), Gauss-Markov gusts (std dev, correlation time) and
+    ArduPilot SITL's turbulence (its SIM_WIND_TURB, m/s)."""
 
     w0_n_m_s: float = 0.0
     w0_e_m_s: float = 0.0
     gust_sigma_m_s: float = 0.0
     gust_tau_s: float = 5.0
+    turbulence_m_s: float = 0.0
 
     def __post_init__(self) -> None:
-        _require_finite(self, "w0_n_m_s", "w0_e_m_s", "gust_sigma_m_s", "gust_tau_s")
+        _require_finite(self, "w0_n_m_s", "w0_e_m_s", "gust_sigma_m_s", "gust_tau_s",
+                        "turbulence_m_s")
         if self.gust_sigma_m_s < 0:
             raise ValueError(f"gust_sigma_m_s={self.gust_sigma_m_s} must be >= 0")
+        if self.turbulence_m_s < 0:
+            raise ValueError(f"turbulence_m_s={self.turbulence_m_s} must be >= 0")
         if self.gust_tau_s <= 0:
             raise ValueError(f"gust_tau_s={self.gust_tau_s} must be > 0")
 
@@ -186,6 +200,8 @@ class Kinematics:
         "_push_left_m",
         "_push_speed_m_s",
         "_response_state",
+        "_turb_n_e",
+        "_turb_rng",
         "down_m",
         "east_m",
         "limits",
@@ -209,6 +225,9 @@ class Kinematics:
         self._gust_n = GaussMarkov(wind.gust_sigma_m_s, wind.gust_tau_s, rng)
         self._gust_e = GaussMarkov(wind.gust_sigma_m_s, wind.gust_tau_s, rng)
         self._noise_rng = random.Random(rng.random())
+        # Drawn only when used, so without turbulence a seed's gusts and noise stay the same.
+        self._turb_rng = random.Random(rng.random()) if wind.turbulence_m_s > 0 else None
+        self._turb_n_e = (0.0, 0.0)
         self.north_m = north_m
         self.east_m = east_m
         self.down_m = 0.0
@@ -227,8 +246,9 @@ class Kinematics:
         return -self.down_m
 
     def wind_n_e(self) -> tuple[float, float]:
-        """Current total wind W = w0 + gust (m/s, towards north/east)."""
-        return (self.wind.w0_n_m_s + self._gust_n.value, self.wind.w0_e_m_s + self._gust_e.value)
+        """Current total wind W = w0 + gust + turbulence (m/s, towards north/east)."""
+        return (self.wind.w0_n_m_s + self._gust_n.value + self._turb_n_e[0],
+                self.wind.w0_e_m_s + self._gust_e.value + self._turb_n_e[1])
 
     def set_mean_wind(self, w0_n_m_s: float, w0_e_m_s: float) -> None:
         """From now on the mean wind is (w0_n_m_s, w0_e_m_s) m/s; the gusts are unchanged."""
@@ -271,6 +291,7 @@ class Kinematics:
         # Gusts evolve always so one seed gives one wind history whatever the vehicle does.
         self._gust_n.step(dt_s)
         self._gust_e.step(dt_s)
+        self._step_turbulence(dt_s)
         if self.on_ground and (not motors_on or cmd_vd_m_s >= -0.05):
             self.vn_m_s = self.ve_m_s = self.vd_m_s = 0.0
             return
@@ -316,6 +337,17 @@ class Kinematics:
             self.on_ground = True
             self._response_state = None
             self.vn_m_s = self.ve_m_s = self.vd_m_s = 0.0
+
+    def _step_turbulence(self, dt_s: float) -> None:
+        """SITL's turbulence averaged over this step: the mean of ``SITL_PHYSICS_RATE_HZ * dt_s``
+        vectors of independent random directions, per axis N(0, var T^2 / (2 n)); none on the
+        ground (as in SITL)."""
+        if self._turb_rng is None or self.on_ground:
+            self._turb_n_e = (0.0, 0.0)
+            return
+        n = max(1.0, SITL_PHYSICS_RATE_HZ * dt_s)
+        sd = self.wind.turbulence_m_s * math.sqrt(_SITL_TURB_VARIANCE_PER_T2 / (2.0 * n))
+        self._turb_n_e = (self._turb_rng.gauss(0.0, sd), self._turb_rng.gauss(0.0, sd))
 
     def _kinematic_step(self, dt_s: float, alpha: float, cmd_vn_m_s: float,
                         cmd_ve_m_s: float) -> None:

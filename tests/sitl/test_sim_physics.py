@@ -178,3 +178,28 @@ def test_scripted_drift_happens_at_its_mission_item(flavour: str) -> None:
     assert g.advance_until(lambda: any(m.seq == base + 5
                                        for m in g.of_type("MISSION_ITEM_REACHED")), 120)
     assert abs(k.east_m) < 2.0
+
+
+def test_turbulence_is_sitls_averaged_over_the_step() -> None:
+    # SIM_WIND_TURB 2: 1.005 * 2 m/s of speed towards a fresh direction at 1200 Hz; over a
+    # 0.02 s step the mean of 24 such vectors, per axis 2 * sqrt(1.0101 / 48) = 0.29 m/s.
+    k = airborne(WindSettings(w0_n_m_s=5.0, turbulence_m_s=2.0), seed=3)
+    diffs = []
+    for _ in range(20_000):
+        k.step(0.02, 0.0, 0.0, 0.0, motors_on=True)
+        wn, we = k.wind_n_e()
+        diffs += [wn - 5.0, we]
+    sd = 2.0 * math.sqrt(0.04 / (1 - 0.98**2) / (2 * 1200 * 0.02))
+    mean = sum(diffs) / len(diffs)
+    assert abs(mean) < 5 * sd / math.sqrt(len(diffs))
+    assert math.sqrt(sum(d * d for d in diffs) / len(diffs)) == pytest.approx(sd, rel=0.03)
+    # White: one step says nothing about the next.
+    lag1 = sum(x * y for x, y in zip(diffs[0::2], diffs[2::2], strict=False)) / (len(diffs) / 2)
+    assert abs(lag1) < 0.05 * sd * sd
+
+
+def test_no_turbulence_on_the_ground() -> None:
+    k = Kinematics(VehicleLimits(), WindSettings(turbulence_m_s=3.0), random.Random(1))
+    for _ in range(100):
+        k.step(0.02, 0.0, 0.0, 0.0, motors_on=False)
+        assert k.wind_n_e() == (0.0, 0.0)
