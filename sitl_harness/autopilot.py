@@ -45,6 +45,7 @@ from typing import Any, ClassVar, Protocol
 from pymavlink.dialects.v20 import common as mavlink2
 
 from sitl_harness.physics import DriftEvent, Kinematics, LocalTangentPlane
+from sitl_harness.wpnav import LegFollower, corner_speed_m_s
 
 _G_M_S2 = 9.80665
 
@@ -272,6 +273,7 @@ class _ItemRun:
     phase: str = "start"
     target: tuple[float, float, float] | None = None  # north, east, alt (m)
     reached_at_s: float | None = None
+    leg: bool = False  # flown with the LegFollower (an autopilot plant's line following)
 
 
 @dataclass(slots=True)
@@ -337,6 +339,11 @@ class Autopilot:
         self._mission_complete = False
         self._mission_started = False
         self._drift_fired: set[int] = set()
+        # With an autopilot's plant, AUTO follows the line between way-points (sitl_harness.wpnav).
+        self._legs = (LegFollower(settings.position_gain_1_s)
+                      if kinematics.response is not None else None)
+        self._leg_end: tuple[float, float] | None = None  # where the last leg ended (m)
+        self._dt_s = 0.0
         # Streams.
         # ArduCopter streams nothing but HEARTBEAT to a new GCS until asked (its SITL, measured:
         # SET_MESSAGE_INTERVAL or REQUEST_DATA_STREAM); PX4 starts its link's default streams.
@@ -835,8 +842,10 @@ class Autopilot:
         # Keep absurd (but CRC-valid) altitudes from flying the vehicle out of int32 telemetry.
         return (n, e, min(max(rel, 0.0), _MAX_ALT_M))
 
-    def _start_item(self, seq: int) -> None:
+    def _start_item(self, seq: int, *, continuing: bool = False) -> None:
         items = self.store.items(0)
+        if not continuing:  # a new start: the next leg begins where the vehicle is
+            self._leg_end = None
         if not self._px4 and seq == 0:
             seq = 1
         self.mission_current = seq
@@ -870,7 +879,7 @@ class Autopilot:
         self._send(M.MAVLink_mission_item_reached_message(seq))
 
     def _advance(self) -> None:
-        self._start_item(self._run.seq + 1)
+        self._start_item(self._run.seq + 1, continuing=True)
 
     def _mission_step(self) -> tuple[float, float, float] | None:
         """Progress the current item; returns the target (north, east, alt) to fly to."""
@@ -932,19 +941,51 @@ class Autopilot:
         radius = (float(item.param2) if cmd == M.MAV_CMD_NAV_WAYPOINT
                   and math.isfinite(item.param2) and item.param2 > 0
                   else self.settings.acceptance_radius_m)
-        if run.reached_at_s is None and dist <= radius and abs(k.alt_m - talt) < 1.0:
+        hold_s = float(item.param1) if cmd in (M.MAV_CMD_NAV_WAYPOINT,
+                                               M.MAV_CMD_NAV_LOITER_TIME) else 0.0
+        if not math.isfinite(hold_s) or hold_s < 0:
+            hold_s = 0.0
+        if self._legs is not None and not run.leg and run.reached_at_s is None:
+            self._start_leg(run, (tn, te), stops=hold_s > 0 or cmd == M.MAV_CMD_NAV_LOITER_UNLIM)
+        if run.leg:
+            legs = self._legs
+            assert legs is not None
+            at = legs.target_at_end and (legs.goes_straight_on or dist <= radius)
+        else:
+            at = dist <= radius
+        if run.reached_at_s is None and at and abs(k.alt_m - talt) < 1.0:
             run.reached_at_s = self.now_s
+            self._leg_end = (tn, te)
             self._item_reached(run.seq)
         if run.reached_at_s is not None:
             if cmd == M.MAV_CMD_NAV_LOITER_UNLIM:
                 return (tn, te, talt)
-            hold_s = float(item.param1) if cmd in (M.MAV_CMD_NAV_WAYPOINT,
-                                                   M.MAV_CMD_NAV_LOITER_TIME) else 0.0
-            if not math.isfinite(hold_s) or hold_s < 0:
-                hold_s = 0.0
             if self.now_s - run.reached_at_s >= hold_s:
                 self._advance()
         return (tn, te, talt)
+
+    def _start_leg(self, run: _ItemRun, dest: tuple[float, float], *, stops: bool) -> None:
+        """Start the line from the last leg's end (or from here) to ``dest``."""
+        legs = self._legs
+        assert legs is not None
+        k = self.kin
+        origin = self._leg_end if self._leg_end is not None else (k.north_m, k.east_m)
+        after = None if stops else self._next_leg_end(run.seq)
+        legs.start(origin, dest, corner_speed_m_s(origin, dest, after, self.cruise_speed_m_s),
+                   from_rest=self._leg_end is None or not legs.goes_straight_on)
+        run.leg = True
+
+    def _next_leg_end(self, seq: int) -> tuple[float, float] | None:
+        """Where the way-point after item ``seq`` is (m), if a line to it follows."""
+        for item in self.store.items(0)[seq + 1:]:
+            cmd = int(item.command)
+            if cmd in (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_SPLINE_WAYPOINT,
+                       M.MAV_CMD_NAV_LOITER_TIME, M.MAV_CMD_NAV_LOITER_UNLIM):
+                n, e, _ = self._item_target(item)
+                return (n, e)
+            if cmd in _FLOWN_NAV:
+                return None  # a landing, take-off or return: the line stops here
+        return None
 
     def _passive_drift_check(self) -> None:
         """Fire drift events by proximity when the mission is flown from outside (offboard)."""
@@ -1057,6 +1098,11 @@ class Autopilot:
             if k.alt_m < 2.0 and alt > k.alt_m + 1.0:
                 # Climb out vertically before heading off (PX4 takes off to a safe height).
                 return self._goto(k.north_m, k.east_m, alt, speed=self.cruise_speed_m_s)
+            if self._run.leg and self._run.reached_at_s is None and self._legs is not None:
+                gn, ge, _ = k.ground_velocity()
+                vn, ve = self._legs.step(self._dt_s, (k.north_m, k.east_m), (gn, ge),
+                                         self.cruise_speed_m_s)
+                return (vn, ve, -self.settings.position_gain_1_s * (alt - k.alt_m))
             return self._goto(n, e, alt, speed=self.cruise_speed_m_s)
         if mode == Mode.OFFBOARD:
             self._passive_drift_check()
@@ -1094,6 +1140,7 @@ class Autopilot:
     def step(self, now_s: float, dt_s: float) -> None:
         """Advance the vehicle to now_s (one physics step of dt_s) and emit due telemetry."""
         self.now_s = now_s
+        self._dt_s = dt_s
         self.store.tick(now_s)
         self._failsafes()
         cmd = self._guidance()

@@ -238,7 +238,10 @@ def test_the_simulated_autopilot_flies_a_hover_sampling_mission_as_planned(
     """The mission items, uploaded to the simulator's autopilot and flown in its own mission
     mode: every sample point is held at sample_alt_m for the dwell, and the flight takes about
     the estimated round time (the simulator accelerates, brakes and accepts a way-point within
-    its radius; the estimate does none of that)."""
+    its radius; the estimate does none of that). ArduCopter's AUTO (the simulator's follows
+    AC_WPNav, docs/plant.md) stops at every sample point within WPNAV_JERK 1 m/s^3, which the
+    estimate does not count: 17 % longer here; ArduCopter SITL itself flew this mission in 264 s
+    of flight time against the estimate's 181 s (docs/battery.md)."""
     home = (27.535, -80.352)  # the simulator's home
     d_lon, d_lat = 1 / 98_700.0, 1 / 110_850.0  # degrees per metre, about
     ponds = [
@@ -288,4 +291,7 @@ def test_the_simulated_autopilot_flies_a_hover_sampling_mission_as_planned(
     assert {i.seq for i in items if i.kind == "sample"} <= reached
     assert all(t >= params.dwell_s for t in held_s), held_s
     flown_s = times["down"] - times["up"]
-    assert flown_s == pytest.approx(aup.duration_s, rel=0.10)
+    if flavour == "px4":
+        assert flown_s == pytest.approx(aup.duration_s, rel=0.10)
+    else:
+        assert aup.duration_s < flown_s < 1.3 * aup.duration_s
