@@ -23,10 +23,14 @@ ends of that leg and only while the lines are flown (from the first way-point to
 
 ``--on sim`` flies the same cases on our simulator (``python -m sitl_harness --flavour
 ardupilot``: the identified ArduCopter plant, docs/plant.md) instead, two vehicles per case, the
-wind the same vector and SIM_WIND_TURB 2 as gusts of 2 m/s (std dev, 2 s correlation).
+wind the same vector and SIM_WIND_TURB as ``--turbulence-m-s`` (SITL's own turbulence model). One
+more case there has gusts that SITL cannot make:
+
+- ``gusts`` (simulator only): 8 m/s towards north-east, along the lines, with Gauss-Markov gusts
+  of 2 m/s per axis (std dev, 5 s correlation: ``haucs sim --gust-m-s 2``).
 
 Run: ``python tests/bench/ardupilot_track_bench.py [--on ardupilot|sim] [--cases still,cross]
-[--speedup 4]`` (about 2-3 min of wall time per case at speed-up 4 on 2 cores).
+[--speedup 4] [--seed 7]`` (about 2-3 min of wall time per case at speed-up 4 on 2 cores).
 """
 
 from __future__ import annotations
@@ -43,14 +47,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from gcs.control import Vec2
-from gcs.fly import FlightResult, FlySettings, fly_fleet, load_fly_plans
-from gcs.lean import LeanSettings
-from gcs.link import MavlinkLink
-from gcs.report import flight_metrics
-from tests.sitl.sim_process import SimProcess, free_udp_port
-from tests.support.ponds import plan_farm, rotated_ring
-from tests.support.sitl import Sitl, launch
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT))
+
+from gcs.control import Vec2  # noqa: E402
+from gcs.fly import FlightResult, FlySettings, fly_fleet, load_fly_plans  # noqa: E402
+from gcs.lean import LeanSettings  # noqa: E402
+from gcs.link import MavlinkLink  # noqa: E402
+from gcs.report import flight_metrics  # noqa: E402
+from tests.sitl.sim_process import SimProcess, free_udp_port  # noqa: E402
+from tests.support.ponds import plan_farm, rotated_ring  # noqa: E402
+from tests.support.sitl import Sitl, launch  # noqa: E402
 
 HOME = (27.535, -80.352)
 POND_CENTRE = (27.5356, -80.3514)  # about 90 m north-east of home
@@ -64,7 +71,9 @@ WALL_LIMIT_S = 900.0
 class Case:
     name: str
     from_rel_deg: float | None  # where the wind blows from, relative to the lines; None: still
-    turbulence: float = 0.0
+    turbulence: float = 0.0  # SIM_WIND_TURB (m/s)
+    gust_m_s: float = 0.0  # Gauss-Markov gusts, std dev per axis; only our simulator has them
+    gust_tau_s: float = 5.0
 
     def sim_args(self, lines_azimuth_deg: float) -> list[str]:
         """The same wind for our simulator (a vector towards north/east, gusts)."""
@@ -74,7 +83,9 @@ class Case:
         args = ["--wind-n-m-s", f"{WIND_M_S * math.cos(towards):.3f}",
                 "--wind-e-m-s", f"{WIND_M_S * math.sin(towards):.3f}"]
         if self.turbulence:
-            args += ["--gust-m-s", f"{self.turbulence:g}", "--gust-tau-s", "2"]
+            args += ["--turbulence-m-s", f"{self.turbulence:g}"]
+        if self.gust_m_s:
+            args += ["--gust-m-s", f"{self.gust_m_s:g}", "--gust-tau-s", f"{self.gust_tau_s:g}"]
         return args
 
     def params(self, lines_azimuth_deg: float) -> dict[str, float]:
@@ -88,7 +99,9 @@ class Case:
 
 
 CASES = {c.name: c for c in (Case("still", None), Case("cross", 90.0),
-                             Case("oblique_turb", 45.0, 2.0), Case("along", 0.0))}
+                             Case("oblique_turb", 45.0, 2.0), Case("along", 0.0),
+                             Case("gusts", 180.0, gust_m_s=2.0))}
+SIM_ONLY = ("gusts",)
 
 
 def _segment_distance_m(p: Vec2, a: Vec2, b: Vec2) -> tuple[float, float, float]:
@@ -154,7 +167,7 @@ def _lines_azimuth_deg(plan: Path) -> float:
 
 
 async def run_case(case: Case, work: Path, speedup: float, smc: FlySettings,
-                   on: str) -> dict[str, Any]:
+                   on: str, seed: int = 7) -> dict[str, Any]:
     with contextlib.redirect_stdout(sys.stderr):  # `haucs plan`'s summary is not the JSON
         plan = plan_farm(work, "pond",
                          [rotated_ring(*POND_CENTRE, LENGTH_M, WIDTH_M, AZIMUTH_DEG)], HOME,
@@ -179,7 +192,7 @@ async def run_case(case: Case, work: Path, speedup: float, smc: FlySettings,
                 port = free_udp_port()
                 sim = SimProcess("--home", f"{HOME[0]},{HOME[1]}", "--flavour", "ardupilot",
                                  "--gcs", f"udpout:127.0.0.1:{port}", "--speedup",
-                                 f"{speedup:g}", "--listen-base", "0", "--seed", "7", *wind,
+                                 f"{speedup:g}", "--listen-base", "0", "--seed", str(seed), *wind,
                                  cwd=work)
                 stack.callback(sim.stop)
                 urls.append(f"udpin:127.0.0.1:{port}")
@@ -199,27 +212,36 @@ async def run_case(case: Case, work: Path, speedup: float, smc: FlySettings,
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--cases", default=",".join(CASES),
-                    help=f"comma-separated, of {', '.join(CASES)}")
+    ap.add_argument("--cases", default=None,
+                    help=f"comma-separated, of {', '.join(CASES)} (default: all that the "
+                    "chosen vehicle can fly)")
     ap.add_argument("--on", choices=("ardupilot", "sim"), default="ardupilot",
                     help="ArduCopter SITL, or our simulator with its identified plant")
     ap.add_argument("--speedup", type=float, default=4.0)
+    ap.add_argument("--seed", type=int, default=7,
+                    help="our simulator's seed (gusts), the same for both vehicles")
     ap.add_argument("--lean-margin-deg", type=float, default=LeanSettings().margin_deg,
                     help="the lean governor's margin below the tilt limit")
     a = ap.parse_args(argv)
     smc = FlySettings(controller="smc", lean=LeanSettings(margin_deg=a.lean_margin_deg))
-    names = [n for n in a.cases.split(",") if n]
+    names = ([n for n in a.cases.split(",") if n] if a.cases is not None
+             else [n for n in CASES if a.on == "sim" or n not in SIM_ONLY])
     unknown = [n for n in names if n not in CASES]
     if unknown:
         print(f"ardupilot_track_bench: --cases {','.join(unknown)} unknown; choose from "
               f"{', '.join(CASES)}", file=sys.stderr)
         return 2
-    result: dict[str, Any] = {"on": a.on, "speedup": a.speedup,
+    sim_only = [n for n in names if n in SIM_ONLY and a.on != "sim"]
+    if sim_only:
+        print(f"ardupilot_track_bench: --cases {','.join(sim_only)} needs --on sim (ArduCopter "
+              "SITL has no correlated gusts)", file=sys.stderr)
+        return 2
+    result: dict[str, Any] = {"on": a.on, "speedup": a.speedup, "seed": a.seed,
                               "lean_margin_deg": a.lean_margin_deg, "cases": {}}
     with tempfile.TemporaryDirectory(prefix="haucs-track-bench-") as tmp:
         for n in names:
             result["cases"][n] = asyncio.run(run_case(CASES[n], Path(tmp) / n, a.speedup, smc,
-                                                        a.on))
+                                                        a.on, a.seed))
             print(json.dumps({n: result["cases"][n]}), file=sys.stderr)
     print(json.dumps(result, indent=1))
     return 0
