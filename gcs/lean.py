@@ -10,11 +10,14 @@ as far as the tilt says, and the tilt left over is the controller's authority ac
 
 How: the tilt ``acos(cos roll cos pitch)`` from ATTITUDE is low-passed (``filter_tau_s``). Each
 step the cap falls at ``slow_gain_m_s_per_rad_s`` times the excess over ``limit - margin`` and
-otherwise rises at ``recover_m_s2`` (slowly: accelerating itself costs tilt, about 6 deg per
-m/s^2, so a fast recovery would cycle against the limit). A back-and-forth pattern flies its
-lines in two directions; the cap each direction ended with is remembered and taken up again
-when the path turns back to within ``same_heading_deg`` of it, so a line does not start by
-running into the limit again; a direction not yet flown starts at cruise.
+otherwise rises, at ``recover_per_rad_s2`` times the tilt left below it, within
+``recover_m_s2`` .. ``recover_max_m_s2``. Accelerating itself costs tilt, about 6 deg per m/s^2,
+so the rise spends at most half of the tilt left (it would cycle against the limit otherwise),
+and in a lull between gusts, with the tilt well below the limit, the pace comes back at once
+instead of over tens of seconds. A back-and-forth pattern flies its lines in two directions;
+the cap each direction ended with is remembered and taken up again when the path turns back to
+within ``same_heading_deg`` of it, so a line does not start by running into the limit again; a
+direction not yet flown starts at cruise.
 """
 
 from __future__ import annotations
@@ -37,13 +40,15 @@ class LeanSettings:
     margin_deg: float = 2.0  # tilt left below the limit for holding the line
     filter_tau_s: float = 0.5  # low-pass of the measured tilt
     slow_gain_m_s_per_rad_s: float = 20.0  # 1 deg over: the cap falls at 0.35 m/s per s
-    recover_m_s2: float = 0.1  # the cap's rise while below the target (0.6 deg of tilt)
+    recover_m_s2: float = 0.1  # the cap's slowest rise while below the target (0.6 deg of tilt)
+    recover_per_rad_s2: float = 5.0  # its rise per radian below: half the tilt left (6 deg/m/s^2)
+    recover_max_m_s2: float = 0.5  # and its fastest (3 deg of tilt)
     floor_m_s: float = 0.5  # never slower than this
     same_heading_deg: float = 30.0  # a leg this close in direction takes up the cap of the last
 
     def __post_init__(self) -> None:
         for name in ("margin_deg", "filter_tau_s", "slow_gain_m_s_per_rad_s", "recover_m_s2",
-                     "floor_m_s", "same_heading_deg"):
+                     "recover_per_rad_s2", "recover_max_m_s2", "floor_m_s", "same_heading_deg"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise InputError(f"LeanSettings: {name}={value!r} must be a finite number > 0")
@@ -109,7 +114,8 @@ class LeanGovernor:
         if excess > 0:
             self._cap_m_s -= s.slow_gain_m_s_per_rad_s * excess * dt_s
         else:
-            self._cap_m_s += s.recover_m_s2 * dt_s
+            rate = min(max(s.recover_per_rad_s2 * -excess, s.recover_m_s2), s.recover_max_m_s2)
+            self._cap_m_s += rate * dt_s
         self._cap_m_s = min(max(self._cap_m_s, s.floor_m_s), self.cruise_m_s)
         return self._cap_m_s
 

@@ -56,14 +56,18 @@ def test_above_the_target_the_cap_falls_at_the_gain_and_stops_at_the_floor() -> 
     assert cap == s.floor_m_s
 
 
-def test_the_cap_recovers_slowly_once_the_tilt_is_below_the_target() -> None:
+def test_the_cap_comes_back_fast_far_below_the_target_and_slowly_near_it() -> None:
     s = LeanSettings()
     g = LeanGovernor(30.0, 5.0, s)
     low, t = _hold_tilt(g, 31.0, 5.0, EAST)
     assert low < 4.0
-    up, _ = _hold_tilt(g, 20.0, 5.0, EAST, t0_s=t)
-    # after the filter has let go (~1 s), 0.1 m/s per s
-    assert 0.3 * s.recover_m_s2 < (up - low) / 5.0 <= s.recover_m_s2 + 1e-9
+    # 8 deg below the 28 deg target: half of it would allow 0.7 m/s^2; at most 0.5
+    up, t = _hold_tilt(g, 20.0, 3.0, EAST, t0_s=t)
+    assert 0.6 * s.recover_max_m_s2 < (up - low) / 3.0 <= s.recover_max_m_s2 + 1e-9
+    low, t = _hold_tilt(g, 31.0, 5.0, EAST, t0_s=t)
+    # 0.5 deg below it: the slowest rise, 0.1 m/s per s (the filter first lets go of 31 deg)
+    up, _ = _hold_tilt(g, 27.5, 5.0, EAST, t0_s=t)
+    assert 0.0 < (up - low) / 5.0 <= s.recover_m_s2 + 1e-9
 
 
 def test_each_direction_keeps_its_own_cap_and_a_straight_on_leg_keeps_the_current_one() -> None:
@@ -95,7 +99,8 @@ def test_one_spike_of_tilt_is_filtered() -> None:
 
 
 @pytest.mark.parametrize("kwargs", [{"margin_deg": 0.0}, {"recover_m_s2": -1.0},
-                                    {"filter_tau_s": math.nan}, {"floor_m_s": math.inf}])
+                                    {"filter_tau_s": math.nan}, {"floor_m_s": math.inf},
+                                    {"recover_max_m_s2": 0.0}])
 def test_bad_settings_are_refused_by_name(kwargs: dict[str, float]) -> None:
     with pytest.raises(InputError, match=next(iter(kwargs))):
         LeanSettings(**kwargs)
