@@ -59,7 +59,8 @@ acceleration ``accel_m_s2``, stopping at every main way-point (the corners of a 
 limited so the air speed needed to follow it, ``|pd_dot - W0hat|``, leaves ``v_reserve_m_s`` below
 ``v_max`` (into wind it slows instead of running away); it slows to a creep when the vehicle is
 far from it (a gust blew it off: the paper's Fig. 7-8) and holds at each way-point until the
-vehicle comes within the acceptance radius, or a hold timeout marks it missed. Way-points are
+vehicle comes within the acceptance radius, or it has held ``hold_timeout_s`` without the
+vehicle coming ``hold_progress_m`` closer, which marks it missed. Way-points are
 resolved strictly in order, so none is skipped silently.
 
 Time is passed in (the vehicle's own timestamps); the integration step is clamped to
@@ -226,8 +227,10 @@ class ReferenceSettings:
     # Never a full stop mid-leg: a controller with a standing error (no wind estimate) would
     # wait forever; 10 % of the pace still gives a blown-off vehicle time to come back.
     creep_fraction: float = 0.1
-    # Longest hold at a way-point the vehicle does not reach before it is marked missed.
+    # Longest hold at a way-point the vehicle does not reach, nor come hold_progress_m closer
+    # to, before it is marked missed (a gust that blows it back for a while is waited out).
     hold_timeout_s: float = 15.0
+    hold_progress_m: float = 0.5
 
     def __post_init__(self) -> None:
         owner = "ReferenceSettings"
@@ -238,6 +241,7 @@ class ReferenceSettings:
             "slow_error_m",
             "stop_error_m",
             "hold_timeout_s",
+            "hold_progress_m",
         ):
             _finite_positive(owner, name, getattr(self, name))
         if self.stop_error_m <= self.slow_error_m:
@@ -444,8 +448,10 @@ class ControlState:
     ref_arc_m: float  # arc length of p_d along the path
     ref_speed_m_s: float  # pace of p_d over the last interval
     next_index: int  # first way-point not yet resolved (== len(points) when finished)
-    hold_since_s: float | None  # when the reference started holding at next_index
+    hold_since_s: float | None  # since when the reference holds at next_index, no progress
     events: tuple[WaypointEvent, ...]  # resolved way-points, in order
+    # The vehicle's closest approach to next_index while held (m); None when not holding.
+    hold_closest_m: float | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -534,20 +540,22 @@ class PathController:
         events = state.events
         resolved: list[WaypointEvent] = []
         hold_since = state.hold_since_s
+        closest = state.hold_closest_m
         while nxt < n_pts:
             wp = path.points_n_e_m[nxt]
             if math.hypot(pn - wp[0], pe - wp[1]) <= ref.acceptance_m:
                 resolved.append(WaypointEvent(nxt, path.kinds[nxt], t_s, True))
             elif arc >= path.arc_m[nxt]:
-                if hold_since is None:
-                    hold_since = t_s
+                dist = math.hypot(pn - wp[0], pe - wp[1])
+                if hold_since is None or closest is None or dist < closest - ref.hold_progress_m:
+                    hold_since, closest = t_s, dist  # (re)start the clock: it came closer
                 if t_s - hold_since <= ref.hold_timeout_s:
                     break
                 resolved.append(WaypointEvent(nxt, path.kinds[nxt], t_s, False))
             else:
                 break
             nxt += 1
-            hold_since = None
+            hold_since = closest = None
         if resolved:
             events = events + tuple(resolved)
         holding = nxt < n_pts and arc >= path.arc_m[nxt]
@@ -625,6 +633,7 @@ class PathController:
             ref_speed_m_s=speed,
             next_index=nxt,
             hold_since_s=hold_since if holding else None,
+            hold_closest_m=closest if holding else None,
             events=events,
         )
         diag = StepDiagnostics(

@@ -491,6 +491,24 @@ def test_unreached_waypoint_is_held_then_marked_missed_in_order() -> None:
     assert any(holds)
 
 
+def test_a_vehicle_still_coming_closer_is_waited_for() -> None:
+    # Blown back by a gust, then coming on at 0.2 m/s: the 3 s hold timeout counts only the
+    # time without 0.5 m of progress, so the way-point is reached, not missed.
+    path = ReferencePath.build([(0.0, 0.0), (0.0, 20.0), (0.0, 40.0)])
+    ref = ReferenceSettings(hold_timeout_s=3.0)
+    ctrl = PathController(path, reference=ref)
+    state = ControlState(None, (0.0, 0.0), 20.0, 0.0, 1, None, ())  # held at way-point 1
+    for k in range(200):  # 20 s, from 4 m short of it (beyond the 2 m acceptance)
+        _, state, _ = ctrl.step(k * 0.1, (0.0, 16.0 + 0.02 * k), state)
+    assert [(e.index, e.reached) for e in state.events] == [(1, True)]
+    # standing still 4 m short instead: missed after the timeout
+    state = ControlState(None, (0.0, 0.0), 20.0, 0.0, 1, None, ())
+    for k in range(50):
+        _, state, _ = ctrl.step(k * 0.1, (0.0, 16.0), state)
+    assert [(e.index, e.reached) for e in state.events] == [(1, False)]
+    assert state.events[0].t_s > ref.hold_timeout_s
+
+
 def test_reference_slows_into_a_headwind_and_keeps_cruise_downwind() -> None:
     path = ReferencePath.build([(0.0, 0.0), (0.0, 400.0)])  # east
     for w_e, expect in ((-8.0, 1.0), (8.0, 5.0), (0.0, 5.0)):
