@@ -543,10 +543,10 @@ class PathController:
         closest = state.hold_closest_m
         while nxt < n_pts:
             wp = path.points_n_e_m[nxt]
-            if math.hypot(pn - wp[0], pe - wp[1]) <= ref.acceptance_m:
+            dist = math.hypot(pn - wp[0], pe - wp[1])
+            if dist <= ref.acceptance_m:
                 resolved.append(WaypointEvent(nxt, path.kinds[nxt], t_s, True))
             elif arc >= path.arc_m[nxt]:
-                dist = math.hypot(pn - wp[0], pe - wp[1])
                 if hold_since is None or closest is None or dist < closest - ref.hold_progress_m:
                     hold_since, closest = t_s, dist  # (re)start the clock: it came closer
                 if t_s - hold_since <= ref.hold_timeout_s:

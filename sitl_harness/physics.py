@@ -225,8 +225,10 @@ class Kinematics:
         self._gust_n = GaussMarkov(wind.gust_sigma_m_s, wind.gust_tau_s, rng)
         self._gust_e = GaussMarkov(wind.gust_sigma_m_s, wind.gust_tau_s, rng)
         self._noise_rng = random.Random(rng.random())
-        # Drawn only when used, so without turbulence a seed's gusts and noise stay the same.
-        self._turb_rng = random.Random(rng.random()) if wind.turbulence_m_s > 0 else None
+        # Seeded from the noise generator, not the gusts' one, so a seed gives the same gusts
+        # with or without turbulence.
+        self._turb_rng = (random.Random(self._noise_rng.random()) if wind.turbulence_m_s > 0
+                          else None)
         self._turb_n_e = (0.0, 0.0)
         self.north_m = north_m
         self.east_m = east_m

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import random
 
@@ -180,15 +181,20 @@ def test_scripted_drift_happens_at_its_mission_item(flavour: str) -> None:
     assert abs(k.east_m) < 2.0
 
 
-def test_turbulence_is_sitls_averaged_over_the_step() -> None:
+def test_turbulence_is_sitls_averaged_over_the_step_and_leaves_the_gusts_alone() -> None:
     # SIM_WIND_TURB 2: 1.005 * 2 m/s of speed towards a fresh direction at 1200 Hz; over a
     # 0.02 s step the mean of 24 such vectors, per axis 2 * sqrt(1.0101 / 48) = 0.29 m/s.
-    k = airborne(WindSettings(w0_n_m_s=5.0, turbulence_m_s=2.0), seed=3)
+    # The same seed with and without it: the difference is the turbulence alone (the gusts,
+    # 1.5 m/s, would dwarf it if their history changed).
+    gusty = WindSettings(w0_n_m_s=5.0, gust_sigma_m_s=1.5, gust_tau_s=3.0)
+    a = airborne(gusty, seed=3)
+    b = airborne(dataclasses.replace(gusty, turbulence_m_s=2.0), seed=3)
     diffs = []
     for _ in range(20_000):
-        k.step(0.02, 0.0, 0.0, 0.0, motors_on=True)
-        wn, we = k.wind_n_e()
-        diffs += [wn - 5.0, we]
+        a.step(0.02, 0.0, 0.0, 0.0, motors_on=True)
+        b.step(0.02, 0.0, 0.0, 0.0, motors_on=True)
+        (an, ae), (bn, be) = a.wind_n_e(), b.wind_n_e()
+        diffs += [bn - an, be - ae]
     sd = 2.0 * math.sqrt(0.04 / (1 - 0.98**2) / (2 * 1200 * 0.02))
     mean = sum(diffs) / len(diffs)
     assert abs(mean) < 5 * sd / math.sqrt(len(diffs))
