@@ -23,7 +23,8 @@ of the calling task propagates, after the vehicle was told to hold and land). In
    stream zero-velocity setpoints for ``prestream_s`` (> 1 s) of *vehicle* time, then switch to
    OFFBOARD (PX4 custom mode 393216; ArduPilot is in GUIDED already);
 3. on every GLOBAL_POSITION_INT of that vehicle (vehicle time from ``time_boot_ms``, so the loop
-   is the same at any simulator speed-up) run `PathController.step` on the path
+   is the same at any simulator speed-up; of several in one read, the newest) run
+   `PathController.step` on the path
    ``[start] + way-points + [landing point]`` and answer at once with one setpoint
    (``setpoints``, per flavour by default: `FLAVOUR_SETPOINTS`): "velocity", one
    SET_POSITION_TARGET_LOCAL_NED (MAV_FRAME_LOCAL_NED, velocity only, ``vz`` holding the plan's
@@ -632,6 +633,7 @@ class _Flight:
     last_heartbeat_clock_s: float | None = None
     heartbeat_gap_s: float = 0.0
     position_step_s: float = 0.0  # vehicle time between the last two positions
+    pending_track: tuple[float, Vec2, float] | None = None  # the freshest, not yet answered
     outage_gap_s: float = 0.0  # the last setpoint gap caused by positions not arriving
     outage_gap_clock_s: float | None = None
     resumes: int = 0
@@ -855,7 +857,13 @@ class _Flight:
         if self.phase == "prestream" and not self.lost:
             self._send_velocity(t, (0.0, 0.0), now_s)
         elif self.phase == "track" and not self.lost:
-            self._track(t, pos, now_s)
+            # One step on the freshest position: the positions of one read (a backlog after
+            # the ground station was starved of CPU) update the state above, and the law
+            # answers the last of them, so a late setpoint is not made later still.
+            if self.pending_track is None:
+                asyncio.get_running_loop().call_soon(self._track_pending)
+            self.pending_track = (t, pos, now_s)
+            return
         elif self.phase == "sample" or (self.phase == "auto" and self.visit is not None):
             self._on_sample_position(t, pos)
         elif self.phase in ("auto", "land"):
@@ -876,6 +884,13 @@ class _Flight:
         self._status()
         self._wake()
 
+    def _track_pending(self) -> None:
+        pending, self.pending_track = self.pending_track, None
+        if pending is not None and self.phase == "track" and not self.lost:
+            self._track(*pending)
+        self._status()
+        self._wake()
+
     def _track(self, t: float, pos: Vec2, now_s: float) -> None:
         assert self.controller is not None and self.state is not None
         if self.control is not None and self.control.divert_n_e_m is not None and not self.diverted:
@@ -883,7 +898,8 @@ class _Flight:
         cap = math.inf
         if self.lean is not None:
             _, leg = self.controller.path.point_at(self.state.ref_arc_m)
-            dt = min(self.position_step_s, self.controller.gains.max_dt_s)
+            last = self.state.t_s
+            dt = min(t - last if last is not None else 0.0, self.controller.gains.max_dt_s)
             cap = self.lean.step(dt, self.controller.path.tangents[leg])
         cmd, self.state, d = self.controller.step(t, pos, self.state, pace_cap_m_s=cap)
         if self.setpoints == "position":
@@ -1385,10 +1401,14 @@ class _Flight:
         )
 
     async def _takeoff(self) -> None:
-        self.takeoff_t_s = self.t_s
         if self.airborne():
+            self.takeoff_t_s = self.t_s
             self.note(f"already in the air at {self.alt_m:.1f} m ({self.mode_name()}): taking over")
             return
+        if not self.armed:
+            await self.arm()
+        # Flight time starts here, not while a vehicle that booted a moment ago was not armable.
+        self.takeoff_t_s = self.t_s
         await self._climb_out(suspendable=False)
 
     async def arm(self) -> None:
@@ -1725,9 +1745,9 @@ class _Flight:
 
     async def _fly_auto(self) -> None:
         s = self.settings
-        self.takeoff_t_s = self.t_s
         self.phase = "auto"
         await self.arm()
+        self.takeoff_t_s = self.t_s
         await self.command(M.MAV_CMD_MISSION_START, (0.0, 0.0), "mission start")
         self.tracking_t_s = self.t_s
         self.note("flying the mission in AUTO")

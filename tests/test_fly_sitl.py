@@ -249,6 +249,53 @@ def _mains_in_order(plan: FlyPlan, r: FlightResult) -> list[int]:
     return [e.index for e in r.events if e.reached and plan.kinds[e.index] == "main"]
 
 
+def _read_in_bursts(link: MavlinkLink, per_read: int) -> list[float]:
+    """Deliver what the vehicle sends `per_read` datagrams at a time, as one read (what a
+    starved ground station finds waiting on a TCP or serial link); returns the vehicle time of
+    every GLOBAL_POSITION_INT delivered."""
+    core = link.core
+    receive = core.receive
+    held: list[bytes] = []
+    stamps: list[float] = []
+
+    def bursty(data: bytes, addr: Any, now: float) -> list[Any]:
+        held.append(data)
+        if len(held) < per_read:
+            return []
+        chunk = b"".join(held)
+        held.clear()
+        msgs = receive(chunk, addr, now)
+        stamps.extend(m.time_boot_ms / 1000.0 for m in msgs
+                      if m.get_type() == "GLOBAL_POSITION_INT")
+        return msgs
+
+    core.receive = bursty  # type: ignore[method-assign]
+    return stamps
+
+
+def test_a_backlog_of_positions_is_answered_once_from_the_freshest(
+        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]) -> None:
+    plan = load_fly_plans(_pond(tmp_path, 40, 20))[0]
+    _, port = sim_factory("--wind-e-m-s", "3")
+
+    async def scenario() -> tuple[FlightResult, list[float]]:
+        async with MavlinkLink(f"udpin:127.0.0.1:{port}", time_scale=SPEEDUP) as link:
+            stamps = _read_in_bursts(link, 6)
+            (r,) = await fly_fleet(link, [plan], FlySettings(position_rate_hz=RATE_HZ))
+            return r, stamps
+
+    r, stamps = _run(scenario())
+    assert r.outcome == "landed", (r.outcome, r.message)
+    tracked = [s.t_s for s in r.samples if s.phase == "track"]
+    during = [t for t in stamps if tracked[0] <= t <= tracked[-1]]
+    print(f"{len(during)} positions while tracking, {len(tracked)} answered")
+    # Each read holds about 2 positions (with the attitude, heartbeats and the rest): the law
+    # ran once per read, on the newest (the old loop answered every one).
+    assert len(tracked) < 0.6 * len(during)
+    assert set(tracked) <= set(during)
+    assert len(_mains_in_order(plan, r)) == plan.kinds.count("main")
+
+
 @pytest.mark.parametrize("resume", [True, False], ids=["resumes", "stops"])
 def test_stalled_loop_trips_the_vehicle_failsafe_and_is_reported(
         tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]], resume: bool) -> None:
@@ -715,6 +762,8 @@ def test_ardupilot_just_booted_is_armed_once_it_is_armable(
     assert notes.count("vehicle: Arm: Need Position Estimate") == 1  # each reason once
     took_off = [n.t_s for n in r.notices if n.text.startswith("taking off")]
     assert took_off and took_off[0] >= 20.0  # armed once it could be, not before
+    # Flight time counts from the take-off, not from the wait for the EKF.
+    assert r.takeoff_t_s is not None and r.takeoff_t_s >= 20.0
 
 
 def test_ardupilot_never_armable_fails_with_its_reasons(
