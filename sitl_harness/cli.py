@@ -21,7 +21,7 @@ from typing import NoReturn
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs.helpformat import RealDefaultsHelpFormatter
+from gcs.core.helpformat import RealDefaultsHelpFormatter
 from sitl_harness.faults import FaultSettings
 from sitl_harness.physics import DriftEvent, VehicleLimits, WindSettings, WindStep
 from sitl_harness.plant import FLAVOUR_PLANT, PLANTS

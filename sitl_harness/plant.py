@@ -1,6 +1,6 @@
 """How an autopilot's own horizontal velocity control responds to a velocity setpoint.
 
-The plant an outer loop (`gcs/fly.py`) sees in ArduCopter GUIDED or PX4 OFFBOARD is not the
+The plant an outer loop (`gcs/flight/fly.py`) sees in ArduCopter GUIDED or PX4 OFFBOARD is not the
 paper's ``p_dot = v + w``: the setpoint is tracked over ground by the autopilot's position
 controller. `ResponseParams` describes that controller and the airframe (docs/plant.md has the
 identification on ArduCopter SITL and PX4's documented defaults):

@@ -1,7 +1,7 @@
 """Test doubles for the GCS mission client: a seeded lossy in-memory link and a small vehicle.
 
-Nothing here imports `gcs.mavlink`: the vehicle is written from the devguide, so a shared bug
-would not cancel out. Messages are really packed (MAVLink 2, with the sender's sysid/compid) and
+Nothing here imports `gcs.mavlink.protocol`: the vehicle is written from the devguide, so a shared
+bug would not cancel out. Messages are really packed (MAVLink 2, with the sender's sysid/compid) and
 parsed again, so receivers see float32 params and `get_srcSystem()` as from a socket.
 """
 
@@ -16,7 +16,7 @@ from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs.mission import MissionItem
+from gcs.mavlink.items import MissionItem
 from sitl_harness import ap_storage
 
 VEHICLE = (1, 1)

@@ -1,4 +1,4 @@
-"""gcs.aio: the ground station's coroutines run on uvloop where it is installed."""
+"""gcs.core.aio: the ground station's coroutines run on uvloop where it is installed."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from gcs import aio
+from gcs.core import aio
 
 
 async def _loop_module() -> str:

@@ -2,7 +2,7 @@
 
 `tests/data/ardupilot/readback.json` was recorded on ArduCopter 4.7 SITL with an independent
 client (`tests/ardupilot/record_readback.py`). Two models must reproduce it exactly: the
-read-back check's (`gcs.ardupilot`) and the simulator's (`sitl_harness.ap_storage`); and the
+read-back check's (`gcs.mavlink.ardupilot`) and the simulator's (`sitl_harness.ap_storage`); and the
 check must still catch every real difference.
 """
 
@@ -16,9 +16,9 @@ from typing import Any
 
 import pytest
 
-from gcs.ardupilot import stored_item
-from gcs.mavlink import compare_items
-from gcs.mission import MissionItem
+from gcs.mavlink.ardupilot import stored_item
+from gcs.mavlink.items import MissionItem
+from gcs.mavlink.protocol import compare_items
 from sitl_harness import ap_storage
 from sitl_harness.mission_store import StoredItem
 

@@ -12,7 +12,7 @@ from typing import Any
 
 import pytest
 
-from gcs.cli import main
+from gcs.cli.main import main
 from tests.conftest import BAD, MISSIONS, ROOT, feature
 
 

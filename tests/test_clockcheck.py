@@ -1,4 +1,4 @@
-"""gcs.clockcheck: --speedup against the vehicle's clock, on synthetic timestamps."""
+"""gcs.link.clockcheck: --speedup against the vehicle's clock, on synthetic timestamps."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import random
 
 import pytest
 
-from gcs.clockcheck import ClockCheck, clock_ratio, speedup_problem
+from gcs.link.clockcheck import ClockCheck, clock_ratio, speedup_problem
 
 
 def _samples(ratio: float, n: int = 50, rate_hz: float = 25.0, jitter_s: float = 0.0,

@@ -1,4 +1,4 @@
-"""Tests of the sliding-mode path tracker (gcs.control), with a kinematic plant in sim time.
+"""Tests of the sliding-mode path tracker (gcs.flight.control), with a kinematic plant in sim time.
 
 The plant (tests only): ``p_dot = v_actual + w0 + dw(t)``, where ``v_actual`` follows the command
 through a first-order lag (tau = 0 for none) and, optionally, the simulator's acceleration limit.
@@ -26,7 +26,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gcs.control import (
+from gcs.core.errors import InputError
+from gcs.flight.control import (
     ControlState,
     PathController,
     ReferencePath,
@@ -39,8 +40,7 @@ from gcs.control import (
     reference_speed_limit,
     saturate_priority,
 )
-from gcs.coverage import observation_points
-from gcs.errors import InputError
+from gcs.planning.coverage import observation_points
 
 Vec2 = tuple[float, float]
 DT_S = 0.02  # 50 Hz loop, the top of the issue's 20-50 Hz

@@ -11,7 +11,8 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from shapely.geometry import Polygon
 
-from gcs.coverage import (
+from gcs.core.errors import PlanError
+from gcs.planning.coverage import (
     antipodal_pairs,
     convex_hull,
     coverage_ratio,
@@ -23,7 +24,6 @@ from gcs.coverage import (
     route_options,
     sweep_lines,
 )
-from gcs.errors import PlanError
 
 SETTINGS = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 

@@ -10,11 +10,11 @@ from hypothesis import strategies as st
 from shapely import affinity
 from shapely.geometry import LineString, Point, Polygon, box
 
-from gcs.coverage import allowed_area, coverage_ratio, outside_length_m
-from gcs.decompose import cell_routes, sweep_cells
-from gcs.farm import load_farm
-from gcs.planner import PlanParams, plan_farm
-from gcs.visibility import SafePaths
+from gcs.planning.coverage import allowed_area, coverage_ratio, outside_length_m
+from gcs.planning.decompose import cell_routes, sweep_cells
+from gcs.planning.farm import load_farm
+from gcs.planning.planner import PlanParams, plan_farm
+from gcs.planning.visibility import SafePaths
 from tests.conftest import MISSIONS
 
 

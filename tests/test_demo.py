@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from gcs.cli import main
-from gcs.demo import bundled_farm
+from gcs.cli.demo import bundled_farm
+from gcs.cli.main import main
 from tests.conftest import MISSIONS
 
 

@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from gcs.coverage import convex_hull, line_count, min_width, plan_area
-from gcs.farm import load_farm
+from gcs.planning.coverage import convex_hull, line_count, min_width, plan_area
+from gcs.planning.farm import load_farm
 from tests.conftest import FARMS, MISSIONS
 
 EXPECTED = json.loads((FARMS / "expected.json").read_text())["files"]

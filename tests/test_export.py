@@ -9,9 +9,7 @@ from pathlib import Path
 import pytest
 from pymavlink import mavwp
 
-from gcs.export import plan_document, render_files, write_files
-from gcs.farm import load_farm
-from gcs.mission import (
+from gcs.mavlink.items import (
     MAV_CMD_DO_CHANGE_SPEED,
     MAV_CMD_NAV_DELAY,
     MAV_CMD_NAV_LAND,
@@ -22,7 +20,9 @@ from gcs.mission import (
     MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
     MAV_FRAME_MISSION,
 )
-from gcs.planner import PlanParams, plan_farm
+from gcs.planfile.export import plan_document, render_files, write_files
+from gcs.planning.farm import load_farm
+from gcs.planning.planner import PlanParams, plan_farm
 from tests.conftest import MISSIONS
 
 

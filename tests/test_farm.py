@@ -8,7 +8,7 @@ from typing import Any
 
 import pytest
 
-from gcs.farm import FarmError, load_farm, parse_farm
+from gcs.planning.farm import FarmError, load_farm, parse_farm
 from tests.conftest import BAD, FARMS, MISSIONS, collection, feature, rect
 
 LON, LAT = -80.3588, 27.5253  # Fort Pierce, FL

@@ -1,4 +1,4 @@
-"""`haucs fly` / gcs.fly against the simulator (a child process) over UDP on 127.0.0.1.
+"""`haucs fly` / gcs.flight.fly against the simulator (a child process) over UDP on 127.0.0.1.
 
 Sim time runs SPEEDUP times faster than wall time; the loop runs on the vehicle's timestamps and
 the link's timers on the same scale, so the flight is the one a real vehicle would fly. Every run
@@ -24,11 +24,19 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs.cli import main
-from gcs.errors import InputError
-from gcs.fly import FlightResult, FlyPlan, FlySettings, FlyStatus, fly, fly_fleet, load_fly_plans
-from gcs.link import MavlinkLink
-from gcs.report import flight_metrics, write_report
+from gcs.cli.main import main
+from gcs.core.errors import InputError
+from gcs.flight.fly import (
+    FlightResult,
+    FlyPlan,
+    FlySettings,
+    FlyStatus,
+    fly,
+    fly_fleet,
+    load_fly_plans,
+)
+from gcs.flight.report import flight_metrics, write_report
+from gcs.link.endpoint import MavlinkLink
 from tests.conftest import read_tlog
 from tests.sitl.sim_process import SimProcess, free_udp_port
 from tests.support.ponds import plan_farm, plan_pond

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gcs.geo import WGS84_GEOD, GeoReference, geodesic_distance_m, wrap_lon_deg
+from gcs.core.geo import WGS84_GEOD, GeoReference, geodesic_distance_m, wrap_lon_deg
 
 
 @settings(max_examples=60, deadline=None)

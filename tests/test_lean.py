@@ -1,4 +1,4 @@
-"""The lean governor (gcs.lean): the reference's pace gives way before the tilt limit."""
+"""The lean governor (gcs.flight.lean): the reference's pace gives way before the tilt limit."""
 
 from __future__ import annotations
 
@@ -6,9 +6,9 @@ import math
 
 import pytest
 
-from gcs.control import PathController, ReferencePath
-from gcs.errors import InputError
-from gcs.lean import LeanGovernor, LeanSettings, tilt_rad
+from gcs.core.errors import InputError
+from gcs.flight.control import PathController, ReferencePath
+from gcs.flight.lean import LeanGovernor, LeanSettings, tilt_rad
 
 EAST, WEST, NORTH = (0.0, 1.0), (0.0, -1.0), (1.0, 0.0)
 NE = (math.sqrt(0.5), math.sqrt(0.5))

@@ -1,5 +1,5 @@
-"""gcs.link on a fake clock: URLs, demultiplexing, heartbeat deadman, loss detection, robust
-parsing and signing; plus the asyncio shell over real UDP and TCP on 127.0.0.1."""
+"""gcs.link.endpoint on a fake clock: URLs, demultiplexing, heartbeat deadman, loss detection,
+robust parsing and signing; plus the asyncio shell over real UDP and TCP on 127.0.0.1."""
 
 from __future__ import annotations
 
@@ -22,8 +22,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as M
 
-from gcs.errors import InputError
-from gcs.link import (
+from gcs.core.errors import InputError
+from gcs.link.endpoint import (
     LinkCore,
     LinkEvent,
     LinkSettings,
@@ -35,7 +35,7 @@ from gcs.link import (
     signing_key_id,
     unix_to_signing_ts,
 )
-from gcs.mavlink import _FRAME_CODECS, Expected, decode_frame, encode_frame, frame_matcher
+from gcs.mavlink.protocol import _FRAME_CODECS, Expected, decode_frame, encode_frame, frame_matcher
 
 KEY = bytes(range(32))
 WALL_S = 1_700_000_000.0
@@ -493,7 +493,7 @@ def test_a_forged_future_timestamp_does_not_lock_out_the_genuine_stream() -> Non
     assert not link.receive(forged, A1, 0.0)
     assert link.receive(genuine, A1, 0.0)  # still accepted
 
-    # Why gcs.link verifies by itself: pymavlink stores the stream timestamp before it
+    # Why gcs.link.endpoint verifies by itself: pymavlink stores the stream timestamp before it
     # compares the signature, so the same forged frame locks the genuine sender out.
     mav = M.MAVLink(None)
     mav.signing.secret_key = KEY
@@ -562,7 +562,7 @@ _CRASHING_STATION = """
 import os, struct, sys
 from pathlib import Path
 from pymavlink.dialects.v20 import common as M
-from gcs.link import LinkCore, LinkSettings
+from gcs.link.endpoint import LinkCore, LinkSettings
 clock_s, sent = [float(sys.argv[2])], []
 settings = LinkSettings(signing_key=bytes(range(32)), signing_state=Path(sys.argv[1]))
 link = LinkCore(settings, lambda data, _a: sent.append(data), wall_clock_s=lambda: clock_s[0])
@@ -711,7 +711,7 @@ def test_udp_sockets_ask_for_a_large_receive_buffer(caplog: pytest.LogCaptureFix
             pass
         return default
 
-    with caplog.at_level(logging.DEBUG, logger="gcs.link"):
+    with caplog.at_level(logging.DEBUG, logger="gcs.link.endpoint"):
         default = asyncio.run(main())
     granted = [int(m[1]) for r in caplog.records
                if (m := re.match(r"udp receive buffer (\d+) bytes", r.getMessage()))]
@@ -756,7 +756,7 @@ def test_tcp_link_parses_a_stream_split_anywhere() -> None:
 
 
 def test_udpin_on_a_port_in_use_is_a_clear_link_error() -> None:
-    from gcs.link import LinkError
+    from gcs.link.endpoint import LinkError
 
     async def main() -> None:
         port: list[int] = []

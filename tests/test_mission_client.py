@@ -1,5 +1,5 @@
-"""Protocol tests of the GCS mission transfer client (`gcs.mavlink`), RELIABILITY.md items 1-11
-from the ground station's side.
+"""Protocol tests of the GCS mission transfer client (`gcs.mavlink.protocol`), RELIABILITY.md items
+1-11 from the ground station's side.
 
 Everything runs on a fake clock: hand-fed messages for the exact cases (the failure-mode table,
 the 1.1x / 0.8x timing), and a seeded lossy in-memory link (`fake_vehicle.Sim`) against two
@@ -21,9 +21,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs.ardupilot import stored_item
-from gcs.errors import GcsError, InputError, OperationError
-from gcs.mavlink import (
+from gcs.core.errors import GcsError, InputError, OperationError
+from gcs.mavlink.ardupilot import stored_item
+from gcs.mavlink.items import MissionItem
+from gcs.mavlink.protocol import (
     ALL,
     FENCE,
     MISSION,
@@ -50,7 +51,6 @@ from gcs.mavlink import (
     item_to_message,
     result_info,
 )
-from gcs.mission import MissionItem
 from sitl_harness.mission_store import MissionStore, MissionStoreConfig
 
 T = 0.5  # the fixed per-step timeout of the timing tests (MAVSDK's)

@@ -16,12 +16,12 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.transforms import Bbox
 
-from gcs.control import WaypointEvent
-from gcs.farm import load_farm
-from gcs.fly import FlightResult, FlightSample
-from gcs.planner import FarmPlan, PlanParams, plan_farm
-from gcs.plot import plan_figure, plt, thin_labels
-from gcs.report import errors_figure, flight_metrics, path_figure, write_report
+from gcs.flight.control import WaypointEvent
+from gcs.flight.fly import FlightResult, FlightSample
+from gcs.flight.report import errors_figure, flight_metrics, path_figure, write_report
+from gcs.planfile.plot import plan_figure, plt, thin_labels
+from gcs.planning.farm import load_farm
+from gcs.planning.planner import FarmPlan, PlanParams, plan_farm
 from tests.conftest import MISSIONS
 
 

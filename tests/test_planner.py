@@ -11,11 +11,11 @@ from pathlib import Path
 import pytest
 from shapely.geometry import Polygon
 
-from gcs.coverage import distance_m, outside_length_m, plan_area
-from gcs.errors import PlanError
-from gcs.farm import load_farm
-from gcs.planner import PlanParams, plan_farm
-from gcs.routing import best_routes, visit_order
+from gcs.core.errors import PlanError
+from gcs.planning.coverage import distance_m, outside_length_m, plan_area
+from gcs.planning.farm import load_farm
+from gcs.planning.planner import PlanParams, plan_farm
+from gcs.planning.routing import best_routes, visit_order
 from tests.conftest import DATA, MISSIONS, feature
 
 GOLDEN = DATA / "golden" / "lh_farm_60_summary.json"

@@ -1,4 +1,5 @@
-"""gcs.progress (the status rows of fly, demo, upload, station) and gcs.clockcheck (--speedup).
+"""gcs.cli.progress (the status rows of fly, demo, upload, station) and gcs.link.clockcheck
+(--speedup).
 
 Fake terminals (StringIO) and injected clocks; synthetic FlyStatus values and timestamps.
 """
@@ -12,10 +13,8 @@ from dataclasses import replace
 
 import pytest
 
-from gcs.cli import _elapsed, _progress_mode
-from gcs.fly import FlyPlan, FlyStatus
-from gcs.geo import GeoReference
-from gcs.progress import (
+from gcs.cli.main import _elapsed, _progress_mode
+from gcs.cli.progress import (
     FlyBoard,
     StationBoard,
     StatusBoard,
@@ -26,7 +25,9 @@ from gcs.progress import (
     station_rows,
     upload_row,
 )
-from gcs.upload import UploadReport, VehicleJob
+from gcs.core.geo import GeoReference
+from gcs.flight.fly import FlyPlan, FlyStatus
+from gcs.flight.upload import UploadReport, VehicleJob
 
 
 class Clock:

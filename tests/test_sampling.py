@@ -15,8 +15,7 @@ from pyproj import Geod
 from shapely import affinity
 from shapely.geometry import Polygon, box
 
-from gcs.farm import Farm, load_farm
-from gcs.mission import (
+from gcs.mavlink.items import (
     MAV_CMD_NAV_DELAY,
     MAV_CMD_NAV_LAND,
     MAV_CMD_NAV_TAKEOFF,
@@ -24,8 +23,9 @@ from gcs.mission import (
     MissionItem,
     mission_items,
 )
-from gcs.planner import FarmPlan, PlanParams, plan_farm
-from gcs.sampling import MAX_AUPS, SAMPLE_TOLERANCE_M, sample_point
+from gcs.planning.farm import Farm, load_farm
+from gcs.planning.planner import FarmPlan, PlanParams, plan_farm
+from gcs.planning.sampling import MAX_AUPS, SAMPLE_TOLERANCE_M, sample_point
 from sitl_harness.physics import VehicleLimits
 from tests.conftest import MISSIONS, collection, feature, rect
 from tests.sitl.sim_fixtures import MemoryGcs, make_sim

@@ -1,5 +1,5 @@
-"""Battery-sized sorties (`gcs.sorties`): sampling rounds and coverage cut so every landing keeps
-the reserve, checked against the time model recomputed here from the way-points."""
+"""Battery-sized sorties (`gcs.planning.sorties`): sampling rounds and coverage cut so every landing
+keeps the reserve, checked against the time model recomputed here from the way-points."""
 
 from __future__ import annotations
 
@@ -8,11 +8,11 @@ import math
 
 import pytest
 
-from gcs.coverage import turning_rad
-from gcs.farm import load_farm
-from gcs.planner import AupPlan, PlanParams, coverage_flight_s, plan_farm
-from gcs.sampling import sortie_s
-from gcs.work import Segment, cut_at
+from gcs.planning.coverage import turning_rad
+from gcs.planning.farm import load_farm
+from gcs.planning.planner import AupPlan, PlanParams, coverage_flight_s, plan_farm
+from gcs.planning.sampling import sortie_s
+from gcs.station.work import Segment, cut_at
 from tests.conftest import MISSIONS
 
 

@@ -27,16 +27,16 @@ from hypothesis import strategies as st
 from shapely.geometry import Point, Polygon
 from shapely.ops import unary_union
 
-from gcs.cli import main
-from gcs.demo import bundled_farm
-from gcs.errors import InputError
-from gcs.farm import load_farm
-from gcs.fly import load_fly_plans
-from gcs.journal import Journal, replay
-from gcs.planner import plan_farm
-from gcs.station import Station, protective_point
-from gcs.station_config import load_config
-from gcs.work import Segment, length_m, remaining, share_out, sortie_m, split
+from gcs.cli.demo import bundled_farm
+from gcs.cli.main import main
+from gcs.core.errors import InputError
+from gcs.flight.fly import load_fly_plans
+from gcs.planning.farm import load_farm
+from gcs.planning.planner import plan_farm
+from gcs.station.config import load_config
+from gcs.station.journal import Journal, replay
+from gcs.station.station import Station, protective_point
+from gcs.station.work import Segment, length_m, remaining, share_out, sortie_m, split
 from sitl_harness.process import SimulatorProcess
 from tests.conftest import read_tlog
 from tests.sitl.sim_process import free_udp_port

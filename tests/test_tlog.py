@@ -1,4 +1,5 @@
-"""`gcs.tlog`: the session's telemetry log, recorded at the link and read back with pymavlink."""
+"""`gcs.mavlink.tlog`: the session's telemetry log, recorded at the link and read back with
+pymavlink."""
 
 from __future__ import annotations
 
@@ -12,9 +13,9 @@ import pytest
 from pymavlink.dialects.v10 import common as mavlink1
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs.errors import InputError
-from gcs.link import LinkCore, LinkSettings
-from gcs.tlog import FLUSH_BYTES, FLUSH_S, TlogRecorder
+from gcs.core.errors import InputError
+from gcs.link.endpoint import LinkCore, LinkSettings
+from gcs.mavlink.tlog import FLUSH_BYTES, FLUSH_S, TlogRecorder
 from tests.conftest import read_tlog
 
 ADDR = ("127.0.0.1", 14560)
@@ -139,12 +140,12 @@ def test_a_write_error_warns_once_and_stops_recording_without_raising(
     core = LinkCore(LinkSettings(), lambda data, addr: None)
     rec = TlogRecorder.open(Path("/dev/full"), clock=clock)  # a disk that is full
     core.recorder = rec
-    with caplog.at_level(logging.WARNING, logger="gcs.tlog"):
+    with caplog.at_level(logging.WARNING, logger="gcs.mavlink.tlog"):
         for k in range(5):
             core.receive(_heartbeat(_vehicle()), ADDR, float(k))  # the link goes on
             core.send(mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))
         rec.close()
-    warnings = [r for r in caplog.records if r.name == "gcs.tlog"]
+    warnings = [r for r in caplog.records if r.name == "gcs.mavlink.tlog"]
     assert len(warnings) == 1
     assert "No space left on device; recording stopped" in warnings[0].getMessage()
     assert not rec.recording and rec.error is not None

@@ -11,8 +11,8 @@ from typing import Any
 
 import pytest
 
-from gcs.cli import main
-from gcs.export import item_dict
+from gcs.cli.main import main
+from gcs.planfile.export import item_dict
 from tests.conftest import ROOT
 from tests.sitl.sim_process import free_udp_port
 from tests.test_upload_sitl import HOME, SPEEDUP, mission, start_sim

@@ -12,9 +12,9 @@ from typing import Any
 
 import pytest
 
-from gcs.link import MavlinkLink
-from gcs.mission import MissionItem
-from gcs.upload import UploadReport, VehicleJob, upload_and_verify
+from gcs.flight.upload import UploadReport, VehicleJob, upload_and_verify
+from gcs.link.endpoint import MavlinkLink
+from gcs.mavlink.items import MissionItem
 from tests.sitl.sim_process import free_udp_port
 from tests.test_upload_sitl import mission
 

@@ -1,4 +1,5 @@
-"""gcs.upload through gcs.link against the simulator (a child process) over UDP on 127.0.0.1.
+"""gcs.flight.upload through gcs.link.endpoint against the simulator (a child process) over UDP on
+127.0.0.1.
 
 Sim time runs `SPEEDUP` times faster than wall time and the link runs its timers on the same
 scale (`time_scale`), so every protocol timeout is the one a real vehicle would see. Every
@@ -17,11 +18,11 @@ from typing import Any
 
 import pytest
 
-from gcs.ardupilot import stored_item
-from gcs.link import LinkSettings, MavlinkLink
-from gcs.mavlink import compare_items
-from gcs.mission import MissionItem
-from gcs.upload import UploadReport, VehicleJob, download, upload_and_verify, upload_fleet
+from gcs.flight.upload import UploadReport, VehicleJob, download, upload_and_verify, upload_fleet
+from gcs.link.endpoint import LinkSettings, MavlinkLink
+from gcs.mavlink.ardupilot import stored_item
+from gcs.mavlink.items import MissionItem
+from gcs.mavlink.protocol import compare_items
 from tests.sitl.sim_process import SimProcess, free_udp_port
 
 SPEEDUP = 10.0
@@ -100,8 +101,8 @@ def test_500_items_upload_and_verify_despite_loss(
     assert report.ok and report.verified, report.error
     assert (report.items, report.vehicle_items, report.stage) == (500, 500, "done")
     assert compare_items(items, back) == []  # an independent second read-back
-    # Early replies (gcs.link): the first arrival of every request of the upload and of every
-    # item but the last of the two downloads (a re-sent one takes the normal way).
+    # Early replies (gcs.link.endpoint): the first arrival of every request of the upload and of
+    # every item but the last of the two downloads (a re-sent one takes the normal way).
     assert 0.95 * (500 + 2 * 499) <= early <= 500 + 2 * 499
     if loss == 0.0:
         assert report.retries == 0

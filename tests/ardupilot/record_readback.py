@@ -5,7 +5,7 @@
         > tests/data/ardupilot/readback.json
 
 Uploads `PROBE` with pymavlink (a client independent of ours) and reads it back. The file is
-the ground truth for `gcs.ardupilot` (what the read-back check expects) and for the
+the ground truth for `gcs.mavlink.ardupilot` (what the read-back check expects) and for the
 simulator's `sitl_harness.ap_storage`; `tests/ardupilot/test_ap_upload.py` checks that the
 running SITL still stores items this way.
 """

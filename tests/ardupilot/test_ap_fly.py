@@ -9,10 +9,10 @@ from typing import Any
 
 import pytest
 
-from gcs.cli import main
-from gcs.fly import FlightResult, FlySettings, fly_fleet, load_fly_plans
-from gcs.link import MavlinkLink
-from gcs.report import flight_metrics
+from gcs.cli.main import main
+from gcs.flight.fly import FlightResult, FlySettings, fly_fleet, load_fly_plans
+from gcs.flight.report import flight_metrics
+from gcs.link.endpoint import MavlinkLink
 from tests.ardupilot.conftest import SPEEDUP, StartSitl
 from tests.support.ponds import plan_pond
 from tests.support.radio import CuttableRadio

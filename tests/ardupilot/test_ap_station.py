@@ -13,10 +13,10 @@ from typing import Any
 
 import pytest
 
-from gcs.fly import load_fly_plans
-from gcs.journal import replay
-from gcs.station import Station
-from gcs.station_config import load_config
+from gcs.flight.fly import load_fly_plans
+from gcs.station.config import load_config
+from gcs.station.journal import replay
+from gcs.station.station import Station
 from tests.ardupilot.conftest import SPEEDUP, StartSitl
 from tests.support.ponds import ring
 

@@ -8,11 +8,11 @@ from pathlib import Path
 
 import pytest
 
-from gcs.cli import main
-from gcs.link import LinkSettings, MavlinkLink
-from gcs.mavlink import compare_items
-from gcs.mission import MissionItem
-from gcs.upload import VehicleJob, load_plan, upload_and_verify
+from gcs.cli.main import main
+from gcs.flight.upload import VehicleJob, load_plan, upload_and_verify
+from gcs.link.endpoint import LinkSettings, MavlinkLink
+from gcs.mavlink.items import MissionItem
+from gcs.mavlink.protocol import compare_items
 from tests.ardupilot.conftest import SPEEDUP, StartSitl
 from tests.ardupilot.record_readback import record
 from tests.conftest import DATA, MISSIONS

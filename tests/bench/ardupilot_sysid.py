@@ -2,7 +2,7 @@
 
 Flies ArduCopter SITL (`tests/support/sitl.py`) through velocity steps, ramps and a reversal in
 still air and in wind (steps of SIM_WIND_SPD, SIM_WIND_TURB), sending velocity-only
-SET_POSITION_TARGET_LOCAL_NED on every LOCAL_POSITION_NED at 25 Hz, as `gcs/fly.py` does;
+SET_POSITION_TARGET_LOCAL_NED on every LOCAL_POSITION_NED at 25 Hz, as `gcs/flight/fly.py` does;
 records command, velocity and position on the vehicle's clock; then fits the plant of
 `sitl_harness/plant.py` (delay, jerk/acceleration-limited shaping, position and velocity loop,
 attitude lag, drag; the lean limit is the read-back ANGLE_MAX) by Nelder-Mead on the velocity
@@ -47,7 +47,7 @@ HOME_LAT_DEG, HOME_LON_DEG = 27.535, -80.352
 ALT_M = 10.0
 RATE_HZ = 25.0
 SPEEDUP = 5.0
-_VELOCITY_ONLY_MASK = 0x7 | 0x1C0 | 0x400 | 0x800  # as gcs/fly.py
+_VELOCITY_ONLY_MASK = 0x7 | 0x1C0 | 0x400 | 0x800  # as gcs/flight/fly.py
 _GUIDED = 4
 PARAMS_READ = ("WPNAV_ACCEL", "WPNAV_SPEED", "WPNAV_JERK", "PSC_JERK_XY", "PSC_JERK_NE",
                "ANGLE_MAX", "PSC_ANGLE_MAX", "PSC_POSXY_P", "PSC_NE_POS_P", "PSC_VELXY_P",
@@ -175,7 +175,7 @@ class Vehicle:
                                   value, M.MAV_PARAM_TYPE_REAL32)
 
     def send_velocity(self, vn: float, ve: float, alt_m: float) -> None:
-        vz = min(max(-(ALT_M - alt_m), -1.0), 1.0)  # gcs/fly.py: gain 1/s, max 1 m/s
+        vz = min(max(-(ALT_M - alt_m), -1.0), 1.0)  # gcs/flight/fly.py: gain 1/s, max 1 m/s
         self.m.mav.set_position_target_local_ned_send(
             int(self.t_s * 1000) & 0xFFFFFFFF, self.m.target_system, self.m.target_component,
             M.MAV_FRAME_LOCAL_NED, _VELOCITY_ONLY_MASK, 0, 0, 0, vn, ve, vz, 0, 0, 0, 0, 0)

@@ -7,7 +7,7 @@ tracking, corners and way-point switches as a flight. Reports the median and p99
 time and a back-of-envelope capacity: how many AUPs one process could step at 50 Hz if stepping
 were all it did (``1 / (50 Hz * p99)``) and with the given CPU share left for everything else
 (decoding telemetry, encoding setpoints, the event loop). The real over-UDP number needs
-``gcs.link`` and comes from the ``haucs fly`` benchmark.
+``gcs.link.endpoint`` and comes from the ``haucs fly`` benchmark.
 
 Run: ``python tests/bench/control_bench.py [--steps 20000] [--variant smc] [--share 0.25]``
 """
@@ -23,8 +23,8 @@ import sys
 import time
 from typing import Any
 
-from gcs.control import VARIANTS, PathController, ReferencePath, Variant
-from gcs.coverage import observation_points
+from gcs.flight.control import VARIANTS, PathController, ReferencePath, Variant
+from gcs.planning.coverage import observation_points
 
 LOOP_HZ = 50.0
 DT_S = 1.0 / LOOP_HZ

@@ -6,11 +6,11 @@ Prints one JSON object:
   and p99 in microseconds.
 - ``fleet``: for each N, the simulator (``python -m sitl_harness``, a child process) with N PX4
   vehicles at speed-up 1, so that 50 Hz is real time, all at one home (``--home-spacing-m 0``),
-  and one GCS process flying all N at once with `gcs.fly.fly_fleet` at ``position_rate_hz=50``
-  over UDP on 127.0.0.1, each the same small plan (a 30 x 10 m pond: one 30 m line, 10 m
-  swath, 5 m/s, about 37 s from take-off to touch-down). From every `FlightResult`: setpoints
-  sent and late (a setpoint is late when it leaves more than one position period after the
-  position it answers, beyond the smallest such delay: see `gcs.fly`), the late fraction per
+  and one GCS process flying all N at once with `gcs.flight.fly.fly_fleet` at
+  ``position_rate_hz=50`` over UDP on 127.0.0.1, each the same small plan (a 30 x 10 m pond: one 30
+  m line, 10 m swath, 5 m/s, about 37 s from take-off to touch-down). From every `FlightResult`:
+  setpoints sent and late (a setpoint is late when it leaves more than one position period after the
+  position it answers, beyond the smallest such delay: see `gcs.flight.fly`), the late fraction per
   AUP and overall, the longest setpoint gap, the outcome; and the CPU seconds per wall second
   of this process and of the simulator during the flights (the simulator has its own core on a
   2-core machine; when it cannot keep real time its clock lags, which the lateness measure
@@ -49,9 +49,9 @@ from typing import Any
 
 from control_bench import bench as step_bench  # this script's sibling (tests/bench)
 
-from gcs.cli import main as haucs
-from gcs.fly import FlightResult, FlyPlan, FlySettings, fly_fleet, load_fly_plans
-from gcs.link import MavlinkLink
+from gcs.cli.main import main as haucs
+from gcs.flight.fly import FlightResult, FlyPlan, FlySettings, fly_fleet, load_fly_plans
+from gcs.link.endpoint import MavlinkLink
 from sitl_harness.process import SimulatorProcess
 
 HOME = (27.535, -80.352)

@@ -2,8 +2,8 @@
 
 Run: ``python tests/bench/upload_bench.py [--sizes 100,500,2000] [--losses 0,0.05]
 [--speedup 2] [--seed 1]``. Prints one JSON object: for every (loss, size) the wall seconds of
-upload + download for gcs.upload (upload_and_verify: upload, read-back, compare) and for MAVSDK
-(mission_raw.upload_mission then download_mission), items/s, and the ratio ours/MAVSDK of
+upload + download for gcs.flight.upload (upload_and_verify: upload, read-back, compare) and for
+MAVSDK (mission_raw.upload_mission then download_mission), items/s, and the ratio ours/MAVSDK of
 throughput (> 1: ours is faster). The default run skips MAVSDK's 2000-item lossy run (about
 150 s by itself, which would break the ~3 minute budget); ``--full`` includes it.
 
@@ -59,10 +59,10 @@ def _sim_args(port: int, loss: float, speedup: float, seed: int) -> list[str]:
 
 
 def bench_ours(n: int, loss: float, speedup: float, seed: int, cwd: Path) -> dict[str, Any]:
-    from gcs import aio
-    from gcs.link import MavlinkLink
-    from gcs.mission import MissionItem
-    from gcs.upload import VehicleJob, upload_and_verify
+    from gcs.core import aio
+    from gcs.flight.upload import VehicleJob, upload_and_verify
+    from gcs.link.endpoint import MavlinkLink
+    from gcs.mavlink.items import MissionItem
 
     items = tuple(MissionItem(**r) for r in _raw_items(n))
     port = _free_port()
@@ -156,7 +156,7 @@ def main(argv: list[str] | None = None) -> int:
                             ours["items_per_s"] / theirs["items_per_s"], 2)
                 rows.append(row)
                 print(json.dumps(row), file=sys.stderr, flush=True)
-    from gcs.aio import LOOP
+    from gcs.core.aio import LOOP
 
     doc = {"benchmark": "upload+read-back", "event_loop": LOOP, "speedup": a.speedup,
            "seed": a.seed,

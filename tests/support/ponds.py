@@ -6,7 +6,7 @@ import json
 import math
 from pathlib import Path
 
-from gcs.cli import main
+from gcs.cli.main import main
 
 
 def ring(lat0: float, lon0: float, width_e_m: float, height_n_m: float) -> list[list[float]]:

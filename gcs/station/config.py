@@ -1,0 +1,318 @@
+"""``haucs station CONFIG``: the TOML configuration, validated into a frozen `StationConfig`.
+
+Paths are relative to the configuration file. Every defect is one `InputError` line naming the
+file, the key, the value and the fix. Example (all keys but ``farm``, ``connect`` and the AUPs
+have defaults)::
+
+    farm = "farm.geojson"
+    connect = "udpin:0.0.0.0:14550"
+    state_dir = "station"          # plan files, journal.jsonl, status.json
+    controller = "smc"             # smc | smc-fixed | p
+    time_scale = 1.0               # > 1 only against a simulator run with --speedup
+    signing_key_file = "key.hex"   # optional: MAVLink 2 signing, 64 hex digits in the file
+    tlog = true                    # every MAVLink frame: state_dir/session-<UTC time>.tlog;
+                                   # a path: that file, appended to; false: none
+
+    [plan]                         # as haucs plan: swath_m, margin_m, alt_m, speed_m_s, ...
+    swath_m = 20.0                 # mode = "sampling" with dwell_s, revisit_s, sample, ...
+
+    [wind]
+    limit_m_s = 10.0               # farm wind above this: every AUP lands on the water
+    resume_m_s = 7.0               # ... and goes on once it is below this again
+    hold_s = 5.0                   # the farm wind must stay above the limit this long
+    wait_s = 300.0                 # on the water this long before one AUP probes the wind
+    converge_s = 20.0              # an AUP's estimate counts once it tracked this long
+
+    [fleet]
+    rounds = 1                     # the farm this often, one round every plan.revisit_s (0: on)
+    lost_after_s = 30.0            # no heartbeat this long: lost, its lines go to the others
+    rejoin_wait_s = 300.0          # every AUP lost with its link: wait this long for one back
+    position_rate_hz = 20.0
+    status_interval_s = 5.0
+    discovery_timeout_s = 30.0
+    battery_reserve_pct = 25.0     # below this in flight: home to charge; its work to the others
+    battery_ready_pct = 90.0       # ... and flies again from this charge on (or sooner
+                                   # when its charge lasts for its next sortie)
+    charge_wait_s = 120.0          # no rise in charge this long after plan.swap_s: nothing
+                                   # charges it; its work goes to the others
+
+    [[aup]]
+    sysid = 1
+    home = [27.5350, -80.3520]     # lat, lon of its take-off and landing pad
+    name = "aup-1"                 # optional
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import tomllib
+
+from gcs.core.errors import InputError, PlanError
+from gcs.link.endpoint import parse_signing_key
+from gcs.planning.planner import PlanParams
+from gcs.planning.sanity import DEFAULT_RESERVE_PCT
+
+__all__ = ["AupConfig", "FleetLimits", "StationConfig", "WindLimits", "load_config"]
+
+_CONTROLLERS = ("smc", "smc-fixed", "p")
+_PLAN_KEYS = (
+    "swath_m",
+    "margin_m",
+    "alt_m",
+    "speed_m_s",
+    "observation_points",
+    "flavour",
+    "acceptance_radius_m",
+    "turn_s",
+    "layer_m",
+    "mode",
+    "dwell_s",
+    "revisit_s",
+    "sample",
+    "sample_alt_m",
+    "endurance_s",
+    "swap_s",
+)
+
+
+@dataclass(frozen=True, slots=True)
+class AupConfig:
+    """One AUP the station flies."""
+
+    sysid: int
+    name: str
+    home_lat_lon_deg: tuple[float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class WindLimits:
+    """When the fleet goes down onto the water, and when it goes on (m/s and s)."""
+
+    limit_m_s: float = 10.0
+    resume_m_s: float = 7.0
+    hold_s: float = 5.0
+    wait_s: float = 300.0
+    converge_s: float = 20.0
+
+
+@dataclass(frozen=True, slots=True)
+class FleetLimits:
+    """Timing of the fleet (s, Hz)."""
+
+    lost_after_s: float = 30.0
+    rejoin_wait_s: float = 300.0  # every AUP lost with its link, work left: wait for one back
+    position_rate_hz: float = 20.0
+    status_interval_s: float = 5.0
+    discovery_timeout_s: float = 30.0
+    battery_reserve_pct: float = DEFAULT_RESERVE_PCT  # below this in flight: home to charge
+    battery_ready_pct: float = 90.0  # a charging AUP flies again from this charge on
+    # no rise in a charging AUP's charge this long after the plan's swap_s: nothing charges it
+    charge_wait_s: float = 120.0
+    rounds: int = 1  # rounds of the farm, one every plan.revisit_s; 0: until stopped
+
+
+@dataclass(frozen=True, slots=True)
+class StationConfig:
+    """A validated station configuration."""
+
+    source: Path
+    farm: Path
+    connect: str
+    state_dir: Path
+    controller: str
+    time_scale: float
+    plan: PlanParams
+    wind: WindLimits
+    fleet: FleetLimits
+    aups: tuple[AupConfig, ...]
+    signing_key: bytes | None = None  # from signing_key_file; the timestamp persists in state_dir
+    tlog: Path | bool = True  # True: state_dir/session-<UTC time>.tlog; a file; False: none
+
+
+class _Reader:
+    def __init__(self, source: Path) -> None:
+        self.source = source
+
+    def fail(self, key: str, value: Any, fix: str) -> InputError:
+        return InputError(f"{self.source}: {key}={value!r} {fix}")
+
+    def number(self, table: dict[str, Any], key: str, where: str, default: float) -> float:
+        value = table.get(key, default)
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, (int, float))
+            or not (math.isfinite(value) and value > 0)
+        ):
+            raise self.fail(where + key, value, "must be a number > 0")
+        return float(value)
+
+    def table(self, doc: dict[str, Any], key: str) -> dict[str, Any]:
+        value = doc.get(key, {})
+        if not isinstance(value, dict):
+            raise self.fail(key, value, f"must be a table ([{key}])")
+        return value
+
+    def known(self, table: dict[str, Any], allowed: tuple[str, ...], where: str) -> None:
+        for key in table:
+            if key not in allowed:
+                raise self.fail(
+                    where + key, table[key], f"is not a known key; use one of {', '.join(allowed)}"
+                )
+
+    def path(self, doc: dict[str, Any], key: str, default: str | None) -> Path:
+        value = doc.get(key, default)
+        if not isinstance(value, str) or not value:
+            raise self.fail(key, value, "must be a path (a string, relative to this file)")
+        p = Path(value).expanduser()
+        return p if p.is_absolute() else self.source.parent / p
+
+
+def _aup(r: _Reader, index: int, raw: Any) -> AupConfig:
+    where = f"aup[{index}]."
+    if not isinstance(raw, dict):
+        raise r.fail(f"aup[{index}]", raw, "must be a table ([[aup]] with sysid and home)")
+    r.known(raw, ("sysid", "home", "name"), where)
+    sysid = raw.get("sysid")
+    if isinstance(sysid, bool) or not isinstance(sysid, int) or not 1 <= sysid <= 255:
+        raise r.fail(where + "sysid", sysid, "must be an integer in 1..255")
+    home = raw.get("home")
+    if (
+        not isinstance(home, list)
+        or len(home) != 2
+        or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in home)
+        or not (abs(home[0]) <= 90 and abs(home[1]) <= 180)
+    ):
+        raise r.fail(where + "home", home, "must be [LAT, LON] in degrees, latitude first")
+    name = raw.get("name", f"aup-{index + 1}")
+    if not isinstance(name, str) or not name:
+        raise r.fail(where + "name", name, "must be a non-empty string")
+    return AupConfig(sysid, name, (float(home[0]), float(home[1])))
+
+
+def load_config(path: Path) -> StationConfig:
+    """Read and validate a station configuration file."""
+    r = _Reader(path)
+    try:
+        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise InputError(f"{path}: cannot be read ({exc.strerror}); fix: check the path") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: not valid TOML ({exc}); fix: correct the file") from None
+    r.known(
+        doc,
+        (
+            "farm",
+            "connect",
+            "state_dir",
+            "controller",
+            "time_scale",
+            "signing_key_file",
+            "tlog",
+            "plan",
+            "wind",
+            "fleet",
+            "aup",
+        ),
+        "",
+    )
+    farm = r.path(doc, "farm", None)
+    connect = doc.get("connect")
+    if not isinstance(connect, str) or not connect:
+        raise r.fail("connect", connect, "must be a connection URL, e.g. udpin:0.0.0.0:14550")
+    controller = doc.get("controller", "smc")
+    if controller not in _CONTROLLERS:
+        raise r.fail("controller", controller, f"must be one of {', '.join(_CONTROLLERS)}")
+    time_scale = r.number(doc, "time_scale", "", 1.0)
+
+    raw_aups = doc.get("aup")
+    if not isinstance(raw_aups, list) or not raw_aups:
+        raise r.fail("aup", raw_aups, "must list the AUPs: one [[aup]] table each (sysid, home)")
+    aups = tuple(_aup(r, i, a) for i, a in enumerate(raw_aups))
+    seen: set[int] = set()
+    for a in aups:
+        if a.sysid in seen:
+            raise r.fail("aup.sysid", a.sysid, "is given twice; every AUP needs its own sysid")
+        seen.add(a.sysid)
+
+    plan_t = r.table(doc, "plan")
+    r.known(plan_t, _PLAN_KEYS, "plan.")
+
+    wind_t = r.table(doc, "wind")
+    r.known(wind_t, tuple(f.name for f in fields(WindLimits)), "wind.")
+    wind = WindLimits(
+        **{
+            f.name: r.number(wind_t, f.name, "wind.", getattr(WindLimits(), f.name))
+            for f in fields(WindLimits)
+        }
+    )
+    if wind.resume_m_s > wind.limit_m_s:
+        raise r.fail(
+            "wind.resume_m_s", wind.resume_m_s, f"must not exceed wind.limit_m_s={wind.limit_m_s:g}"
+        )
+    fleet_t = r.table(doc, "fleet")
+    r.known(fleet_t, tuple(f.name for f in fields(FleetLimits)), "fleet.")
+    rounds = fleet_t.get("rounds", 1)
+    if isinstance(rounds, bool) or not isinstance(rounds, int) or rounds < 0:
+        raise r.fail("fleet.rounds", rounds, "must be an integer >= 0 (0: until stopped)")
+    fleet = FleetLimits(
+        **{
+            f.name: r.number(fleet_t, f.name, "fleet.", getattr(FleetLimits(), f.name))
+            for f in fields(FleetLimits)
+            if f.name != "rounds"
+        },
+        rounds=rounds,
+    )
+    if not fleet.battery_reserve_pct < fleet.battery_ready_pct <= 100.0:
+        raise r.fail(
+            "fleet.battery_ready_pct",
+            fleet.battery_ready_pct,
+            f"must be above fleet.battery_reserve_pct={fleet.battery_reserve_pct:g} and <= 100",
+        )
+    if not 2.0 <= fleet.position_rate_hz <= 50.0:
+        raise r.fail("fleet.position_rate_hz", fleet.position_rate_hz, "must be within 2..50 Hz")
+    try:  # every sortie of the plan lands with the station's reserve left
+        plan = PlanParams(
+            **plan_t,
+            aups=len(aups),
+            homes_lat_lon_deg=tuple(a.home_lat_lon_deg for a in aups),
+            reserve_pct=fleet.battery_reserve_pct,
+        )
+    except (PlanError, TypeError) as exc:
+        raise InputError(f"{path}: [plan]: {exc}") from None
+    key = None
+    if "signing_key_file" in doc:
+        key_path = r.path(doc, "signing_key_file", None)
+        try:
+            text = key_path.read_text(encoding="ascii")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise r.fail("signing_key_file", str(key_path), f"cannot be read ({exc})") from None
+        try:
+            key = parse_signing_key(text)
+        except InputError:
+            raise r.fail(
+                "signing_key_file", str(key_path), "must hold 64 hex digits (a 32-byte key)"
+            ) from None
+    tlog = doc.get("tlog", True)
+    if not isinstance(tlog, bool):
+        if not isinstance(tlog, str) or not tlog:
+            raise r.fail("tlog", tlog, "must be true (state_dir/session-<UTC time>.tlog), a "
+                         "path (a string, relative to this file) or false (no log)")
+        tlog = r.path(doc, "tlog", None)
+    return StationConfig(
+        path,
+        farm,
+        connect,
+        r.path(doc, "state_dir", "station"),
+        controller,
+        time_scale,
+        plan,
+        wind,
+        fleet,
+        aups,
+        key,
+        tlog,
+    )

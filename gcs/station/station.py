@@ -1,0 +1,1089 @@
+"""The ground-station process: plan the farm for the fleet, upload, fly, watch, react, resume.
+
+Contract
+--------
+`Station(config).run()` does, on one `gcs.link.endpoint` endpoint:
+
+1. plans the farm for the configured AUPs (each with its own home; `gcs.planning.planner.plan_farm`)
+   into ``state_dir/plan`` and opens the journal ``state_dir/journal.jsonl``
+   (`gcs.station.journal`). A journal from an earlier run of the same plan (same plan.json digest)
+   is resumed: its resolved way-points are not flown again; a journal of another plan is refused.
+2. waits for every AUP's heartbeat (``fleet.discovery_timeout_s``); an AUP that does not answer
+   is lost from the start. Uploads each present AUP's mission with read-back verification
+   (`gcs.flight.upload.upload_and_verify`), once per journal; one that does not verify is not flown.
+3. flies every AUP's work with the offboard loop (`gcs.flight.fly.fly`, the configured controller):
+   a sortie per `gcs.station.work.Segment`, from its home (or from where it is: on the water, or in
+   the air after a station restart) to its home, what is left of each plan cut where the
+   plan's battery-sized sorties begin and end (`gcs.planning.sorties`). Before each, an AUP whose
+   charge does not last for it with ``fleet.battery_reserve_pct`` left waits at home (``charging``:
+   its charge, the time until ready from the rise it sees or the plan's ``swap_s``, its next
+   sortie); no rise within ``swap_s`` + ``fleet.charge_wait_s``: ``stranded``, its work to the
+   others (docs/battery.md). Progress (resolved way-points) goes into the journal as it
+   happens.
+4. watches: per-AUP phase, position, battery (SYS_STATUS), progress; the *farm wind* is the
+   mean of the adaptive wind estimates of the AUPs that have tracked for ``wind.converge_s``.
+   Above ``wind.limit_m_s`` for ``wind.hold_s``, every flying AUP is diverted to its
+   *protective way-point* (the nearest point of water ``PROTECT_MARGIN_M`` inside a pond) and
+   lands there; the interrupted work goes back to the front of its queue. After ``wind.wait_s`` on
+   the water one AUP (the probe) goes on alone; once its estimate is below ``wind.resume_m_s``
+   the others follow; above the limit it lands again and the wait starts over.
+5. an AUP whose flight ends any other way than landing (lost link for ``fleet.lost_after_s``,
+   operator take-over, refused command) is out: what is left of its work is split at main
+   way-points and shared among the others by the flight each has ahead
+   (`gcs.station.work.share_out`). One lost with its link (its own failsafe brought it down) that is
+   heard again, disarmed, is back: it takes back the pieces of its plan still queued at the others
+   (those being flown stay), and the pieces the others inherited and have not started are shared out
+   again.
+6. ends when no work is left (``finished`` in the journal) or no AUP is left to do it (after
+   waiting ``fleet.rejoin_wait_s`` for one lost with its link to come back). Status:
+   ``state_dir/status.json`` (rewritten every ``fleet.status_interval_s``) and the `on_status`
+   callback: the local ``time_of_day`` and ``updated_at``, ``started_at``, ``elapsed_s`` (wall
+   seconds since this start), ``elapsed_sim_s`` (link seconds, only when ``time_scale`` is not
+   1), ``t_s`` (the link's raw clock, as in the journal), progress, wind and each AUP's state,
+   phase and sortie way-points. Every MAVLink frame of the station's own link goes to a
+   ``.tlog`` (`open_tlog`).
+
+Everything runs on the link's clock (sim time against a simulator with ``--speedup``, given as
+``time_scale``). Cancelling `run` (Ctrl-C) makes every flying AUP hold, then land
+(`gcs.flight.fly`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import datetime as dt
+import enum
+import hashlib
+import itertools
+import json
+import logging
+import math
+import os
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+from pymavlink.dialects.v20 import common as M
+from shapely.geometry import Point
+from shapely.ops import nearest_points, unary_union
+
+from gcs.core.errors import InputError, OperationError, plural
+from gcs.flight.fly import (
+    FlightControl,
+    FlightResult,
+    FlyPlan,
+    FlySettings,
+    FlyStatus,
+    fly,
+    load_fly_plans,
+)
+from gcs.flight.upload import VehicleJob, load_plan, upload_and_verify
+from gcs.link.endpoint import LinkSettings, MavlinkLink
+from gcs.mavlink.tlog import TlogRecorder
+from gcs.planning.coverage import turning_rad
+from gcs.planning.planner import coverage_flight_s
+from gcs.planning.sampling import sortie_s
+from gcs.station.config import AupConfig, StationConfig
+from gcs.station.journal import Journal, Replay, replay
+from gcs.station.work import Segment, cut_at, length_m, remaining, share_out, sortie_m, split
+
+log = logging.getLogger(__name__)
+
+__all__ = ["PROTECT_MARGIN_M", "Station", "StationSummary", "protective_point"]
+
+Vec2 = tuple[float, float]
+PROTECT_MARGIN_M = 5.0  # a protective way-point is this far inside the pond's edge (landing drift)
+_WIND_LOG_S = 10.0  # journal the farm wind this often
+# Flight outcomes after which a lost AUP may come back: its own failsafe acted (not a pilot).
+_REJOIN_AFTER = ("link-lost", "failsafe")
+
+
+def protective_point(water_m: Any, position_n_e_m: Vec2) -> Vec2:
+    """The nearest point of `water_m` (a shapely geometry in local east/north metres, already
+    shrunk by the margin) to a (north, east) position; the position itself when over water."""
+    p = Point(position_n_e_m[1], position_n_e_m[0])
+    if water_m.contains(p):
+        return position_n_e_m
+    q = nearest_points(water_m, p)[0]
+    return (float(q.y), float(q.x))
+
+
+class AupState(str, enum.Enum):
+    """What an AUP is doing (its value is what status.json and the summary say)."""
+
+    WAITING = "waiting"  # for its first sortie of the round
+    FLYING = "flying"
+    ON_WATER = "on-water"  # landed on a pond, waiting out high wind
+    HOME = "home"  # landed at home between sorties
+    CHARGING = "charging"  # at home, waiting for a charge or a swap
+    STRANDED = "stranded"  # at home and nothing charges it: out of this round
+    LOST = "lost"
+    DONE = "done"
+
+
+@dataclass(slots=True)
+class _Aup:
+    config: AupConfig
+    plan: FlyPlan  # its own plan (home = its landing point)
+    queue: list[Segment] = field(default_factory=list)
+    state: AupState = AupState.WAITING
+    why: str = ""
+    status: FlyStatus | None = None
+    status_clock_s: float = -math.inf
+    tracking_since_s: float | None = None
+    battery_pct: int | None = None
+    control: FlightControl | None = None
+    returning: bool = False  # sent home on a low battery
+    sorties: int = 0
+    segment: Segment | None = None
+    lost_outcome: str = ""  # the flight outcome that lost it ("": lost at discovery or upload)
+    charge: _Charge | None = None  # while it waits at home for a charge or a swap
+
+
+@dataclass(slots=True)
+class _Charge:
+    """A wait at home for a charge or a swap: since when (link s), the charge then (%), and the
+    charge seen first after it rose and last (link s, %), for the rate."""
+
+    since_s: float
+    from_pct: int | None
+    rise: tuple[float, int] | None = None
+    last: tuple[float, int] | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class StationSummary:
+    """How a station run ended."""
+
+    finished: bool  # every way-point of every plan resolved
+    resolved: int
+    total: int
+    aups: tuple[dict[str, Any], ...]
+    message: str
+    rounds: int = 1  # rounds flown (the last one may be unfinished)
+
+    def to_json(self) -> dict[str, Any]:
+        """The summary as a JSON-ready dict."""
+        return {
+            "finished": self.finished,
+            "rounds": self.rounds,
+            "resolved": self.resolved,
+            "total": self.total,
+            "aups": list(self.aups),
+            "message": self.message,
+        }
+
+
+class Station:
+    """One ground-station run (see the module docstring)."""
+
+    def __init__(
+        self,
+        config: StationConfig,
+        *,
+        link: MavlinkLink | None = None,
+        on_status: Callable[[dict[str, Any]], None] | None = None,
+        wall_clock: Callable[[], float] = time.time,
+    ) -> None:
+        """`wall_clock`: seconds since the Unix epoch (injected in tests), for the status's
+        time of day and the wall time since the start."""
+        self.config = config
+        self._wall = wall_clock
+        self._started: tuple[float, float] | None = None  # (wall s, link clock s) at the start
+        self._link = link
+        self._on_status = on_status
+        self._aups: dict[int, _Aup] = {}
+        self._plans: dict[str, FlyPlan] = {}
+        self._resolved: dict[str, set[int]] = {}
+        self._water: Any = None
+        self._journal: Journal | None = None
+        self._cond: asyncio.Condition | None = None
+        self.protect = False
+        self.protect_since_s: float | None = None
+        self.probe: int | None = None
+        self.farm_wind: Vec2 | None = None
+        self._above_since_s: float | None = None
+        self._last_wind_log_s = -math.inf
+        self.round = 0
+        self.next_round_wall_s: float | None = None
+        self._background: set[asyncio.Task[None]] = set()
+        self._sampling = False
+        self._sorties: dict[str, list[tuple[int, int]]] = {}  # the plan's, by plan name
+
+    # ---- preparation (no network) ----------------------------------------------------------
+
+    def prepare(self) -> Replay:
+        """Plan the farm into state_dir/plan and read the journal; returns the replay."""
+        from gcs.planfile.export import plan_document, render_files, write_files
+        from gcs.planning.farm import load_farm
+        from gcs.planning.planner import plan_farm
+
+        cfg = self.config
+        farm = load_farm(cfg.farm)
+        farm_plan = plan_farm(farm, cfg.plan)
+        doc = plan_document(farm_plan)
+        files = render_files(farm_plan, doc)
+        digest = hashlib.sha256(files["plan.json"]).hexdigest()
+        journal_path = cfg.state_dir / "journal.jsonl"
+        past = replay(journal_path)
+        if past.plan_sha256 is not None and past.plan_sha256 != digest:
+            raise InputError(
+                f"station log {journal_path} belongs to another plan (farm, [plan] or AUPs "
+                "changed); fix: move it away to start afresh, or restore the old configuration"
+            )
+        plan_dir = cfg.state_dir / "plan"
+        write_files(plan_dir, files)
+        # The planner numbers its AUPs 1..K in the order of the configured homes.
+        plans = load_fly_plans(plan_dir / "plan.json")
+        jobs = load_plan(plan_dir / "plan.json")
+        self._jobs: dict[int, VehicleJob] = {}
+        for a, plan, job in zip(cfg.aups, plans, jobs, strict=True):
+            self._aups[a.sysid] = _Aup(a, replace(plan, sysid=a.sysid))
+            self._plans[plan.name] = self._aups[a.sysid].plan
+            self._jobs[a.sysid] = replace(job, sysid=a.sysid)
+        self._resolved = {name: set(v) for name, v in past.resolved.items()}
+        water = unary_union([p.polygon_m for p in farm.ponds]).buffer(-PROTECT_MARGIN_M)
+        self._water = (
+            water if not water.is_empty else unary_union([p.polygon_m for p in farm.ponds])
+        )
+        self._digest = digest
+        self._sampling = cfg.plan.mode == "sampling"
+        self._sorties = {a.name: [(s.first, s.last) for s in a.sorties] for a in farm_plan.aups}
+        return past
+
+    # ---- helpers ---------------------------------------------------------------------------
+
+    def _clock(self) -> float:
+        assert self._link is not None
+        return self._link.clock()
+
+    def _log(self, event: str, **fields: Any) -> None:
+        assert self._journal is not None
+        self._journal.write(event, **fields)
+        log.info("%s %s", event, fields)
+
+    async def _changed(self) -> None:
+        assert self._cond is not None
+        async with self._cond:
+            self._cond.notify_all()
+
+    async def _wait_for(self, pred: Callable[[], bool]) -> None:
+        assert self._cond is not None
+        async with self._cond:
+            await self._cond.wait_for(pred)
+
+    def _left(self, plan: str) -> list[Segment]:
+        """What is left of a plan in this round, a piece per planned sortie."""
+        n = len(self._plans[plan].waypoints_n_e_m)
+        left = remaining(plan, n, self._resolved.get(plan, set()), lead_in=not self._sampling)
+        return cut_at(left, self._sorties.get(plan, []), places=self._sampling)
+
+    def _left_m(self, aup: _Aup) -> float:
+        return sum(length_m(s, self._plans[s.plan].waypoints_n_e_m) for s in aup.queue)
+
+    def _load_m(self, aup: _Aup) -> float:
+        """Flight still ahead of `aup`, metres: what is left of the sortie it flies (and the way
+        home), and a sortie from its home for each queued piece."""
+        home = aup.plan.land_n_e_m
+        ahead = 0.0
+        if aup.segment is not None:
+            for s in self._rest_of(aup.segment):
+                points = self._plans[s.plan].waypoints_n_e_m
+                ahead += length_m(s, points) + math.dist(points[s.end], home)
+        return ahead + sum(
+            sortie_m(s, self._plans[s.plan].waypoints_n_e_m, home) for s in aup.queue
+        )
+
+    def _busy(self) -> bool:
+        """Work is queued or flying somewhere (so an idle AUP may still be given some)."""
+        return any(a.queue or a.state == AupState.FLYING for a in self._aups.values())
+
+    def totals(self) -> tuple[int, int]:
+        """(resolved, total) way-points over every plan."""
+        total = sum(len(p.waypoints_n_e_m) for p in self._plans.values())
+        done = sum(
+            len(self._resolved.get(name, set()) & set(range(len(p.waypoints_n_e_m))))
+            for name, p in self._plans.items()
+        )
+        return done, total
+
+    # ---- the sortie ------------------------------------------------------------------------
+
+    def _sortie_plan(self, aup: _Aup, seg: Segment) -> FlyPlan:
+        src = self._plans[seg.plan]
+        sl = slice(seg.start, seg.end + 1)
+        return replace(
+            aup.plan,
+            name=f"{aup.config.name}:{seg.plan}[{seg.start}-{seg.end}]",
+            items=(),
+            waypoints_n_e_m=src.waypoints_n_e_m[sl],
+            kinds=src.kinds[sl],
+            seqs=src.seqs[sl],
+        )
+
+    def _on_fly_status(self, aup: _Aup, seg: Segment, st: FlyStatus) -> None:
+        now = self._clock()
+        aup.status, aup.status_clock_s = st, now
+        if st.phase in ("track", "sample"):  # a sample holds the estimate it had
+            if aup.tracking_since_s is None:
+                aup.tracking_since_s = now
+        else:
+            aup.tracking_since_s = None
+        self._record_progress(seg, st.waypoints_done)
+
+    def _record_progress(self, seg: Segment, done: int) -> None:
+        if done <= 0:
+            return
+        upto = seg.start + done - 1
+        have = self._resolved.setdefault(seg.plan, set())
+        if all(i in have for i in range(seg.start, upto + 1)):
+            return
+        have.update(range(seg.start, upto + 1))
+        self._log("progress", round=self.round, plan=seg.plan, **{"from": seg.start, "upto": upto})
+
+    def _fly_settings(self) -> FlySettings:
+        cfg = self.config
+        return FlySettings(
+            controller=cfg.controller,
+            position_rate_hz=cfg.fleet.position_rate_hz,
+            discovery_timeout_s=cfg.fleet.discovery_timeout_s,
+            resume_timeout_s=cfg.fleet.lost_after_s,
+        )
+
+    async def _worker(self, aup: _Aup) -> None:
+        assert self._link is not None
+        sysid = aup.config.sysid
+        while True:
+            await self._wait_for(
+                lambda: bool(aup.queue) or not self._busy() or aup.state == AupState.LOST
+            )
+            if aup.state == AupState.LOST and self._busy():  # it may yet come back (`_rejoin`)
+                await self._wait_for(lambda: aup.state != AupState.LOST or not self._busy())
+                continue
+            if aup.state in (AupState.LOST, AupState.STRANDED) or not aup.queue:
+                if aup.state not in (AupState.LOST, AupState.STRANDED):
+                    aup.state = AupState.DONE
+                await self._changed()
+                return
+            await self._wait_for(lambda: not self.protect or self.probe == sysid)
+            low = (
+                aup.battery_pct is not None
+                and aup.battery_pct < self.config.fleet.battery_reserve_pct
+            )
+            if aup.state == AupState.CHARGING or low:  # sent home on a low battery, or low now
+                aup.state = AupState.CHARGING
+                self._hand_over(aup, [])  # the others fly its work meanwhile, if there are any
+                await self._changed()
+                if not aup.queue:
+                    continue
+            if not self._can_fly(aup, aup.queue[0]):  # the next sortie needs a fresh battery
+                if not await self._charge(aup):
+                    self._strand(aup)
+                    await self._changed()
+                    continue
+                if not aup.queue:  # the work it waited for went to another AUP meanwhile
+                    aup.state = AupState.HOME
+                    continue
+            seg = aup.queue.pop(0)
+            aup.segment, aup.state, aup.sorties = seg, AupState.FLYING, aup.sorties + 1
+            aup.control = FlightControl()
+            if self.protect and self.probe == sysid:
+                self._log("probe", sysid=sysid)
+            self._log(
+                "sortie",
+                sysid=sysid,
+                plan=seg.plan,
+                start=seg.start,
+                end=seg.end,
+                battery_pct=aup.battery_pct,
+            )
+            await self._changed()
+
+            def on_status(st: FlyStatus, a: _Aup = aup, s: Segment = seg) -> None:
+                self._on_fly_status(a, s, st)
+
+            result = await fly(
+                self._link,
+                self._sortie_plan(aup, seg),
+                self._fly_settings(),
+                on_status=on_status,
+                control=aup.control,
+            )
+            self._record_progress(seg, len(result.events))
+            aup.control, aup.segment, aup.tracking_since_s = None, None, None
+            self._log(
+                "sortie_end",
+                sysid=sysid,
+                outcome=result.outcome,
+                message=result.message,
+                resolved=len(result.events),
+                notices=[n.text for n in result.notices[-6:]] if not result.ok else [],
+                **self._where(aup, result),
+            )
+            rest = self._rest_of(seg)
+            if result.outcome == "landed":
+                aup.state = AupState.HOME
+                aup.queue[:0] = rest  # missed way-points (none when every one was reached)
+            elif result.outcome == "diverted" and aup.returning:
+                aup.state, aup.returning = AupState.CHARGING, False
+                self._hand_over(aup, rest)
+            elif result.outcome == "diverted":
+                aup.state = AupState.ON_WATER
+                aup.queue[:0] = rest
+            else:
+                aup.state, aup.why, aup.lost_outcome = AupState.LOST, result.message, result.outcome
+                self._log("lost", sysid=sysid, reason=result.message)
+                self._reassign(sysid, rest + aup.queue)
+                aup.queue = []
+            await self._changed()
+
+    def _need_pct(self, aup: _Aup, seg: Segment) -> float:
+        """The share of a full battery `aup` would use flying `seg` from and back to its home,
+        %, by the plan's time model."""
+        p = self.config.plan
+        points = self._plans[seg.plan].waypoints_n_e_m[seg.start : seg.end + 1]
+        home = aup.plan.land_n_e_m
+        path = [home, *points, home]
+        length = sum(math.dist(a, b) for a, b in itertools.pairwise(path))
+        if self._sampling:
+            flight = sortie_s(length, len(points), p, aup.plan.alt_m)
+        else:
+            flight = coverage_flight_s(length, turning_rad(path), p, aup.plan.alt_m)
+        return 100.0 * flight / p.endurance_s
+
+    def _can_fly(self, aup: _Aup, seg: Segment) -> bool:
+        """`aup`'s charge lasts for `seg` with the reserve left, or it is charged (from
+        ``fleet.battery_ready_pct`` on: a piece more than a battery is flown on a full one)."""
+        pct, fleet = aup.battery_pct, self.config.fleet
+        if pct is None or pct >= fleet.battery_ready_pct:
+            return True
+        return pct - self._need_pct(aup, seg) >= fleet.battery_reserve_pct
+
+    def _ready_in_s(self, aup: _Aup, now_s: float) -> tuple[float | None, str]:
+        """A charging AUP's time until it can fly its next sortie, link s, and what the estimate
+        comes from: ``rate`` (the rise of its charge seen so far), ``swap`` (the plan's
+        ``swap_s`` since it landed), or ``unknown`` (no swap planned and no rise yet)."""
+        c, pct = aup.charge, aup.battery_pct
+        if c is None or pct is None or not aup.queue:
+            return None, "unknown"
+        fleet = self.config.fleet
+        target = min(fleet.battery_ready_pct, self._need_pct(aup, aup.queue[0]) +
+                     fleet.battery_reserve_pct)
+        if c.rise is not None and c.last is not None and c.last[0] > c.rise[0]:
+            rate = (c.last[1] - c.rise[1]) / (c.last[0] - c.rise[0])
+            return max(0.0, (target - pct) / rate), "rate"
+        swap_s = self.config.plan.swap_s
+        if swap_s > 0:
+            return max(0.0, c.since_s + swap_s - now_s), "swap"
+        return None, "unknown"
+
+    def _charge_view(self, aup: _Aup, now_s: float) -> dict[str, Any]:
+        """What a charging AUP waits for: its charge, the time until it is ready and why, when
+        the station gives up on a charge that does not rise, and its next sortie."""
+        c = aup.charge
+        if c is None:
+            return {}
+        ready_s, by = self._ready_in_s(aup, now_s)
+        give_up_s = c.since_s + self.config.plan.swap_s + self.config.fleet.charge_wait_s - now_s
+        nxt = aup.queue[0] if aup.queue else None
+        return {
+            "battery_pct": aup.battery_pct,
+            "ready_in_s": None if ready_s is None else round(ready_s, 1),
+            "ready_by": by,
+            "gives_up_in_s": None if c.rise is not None else round(max(0.0, give_up_s), 1),
+            "next": None if nxt is None else self._describe(nxt),
+        }
+
+    def _describe(self, seg: Segment) -> str:
+        """A sortie's work in words: ``aup-1[10-19] (10 ponds)``."""
+        n = seg.end - seg.start + 1
+        what = plural(n, "pond") if self._sampling else plural(n, "way-point")
+        return f"{seg.plan}[{seg.start}-{seg.end}] ({what})"
+
+    async def _charge(self, aup: _Aup) -> bool:
+        """Wait at home until `aup` can fly the next piece of its queue (`_can_fly`): a swap, or
+        a charge that rises. False when its charge has not risen within the plan's ``swap_s``
+        and ``fleet.charge_wait_s`` more: nothing charges it."""
+        assert self._link is not None
+        aup.state = AupState.CHARGING
+        aup.charge = _Charge(self._clock(), aup.battery_pct)
+        self._log("charging", sysid=aup.config.sysid, **self._charge_view(aup, self._clock()))
+        await self._changed()
+        give_up_s = self.config.plan.swap_s + self.config.fleet.charge_wait_s
+
+        def ready() -> bool:
+            return not aup.queue or self._can_fly(aup, aup.queue[0])
+
+        while not ready():
+            c = aup.charge
+            left_s = c.since_s + give_up_s - self._clock()
+            if c.rise is None and left_s <= 0:
+                return False
+            # Wake on every change of charge (`_on_message`), or in time to give up.
+            wait_s = left_s if c.rise is None else give_up_s
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._wait_for(ready), wait_s / self._link.time_scale)
+        aup.charge = None
+        return True
+
+    def _strand(self, aup: _Aup) -> None:
+        """Nothing charges `aup`: it is out of this round, its work goes to the others."""
+        c = aup.charge
+        assert c is not None
+        swap_s, wait_s = self.config.plan.swap_s, self.config.fleet.charge_wait_s
+        expected = (
+            f"a swap was due within {swap_s:g} s and" if swap_s > 0 else "no battery swap planned,"
+        )
+        aup.why = (
+            f"nothing charges it: its charge stayed at {aup.battery_pct} % for "
+            f"{self._clock() - c.since_s:.0f} s at home ({expected} no rise in charge "
+            f"{wait_s:g} s after); fix: swap its battery or check its charger"
+        )
+        aup.state, aup.charge = AupState.STRANDED, None
+        self._log("not_charging", sysid=aup.config.sysid, battery_pct=aup.battery_pct,
+                  reason=aup.why)  # fmt: skip
+        work, aup.queue = aup.queue, []
+        self._reassign(aup.config.sysid, work)
+
+    def _rest_of(self, seg: Segment) -> list[Segment]:
+        """What is left of a sortie's segment after it."""
+        out = []
+        for s in self._left(seg.plan):
+            lo, hi = max(s.start, seg.start), min(s.end, seg.end)
+            if hi > lo or (self._sampling and hi == lo):
+                out.append(Segment(s.plan, lo, hi))
+        return out
+
+    def _hand_over(self, aup: _Aup, rest: list[Segment]) -> None:
+        """A charging AUP's work goes to the others; it keeps it when there are none."""
+        out = (AupState.LOST, AupState.CHARGING, AupState.STRANDED)
+        if any(a.state not in out for a in self._aups.values() if a is not aup):
+            self._reassign(aup.config.sysid, rest + aup.queue)
+            aup.queue = []
+        else:
+            aup.queue[:0] = rest
+
+    @staticmethod
+    def _where(aup: _Aup, result: FlightResult) -> dict[str, float]:
+        """Where the sortie ended (last position seen), local and lat/lon."""
+        if not result.samples:
+            return {}
+        last = result.samples[-1]
+        lon, lat = aup.plan.georef.point_to_geo(last.east_m, last.north_m)
+        return {
+            "north_m": round(last.north_m, 2),
+            "east_m": round(last.east_m, 2),
+            "lat_deg": round(lat, 7),
+            "lon_deg": round(lon, 7),
+        }
+
+    def _reassign(self, from_sysid: int, work: list[Segment]) -> None:
+        """Cut `work` into a piece per AUP in service and share the pieces out by the flight
+        each has ahead (`share_out`, sorties from and back to each one's home)."""
+        if not work:
+            return
+        # In service: those that can fly now first, else those waiting for a battery.
+        serving = {
+            s: a
+            for s, a in self._aups.items()
+            if a.state not in (AupState.LOST, AupState.STRANDED)
+        }
+        alive = {s: a for s, a in serving.items() if a.state != AupState.CHARGING} or serving
+        if not alive:
+            self._log("unassigned", segments=[[s.plan, s.start, s.end] for s in work])
+            return
+        pieces: list[Segment] = []
+        for seg in work:
+            src = self._plans[seg.plan]
+            pieces += split(seg, len(alive), src.waypoints_n_e_m, src.kinds)
+        def cost_m(i: int, who: int) -> float:
+            points = self._plans[pieces[i].plan].waypoints_n_e_m
+            return sortie_m(pieces[i], points, alive[who].plan.land_n_e_m)
+
+        loads = {s: self._load_m(a) for s, a in alive.items()}
+        for piece, who in share_out(pieces, loads, cost_m):
+            alive[who].queue.append(piece)
+            self._log(
+                "reassign",
+                plan=piece.plan,
+                start=piece.start,
+                end=piece.end,
+                to_sysid=who,
+                from_sysid=from_sysid,
+            )
+
+    # ---- wind ------------------------------------------------------------------------------
+
+    def _estimate(self, now: float) -> tuple[Vec2 | None, list[int]]:
+        w = self.config.wind
+        sources = [
+            a
+            for a in self._aups.values()
+            if a.state == AupState.FLYING
+            and a.tracking_since_s is not None
+            and now - a.tracking_since_s >= w.converge_s
+            and a.status is not None
+            and now - a.status_clock_s < 3.0
+            and all(math.isfinite(v) for v in a.status.w_hat_n_e_m_s)
+        ]
+        if not sources:
+            return None, []
+        n = sum(a.status.w_hat_n_e_m_s[0] for a in sources if a.status) / len(sources)
+        e = sum(a.status.w_hat_n_e_m_s[1] for a in sources if a.status) / len(sources)
+        return (n, e), [a.config.sysid for a in sources]
+
+    def _divert_all(self) -> None:
+        for a in self._aups.values():
+            if a.state == AupState.FLYING and a.control is not None:
+                pos = a.status.position_n_e_m if a.status is not None else None
+                if pos is None:
+                    pos = a.plan.land_n_e_m
+                a.control.divert(protective_point(self._water, pos))
+
+    async def _wind_loop(self) -> None:
+        assert self._link is not None
+        w = self.config.wind
+        while True:
+            await asyncio.sleep(1.0 / self._link.time_scale)
+            now = self._clock()
+            est, sources = self._estimate(now)
+            self.farm_wind = est
+            speed = math.hypot(*est) if est is not None else None
+            if est is not None and now - self._last_wind_log_s >= _WIND_LOG_S:
+                self._last_wind_log_s = now
+                self._log("wind", n_m_s=round(est[0], 2), e_m_s=round(est[1], 2), sources=sources)
+            if speed is not None and speed > w.limit_m_s:
+                if self._above_since_s is None:
+                    self._above_since_s = now
+            else:
+                self._above_since_s = None
+            high = self._above_since_s is not None and now - self._above_since_s >= w.hold_s
+            if not self.protect:
+                if high:
+                    assert speed is not None
+                    self.protect, self.protect_since_s, self.probe = True, now, None
+                    self._log("protect", wind_m_s=round(speed, 2), limit_m_s=w.limit_m_s)
+                    self._divert_all()
+                    await self._changed()
+                continue
+            if self.probe is None:
+                flying = any(a.state == AupState.FLYING for a in self._aups.values())
+                assert self.protect_since_s is not None
+                if not flying and now - self.protect_since_s >= w.wait_s:
+                    ready = [a for a in self._aups.values() if a.queue and a.state != AupState.LOST]
+                    if ready:
+                        self.probe = min(ready, key=lambda a: a.config.sysid).config.sysid
+                        await self._changed()
+            elif high:
+                assert speed is not None
+                self._log("protect", wind_m_s=round(speed, 2), limit_m_s=w.limit_m_s)
+                self.protect_since_s, self.probe = now, None
+                self._divert_all()
+                await self._changed()
+            elif speed is not None and speed < w.resume_m_s and self.probe in sources:
+                self._log("resume", wind_m_s=round(speed, 2), resume_m_s=w.resume_m_s)
+                self.protect, self.protect_since_s, self.probe = False, None, None
+                await self._changed()
+            elif (probe := self._aups[self.probe]).state != AupState.FLYING and not probe.queue:
+                self.probe = None  # it finished or was lost before it could tell: pick another
+                self.protect_since_s = now - w.wait_s
+                await self._changed()
+
+    # ---- status ----------------------------------------------------------------------------
+
+    def status(self) -> dict[str, Any]:
+        """The fleet's state now, JSON-ready."""
+        done, total = self.totals()
+        aups = []
+        for a in self._aups.values():
+            st = a.status
+            flying = a.state == AupState.FLYING
+            aups.append(
+                {
+                    "sysid": a.config.sysid,
+                    "name": a.config.name,
+                    "state": a.state.value,
+                    "phase": st.phase if st is not None and flying else None,
+                    "sortie": (
+                        [a.segment.plan, a.segment.start, a.segment.end] if a.segment else None
+                    ),
+                    "north_m": _round(st.position_n_e_m[0]) if st and st.position_n_e_m else None,
+                    "east_m": _round(st.position_n_e_m[1]) if st and st.position_n_e_m else None,
+                    "alt_m": _round(st.alt_m) if st else None,
+                    "battery_pct": a.battery_pct,
+                    "queued_m": round(self._left_m(a), 1),
+                    "waypoints_done": st.waypoints_done if st and flying else None,
+                    "waypoints_total": st.waypoints_total if st and flying else None,
+                    "why": a.why or None,
+                    "charging": self._charge_view(a, self._clock()) if a.charge else None,
+                }
+            )
+        wind = self.farm_wind
+        now = self._wall()
+        start_wall, start_link = self._started or (now, None)
+        sim = start_link is not None and self.config.time_scale != 1.0
+        return {
+            "t_s": round(self._clock(), 2) if self._link is not None else None,
+            "time_of_day": time.strftime("%H:%M:%S", time.localtime(now)),
+            "updated_at": _local_iso(now),
+            "started_at": _local_iso(start_wall) if self._started else None,
+            "elapsed_s": round(now - start_wall, 1) if self._started else None,  # wall
+            "elapsed_sim_s": (
+                round(self._clock() - start_link, 1) if sim and start_link is not None else None
+            ),  # the link's clock, when time_scale makes it differ from wall time
+            "resolved": done,
+            "total": total,
+            "protect": self.protect,
+            "probe": self.probe,
+            "farm_wind_n_m_s": _round(wind[0]) if wind else None,
+            "farm_wind_e_m_s": _round(wind[1]) if wind else None,
+            "aups": aups,
+        }
+
+    def _write_status(self) -> None:
+        doc = self.status()
+        path = self.config.state_dir / "status.json"
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".status-")
+        with os.fdopen(fd, "w") as f:
+            json.dump(doc, f, indent=1, allow_nan=False)
+        os.replace(tmp, path)
+        if self._on_status is not None:
+            self._on_status(doc)
+
+    async def _status_loop(self) -> None:
+        assert self._link is not None
+        while True:
+            self._write_status()
+            await asyncio.sleep(self.config.fleet.status_interval_s / self._link.time_scale)
+
+    def _on_message(self, msg: Any, _now_s: float) -> None:
+        kind = msg.get_type()
+        aup = self._aups.get(msg.get_srcSystem())
+        if aup is None:
+            return
+        if kind == "HEARTBEAT" and int(msg.autopilot) != M.MAV_AUTOPILOT_INVALID:
+            armed = int(msg.base_mode) & M.MAV_MODE_FLAG_SAFETY_ARMED
+            if aup.state == AupState.LOST and aup.lost_outcome in _REJOIN_AFTER and not armed:
+                self._rejoin(aup)
+            return
+        if kind != "SYS_STATUS" or int(msg.battery_remaining) < 0:
+            return
+        before, aup.battery_pct = aup.battery_pct, int(msg.battery_remaining)
+        fleet = self.config.fleet
+        c = aup.charge
+        if c is not None and aup.battery_pct != before:  # a charging AUP's charge changed
+            now = self._clock()
+            if c.rise is None and c.from_pct is not None and aup.battery_pct > c.from_pct:
+                c.rise = (now, aup.battery_pct)
+            c.last = (now, aup.battery_pct)
+            self._notify()
+        if (
+            aup.state == AupState.FLYING
+            and aup.battery_pct < fleet.battery_reserve_pct
+            and aup.control is not None
+            and not aup.returning
+        ):
+            aup.returning = True
+            self._log("battery_low", sysid=aup.config.sysid, battery_pct=aup.battery_pct)
+            aup.control.divert(aup.plan.land_n_e_m)  # home, to land and charge or swap
+        ready = fleet.battery_ready_pct
+        charging = aup.state == AupState.CHARGING
+        if charging and before is not None and before < ready <= aup.battery_pct:
+            self._log("battery_ready", sysid=aup.config.sysid, battery_pct=aup.battery_pct)
+            self._notify()
+
+    def _notify(self) -> None:
+        """`_changed` from a message listener (which cannot await)."""
+        task = asyncio.get_running_loop().create_task(self._changed())
+        self._background.add(task)  # keep a reference until it ran
+        task.add_done_callback(self._background.discard)
+
+    def _unowned(self) -> list[Segment]:
+        """What is left of the round that no AUP has queued or is flying (work that found
+        nobody in service: ``unassigned`` in the journal)."""
+        taken = {name: set(done) for name, done in self._resolved.items()}
+        for a in self._aups.values():
+            for seg in [*a.queue, *([a.segment] if a.segment is not None else [])]:
+                taken.setdefault(seg.plan, set()).update(seg.indices())
+        out: list[Segment] = []
+        for name, plan in self._plans.items():
+            n = len(plan.waypoints_n_e_m)
+            out += remaining(name, n, taken.get(name, set()), lead_in=not self._sampling)
+        return out
+
+    def _rejoin(self, aup: _Aup) -> None:
+        """`aup`, lost with its link, is heard again and disarmed: back in service. It takes
+        back the pieces of its own plan still queued at the others and any work nobody has;
+        the others' queued pieces of plans not their own are shared out again, it included."""
+        nobodys = self._unowned()  # before pieces are taken out of the queues below
+        back: list[Segment] = []
+        inherited: dict[int, list[Segment]] = {}
+        for sysid, other in self._aups.items():
+            if other is aup:
+                continue
+            back += [seg for seg in other.queue if seg.plan == aup.plan.name]
+            inherited[sysid] = [
+                seg for seg in other.queue if seg.plan not in (aup.plan.name, other.plan.name)
+            ]
+            other.queue = [seg for seg in other.queue if seg.plan == other.plan.name]
+        aup.queue = sorted(back, key=lambda seg: seg.start) + nobodys
+        aup.state, aup.why, aup.lost_outcome = AupState.HOME, "", ""
+        self._log(
+            "rejoined",
+            sysid=aup.config.sysid,
+            segments=[[seg.plan, seg.start, seg.end] for seg in aup.queue],
+        )
+        for sysid, work in inherited.items():
+            self._reassign(sysid, work)
+        self._notify()
+
+    # ---- the run ---------------------------------------------------------------------------
+
+    def link_settings(self) -> LinkSettings:
+        """The station's link: signed when the configuration has a key, with the signing
+        timestamp kept in ``state_dir`` so it never goes back across restarts."""
+        key = self.config.signing_key
+        state = self.config.state_dir / "signing-state.json" if key is not None else None
+        return LinkSettings(signing_key=key, signing_state=state)
+
+    def open_tlog(self) -> TlogRecorder | None:
+        """The session's telemetry log (`gcs.mavlink.tlog`, every MAVLink frame of the station's own
+        link): the configuration's ``tlog`` file, appended to, or by default
+        ``state_dir/session-<UTC time>.tlog``; None with ``tlog = false``. `InputError` when
+        it cannot be written."""
+        cfg = self.config
+        if cfg.tlog is False:
+            return None
+        option = f"{cfg.source}: tlog"
+        if cfg.tlog is True:
+            stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+            return TlogRecorder.open(cfg.state_dir / f"session-{stamp}.tlog", option=option)
+        return TlogRecorder.open(cfg.tlog, option=option, append=True)
+
+    async def run(self) -> StationSummary:
+        """Prepare, connect, upload, fly until done; see the module docstring."""
+        past = self.prepare()
+        if self._link is None:
+            tlog = self.open_tlog()  # before the link: a bad path flies nothing
+            try:
+                async with MavlinkLink(
+                    self.config.connect, self.link_settings(), time_scale=self.config.time_scale
+                ) as link:
+                    self._link = link
+                    link.core.recorder = tlog
+                    return await self._run(past)
+            finally:
+                if tlog is not None:
+                    tlog.close()
+        return await self._run(past)
+
+    async def _run(self, past: Replay) -> StationSummary:
+        assert self._link is not None
+        link, cfg = self._link, self.config
+        self._cond = asyncio.Condition()
+        self._journal = Journal(cfg.state_dir / "journal.jsonl", link.clock)
+        self._started = (self._wall(), link.clock())
+        done, total = self.totals()
+        self._log(
+            "start",
+            plan_sha256=self._digest,
+            resumed=past.starts > 0,
+            round=past.round,
+            resolved=done,
+            total=total,
+            aups=[a.config.sysid for a in self._aups.values()],
+        )
+        link.core.add_listener(self._on_message)
+        tasks: list[asyncio.Task[None]] = []
+        try:
+            if past.finished:
+                return self._summary(
+                    True,
+                    "the journal says every round is done already; move "
+                    "it away (or give another state_dir) to fly the farm again",
+                )
+            await self._discover_and_upload(past)
+            tasks = [
+                asyncio.create_task(self._wind_loop(), name="wind"),
+                asyncio.create_task(self._status_loop(), name="status"),
+            ]
+            self.round = past.round
+            if past.round == 0 or past.round_done:
+                if past.round_done and past.round_wall is not None:
+                    await self._wait_round(_wall_s(past.round_wall))
+                self._new_round()
+            while True:
+                summary = await self._fly_round()
+                if not summary.finished:
+                    return summary
+                self._log("round_done", round=self.round, resolved=summary.resolved)
+                if cfg.fleet.rounds and self.round >= cfg.fleet.rounds:
+                    self._log("finished", rounds=self.round, resolved=summary.resolved)
+                    return summary
+                await self._wait_round(self._round_wall_s)
+                self._new_round()
+        except asyncio.CancelledError:
+            self._log("cancelled", round=self.round)
+            raise
+        finally:
+            for t in tasks:
+                t.cancel()
+            for t in tasks:
+                with contextlib.suppress(asyncio.CancelledError):
+                    await t
+            link.core.remove_listener(self._on_message)
+            self._write_status()
+            self._journal.close()
+
+    def _new_round(self) -> None:
+        self.round += 1
+        self._resolved = {}
+        rec = self._journal.write("round", round=self.round) if self._journal else {}
+        self._round_wall_s = _wall_s(rec["wall"]) if rec else time.time()
+        log.info("round %d", self.round)
+
+    async def _wait_round(self, started_wall_s: float) -> None:
+        """Wait (on the ground) until the revisit period since `started_wall_s` is over."""
+        period_wall_s = self.config.plan.revisit_s / self.config.time_scale
+        due = started_wall_s + period_wall_s
+        self.next_round_wall_s = due
+        self._log(
+            "waiting",
+            round=self.round + 1,
+            in_s=round(max(0.0, due - time.time()) * self.config.time_scale, 1),
+        )
+        await asyncio.sleep(max(0.0, due - time.time()))
+        self.next_round_wall_s = None
+
+    async def _fly_round(self) -> StationSummary:
+        """Fly what is left of this round; the summary says whether all of it was flown."""
+        for aup in self._aups.values():
+            aup.queue = [] if aup.state == AupState.LOST else self._left(aup.plan.name)
+            if aup.state not in (AupState.LOST, AupState.CHARGING):
+                aup.state, aup.why = AupState.WAITING, ""  # a stranded one is tried again
+        for aup in self._aups.values():
+            if aup.state == AupState.LOST:
+                self._reassign(aup.config.sysid, self._left(aup.plan.name))
+        while True:
+            await asyncio.gather(*(self._worker(a) for a in self._aups.values()))
+            done, total = self.totals()
+            if done == total or not await self._await_rejoin():
+                return self._finish()
+
+    async def _await_rejoin(self) -> bool:
+        """Work is left and no AUP in service: wait up to ``fleet.rejoin_wait_s`` for one lost
+        with its link to be back (`_rejoin`); False when none may come back or none did."""
+        waiting = [
+            a
+            for a in self._aups.values()
+            if a.state == AupState.LOST and a.lost_outcome in _REJOIN_AFTER
+        ]
+        if not waiting:
+            return False
+        wait_s = self.config.fleet.rejoin_wait_s
+        self._log("awaiting_rejoin", sysids=[a.config.sysid for a in waiting], for_s=wait_s)
+        assert self._link is not None
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(
+                self._wait_for(lambda: any(a.state != AupState.LOST for a in waiting)),
+                wait_s / self._link.time_scale,
+            )
+        return any(a.state != AupState.LOST for a in waiting)
+
+    async def _discover_and_upload(self, past: Replay) -> None:
+        assert self._link is not None
+        link, cfg = self._link, self.config
+
+        async def one(aup: _Aup) -> None:
+            sysid = aup.config.sysid
+            info = await link.wait_vehicle(sysid, cfg.fleet.discovery_timeout_s)
+            if info is None:
+                why = f"no heartbeat within {cfg.fleet.discovery_timeout_s:g} s"
+            elif sysid in past.uploaded:
+                return
+            else:
+                report = await upload_and_verify(link, self._jobs[sysid])
+                if report.ok:
+                    self._log("uploaded", sysid=sysid, items=report.items)
+                    return
+                why = f"mission upload: {report.error}"
+            aup.state, aup.why = AupState.LOST, why
+            self._log("lost", sysid=sysid, reason=why)
+
+        await asyncio.gather(*(one(a) for a in self._aups.values()))
+        for aup in self._aups.values():
+            if aup.state == AupState.LOST:
+                self._reassign(aup.config.sysid, aup.queue)
+                aup.queue = []
+
+    def _finish(self) -> StationSummary:
+        done, total = self.totals()
+        if done == total:
+            return self._summary(
+                True, f"round {self.round}: every way-point of the farm resolved ({total})"
+            )
+        left = [[s.plan, s.start, s.end] for name in self._plans for s in self._left(name)]
+        self._log("stopped", round=self.round, resolved=done, total=total, left=left)
+        out = "; ".join(f"{a.config.name}: {a.why}" for a in self._aups.values() if a.why)
+        return self._summary(
+            False,
+            (
+                f"round {self.round}: {total - done} of {total} way-points left and no AUP to fly "
+                f"them{f' ({out})' if out else ''}; fix the AUPs and run the station again: it "
+                "goes on from its journal"
+            ),
+        )
+
+    def _summary(self, finished: bool, message: str) -> StationSummary:
+        done, total = self.totals()
+        return StationSummary(
+            finished,
+            done,
+            total,
+            tuple(
+                {
+                    "sysid": a.config.sysid,
+                    "name": a.config.name,
+                    "state": a.state.value,
+                    "sorties": a.sorties,
+                    "why": a.why or None,
+                }
+                for a in self._aups.values()
+            ),
+            message,
+            self.round,
+        )
+
+
+def _local_iso(wall_s: float) -> str:
+    """Seconds since the epoch as local ISO 8601 time with its UTC offset, to the second."""
+    return dt.datetime.fromtimestamp(wall_s).astimezone().isoformat(timespec="seconds")
+
+
+def _wall_s(iso: str) -> float:
+    """Unix seconds of a journal's ``wall`` time."""
+    return dt.datetime.fromisoformat(iso).timestamp()
+
+
+def _round(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(x) else round(x, 2)
+
+
+def read_status(config: StationConfig) -> dict[str, Any]:
+    """The last status a station wrote for this configuration (``haucs station --status``)."""
+    path = config.state_dir / "status.json"
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise OperationError(
+            f"no station status at {path}: the station has not run with this configuration; "
+            "fix: start it with haucs station CONFIG"
+        ) from None
+    except (OSError, ValueError) as exc:
+        raise OperationError(f"station status {path} cannot be read ({exc})") from None
+    if not isinstance(doc, dict):
+        raise OperationError(f"station status {path} is not a JSON object")
+    return doc
