@@ -95,7 +95,7 @@ PX4_MODES: dict[Mode, tuple[int, int]] = {
     Mode.LAND: (4, 6),
     Mode.OFFBOARD: (6, 0),
 }
-# ArduCopter mode numbers (DESIGN.md: GUIDED 4, AUTO 3, LAND 9, RTL 6, LOITER 5).
+# ArduCopter mode numbers (docs/architecture.md: GUIDED 4, AUTO 3, LAND 9, RTL 6, LOITER 5).
 AP_MODES: dict[Mode, int] = {
     Mode.MANUAL: 0,  # STABILIZE
     Mode.MISSION: 3,  # AUTO

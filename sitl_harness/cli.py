@@ -1,4 +1,5 @@
-"""Command line of the simulator: ``python -m sitl_harness`` / ``haucs sim`` (DESIGN.md contract).
+"""Command line of the simulator: ``python -m sitl_harness`` / ``haucs sim`` (docs/architecture.md,
+the simulator's contract).
 
 Prints one line per vehicle (sysid and addresses) on stdout once its socket is bound, runs until
 SIGINT or SIGTERM, and exits 0. Bad arguments give one line ``sitl_harness: error: ...`` naming

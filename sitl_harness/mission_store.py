@@ -11,8 +11,8 @@ reads a clock or a socket.
   that started it. The partner may supersede it: a new MISSION_COUNT restarts an upload (that is
   how clients retry), any starting message ends a download (downloads are read-only). Anyone else
   trying to start a transfer or clear gets MISSION_ACK DENIED and the running transfer continues
-  (RELIABILITY.md item 9). MISSION_REQUEST_LIST and MISSION_CLEAR_ALL during an upload are DENIED
-  whoever sends them.
+  (docs/reliability.md item 9). MISSION_REQUEST_LIST and MISSION_CLEAR_ALL during an upload are
+  DENIED whoever sends them.
 - Upload: MISSION_COUNT, then the vehicle requests items in order (MISSION_REQUEST_INT in the px4
   flavour, the legacy MISSION_REQUEST in the ardupilot flavour), re-requests the expected item
   every `rerequest_interval_s` while nothing useful arrives, drops duplicate and out-of-order

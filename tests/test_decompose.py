@@ -13,7 +13,8 @@ from shapely.geometry import LineString, Point, Polygon, box
 from gcs.planning.coverage import allowed_area, coverage_ratio, outside_length_m
 from gcs.planning.decompose import cell_routes, sweep_cells
 from gcs.planning.farm import load_farm
-from gcs.planning.planner import PlanParams, plan_farm
+from gcs.planning.plan import PlanParams
+from gcs.planning.planner import plan_farm
 from gcs.planning.visibility import SafePaths
 from tests.conftest import MISSIONS
 

@@ -22,7 +22,8 @@ from gcs.mavlink.items import (
 )
 from gcs.planfile.export import plan_document, render_files, write_files
 from gcs.planning.farm import load_farm
-from gcs.planning.planner import PlanParams, plan_farm
+from gcs.planning.plan import PlanParams
+from gcs.planning.planner import plan_farm
 from tests.conftest import MISSIONS
 
 

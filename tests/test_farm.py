@@ -8,7 +8,8 @@ from typing import Any
 
 import pytest
 
-from gcs.planning.farm import FarmError, load_farm, parse_farm
+from gcs.core.errors import FarmError
+from gcs.planning.farm import load_farm, parse_farm
 from tests.conftest import BAD, FARMS, MISSIONS, collection, feature, rect
 
 LON, LAT = -80.3588, 27.5253  # Fort Pierce, FL

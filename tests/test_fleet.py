@@ -15,12 +15,13 @@ from shapely import affinity
 from shapely.geometry import Polygon, box
 
 from gcs.core.errors import PlanError
-from gcs.mavlink.items import mission_items
 from gcs.planfile.export import plan_document, render_files
+from gcs.planfile.missions import mission_items
 from gcs.planning.coverage import convex_hull, distance_m, min_width
 from gcs.planning.farm import Farm, load_farm
 from gcs.planning.fleet import base_order, imbalance, partition_run, split_polygon
-from gcs.planning.planner import PlanParams, plan_farm
+from gcs.planning.plan import PlanParams
+from gcs.planning.planner import plan_farm
 from tests.conftest import MISSIONS, collection, feature, rect
 
 

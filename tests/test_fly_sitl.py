@@ -26,17 +26,10 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs.cli.main import main
 from gcs.core.errors import InputError
-from gcs.flight.fly import (
-    FlightResult,
-    FlyPlan,
-    FlySettings,
-    FlyStatus,
-    fly,
-    fly_fleet,
-    load_fly_plans,
-)
+from gcs.flight.fly import FlightResult, FlySettings, FlyStatus, fly, fly_fleet
 from gcs.flight.report import flight_metrics, write_report
 from gcs.link.endpoint import MavlinkLink
+from gcs.planfile.read import FlyPlan, load_fly_plans
 from tests.conftest import read_tlog
 from tests.sitl.sim_process import SimProcess, free_udp_port
 from tests.support.ponds import plan_farm, plan_pond

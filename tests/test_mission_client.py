@@ -1,5 +1,5 @@
-"""Protocol tests of the GCS mission transfer client (`gcs.mavlink.protocol`), RELIABILITY.md items
-1-11 from the ground station's side.
+"""Protocol tests of the GCS mission transfer client (`gcs.mavlink.protocol`),
+docs/reliability.md items 1-11 from the ground station's side.
 
 Everything runs on a fake clock: hand-fed messages for the exact cases (the failure-mode table,
 the 1.1x / 0.8x timing), and a seeded lossy in-memory link (`fake_vehicle.Sim`) against two
@@ -1029,7 +1029,7 @@ def test_cancel_of_a_10000_item_upload_midway_leaves_both_idle(vehicle: str) -> 
     assert result_of(op).outcome is Outcome.CANCELLED and op.deadline_s is None
     while sim.vehicle.busy:  # the vehicle goes idle on our OPERATION_CANCELLED
         sim.advance(0.01)
-        assert sim.now_s - cancel_at_s < 30.0  # RELIABILITY.md item 10
+        assert sim.now_s - cancel_at_s < 30.0  # docs/reliability.md item 10
     assert sim.now_s - cancel_at_s < 0.05  # one link latency, not a vehicle timeout
     assert compare_items(old, on_vehicle(sim.vehicle)) == []  # mission unchanged
 

@@ -21,7 +21,8 @@ from gcs.flight.fly import FlightResult, FlightSample
 from gcs.flight.report import errors_figure, flight_metrics, path_figure, write_report
 from gcs.planfile.plot import plan_figure, plt, thin_labels
 from gcs.planning.farm import load_farm
-from gcs.planning.planner import FarmPlan, PlanParams, plan_farm
+from gcs.planning.plan import FarmPlan, PlanParams
+from gcs.planning.planner import plan_farm
 from tests.conftest import MISSIONS
 
 

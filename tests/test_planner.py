@@ -14,7 +14,8 @@ from shapely.geometry import Polygon
 from gcs.core.errors import PlanError
 from gcs.planning.coverage import distance_m, outside_length_m, plan_area
 from gcs.planning.farm import load_farm
-from gcs.planning.planner import PlanParams, plan_farm
+from gcs.planning.plan import PlanParams
+from gcs.planning.planner import plan_farm
 from gcs.planning.routing import best_routes, visit_order
 from tests.conftest import DATA, MISSIONS, feature
 

@@ -26,8 +26,9 @@ from gcs.cli.progress import (
     upload_row,
 )
 from gcs.core.geo import GeoReference
-from gcs.flight.fly import FlyPlan, FlyStatus
-from gcs.flight.upload import UploadReport, VehicleJob
+from gcs.flight.fly import FlyStatus
+from gcs.flight.upload import UploadReport
+from gcs.planfile.read import FlyPlan, VehicleJob
 
 
 class Clock:

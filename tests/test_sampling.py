@@ -21,10 +21,11 @@ from gcs.mavlink.items import (
     MAV_CMD_NAV_TAKEOFF,
     MAV_CMD_NAV_WAYPOINT,
     MissionItem,
-    mission_items,
 )
+from gcs.planfile.missions import mission_items
 from gcs.planning.farm import Farm, load_farm
-from gcs.planning.planner import FarmPlan, PlanParams, plan_farm
+from gcs.planning.plan import FarmPlan, PlanParams
+from gcs.planning.planner import plan_farm
 from gcs.planning.sampling import MAX_AUPS, SAMPLE_TOLERANCE_M, sample_point
 from sitl_harness.physics import VehicleLimits
 from tests.conftest import MISSIONS, collection, feature, rect

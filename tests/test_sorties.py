@@ -10,7 +10,8 @@ import pytest
 
 from gcs.planning.coverage import turning_rad
 from gcs.planning.farm import load_farm
-from gcs.planning.planner import AupPlan, PlanParams, coverage_flight_s, plan_farm
+from gcs.planning.plan import AupPlan, PlanParams
+from gcs.planning.planner import coverage_flight_s, plan_farm
 from gcs.planning.sampling import sortie_s
 from gcs.station.work import Segment, cut_at
 from tests.conftest import MISSIONS

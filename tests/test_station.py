@@ -30,7 +30,7 @@ from shapely.ops import unary_union
 from gcs.cli.demo import bundled_farm
 from gcs.cli.main import main
 from gcs.core.errors import InputError
-from gcs.flight.fly import load_fly_plans
+from gcs.planfile.read import load_fly_plans
 from gcs.planning.farm import load_farm
 from gcs.planning.planner import plan_farm
 from gcs.station.config import load_config

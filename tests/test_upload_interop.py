@@ -12,9 +12,10 @@ from typing import Any
 
 import pytest
 
-from gcs.flight.upload import UploadReport, VehicleJob, upload_and_verify
+from gcs.flight.upload import UploadReport, upload_and_verify
 from gcs.link.endpoint import MavlinkLink
 from gcs.mavlink.items import MissionItem
+from gcs.planfile.read import VehicleJob
 from tests.sitl.sim_process import free_udp_port
 from tests.test_upload_sitl import mission
 

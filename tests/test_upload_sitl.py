@@ -18,11 +18,12 @@ from typing import Any
 
 import pytest
 
-from gcs.flight.upload import UploadReport, VehicleJob, download, upload_and_verify, upload_fleet
+from gcs.flight.upload import UploadReport, download, upload_and_verify, upload_fleet
 from gcs.link.endpoint import LinkSettings, MavlinkLink
 from gcs.mavlink.ardupilot import stored_item
 from gcs.mavlink.items import MissionItem
 from gcs.mavlink.protocol import compare_items
+from gcs.planfile.read import VehicleJob
 from tests.sitl.sim_process import SimProcess, free_udp_port
 
 SPEEDUP = 10.0

@@ -6,10 +6,10 @@ with read-back verification, flies all AUPs at once with the adaptive sliding-mo
 writes a report folder: the plan files, ``metrics.json`` per AUP, the per-AUP pictures and a
 fleet map. The demo checks its own report (every AUP landed with every main way-point reached,
 tracking within the corridor) and says so; the simulator is always stopped, whatever happens.
-The simulated AUPs carry a HAUCS-class battery (25 min, `gcs.planning.sanity.DEFAULT_ENDURANCE_MIN`;
-docs/battery.md), and each AUP's flight must be one sortie of it with the plan's 25 % reserve
-left: the demo flies every AUP once (`haucs fly`), so a plan of more sorties is refused before
-anything starts, with the fix (more AUPs).
+The simulated AUPs carry a HAUCS-class battery (25 min,
+`gcs.planning.sorties.DEFAULT_ENDURANCE_MIN`; docs/battery.md), and each AUP's flight must be one
+sortie of it with the plan's 25 % reserve left: the demo flies every AUP once (`haucs fly`), so a
+plan of more sorties is refused before anything starts, with the fix (more AUPs).
 """
 
 from __future__ import annotations
@@ -72,14 +72,16 @@ def run_demo(
     `progress`: where to show each AUP's upload and flight as they go (`gcs.cli.progress`: rows
     redrawn in place when `live`, else plain log lines); None: nothing."""
     from gcs.cli.progress import FlyBoard, UploadBoard
-    from gcs.flight.fly import FlySettings, fly_fleet, load_fly_plans
+    from gcs.flight.fly import FlySettings, fly_fleet
     from gcs.flight.report import flight_metrics, write_report
-    from gcs.flight.upload import load_plan, upload_fleet
+    from gcs.flight.upload import upload_fleet
     from gcs.link.endpoint import MavlinkLink
     from gcs.planfile.export import plan_document, render_files, write_files
     from gcs.planfile.plot import plan_png
+    from gcs.planfile.read import read_plan
     from gcs.planning.farm import load_farm
-    from gcs.planning.planner import PlanParams, plan_farm
+    from gcs.planning.plan import PlanParams
+    from gcs.planning.planner import plan_farm
 
     t0 = time.monotonic()
     out = settings.out
@@ -143,8 +145,7 @@ def run_demo(
     except SimulatorStartError as exc:
         raise OperationError(f"{exc}; fix: check that 'haucs sim --help' runs here") from None
     try:
-        jobs = load_plan(plan_path)
-        fly_plans = load_fly_plans(plan_path)
+        jobs, fly_plans = read_plan(plan_path)
         fly_settings = FlySettings(controller="smc", position_rate_hz=settings.rate_hz)
         up = (UploadBoard(progress, jobs, live=live, prefix="haucs demo: upload")
               if progress is not None else None)

@@ -12,26 +12,19 @@ import math
 import re
 import sys
 from collections.abc import Callable, Sequence
+from dataclasses import fields
 from pathlib import Path
 from typing import Any, NoReturn
 
 from gcs.core.errors import GcsError, InputError, ParamError, plural
 from gcs.core.helpformat import RealDefaultsHelpFormatter as _HelpFormatter
 from gcs.planning.farm import DEFAULT_MAX_EXTENT_M
-from gcs.planning.sanity import (
-    DEFAULT_ENDURANCE_MIN,
-    DEFAULT_MAX_ITEMS,
-    DEFAULT_RESERVE_PCT,
-    DEFAULT_SWAP_MIN,
-)
+from gcs.planning.plan import MODES, SAMPLE_KINDS, PlanParams
+from gcs.planning.sanity import DEFAULT_MAX_ITEMS
+from gcs.planning.sorties import DEFAULT_ENDURANCE_MIN, DEFAULT_RESERVE_PCT, DEFAULT_SWAP_MIN
 
-PLAN_DEFAULTS = {
-    "swath_m": 10.0,
-    "margin_m": 0.0,
-    "alt_m": 7.0,
-    "speed_m_s": 5.0,
-    "observation_points": 4,
-}
+#: `haucs plan`'s defaults are the planner's own (`PlanParams`), so the two cannot drift apart.
+PLAN_DEFAULTS: dict[str, Any] = {f.name: f.default for f in fields(PlanParams)}
 
 
 def _version() -> str:
@@ -175,7 +168,8 @@ def build_parser() -> argparse.ArgumentParser:
         default=PLAN_DEFAULTS["speed_m_s"],
         help="cruise ground speed, m/s",
     )
-    p.add_argument("--aups", type=int, default=1, help="number of AUPs sharing the farm (1-50)")
+    p.add_argument("--aups", type=int, default=PLAN_DEFAULTS["aups"],
+                   help="number of AUPs sharing the farm (1-50)")
     p.add_argument(
         "--home",
         type=_lat_lon,
@@ -202,13 +196,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--flavour",
         choices=("px4", "ardupilot"),
-        default="px4",
+        default=PLAN_DEFAULTS["flavour"],
         help="autopilot the mission items are for",
     )
     p.add_argument(
         "--mode",
-        choices=("coverage", "sampling"),
-        default="coverage",
+        choices=MODES,
+        default=PLAN_DEFAULTS["mode"],
         help="coverage: back-and-forth lines over every pond; sampling: one sample per pond",
     )
     # The sampling options are absent unless given (so --mode coverage can refuse them); their
@@ -216,26 +210,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--dwell-s",
         type=_non_negative,
-        help="sampling: time on the water or hovering at each pond, s (default 60)",
+        help="sampling: time on the water or hovering at each pond, s "
+        f"(default {PLAN_DEFAULTS['dwell_s']:g})",
         default=argparse.SUPPRESS,
     )
     p.add_argument(
         "--revisit-s",
         type=_positive,
-        help="sampling: sample every pond at least this often, s (default 3600)",
+        help="sampling: sample every pond at least this often, s "
+        f"(default {PLAN_DEFAULTS['revisit_s']:g})",
         default=argparse.SUPPRESS,
     )
     p.add_argument(
         "--sample",
-        choices=("hover", "land"),
+        choices=SAMPLE_KINDS,
         help="sampling: hover at --sample-alt-m, or land on the water (ArduPilot only) "
-        "(default hover)",
+        f"(default {PLAN_DEFAULTS['sample']})",
         default=argparse.SUPPRESS,
     )
     p.add_argument(
         "--sample-alt-m",
         type=_positive,
-        help="sampling: hover altitude above home, metres (default 1)",
+        help="sampling: hover altitude above home, metres "
+        f"(default {PLAN_DEFAULTS['sample_alt_m']:g})",
         default=argparse.SUPPRESS,
     )
     p.add_argument(
@@ -506,7 +503,7 @@ def _link_settings(args: argparse.Namespace) -> Any:
 def _select_jobs(args: argparse.Namespace) -> Any:
     from dataclasses import replace
 
-    from gcs.flight.upload import load_plan
+    from gcs.planfile.read import load_plan
 
     jobs = load_plan(args.plan)
     if args.flavour is not None:
@@ -757,9 +754,10 @@ def _confirm_flight(args: argparse.Namespace, plans: Sequence[Any]) -> bool:
 def _cmd_fly(args: argparse.Namespace) -> int:
     from gcs.cli.progress import FlyBoard
     from gcs.core import aio
-    from gcs.flight.fly import FlySettings, fly_fleet, load_fly_plans
+    from gcs.flight.fly import FlySettings, fly_fleet
     from gcs.link.endpoint import MavlinkLink
     from gcs.mavlink.tlog import TlogRecorder
+    from gcs.planfile.read import load_fly_plans
 
     _configure_logging(args.verbose)
     plans = load_fly_plans(args.plan)
@@ -852,7 +850,8 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     from gcs.planfile.export import plan_document, render_files, write_files
     from gcs.planfile.plot import plan_png
     from gcs.planning.farm import load_farm
-    from gcs.planning.planner import PlanParams, plan_farm
+    from gcs.planning.plan import PlanParams
+    from gcs.planning.planner import plan_farm
     from gcs.planning.sanity import check_inputs, mission_problems
 
     sampling = {

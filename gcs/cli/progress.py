@@ -27,7 +27,8 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, TextIO
 
 if TYPE_CHECKING:
-    from gcs.flight.fly import FlyPlan, FlyStatus
+    from gcs.flight.fly import FlyStatus
+    from gcs.planfile.read import FlyPlan
 
 __all__ = [
     "QUIET_PHASES",
@@ -252,7 +253,7 @@ class UploadBoard:
         clock: Callable[[], float] = time.monotonic,
         width: Callable[[], int] | None = None,
     ) -> None:
-        """`jobs`: `gcs.flight.upload.VehicleJob`s (sysid, name, items)."""
+        """`jobs`: `gcs.planfile.read.VehicleJob`s (sysid, name, items)."""
         self._jobs = {j.sysid: j for j in jobs}
         self.board = StatusBoard(
             stream,

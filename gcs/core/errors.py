@@ -15,6 +15,10 @@ class InputError(GcsError, ValueError):
     """Bad input from a file or an argument (exit status 2)."""
 
 
+class FarmError(InputError):
+    """A defect in a farm file (exit status 2)."""
+
+
 class PlanError(InputError):
     """Inputs that are individually valid but leave nothing sensible to plan."""
 

@@ -4,9 +4,9 @@ Frame and signs
 ---------------
 Horizontal only, local NED: every ``Vec2`` is ``(north, east)`` in metres or m/s, the frame of
 MAVLink ``LOCAL_POSITION_NED`` and ``SET_POSITION_TARGET_LOCAL_NED``, so a command ``(0, +v)``
-flies east (RELIABILITY 13). Wind is the velocity of the air over ground: a wind *towards* the
-north-east is ``(+, +)`` (``sitl_harness.physics.WindSettings`` uses the same convention). The
-planner's (east, north) points must be swapped by the caller.
+flies east (docs/reliability.md item 13). Wind is the velocity of the air over ground: a wind
+*towards* the north-east is ``(+, +)`` (``sitl_harness.physics.WindSettings`` uses the same
+convention). The planner's (east, north) points must be swapped by the caller.
 
 The law is written per axis of the current leg: ``along`` (unit tangent ``t``, towards the next
 way-point) and ``cross`` (``n = t`` turned 90 deg clockwise, i.e. positive to the *right* of the
@@ -18,9 +18,9 @@ Law (paper eq. 5, boundary layer in place of Sgn)::
     v = -[K1 X + K2 sat(X / phi) + W0hat - pd_dot]            commanded velocity over the air
     W0hat_dot = Proj(A s(X)),  s(X) = c sat(X / c)            adaptation, |W0hat| <= w_max
 
-The derivation in PAPER.md, checked: the vehicle obeys ``p_dot = v + w0 + dw`` (paper eq. 2), so
-``X_dot = -K1 X - K2 sat(X/phi) - (W0hat - w0) + dw``. With ``W~ = W0hat - w0`` and
-``V = 1/2 (X'X + W~'W~ / A)`` (scalar A), ``V_dot = -X'K1X - X'K2 sat(X/phi) + X'dw - X'W~ +
+The paper's derivation (docs/equations.md), checked: the vehicle obeys ``p_dot = v + w0 + dw``
+(paper eq. 2), so ``X_dot = -K1 X - K2 sat(X/phi) - (W0hat - w0) + dw``. With ``W~ = W0hat - w0``
+and ``V = 1/2 (X'X + W~'W~ / A)`` (scalar A), ``V_dot = -X'K1X - X'K2 sat(X/phi) + X'dw - X'W~ +
 W~'W0hat_dot / A``; ``W0hat_dot = +A X`` cancels the cross term, leaving ``V_dot <= -X'K1X -
 sum_i (K2_i - |dw_i|) |X_i| < 0`` outside the boundary layer when ``|dw_i| < K2_i``. The sign is
 right: a wind towards +north pushes the vehicle ahead of p_d to the north, ``X_n > 0``, so
@@ -132,7 +132,8 @@ class SmcGains:
     # 1.5x that leaves 1 m/s for estimate error and lag.
     k2_m_s: tuple[float, float] = (3.0, 3.0)
     # Boundary layer: K2/phi = 1.5 1/s brings the small-signal slope to 2.5 1/s (see above);
-    # 2 m is well inside the corridor of half a lane (5 m at a 10 m swath, RELIABILITY 12).
+    # 2 m is well inside the corridor of half a lane (5 m at a 10 m swath, docs/reliability.md
+    # item 12).
     phi_m: float = 2.0
     # Adaptation A: Routh for tau s^3 + s^2 + K s + A needs A < K / tau = 8.3 1/s^2; 0.5 puts
     # the integral pole near A/K = 0.2 rad/s (5 s): settled well within 30 s, and slow enough

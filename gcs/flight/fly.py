@@ -3,13 +3,8 @@ compare.
 
 Contract
 --------
-`load_fly_plans(path)` reads a ``haucs-plan/1`` document (validated by
-`gcs.flight.upload.load_plan`) into `FlyPlan`s: per AUP its mission items, and the main +
-observation way-points converted to the controller's local frame, (north, east) metres from the
-plan's ``georef`` (`GeoReference`), with the plan's altitude, cruise speed and landing point. A
-sampling plan (one with a ``sampling`` block, `gcs.planning.sampling`) gives instead its sample
-points, in flight order, as way-points of kind ``sample`` (one is enough), with the sample altitude,
-dwell, hover / land and vertical speed. Any defect is an `InputError`.
+A plan is read by `gcs.planfile.read.load_fly_plans` into `FlyPlan`s (mission items, and the
+way-points in the controller's (north, east) frame).
 
 `fly(link, plan, settings)` flies one AUP and always returns a `FlightResult` (only cancellation
 of the calling task propagates, after the vehicle was told to hold and land). In this order:
@@ -86,18 +81,15 @@ which is the fixed transport latency).
 from __future__ import annotations
 
 import asyncio
-import json
 import logging
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs.core.errors import InputError
-from gcs.core.geo import GeoReference
 from gcs.flight.control import (
     POSITION_GAINS,
     ControlState,
@@ -110,11 +102,11 @@ from gcs.flight.control import (
     feedback_law,
 )
 from gcs.flight.lean import LeanGovernor, LeanSettings
-from gcs.flight.upload import VehicleJob, load_plan, upload_and_verify
+from gcs.flight.upload import upload_and_verify
 from gcs.link.clockcheck import ClockCheck
 from gcs.link.endpoint import LinkEvent, MavlinkLink
 from gcs.mavlink.commands import command_params
-from gcs.mavlink.items import MissionItem
+from gcs.planfile.read import FlyPlan, VehicleJob
 
 log = logging.getLogger(__name__)
 
@@ -123,14 +115,12 @@ __all__ = [
     "FlightControl",
     "FlightResult",
     "FlightSample",
-    "FlyPlan",
     "FlySettings",
     "FlyStatus",
     "Notice",
     "PondSample",
     "fly",
     "fly_fleet",
-    "load_fly_plans",
 ]
 
 Vec2 = tuple[float, float]
@@ -146,7 +136,8 @@ _TILT_LIMIT_PARAM = {"ardupilot": ("ANGLE_MAX", 0.01), "px4": ("MPC_TILTMAX_AIR"
 
 M = mavlink2
 _CUSTOM = float(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
-# PX4 (main, sub) custom modes; ArduCopter mode numbers (DESIGN.md, Simulator).
+# PX4 (main, sub) custom modes; ArduCopter mode numbers (docs/architecture.md, the simulator's
+# contract).
 _PX4_OFFBOARD = (6, 0)
 _PX4_HOLD = (4, 3)
 _PX4_MISSION = (4, 4)
@@ -160,7 +151,6 @@ _VELOCITY_ONLY_MASK = 0x7 | 0x1C0 | 0x400 | 0x800
 # Position with velocity feed-forward: ignore acceleration, yaw and yaw rate.
 _POSITION_VELOCITY_MASK = 0x1C0 | 0x400 | 0x800
 _POSITION_ONLY_MASK = _POSITION_VELOCITY_MASK | 0x38  # and ignore velocity (bits 3-5)
-_SAMPLE_MODES = ("hover", "land")
 # Landing to sample, LAND takes over this high above the water (below, our position hold):
 # LAND holds position less tightly in gusts, for a shorter time from here.
 _LAND_FROM_M = 1.0
@@ -179,189 +169,6 @@ _REFUSED = (
     int(M.MAV_RESULT_FAILED),
     int(M.MAV_RESULT_TEMPORARILY_REJECTED),
 )
-
-
-# ---- plans -----------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True, slots=True)
-class FlyPlan:
-    """One AUP's flight: mission items (for upload) and the path in local (north, east) m."""
-
-    sysid: int
-    name: str
-    flavour: str | None
-    georef: GeoReference
-    items: tuple[MissionItem, ...]
-    waypoints_n_e_m: tuple[Vec2, ...]  # main + observation (or sample) way-points, in order
-    kinds: tuple[str, ...]  # "main" | "observation" | "sample", one per way-point
-    seqs: tuple[int, ...]  # mission seq of each way-point
-    alt_m: float  # above home
-    speed_m_s: float
-    land_n_e_m: Vec2
-    # Sampling (used at way-points of kind "sample"; defaults: gcs.planning.planner.PlanParams').
-    sample: str = "hover"  # "hover" at sample_alt_m, or "land" on the water (ArduPilot)
-    sample_alt_m: float = 1.0  # above home; 0 when landing
-    dwell_s: float = 60.0  # vehicle time at the sample altitude / on the water
-    climb_m_s: float = 1.5  # vertical speed down to the sample and back up
-
-    def to_local(self, lat_deg: float, lon_deg: float) -> Vec2:
-        """A latitude/longitude -> (north, east) metres in the plan's frame."""
-        e, n = self.georef.point_to_local(lon_deg, lat_deg)
-        return (n, e)
-
-    def to_geo_deg(self, point_n_e_m: Vec2) -> tuple[float, float]:
-        """(north, east) metres in the plan's frame -> (latitude, longitude) degrees."""
-        lon, lat = self.georef.point_to_geo(point_n_e_m[1], point_n_e_m[0])
-        return lat, lon
-
-    def with_sysid(self, sysid: int) -> FlyPlan:
-        """The same plan for another vehicle."""
-        return replace(self, sysid=sysid)
-
-
-def _num(where: str, value: Any, *, lo: float, hi: float) -> float:
-    if (
-        isinstance(value, bool)
-        or not isinstance(value, (int, float))
-        or not (math.isfinite(value) and lo <= value <= hi)
-    ):
-        raise InputError(
-            f"{where}={value!r} must be a number within {lo:g}..{hi:g}; "
-            "re-create the plan with haucs plan"
-        )
-    return float(value)
-
-
-@dataclass(frozen=True, slots=True)
-class _Sampling:
-    """The ``sampling`` block of a plan.json: how every sample way-point is sampled."""
-
-    sample: str
-    sample_alt_m: float
-    dwell_s: float
-    climb_m_s: float
-
-
-def load_fly_plans(path: Path) -> tuple[FlyPlan, ...]:
-    """The AUPs of a plan.json as `FlyPlan`s; `InputError` for any defect."""
-    jobs = load_plan(path)  # validates the document and every item
-    doc = json.loads(path.read_text())
-    georef_doc = doc.get("georef")
-    if not isinstance(georef_doc, dict):
-        raise InputError(
-            f"{path}: 'georef' must be an object {{lat_deg, lon_deg}}; re-create "
-            "the plan with haucs plan"
-        )
-    georef = GeoReference(
-        _num(f"{path}: georef.lat_deg", georef_doc.get("lat_deg"), lo=-90, hi=90),
-        _num(f"{path}: georef.lon_deg", georef_doc.get("lon_deg"), lo=-180, hi=180),
-    )
-    params = doc.get("params") if isinstance(doc.get("params"), dict) else {}
-    alt_m = _num(f"{path}: params.alt_m", params.get("alt_m"), lo=0.5, hi=1000.0)
-    speed = _num(f"{path}: params.speed_m_s", params.get("speed_m_s"), lo=0.1, hi=50.0)
-    sampling = _sampling(path, doc["sampling"]) if "sampling" in doc else None
-    by_sysid = {a.get("sysid"): a for a in doc["aups"]}
-    plans = []
-    for job in jobs:
-        plans.append(_fly_plan(path, job, by_sysid[job.sysid], georef, alt_m, speed, sampling))
-    return tuple(plans)
-
-
-def _sampling(path: Path, block: Any) -> _Sampling:
-    where = f"{path}: sampling"
-    if not isinstance(block, dict):
-        raise InputError(f"{where} must be an object; re-create the plan with haucs plan")
-    sample = block.get("sample")
-    if sample not in _SAMPLE_MODES:
-        raise InputError(
-            f"{where}.sample={sample!r} must be 'hover' or 'land'; re-create the plan with "
-            "haucs plan"
-        )
-    return _Sampling(
-        sample,
-        _num(f"{where}.sample_alt_m", block.get("sample_alt_m"), lo=0.0, hi=1000.0),
-        _num(f"{where}.dwell_s", block.get("dwell_s"), lo=0.0, hi=86400.0),
-        _num(f"{where}.vertical_m_s", block.get("vertical_m_s"), lo=0.05, hi=10.0),
-    )
-
-
-def _fly_plan(
-    path: Path,
-    job: VehicleJob,
-    aup: dict[str, Any],
-    georef: GeoReference,
-    alt_m: float,
-    speed_m_s: float,
-    sampling: _Sampling | None,
-) -> FlyPlan:
-    if "alt_m" in aup:  # the AUP's own altitude layer (gcs.planning.fleet deconfliction)
-        alt_m = _num(f"{path}: {job.name}: alt_m", aup["alt_m"], lo=0.5, hi=1000.0)
-    # A coverage plan flies its main + observation way-points, a sampling plan its sample points.
-    flown = ("sample",) if sampling is not None else ("main", "observation")
-    pts: list[Vec2] = []
-    kinds: list[str] = []
-    seqs: list[int] = []
-    land: Vec2 | None = None
-    for item in job.items:
-        if item.kind in flown:
-            e, n = georef.point_to_local(item.y / 1e7, item.x / 1e7)
-            if pts and math.hypot(n - pts[-1][0], e - pts[-1][1]) < 1e-3:
-                continue  # a repeated way-point adds no leg
-            pts.append((n, e))
-            kinds.append(item.kind)
-            seqs.append(item.seq)
-        elif item.kind == "land" and (item.x or item.y):
-            e, n = georef.point_to_local(item.y / 1e7, item.x / 1e7)
-            land = (n, e)
-    # Coverage needs a line; sampling one pond (the path runs take-off, point, landing).
-    need = 1 if sampling is not None else 2
-    if len(pts) < need:
-        raise InputError(
-            f"{path}: {job.name}: {len(pts)} {'/'.join(flown)} way-points; at least "
-            f"{need} are needed to fly (re-create the plan with haucs plan)"
-        )
-    land_doc = aup.get("land")
-    if land is None and isinstance(land_doc, dict):
-        lat = _num(f"{path}: {job.name}: land.lat_deg", land_doc.get("lat_deg"), lo=-90, hi=90)
-        lon = _num(f"{path}: {job.name}: land.lon_deg", land_doc.get("lon_deg"), lo=-180, hi=180)
-        e, n = georef.point_to_local(lon, lat)
-        land = (n, e)
-    if land is None:
-        land = pts[-1]
-    plan = FlyPlan(
-        job.sysid,
-        job.name,
-        job.plan_flavour,
-        georef,
-        job.items,
-        tuple(pts),
-        tuple(kinds),
-        tuple(seqs),
-        alt_m,
-        speed_m_s,
-        land,
-    )
-    if sampling is None:
-        return plan
-    if sampling.sample == "land" and job.plan_flavour != "ardupilot":
-        raise InputError(
-            f"{path}: {job.name}: sample='land' with flavour={job.plan_flavour!r}: only "
-            "ArduPilot takes off again after landing; re-plan with --flavour ardupilot or "
-            "--sample hover"
-        )
-    if sampling.sample == "hover" and not 0.0 < sampling.sample_alt_m < alt_m:
-        raise InputError(
-            f"{path}: {job.name}: sampling.sample_alt_m={sampling.sample_alt_m:g} must be "
-            f"above 0 and below alt_m={alt_m:g}; re-create the plan with haucs plan"
-        )
-    return replace(
-        plan,
-        sample=sampling.sample,
-        sample_alt_m=sampling.sample_alt_m if sampling.sample == "hover" else 0.0,
-        dwell_s=sampling.dwell_s,
-        climb_m_s=sampling.climb_m_s,
-    )
 
 
 # ---- settings and results --------------------------------------------------------------------
@@ -963,9 +770,10 @@ class _Flight:
         )
 
     def _observe_samples(self, current_seq: int) -> None:
-        """AUTO: the vehicle samples by its mission items (`gcs.mavlink.items`). A sample is watched
-        from its item becoming current until the mission is past its dwell (the NAV_DELAY after
-        a landing), and recorded like ours: dwell counted in place, errors while there."""
+        """AUTO: the vehicle samples by its mission items (`gcs.planfile.missions`). A sample is
+        watched from its item becoming current until the mission is past its dwell (the
+        NAV_DELAY after a landing), and recorded like ours: dwell counted in place, errors while
+        there."""
         plan, v = self.plan, self.visit
         dwell_items = 1 if plan.sample == "land" else 0
         if v is not None and current_seq > plan.seqs[v.index] + dwell_items:

@@ -2,9 +2,9 @@
 
 Contract
 --------
-`load_plan(path)` reads a ``haucs-plan/1`` document into `VehicleJob`s (one per AUP: its sysid,
-name, plan flavour and `MissionItem`s; JSON nulls are NaN params). Any defect is an `InputError`
-naming the file, the field and the fix; nothing is sent.
+A plan's missions come from `gcs.planfile.read.load_plan` as `VehicleJob`s (one per AUP: its
+sysid, name, plan flavour and `MissionItem`s); a plan with any defect is refused there, before
+anything is sent.
 
 `upload_and_verify(link, job)` does, for one vehicle, and always in this order: wait for its
 HEARTBEAT (discovery), decide the flavour (`flavour` override, else HEARTBEAT.autopilot, else
@@ -26,20 +26,15 @@ one vehicle's mission. `timeout_s` bounds the whole operation per vehicle.
 from __future__ import annotations
 
 import asyncio
-import json
 import logging
-import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
-from gcs.core.errors import InputError
 from gcs.link.endpoint import MavlinkLink, VehicleInfo
 from gcs.mavlink.items import MissionItem
 from gcs.mavlink.protocol import (
-    FLAVOURS,
     MISSION,
     Download,
     MissionValidationError,
@@ -51,10 +46,10 @@ from gcs.mavlink.protocol import (
     Upload,
     compare_items,
 )
+from gcs.planfile.read import VehicleJob
 
 log = logging.getLogger(__name__)
 
-PLAN_FORMAT = "haucs-plan/1"
 DEFAULT_TIMEOUT_S = 120.0
 DISCOVERY_TIMEOUT_S = 10.0
 #: Progress callback: (sysid, stage, fraction 0..1). Stages: discover, upload, verify, done.
@@ -72,20 +67,6 @@ LOSSY_LINK_POLICY = TimeoutPolicy(max_retries=12, max_timeout_s=0.5)
 # ("for a few seconds", its SITL's notes): NO_SPACE is asked again once a second for this long
 # (vehicle time) before it counts as the mission being too large.
 NO_SPACE_RETRY_S = 5.0
-
-_ITEM_INT_FIELDS = ("seq", "frame", "command", "current", "autocontinue", "x", "y")
-_ITEM_FLOAT_FIELDS = ("param1", "param2", "param3", "param4", "z")
-
-
-@dataclass(frozen=True, slots=True)
-class VehicleJob:
-    """One vehicle's mission from a plan: sysid, AUP name, the plan's flavour, items."""
-
-    sysid: int
-    name: str
-    plan_flavour: str | None
-    items: tuple[MissionItem, ...]
-
 
 @dataclass(frozen=True, slots=True)
 class UploadReport:
@@ -150,100 +131,6 @@ class DownloadReport:
     seconds: float
     retries: int
     home_e7: tuple[int, int] | None = None
-
-
-# ---- plan files ------------------------------------------------------------------------------
-
-
-def _item_from_json(where: str, index: int, raw: Any) -> MissionItem:
-    if not isinstance(raw, dict):
-        raise InputError(
-            f"{where} item {index} is {type(raw).__name__}, not an object; "
-            "re-create the plan with haucs plan"
-        )
-    values: dict[str, Any] = {}
-    for name in _ITEM_INT_FIELDS:
-        value = raw.get(name)
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise InputError(f"{where} item {index}: {name}={value!r} must be an integer")
-        values[name] = value
-    for name in _ITEM_FLOAT_FIELDS:
-        value = raw.get(name, None)
-        if value is None and name != "z":
-            values[name] = math.nan  # JSON null: "autopilot default"
-            continue
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise InputError(
-                f"{where} item {index}: {name}={value!r} must be a number"
-                f"{' or null' if name != 'z' else ''}"
-            )
-        values[name] = float(value)
-    mission_type = raw.get("mission_type", MISSION)
-    if isinstance(mission_type, bool) or not isinstance(mission_type, int):
-        raise InputError(f"{where} item {index}: mission_type={mission_type!r} must be an integer")
-    kind = raw.get("kind", "")
-    return MissionItem(mission_type=mission_type, kind=str(kind), **values)
-
-
-def load_plan(path: Path) -> tuple[VehicleJob, ...]:
-    """The per-AUP missions of a plan.json; `InputError` for any defect (see module doc)."""
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise InputError(
-            f"{path}: no such file; give the plan.json written by haucs plan"
-        ) from None
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read it ({exc.strerror})") from None
-    try:
-        doc = json.loads(text, parse_constant=_reject_constant)
-    except json.JSONDecodeError as exc:
-        raise InputError(
-            f"{path}: not valid JSON ({exc.msg} at line {exc.lineno}); give the "
-            "plan.json written by haucs plan"
-        ) from None
-    except ValueError as exc:
-        raise InputError(f"{path}: {exc}") from None
-    if not isinstance(doc, dict) or doc.get("format") != PLAN_FORMAT:
-        found = doc.get("format") if isinstance(doc, dict) else type(doc).__name__
-        raise InputError(
-            f"{path}: format={found!r} is not {PLAN_FORMAT!r}; give the plan.json "
-            "written by haucs plan"
-        )
-    params = doc.get("params")
-    flavour = params.get("flavour") if isinstance(params, dict) else None
-    if flavour is not None and flavour not in FLAVOURS:
-        raise InputError(f"{path}: params.flavour={flavour!r} must be one of {FLAVOURS}")
-    aups = doc.get("aups")
-    if not isinstance(aups, list) or not aups:
-        raise InputError(f"{path}: 'aups' must be a non-empty list of vehicles")
-    jobs: list[VehicleJob] = []
-    seen: set[int] = set()
-    for index, aup in enumerate(aups):
-        if not isinstance(aup, dict):
-            raise InputError(f"{path}: aups[{index}] must be an object")
-        name = str(aup.get("name", f"aup-{index + 1}"))
-        sysid = aup.get("sysid")
-        if isinstance(sysid, bool) or not isinstance(sysid, int) or not 1 <= sysid <= 255:
-            raise InputError(f"{path}: {name}: sysid={sysid!r} must be an integer in 1..255")
-        if sysid in seen:
-            raise InputError(
-                f"{path}: {name}: sysid {sysid} is used by two AUPs; give each AUP its own sysid"
-            )
-        seen.add(sysid)
-        raw_items = aup.get("items")
-        if not isinstance(raw_items, list) or not raw_items:
-            raise InputError(f"{path}: {name}: 'items' must be a non-empty list")
-        items = tuple(_item_from_json(f"{path}: {name}:", i, r) for i, r in enumerate(raw_items))
-        aup_flavour = aup.get("flavour", flavour)
-        if aup_flavour is not None and aup_flavour not in FLAVOURS:
-            raise InputError(f"{path}: {name}: flavour={aup_flavour!r} must be one of {FLAVOURS}")
-        jobs.append(VehicleJob(sysid, name, aup_flavour, items))
-    return tuple(jobs)
-
-
-def _reject_constant(name: str) -> Any:
-    raise ValueError(f"{name} is not valid JSON (strict JSON has no NaN/Infinity; use null)")
 
 
 # ---- one vehicle -----------------------------------------------------------------------------
@@ -542,9 +429,7 @@ __all__ = [
     "LOSSY_LINK_POLICY",
     "DownloadReport",
     "UploadReport",
-    "VehicleJob",
     "download",
-    "load_plan",
     "upload_and_verify",
     "upload_fleet",
 ]

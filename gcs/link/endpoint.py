@@ -14,7 +14,7 @@ failing signature checks), learns vehicles from their HEARTBEATs and dispatches 
 message to the listeners of its sender's sysid and to the global listeners. `poll(now_s)` sends
 our GCS HEARTBEAT (MAV_TYPE_GCS, default sysid 255 / compid 190 like QGroundControl) once per
 `heartbeat_period_s`, but only while the owner's loop is alive: the deadman withholds it when
-the last `kick` is `deadman_s` (2 s, RELIABILITY.md item 15) or more ago, so a vehicle sees a
+the last `kick` is `deadman_s` (2 s, docs/reliability.md item 15) or more ago, so a vehicle sees a
 stalled ground station as lost instead of a ghost that still beats. `poll` also declares a vehicle
 lost after `loss_timeout_s` (3 s, as MAVSDK) without its heartbeat; its next heartbeat recovers
 it. Both raise `LinkEvent`s. `send(msg, sysid)` packs a message (MAVLink 2; signed with the key
@@ -28,12 +28,12 @@ own send of that reply object during the dispatch then only counts it. One reply
 Signing: outgoing frames are signed by pymavlink (timestamps in 10 us since 2015-01-01, from the
 wall clock, strictly increasing). With `LinkSettings.signing_state` (a JSON file per key, named by
 `signing_key_id`; the CLI's default is `default_signing_state_path`) they also never go backwards
-across restarts, crashes or a clock set back (RELIABILITY.md item 18): a run starts above the
+across restarts, crashes or a clock set back (docs/reliability.md item 18): a run starts above the
 persisted timestamp, and before sending past it, persists a mark 30 s ahead (every 10 s), so
 whatever was sent is always below the file's value; `close` writes the exact last one. Incoming
 frames are NOT verified by pymavlink: its `check_signature` stores a stream's timestamp before
 comparing the signature, so one forged frame with a future timestamp locks the genuine sender out
-(RELIABILITY.md item 18). `_Verifier` checks the signature first, then freshness. With a key
+(docs/reliability.md item 18). `_Verifier` checks the signature first, then freshness. With a key
 set, unsigned frames are rejected.
 
 `MavlinkLink` is the asyncio shell: it opens the transport, runs the service task (kick + poll

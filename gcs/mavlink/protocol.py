@@ -30,7 +30,7 @@ parses the message (`gcs.link.endpoint`); `frame_matcher` is the byte-level test
   before the first request, MISSION_COUNT is re-sent; after it, the item last requested is
   re-sent. The vehicle paces an upload (it re-requests lost items itself), so our item timer
   also waits out one vehicle re-request interval; its job is the lost final ACK: re-sending the
-  last item makes the vehicle ACK again (RELIABILITY.md item 5).
+  last item makes the vehicle ACK again (docs/reliability.md item 5).
 - Download: MISSION_REQUEST_LIST -> MISSION_COUNT -> MISSION_REQUEST_INT for seq 0, 1, ... in
   order, each answered by MISSION_ITEM_INT (or the legacy MISSION_ITEM, converted) -> our
   MISSION_ACK ACCEPTED. Items with the wrong seq are dropped and the expected one re-requested
@@ -266,7 +266,7 @@ def result_info(code: int) -> ResultInfo:
 
 
 class MissionValidationError(InputError):
-    """A mission refused before anything was sent (our fault, RELIABILITY.md item 7)."""
+    """A mission refused before anything was sent (our fault, docs/reliability.md item 7)."""
 
     def __init__(self, message: str, *, seq: int | None = None, field: str | None = None) -> None:
         super().__init__(message)
@@ -816,7 +816,7 @@ def validate_items(
 ) -> None:
     """Refuse a mission that must not be sent, with a one-line `MissionValidationError`.
 
-    Checks (RELIABILITY.md item 7): not empty (unless `allow_empty`: an empty upload is the
+    Checks (docs/reliability.md item 7): not empty (unless `allow_empty`: an empty upload is the
     protocol's way to clear, so it must be asked for), seqs 0..n-1 in order, one mission_type,
     exactly one current item for MISSION (MAVSDK's rule; at most one for FENCE and RALLY, whose
     items have no current), integer fields in their wire ranges, lat/lon within +-90/+-180 deg
@@ -1219,7 +1219,8 @@ class _Transfer:
         )
 
     def _addressed_to_us(self, msg: Any) -> bool:
-        """Messages addressed to another GCS are not ours (contention, RELIABILITY item 9)."""
+        """Messages addressed to another GCS are not ours (contention, docs/reliability.md
+        item 9)."""
         system, component = self._source
         if system is not None and getattr(msg, "target_system", 0) not in (0, system):
             return False
@@ -1323,7 +1324,7 @@ class Upload(_Transfer):
         else:
             # No request came after our item: re-send it. If only the vehicle's request was
             # lost, it drops the duplicate and re-requests; if it was the last item and the
-            # vehicle's ACK was lost, it ACKs again (PX4, MissionStore; RELIABILITY item 5).
+            # vehicle's ACK was lost, it ACKs again (PX4, MissionStore; docs/reliability.md item 5).
             self._send_item(self._seq)
 
     def _vehicle_paced(self) -> bool:

@@ -15,13 +15,14 @@ from typing import Any
 
 from gcs import __version__
 from gcs.core.geo import GeoReference
-from gcs.mavlink.items import MAV_CMD_NAV_WAYPOINT, MAV_FRAME_GLOBAL, MissionItem, mission_items
+from gcs.mavlink.items import MAV_CMD_NAV_WAYPOINT, MAV_FRAME_GLOBAL, MissionItem
+from gcs.planfile.missions import mission_items
+from gcs.planfile.read import PLAN_FORMAT
 from gcs.planning.coverage import XY
-from gcs.planning.planner import AupPlan, FarmPlan, LatLon, PlanParams
+from gcs.planning.plan import AupPlan, FarmPlan, LatLon, PlanParams
 from gcs.planning.sampling import SAMPLE_TOLERANCE_M
 from gcs.planning.sorties import Sortie
 
-PLAN_FORMAT = "haucs-plan/1"
 #: QGroundControl firmware and vehicle types (MAV_AUTOPILOT, MAV_TYPE) for the .plan header.
 QGC_FIRMWARE = {"px4": 12, "ardupilot": 3}
 MAV_TYPE_QUADROTOR = 2

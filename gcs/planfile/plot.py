@@ -37,7 +37,7 @@ from matplotlib.patches import PathPatch
 from matplotlib.path import Path as MplPath
 from matplotlib.text import Text
 
-from gcs.planning.planner import AupPlan, FarmPlan
+from gcs.planning.plan import AupPlan, FarmPlan
 
 __all__ = [
     "AUP_COLOURS",

@@ -20,7 +20,7 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
-from gcs.core.errors import InputError
+from gcs.core.errors import FarmError
 from gcs.core.geo import WGS84_GEOD, GeoReference, geodesic_ring_area_m2
 
 #: Default limit on the farm's extent (bounding-box diagonal). HAUCS-class drones cover a few km
@@ -38,10 +38,6 @@ POLAR_LAT_DEG = 70.0
 
 LonLat = tuple[float, float]
 Ring = tuple[LonLat, ...]
-
-
-class FarmError(InputError):
-    """A defect in a farm file (exit status 2)."""
 
 
 @dataclass(frozen=True, slots=True)

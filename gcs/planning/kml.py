@@ -17,7 +17,7 @@ from __future__ import annotations
 import re
 from typing import Any
 
-from gcs.planning.farm import FarmError
+from gcs.core.errors import FarmError
 
 KML_NS = "http://www.opengis.net/kml/2.2"
 _OLD_NS = re.compile(r'xmlns\s*=\s*"http://earth\.google\.com/kml/2\.[012]"')

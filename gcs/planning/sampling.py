@@ -37,7 +37,7 @@ from gcs.core.errors import PlanError
 from gcs.planning.coverage import XY, distance_m
 from gcs.planning.farm import Farm
 from gcs.planning.fleet import Base, imbalance, split_tour
-from gcs.planning.planner import (
+from gcs.planning.plan import (
     AupPlan,
     FarmPlan,
     PlanParams,

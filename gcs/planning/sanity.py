@@ -20,10 +20,7 @@ Every limit, with its source:
   included (measured); PX4 keeps 2,000 (``NUM_MISSIONS_SUPPORTED`` in
   ``src/modules/navigator/navigation.h`` for flight controllers with an SD card; PX4 SITL holds
   65,534).
-- battery: `DEFAULT_ENDURANCE_MIN` (25 min), the flight time of a HAUCS-class AUP's battery
-  (20-30 min, docs/battery.md); `DEFAULT_RESERVE_PCT` (25 %) left at every landing, the
-  station's ``fleet.battery_reserve_pct``; `DEFAULT_SWAP_MIN` (5 min) on the ground between two
-  sorties for a battery swap by the crew.
+- battery: the defaults are `gcs.planning.sorties`' (25 min, 25 % reserve, 5 min swaps).
 """
 
 from __future__ import annotations
@@ -36,7 +33,7 @@ from gcs.core.errors import ParamError
 
 if TYPE_CHECKING:  # the command line imports the limits before it needs the planner
     from gcs.planning.farm import Farm
-    from gcs.planning.planner import PlanParams
+    from gcs.planning.plan import PlanParams
 
 MIN_SWATH_M = 0.5
 MAX_SWATH_PER_ALT_M = 4.0
@@ -44,9 +41,6 @@ MAX_LINE_WORK = 10_000
 NONCONVEX_LINE_COST = 10
 MAX_ITEMS = 100_000
 DEFAULT_MAX_ITEMS = {"ardupilot": 650, "px4": 2000}
-DEFAULT_ENDURANCE_MIN = 25.0
-DEFAULT_RESERVE_PCT = 25.0
-DEFAULT_SWAP_MIN = 5.0
 
 
 def check_inputs(farm: Farm, params: PlanParams) -> None:

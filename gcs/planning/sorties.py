@@ -46,6 +46,14 @@ class Sortie:
         return self.end_s - self.start_s
 
 
+#: A HAUCS-class AUP's battery: 25 min of flight (20-30 min, docs/battery.md); 25 % left at
+#: every landing (the station's ``fleet.battery_reserve_pct``); 5 min on the ground between two
+#: sorties for a swap by the crew.
+DEFAULT_ENDURANCE_MIN = 25.0
+DEFAULT_RESERVE_PCT = 25.0
+DEFAULT_SWAP_MIN = 5.0
+
+
 @dataclass(frozen=True, slots=True)
 class Battery:
     """A full battery's flight time, the share of it every landing keeps, and the time on the

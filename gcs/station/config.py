@@ -53,8 +53,8 @@ import tomllib
 
 from gcs.core.errors import InputError, PlanError
 from gcs.link.endpoint import parse_signing_key
-from gcs.planning.planner import PlanParams
-from gcs.planning.sanity import DEFAULT_RESERVE_PCT
+from gcs.planning.plan import PlanParams
+from gcs.planning.sorties import DEFAULT_RESERVE_PCT
 
 __all__ = ["AupConfig", "FleetLimits", "StationConfig", "WindLimits", "load_config"]
 

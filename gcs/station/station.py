@@ -71,18 +71,11 @@ from shapely.geometry import Point
 from shapely.ops import nearest_points, unary_union
 
 from gcs.core.errors import InputError, OperationError, plural
-from gcs.flight.fly import (
-    FlightControl,
-    FlightResult,
-    FlyPlan,
-    FlySettings,
-    FlyStatus,
-    fly,
-    load_fly_plans,
-)
-from gcs.flight.upload import VehicleJob, load_plan, upload_and_verify
+from gcs.flight.fly import FlightControl, FlightResult, FlySettings, FlyStatus, fly
+from gcs.flight.upload import upload_and_verify
 from gcs.link.endpoint import LinkSettings, MavlinkLink
 from gcs.mavlink.tlog import TlogRecorder
+from gcs.planfile.read import FlyPlan, VehicleJob, read_plan
 from gcs.planning.coverage import turning_rad
 from gcs.planning.planner import coverage_flight_s
 from gcs.planning.sampling import sortie_s
@@ -237,8 +230,7 @@ class Station:
         plan_dir = cfg.state_dir / "plan"
         write_files(plan_dir, files)
         # The planner numbers its AUPs 1..K in the order of the configured homes.
-        plans = load_fly_plans(plan_dir / "plan.json")
-        jobs = load_plan(plan_dir / "plan.json")
+        jobs, plans = read_plan(plan_dir / "plan.json")
         self._jobs: dict[int, VehicleJob] = {}
         for a, plan, job in zip(cfg.aups, plans, jobs, strict=True):
             self._aups[a.sysid] = _Aup(a, replace(plan, sysid=a.sysid))

@@ -10,9 +10,10 @@ from typing import Any
 import pytest
 
 from gcs.cli.main import main
-from gcs.flight.fly import FlightResult, FlySettings, fly_fleet, load_fly_plans
+from gcs.flight.fly import FlightResult, FlySettings, fly_fleet
 from gcs.flight.report import flight_metrics
 from gcs.link.endpoint import MavlinkLink
+from gcs.planfile.read import load_fly_plans
 from tests.ardupilot.conftest import SPEEDUP, StartSitl
 from tests.support.ponds import plan_pond
 from tests.support.radio import CuttableRadio

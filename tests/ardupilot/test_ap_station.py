@@ -13,7 +13,7 @@ from typing import Any
 
 import pytest
 
-from gcs.flight.fly import load_fly_plans
+from gcs.planfile.read import load_fly_plans
 from gcs.station.config import load_config
 from gcs.station.journal import replay
 from gcs.station.station import Station

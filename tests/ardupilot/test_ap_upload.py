@@ -9,10 +9,11 @@ from pathlib import Path
 import pytest
 
 from gcs.cli.main import main
-from gcs.flight.upload import VehicleJob, load_plan, upload_and_verify
+from gcs.flight.upload import upload_and_verify
 from gcs.link.endpoint import LinkSettings, MavlinkLink
 from gcs.mavlink.items import MissionItem
 from gcs.mavlink.protocol import compare_items
+from gcs.planfile.read import VehicleJob, load_plan
 from tests.ardupilot.conftest import SPEEDUP, StartSitl
 from tests.ardupilot.record_readback import record
 from tests.conftest import DATA, MISSIONS

@@ -18,7 +18,8 @@ from shapely.geometry import Point, Polygon, box
 from gcs.planning.coverage import allowed_area, coverage_ratio, outside_length_m, plan_area
 from gcs.planning.decompose import _directions, _options, sweep_cells
 from gcs.planning.farm import load_farm
-from gcs.planning.planner import PlanParams, cover_pond, estimated_time_s, plan_farm
+from gcs.planning.plan import PlanParams
+from gcs.planning.planner import cover_pond, estimated_time_s, plan_farm
 from gcs.planning.visibility import SafePaths
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -50,8 +50,9 @@ from typing import Any
 from control_bench import bench as step_bench  # this script's sibling (tests/bench)
 
 from gcs.cli.main import main as haucs
-from gcs.flight.fly import FlightResult, FlyPlan, FlySettings, fly_fleet, load_fly_plans
+from gcs.flight.fly import FlightResult, FlySettings, fly_fleet
 from gcs.link.endpoint import MavlinkLink
+from gcs.planfile.read import FlyPlan, load_fly_plans
 from sitl_harness.process import SimulatorProcess
 
 HOME = (27.535, -80.352)

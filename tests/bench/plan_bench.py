@@ -22,7 +22,8 @@ from shapely.geometry import Polygon
 
 from gcs.planning.coverage import convex_hull, min_width, plan_area
 from gcs.planning.farm import load_farm
-from gcs.planning.planner import PlanParams, plan_farm
+from gcs.planning.plan import PlanParams
+from gcs.planning.planner import plan_farm
 
 ROOT = Path(__file__).resolve().parents[2]
 BRUTE_MAX_N = 10_000  # beyond this the O(n^2) brute force takes minutes

@@ -60,9 +60,10 @@ def _sim_args(port: int, loss: float, speedup: float, seed: int) -> list[str]:
 
 def bench_ours(n: int, loss: float, speedup: float, seed: int, cwd: Path) -> dict[str, Any]:
     from gcs.core import aio
-    from gcs.flight.upload import VehicleJob, upload_and_verify
+    from gcs.flight.upload import upload_and_verify
     from gcs.link.endpoint import MavlinkLink
     from gcs.mavlink.items import MissionItem
+    from gcs.planfile.read import VehicleJob
 
     items = tuple(MissionItem(**r) for r in _raw_items(n))
     port = _free_port()

@@ -1,4 +1,4 @@
-"""Protocol tests of the vehicle's mission server, from the vehicle's side (RELIABILITY.md).
+"""Protocol tests of the vehicle's mission server, from the vehicle's side (docs/reliability.md).
 
 Everything runs on a fake clock over an in-memory seeded lossy link (`fakelink`), against a small
 scripted GCS written here (MAVSDK-like: 0.5 s per step, 5 retries). Nothing imports `gcs`.
@@ -37,7 +37,7 @@ FLAVOURS = ("px4", "ardupilot")
 ACCEPTED = mavlink2.MAV_MISSION_ACCEPTED
 CANCELLED = mavlink2.MAV_MISSION_OPERATION_CANCELLED
 DENIED = mavlink2.MAV_MISSION_DENIED
-GCS_TIMEOUT_S = 0.5  # MAVSDK per-step timeout (RELIABILITY.md spec numbers)
+GCS_TIMEOUT_S = 0.5  # MAVSDK per-step timeout (docs/reliability.md, the numbers)
 GCS_RETRIES = 5
 CLEAN = Faults()
 
@@ -312,7 +312,8 @@ def test_flavour_defaults_and_bounds() -> None:
     assert MissionStoreConfig.for_flavour("ardupilot", capacity_items=7).capacity_items == 7
     assert MissionStoreConfig.for_flavour("ardupilot").ready_after_s == 2.0
     assert MissionStoreConfig.for_flavour("px4").ready_after_s == 0.0
-    assert MissionStoreConfig().rerequest_interval_s < 0.5  # "well under 0.5 s" (DESIGN.md)
+    # "well under 0.5 s" (docs/architecture.md)
+    assert MissionStoreConfig().rerequest_interval_s < 0.5
     for bad in ({"flavour": "inav"}, {"capacity_items": 0}, {"capacity_items": 70000},
                 {"rerequest_interval_s": 0.0}, {"rerequest_interval_s": 6.0}):
         with pytest.raises(ValueError):
@@ -339,7 +340,7 @@ def test_round_trip_field_by_field(flavour: str, n: int) -> None:
     else:
         assert keys(got) == keys(items)
     assert rig.store.counters["uploads_ok"] == 1 and rig.store.counters["downloads_ok"] == 1
-    # The upload used the flavour's request message (DESIGN.md: PX4 MISSION_REQUEST_INT,
+    # The upload used the flavour's request message (docs/architecture.md: PX4 MISSION_REQUEST_INT,
     # ArduCopter the legacy MISSION_REQUEST), one request per item on a clean link.
     request = "MISSION_REQUEST" if flavour == "ardupilot" else "MISSION_REQUEST_INT"
     other = "MISSION_REQUEST_INT" if flavour == "ardupilot" else "MISSION_REQUEST"

@@ -1,4 +1,4 @@
-"""Fuzzing the simulated vehicle (RELIABILITY.md item 16): hostile bytes never take it down."""
+"""Fuzzing the simulated vehicle (docs/reliability.md item 16): hostile bytes never take it down."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """The simulated vehicle's side of MAVLink, on sim time and an in-memory link.
 
-RELIABILITY.md items 13-19 from the vehicle's side (both flavours where they differ), plus
+docs/reliability.md items 13-19 from the vehicle's side (both flavours where they differ), plus
 commands, streams and mission execution.
 """
 
