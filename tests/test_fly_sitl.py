@@ -31,9 +31,9 @@ from gcs.flight.report import flight_metrics, write_report
 from gcs.link.endpoint import MavlinkLink
 from gcs.planfile.read import FlyPlan, load_fly_plans
 from tests.conftest import read_tlog
-from tests.sitl.sim_process import SimProcess, free_udp_port
 from tests.support.ponds import plan_farm, plan_pond
 from tests.support.ponds import ring as _ring
+from tests.support.sim_process import SimProcess, free_udp_port
 
 SPEEDUP = 20.0
 HOME = (27.535, -80.352)

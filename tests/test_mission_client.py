@@ -16,7 +16,6 @@ from dataclasses import replace
 from typing import Any
 
 import pytest
-from fake_vehicle import GCS, VEHICLE, FakeVehicle, Sim, wire
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
@@ -52,6 +51,7 @@ from gcs.mavlink.protocol import (
     result_info,
 )
 from sitl_harness.mission_store import MissionStore, MissionStoreConfig
+from tests.support.fake_vehicle import GCS, VEHICLE, FakeVehicle, Sim, wire
 
 T = 0.5  # the fixed per-step timeout of the timing tests (MAVSDK's)
 FIXED = TimeoutPolicy.fixed(T)

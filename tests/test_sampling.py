@@ -29,7 +29,7 @@ from gcs.planning.planner import plan_farm
 from gcs.planning.sampling import MAX_AUPS, SAMPLE_TOLERANCE_M, sample_point
 from sitl_harness.physics import VehicleLimits
 from tests.conftest import MISSIONS, collection, feature, rect
-from tests.sitl.sim_fixtures import MemoryGcs, make_sim
+from tests.support.sim_fixtures import MemoryGcs, make_sim
 
 GEOD = Geod(ellps="WGS84")
 FARM_60 = MISSIONS / "lh_farm_60_ponds.geojson"

@@ -39,7 +39,7 @@ from gcs.station.station import Station, protective_point
 from gcs.station.work import Segment, length_m, remaining, share_out, sortie_m, split
 from sitl_harness.process import SimulatorProcess
 from tests.conftest import read_tlog
-from tests.sitl.sim_process import free_udp_port
+from tests.support.sim_process import free_udp_port
 
 SPEEDUP = 30.0
 WALL_LIMIT_S = 150.0

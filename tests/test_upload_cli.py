@@ -14,7 +14,7 @@ import pytest
 from gcs.cli.main import main
 from gcs.planfile.export import item_dict
 from tests.conftest import ROOT
-from tests.sitl.sim_process import free_udp_port
+from tests.support.sim_process import free_udp_port
 from tests.test_upload_sitl import HOME, SPEEDUP, mission, start_sim
 
 

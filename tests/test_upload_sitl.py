@@ -24,7 +24,7 @@ from gcs.mavlink.ardupilot import stored_item
 from gcs.mavlink.items import MissionItem
 from gcs.mavlink.protocol import compare_items
 from gcs.planfile.read import VehicleJob
-from tests.sitl.sim_process import SimProcess, free_udp_port
+from tests.support.sim_process import SimProcess, free_udp_port
 
 SPEEDUP = 10.0
 HOME = (27.535, -80.352)

@@ -56,7 +56,8 @@ Failures, each ends commanding at once and is reported in `FlightResult.outcome`
   loop was running and the link was up: a pilot took over; we send nothing more.
 - a failsafe: the vehicle left OFFBOARD during a link outage (the link declared it lost, or its
   heartbeats paused for more than ``outage_s``) or after our setpoints paused longer than
-  ``stall_s`` (the vehicle's COM_OF_LOSS_T, 1.0 s, e.g. this process was paused). We stop
+  ``stall_s`` (the vehicle's COM_OF_LOSS_T, 1.0 s, e.g. this process was paused), told apart
+  by `gcs.flight.modechange`. We stop
   commanding and let the vehicle's failsafe act (hold, RTL or land); it is reported with the
   gap and the mode the vehicle chose. With ``resume`` (the default), once the link is back and
   the vehicle is still armed in the air, the loop streams setpoints again for ``prestream_s``,
@@ -85,7 +86,7 @@ import logging
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, Literal
 
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -102,6 +103,7 @@ from gcs.flight.control import (
     feedback_law,
 )
 from gcs.flight.lean import LeanGovernor, LeanSettings
+from gcs.flight.modechange import Cause, GapWatch
 from gcs.flight.upload import upload_and_verify
 from gcs.link.clockcheck import ClockCheck
 from gcs.link.endpoint import LinkEvent, MavlinkLink
@@ -124,6 +126,13 @@ __all__ = [
 ]
 
 Vec2 = tuple[float, float]
+#: Where a flight is: idle -> prestream -> track <-> sample -> land -> stopped (offboard), or
+#: idle -> auto -> land -> stopped; suspended while the vehicle's failsafe has it.
+Phase = Literal["idle", "prestream", "track", "sample", "suspended", "auto", "land", "stopped"]
+#: The phase a recorded position was flown in.
+SamplePhase = Literal["track", "sample", "auto", "land"]
+#: How a flight ended.
+Outcome = Literal["landed", "diverted", "operator", "failsafe", "link-lost", "failed", "cancelled"]
 CONTROLLERS: tuple[str, ...] = ("smc", "smc-fixed", "p", "auto")
 #: What the offboard loop sends: "velocity" (velocity only, the paper's plant) or "position"
 #: (the reference point as a position target with the law's velocity as feed-forward).
@@ -280,7 +289,7 @@ class FlightSample:
     north_m: float
     east_m: float
     alt_m: float
-    phase: str  # track | sample | auto | land
+    phase: SamplePhase
     cross_track_m: float  # the controller's (NaN in auto and while sampling)
     w_hat_n_m_s: float
     w_hat_e_m_s: float
@@ -318,7 +327,7 @@ class FlyStatus:
 
     sysid: int
     name: str
-    phase: str  # idle | prestream | track | sample | suspended | auto | land | stopped
+    phase: Phase
     t_s: float
     waypoints_done: int  # resolved; a sample way-point once its sample is finished
     waypoints_total: int
@@ -353,7 +362,7 @@ class FlightResult:
     name: str
     controller: str
     flavour: str | None
-    outcome: str  # landed | diverted | operator | failsafe | link-lost | failed | cancelled
+    outcome: Outcome
     message: str
     waypoints_n_e_m: tuple[Vec2, ...]
     kinds: tuple[str, ...]
@@ -375,7 +384,7 @@ class FlightResult:
 
 
 class _Abort(Exception):
-    def __init__(self, outcome: str, message: str) -> None:
+    def __init__(self, outcome: Outcome, message: str) -> None:
         super().__init__(message)
         self.outcome = outcome
         self.message = message
@@ -429,7 +438,7 @@ class _Flight:
     pos_n_e_m: Vec2 | None = None
     alt_m: float = 0.0
     amsl_m: float = 0.0
-    phase: str = "idle"  # idle | prestream | track | sample | suspended | auto | land | stopped
+    phase: Phase = "idle"
     lost: bool = False
     lost_clock_s: float = math.inf  # link time the link declared the vehicle lost
     stop: _Abort | None = None
@@ -442,8 +451,7 @@ class _Flight:
     heartbeat_gap_s: float = 0.0
     position_step_s: float = 0.0  # vehicle time between the last two positions
     pending_track: tuple[float, Vec2, float] | None = None  # the freshest, not yet answered
-    outage_gap_s: float = 0.0  # the last setpoint gap caused by positions not arriving
-    outage_gap_clock_s: float | None = None
+    gaps: GapWatch = field(init=False)  # setpoint gaps: who took the vehicle out of its mode
     resumes: int = 0
     diverted: bool = False
     plan_events: tuple[WaypointEvent, ...] | None = None  # frozen when diverted
@@ -467,14 +475,16 @@ class _Flight:
     late: int = 0
     last_send_clock_s: float | None = None
     max_gap_s: float = 0.0
-    last_gap_s: float = 0.0
-    last_gap_clock_s: float | None = None
     min_delay_s: float = math.inf
     takeoff_t_s: float | None = None
     tracking_t_s: float | None = None
     landed_t_s: float | None = None
     last_status_s: float = -math.inf
     clock_check: ClockCheck = field(default_factory=ClockCheck)  # is --speedup right?
+
+
+    def __post_init__(self) -> None:
+        self.gaps = GapWatch(self.settings.stall_s, self.settings.outage_s)
 
     def _wake(self) -> None:
         if self.waiter is not None and not self.waiter.done():
@@ -598,22 +608,15 @@ class _Flight:
             return
         if self.phase in ("track", "sample") and not self.in_commanded_mode():
             s = self.settings
-            recent_outage_s = self.outage_gap_s if self._recent(self.outage_gap_clock_s) else 0.0
-            outage_s = max(self.heartbeat_gap_s, recent_outage_s)
-            outage = self.lost or self.heartbeat_gap_s > s.outage_s or recent_outage_s > s.stall_s
-            stalled = self._recent_stall()
-            if not (stalled or outage):
+            cause, how = self.gaps.why_left(self.link.clock(), self.heartbeat_gap_s, self.lost)
+            if cause is Cause.OPERATOR:
                 self._halt(
                     "operator",
                     f"the vehicle switched to {self.mode_name()}: the operator has taken over; "
                     "no longer commanding",
                 )
                 return
-            if stalled:
-                how = f"a {self.last_gap_s:.2f} s setpoint gap (> {s.stall_s:g} s)"
-            else:
-                how = "link loss" if self.lost else f"a {outage_s:.1f} s link outage"
-            outcome = "failsafe" if stalled else "link-lost"
+            outcome: Outcome = "failsafe" if cause is Cause.FAILSAFE else "link-lost"
             what = (
                 f"the vehicle left offboard for {self.mode_name()} after {how}: its failsafe acted"
             )
@@ -630,17 +633,11 @@ class _Flight:
                 f"the vehicle left its mission for {self.mode_name()}: the operator has taken over",
             )
 
-    def _halt(self, outcome: str, message: str) -> None:
+    def _halt(self, outcome: Outcome, message: str) -> None:
         """Stop commanding for good: the flight ends with `outcome` at its next wait."""
         self.stop = _Abort(outcome, message)
         self.phase = "stopped"
         self.note(message)
-
-    def _recent(self, clock_s: float | None) -> bool:
-        return clock_s is not None and self.link.clock() - clock_s < 5.0
-
-    def _recent_stall(self) -> bool:
-        return self.last_gap_s > self.settings.stall_s and self._recent(self.last_gap_clock_s)
 
     def _on_position(self, msg: Any, now_s: float) -> None:
         t = int(msg.time_boot_ms) / 1000.0
@@ -930,16 +927,9 @@ class _Flight:
         if self.last_send_clock_s is not None:
             gap = clock - self.last_send_clock_s
             self.max_gap_s = max(self.max_gap_s, gap)
-            if gap > s.stall_s:
-                # Positions that waited for us (small vehicle-time step): this loop stalled.
-                # Positions that did not arrive (a step as long as the gap): the link did.
-                if self.position_step_s < s.stall_s:
-                    self.last_gap_s, self.last_gap_clock_s = gap, clock
-                else:
-                    self.outage_gap_s, self.outage_gap_clock_s = gap, clock
-                self.note(
-                    f"setpoints paused for {gap:.2f} s (vehicle failsafe after {s.stall_s:g} s)"
-                )
+            paused = self.gaps.sent(gap, clock, self.position_step_s)
+            if paused is not None:
+                self.note(paused)
         self.last_send_clock_s = clock
         # Delay from the vehicle's stamp to our send; its minimum is the transport latency.
         delay = clock - t
@@ -1609,7 +1599,7 @@ class _Flight:
             except _Abort as exc:
                 log.warning("%s: %s", self.plan.name, exc.message)
 
-    def result(self, outcome: str, message: str) -> FlightResult:
+    def result(self, outcome: Outcome, message: str) -> FlightResult:
         return FlightResult(
             self.plan.sysid,
             self.plan.name,

@@ -71,7 +71,7 @@ from shapely.geometry import Point
 from shapely.ops import nearest_points, unary_union
 
 from gcs.core.errors import InputError, OperationError, plural
-from gcs.flight.fly import FlightControl, FlightResult, FlySettings, FlyStatus, fly
+from gcs.flight.fly import FlightControl, FlightResult, FlySettings, FlyStatus, Outcome, fly
 from gcs.flight.upload import upload_and_verify
 from gcs.link.endpoint import LinkSettings, MavlinkLink
 from gcs.mavlink.tlog import TlogRecorder
@@ -91,7 +91,7 @@ Vec2 = tuple[float, float]
 PROTECT_MARGIN_M = 5.0  # a protective way-point is this far inside the pond's edge (landing drift)
 _WIND_LOG_S = 10.0  # journal the farm wind this often
 # Flight outcomes after which a lost AUP may come back: its own failsafe acted (not a pilot).
-_REJOIN_AFTER = ("link-lost", "failsafe")
+_REJOIN_AFTER: tuple[Outcome, ...] = ("link-lost", "failsafe")
 
 
 def protective_point(water_m: Any, position_n_e_m: Vec2) -> Vec2:
@@ -105,7 +105,18 @@ def protective_point(water_m: Any, position_n_e_m: Vec2) -> Vec2:
 
 
 class AupState(str, enum.Enum):
-    """What an AUP is doing (its value is what status.json and the summary say)."""
+    """What an AUP is doing (its value is what status.json and the summary say).
+
+    ::
+
+        WAITING -> FLYING -> HOME -> FLYING ...       a sortie, then the next
+                   FLYING -> ON_WATER -> FLYING       a protective landing, then on
+                   FLYING -> CHARGING -> FLYING       home on a low battery, charged
+                   CHARGING -> STRANDED               nothing charges it (out of the round)
+                   FLYING -> LOST -> HOME             its link back, disarmed (it rejoins)
+        HOME | WAITING -> DONE                        no work left
+        a new round: every AUP but a LOST one is WAITING again
+    """
 
     WAITING = "waiting"  # for its first sortie of the round
     FLYING = "flying"
@@ -132,7 +143,7 @@ class _Aup:
     returning: bool = False  # sent home on a low battery
     sorties: int = 0
     segment: Segment | None = None
-    lost_outcome: str = ""  # the flight outcome that lost it ("": lost at discovery or upload)
+    lost_outcome: Outcome | None = None  # the outcome that lost it (None: discovery or upload)
     charge: _Charge | None = None  # while it waits at home for a charge or a swap
 
 
@@ -822,7 +833,7 @@ class Station:
             ]
             other.queue = [seg for seg in other.queue if seg.plan == other.plan.name]
         aup.queue = sorted(back, key=lambda seg: seg.start) + nobodys
-        aup.state, aup.why, aup.lost_outcome = AupState.HOME, "", ""
+        aup.state, aup.why, aup.lost_outcome = AupState.HOME, "", None
         self._log(
             "rejoined",
             sysid=aup.config.sysid,

@@ -56,8 +56,8 @@ from gcs.flight.lean import LeanSettings  # noqa: E402
 from gcs.flight.report import flight_metrics  # noqa: E402
 from gcs.link.endpoint import MavlinkLink  # noqa: E402
 from gcs.planfile.read import load_fly_plans  # noqa: E402
-from tests.sitl.sim_process import SimProcess, free_udp_port  # noqa: E402
 from tests.support.ponds import plan_farm, rotated_ring  # noqa: E402
+from tests.support.sim_process import SimProcess, free_udp_port  # noqa: E402
 from tests.support.sitl import Sitl, launch  # noqa: E402
 
 HOME = (27.535, -80.352)

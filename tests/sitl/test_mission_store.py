@@ -15,7 +15,6 @@ from dataclasses import astuple, replace
 from typing import Any
 
 import pytest
-from fakelink import FakeClock, Faults, Pipe, loopback
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
@@ -27,6 +26,7 @@ from sitl_harness.mission_store import (
     State,
     StoredItem,
 )
+from tests.support.fakelink import FakeClock, Faults, Pipe, loopback
 
 VEHICLE = (1, 1)
 GCS_A = (255, 190)

@@ -10,12 +10,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from sim_fixtures import flying
 
 from sitl_harness.cli import UsageError, parse_settings
 from sitl_harness.physics import Kinematics, VehicleLimits, WindSettings
 from sitl_harness.plant import FLAVOUR_PLANT, PLANTS, ResponseParams, ResponseState
 from sitl_harness.sim import SimSettings
+from tests.support.sim_fixtures import flying
 
 DT_S = 0.02
 MODEL = Path(__file__).resolve().parents[1] / "data" / "ardupilot" / "velocity_response.json"

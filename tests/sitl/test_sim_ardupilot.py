@@ -12,7 +12,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from sitl_harness.physics import WindSettings
 from sitl_harness.sim import SimSettings
 from tests.conftest import DATA
-from tests.sitl.sim_fixtures import MemoryGcs, flying, make_sim
+from tests.support.sim_fixtures import MemoryGcs, flying, make_sim
 
 M = mavlink2
 NAN_RECORD = json.loads((DATA / "ardupilot" / "nan_params.json").read_text())

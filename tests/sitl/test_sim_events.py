@@ -7,12 +7,12 @@ from typing import Any
 
 import pytest
 from pymavlink.dialects.v20 import common as M
-from sim_fixtures import MemoryGcs, flying, make_sim
 
 from sitl_harness.autopilot import Mode
 from sitl_harness.cli import parse_settings
 from sitl_harness.physics import WindSettings, WindStep
 from sitl_harness.sim import RadioOutage, SimSettings, VehicleFailure
+from tests.support.sim_fixtures import MemoryGcs, flying, make_sim
 
 
 def test_hovering_vehicle_drifts_with_the_new_wind_exactly_from_the_step() -> None:

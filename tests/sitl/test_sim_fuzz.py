@@ -12,9 +12,9 @@ from collections.abc import Iterator
 import pytest
 from pymavlink.dialects.v20 import common as M
 from pymavlink.generator.mavcrc import x25crc
-from sim_fixtures import MemoryGcs, make_sim, waypoint
 
 from sitl_harness.sim import Simulation, VehicleAddress, serve
+from tests.support.sim_fixtures import MemoryGcs, make_sim, waypoint
 
 FUZZ_SYSID, FUZZ_COMPID = 250, 190
 

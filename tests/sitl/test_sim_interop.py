@@ -18,7 +18,8 @@ from typing import Any
 
 import pytest
 from pymavlink.dialects.v20 import common as M
-from sim_process import SimProcess, free_udp_port
+
+from tests.support.sim_process import SimProcess, free_udp_port
 
 mavsdk = pytest.importorskip("mavsdk")
 from mavsdk.plugins.action.action import Action  # noqa: E402

@@ -8,7 +8,6 @@ import random
 
 import pytest
 from pymavlink.dialects.v20 import common as M
-from sim_fixtures import MemoryGcs, make_sim, waypoint
 
 from sitl_harness.physics import (
     DriftEvent,
@@ -18,6 +17,7 @@ from sitl_harness.physics import (
     VehicleLimits,
     WindSettings,
 )
+from tests.support.sim_fixtures import MemoryGcs, make_sim, waypoint
 
 
 def airborne(wind: WindSettings, seed: int = 1, alt_m: float = 10.0,

@@ -13,11 +13,11 @@ import struct
 
 import pytest
 from pymavlink.dialects.v20 import common as M
-from sim_fixtures import NAN, MemoryGcs, flying, make_sim, waypoint
 
 from sitl_harness.autopilot import px4_custom_mode
 from sitl_harness.faults import FaultSettings
 from sitl_harness.signing import TimestampStore, unix_to_signing_ts
+from tests.support.sim_fixtures import NAN, MemoryGcs, flying, make_sim, waypoint
 
 OFFBOARD = 393216
 MISSION = 67371008

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 from pymavlink.dialects.v20 import common as M
-from sim_process import SimProcess, free_udp_port
 
 from sitl_harness.cli import main
+from tests.support.sim_process import SimProcess, free_udp_port
 
 Received = list[tuple[M.MAVLink_message, tuple[str, int]]]
 

@@ -17,7 +17,7 @@ from sitl_harness.wpnav import (
     braking_distance_m,
     corner_speed_m_s,
 )
-from tests.sitl.sim_fixtures import MemoryGcs, make_sim, waypoint
+from tests.support.sim_fixtures import MemoryGcs, make_sim, waypoint
 
 
 def test_corner_speed_full_straight_on_zero_at_right_angles_and_at_the_end() -> None:
