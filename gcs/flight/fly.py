@@ -107,7 +107,7 @@ from gcs.flight.modechange import Cause, GapWatch
 from gcs.flight.upload import upload_and_verify
 from gcs.link.clockcheck import ClockCheck
 from gcs.link.endpoint import LinkEvent, MavlinkLink
-from gcs.mavlink.commands import command_params
+from gcs.mavlink.commands import CommandRetry, command_params
 from gcs.planfile.read import FlyPlan, VehicleJob
 
 log = logging.getLogger(__name__)
@@ -1038,29 +1038,39 @@ class _Flight:
         p = command_params(command, params)
         loop = asyncio.get_running_loop()
         s = self.settings
-        result = -1
-        for attempt in range(attempts or s.command_attempts):
+        # Timed on the vehicle's clock (its positions' stamps), so a simulator that falls behind
+        # our clock under load still gets its time to answer (gcs.mavlink.commands).
+        retry = CommandRetry(s.command_timeout_s, attempts or s.command_attempts, accept)
+        tick_s = s.command_timeout_s / 8 / self.link.time_scale
+        while retry.poll(self.t_s, self.link.clock()) != "done" and not self.lost:
             fut: asyncio.Future[int] = loop.create_future()
             self.acks[command] = fut
+            confirmation = retry.send(self.t_s, self.link.clock())
             self.link.send(
-                M.MAVLink_command_long_message(self.plan.sysid, self.compid, command, attempt, *p),
+                M.MAVLink_command_long_message(
+                    self.plan.sysid, self.compid, command, confirmation, *p
+                ),
                 self.plan.sysid,
             )
             try:
-                await asyncio.wait((fut,), timeout=s.command_timeout_s / self.link.time_scale)
+                while not fut.done() and not self.lost:
+                    if retry.poll(self.t_s, self.link.clock()) != "wait":
+                        break
+                    await asyncio.wait((fut,), timeout=tick_s)
             finally:
                 self.acks.pop(command, None)
             if not fut.done():
                 fut.cancel()
                 continue
-            result = fut.result()
-            if result in accept:
-                return result
-            if result != int(M.MAV_RESULT_TEMPORARILY_REJECTED):
-                break
-            # "Not now" (e.g. OFFBOARD before the vehicle saw a fresh setpoint stream): give it
-            # a quarter of a command timeout of vehicle time before asking again.
-            await asyncio.sleep(s.command_timeout_s / 4 / self.link.time_scale)
+            retry.on_ack(fut.result(), self.link.clock())
+            # "Not now" (e.g. OFFBOARD before the vehicle saw a fresh setpoint stream): wait a
+            # quarter of a command timeout before asking again.
+            while retry.poll(self.t_s, self.link.clock()) == "wait":
+                await asyncio.sleep(tick_s)
+        if retry.accepted():
+            assert retry.result is not None
+            return retry.result
+        result = -1 if retry.result is None else retry.result
         if self.stop is not None:  # e.g. the vehicle closed the link meanwhile
             raise self.stop
         if result == -1:
