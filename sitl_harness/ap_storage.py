@@ -67,13 +67,19 @@ def stored(item: StoredItem) -> StoredItem:
         loc = _pack_location(item)
         param4 = (-1.0 if loc.ccw else 1.0) if item.command == NAV_LAND else 0.0
         return replace(
-            item, frame=loc.frame, autocontinue=1, param1=float(_p1(item.param1)),
-            param2=0.0, param3=0.0, param4=param4,
-            x=loc.lat_e7, y=loc.lon_e7, z=_as_float32(loc.alt_cm / 100.0),
+            item,
+            frame=loc.frame,
+            autocontinue=1,
+            param1=float(_p1(item.param1)),
+            param2=0.0,
+            param3=0.0,
+            param4=param4,
+            x=loc.lat_e7,
+            y=loc.lon_e7,
+            z=_as_float32(loc.alt_cm / 100.0),
         )
     if item.command == DO_CHANGE_SPEED:
-        return replace(
-            item, frame=0, autocontinue=1, param4=0.0, x=0, y=0, z=0.0)
+        return replace(item, frame=0, autocontinue=1, param4=0.0, x=0, y=0, z=0.0)
     if item.command == NAV_DELAY:
         return replace(item, frame=0, autocontinue=1, x=0, y=0, z=0.0)
     return item

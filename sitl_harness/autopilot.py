@@ -140,9 +140,12 @@ _IGNORE_POS = 0x7
 _IGNORE_VEL = 0x38
 _GLOBAL_AMSL_FRAMES = (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT)
 _GLOBAL_FRAMES = (
-    M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT,
-    M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-    M.MAV_FRAME_GLOBAL_TERRAIN_ALT, M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+    M.MAV_FRAME_GLOBAL,
+    M.MAV_FRAME_GLOBAL_INT,
+    M.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    M.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+    M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
 )
 _MAX_ALT_M = 5000.0  # sanity ceiling for targets from missions and commands
 _FORCE_DISARM_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: force
@@ -173,8 +176,12 @@ _AP_INTEGER_PARAMS: dict[int, tuple[int, ...]] = {
 
 # Mission NAV commands the executor flies; anything else is skipped.
 _FLOWN_NAV = (
-    M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_UNLIM, M.MAV_CMD_NAV_LOITER_TIME,
-    M.MAV_CMD_NAV_RETURN_TO_LAUNCH, M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_TAKEOFF,
+    M.MAV_CMD_NAV_WAYPOINT,
+    M.MAV_CMD_NAV_LOITER_UNLIM,
+    M.MAV_CMD_NAV_LOITER_TIME,
+    M.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+    M.MAV_CMD_NAV_LAND,
+    M.MAV_CMD_NAV_TAKEOFF,
     M.MAV_CMD_NAV_SPLINE_WAYPOINT,
 )
 
@@ -191,8 +198,12 @@ class MissionStoreLike(Protocol):
 
 
 StoreFactory = Callable[
-    [Callable[[Any], None], Callable[[], tuple[int, int, float]], Callable[[int], bool],
-     Callable[[int], None]],
+    [
+        Callable[[Any], None],
+        Callable[[], tuple[int, int, float]],
+        Callable[[int], bool],
+        Callable[[int], None],
+    ],
     MissionStoreLike,
 ]
 
@@ -235,14 +246,24 @@ class AutopilotSettings:
             raise ValueError(f"flavour={self.flavour!r} must be 'px4' or 'ardupilot'")
         if self.gcs_loss_action not in ("rtl", "hold", "none"):
             raise ValueError(
-                f"gcs_loss_action={self.gcs_loss_action!r} must be 'rtl', 'hold' or 'none'")
+                f"gcs_loss_action={self.gcs_loss_action!r} must be 'rtl', 'hold' or 'none'"
+            )
         if not 1 <= self.sysid <= 255:
             raise ValueError(f"sysid={self.sysid} must be within 1..255")
         if not (math.isfinite(self.ekf_settle_s) and self.ekf_settle_s >= 0):
             raise ValueError(f"ekf_settle_s={self.ekf_settle_s} must be a finite number >= 0")
-        for name in ("gcs_loss_timeout_s", "offboard_loss_timeout_s", "guided_timeout_s",
-                     "acceptance_radius_m", "cruise_speed_m_s", "takeoff_alt_m", "rtl_alt_m",
-                     "position_gain_1_s", "wind_estimate_tau_s", "endurance_s"):
+        for name in (
+            "gcs_loss_timeout_s",
+            "offboard_loss_timeout_s",
+            "guided_timeout_s",
+            "acceptance_radius_m",
+            "cruise_speed_m_s",
+            "takeoff_alt_m",
+            "rtl_alt_m",
+            "position_gain_1_s",
+            "wind_estimate_tau_s",
+            "endurance_s",
+        ):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name}={v} must be a finite number > 0")
@@ -300,10 +321,17 @@ def _finite(*values: float) -> bool:
 class Autopilot:
     """The vehicle side of MAVLink for one simulated vehicle."""
 
-    def __init__(self, settings: AutopilotSettings, kinematics: Kinematics,
-                 plane: LocalTangentPlane, send: Callable[[Any], None], *,
-                 store_factory: StoreFactory | None = None, boot_unix_s: float = 0.0,
-                 seed: int = 0) -> None:
+    def __init__(
+        self,
+        settings: AutopilotSettings,
+        kinematics: Kinematics,
+        plane: LocalTangentPlane,
+        send: Callable[[Any], None],
+        *,
+        store_factory: StoreFactory | None = None,
+        boot_unix_s: float = 0.0,
+        seed: int = 0,
+    ) -> None:
         self.settings = settings
         self.kin = kinematics
         self.plane = plane  # home of this vehicle (local frame origin)
@@ -340,24 +368,30 @@ class Autopilot:
         self._mission_started = False
         self._drift_fired: set[int] = set()
         # With an autopilot's plant, AUTO follows the line between way-points (sitl_harness.wpnav).
-        self._legs = (LegFollower(settings.position_gain_1_s)
-                      if kinematics.response is not None else None)
+        self._legs = (
+            LegFollower(settings.position_gain_1_s) if kinematics.response is not None else None
+        )
         self._leg_end: tuple[float, float] | None = None  # where the last leg ended (m)
         self._dt_s = 0.0
         # Streams.
         # ArduCopter streams nothing but HEARTBEAT to a new GCS until asked (its SITL, measured:
         # SET_MESSAGE_INTERVAL or REQUEST_DATA_STREAM); PX4 starts its link's default streams.
         self._intervals: dict[int, float | None] = (
-            dict(_DEFAULT_STREAMS_S) if self._px4 else
-            {mid: (s if mid == M.MAVLINK_MSG_ID_HEARTBEAT else None)
-             for mid, s in _DEFAULT_STREAMS_S.items()})
+            dict(_DEFAULT_STREAMS_S)
+            if self._px4
+            else {
+                mid: (s if mid == M.MAVLINK_MSG_ID_HEARTBEAT else None)
+                for mid, s in _DEFAULT_STREAMS_S.items()
+            }
+        )
         for msgid, interval in settings.stream_overrides_s:
             self._intervals[msgid] = interval
         self._next_due: dict[int, float] = {}
         if store_factory is None:
             store_factory = _default_store_factory(settings)
         self.store: MissionStoreLike = store_factory(
-            self._send, self._home_for_store, self._on_set_current, self._on_mission_changed)
+            self._send, self._home_for_store, self._on_set_current, self._on_mission_changed
+        )
 
     # ------------------------------------------------------------------ identity and modes
     @property
@@ -380,8 +414,9 @@ class Autopilot:
     def _set_mode(self, mode: Mode, why: str = "") -> None:
         if mode == self.mode:
             return
-        _log.info("sysid %d: mode %s -> %s %s", self.settings.sysid, self.mode.value,
-                  mode.value, why)
+        _log.info(
+            "sysid %d: mode %s -> %s %s", self.settings.sysid, self.mode.value, mode.value, why
+        )
         self.mode = mode
         k = self.kin
         if mode in (Mode.HOLD, Mode.POSCTL):
@@ -443,12 +478,18 @@ class Autopilot:
         except Exception as exc:
             # A hostile or corrupted (valid-CRC) message must never take the vehicle down.
             self.counters.handler_errors += 1
-            _log.warning("sysid %d: dropped %s after %s: %s", self.settings.sysid, name,
-                         type(exc).__name__, exc)
+            _log.warning(
+                "sysid %d: dropped %s after %s: %s",
+                self.settings.sysid,
+                name,
+                type(exc).__name__,
+                exc,
+            )
 
     def _for_us(self, target_system: int, target_component: int | None = None) -> bool:
         ok = target_system in (0, self.settings.sysid) and (
-            target_component is None or target_component in (0, self.settings.compid))
+            target_component is None or target_component in (0, self.settings.compid)
+        )
         if not ok:
             self.counters.dropped_other_target += 1
         return ok
@@ -465,8 +506,15 @@ class Autopilot:
     def _on_command_long(self, msg: Any) -> None:
         if not self._for_us(msg.target_system, msg.target_component):
             return
-        p = (float(msg.param1), float(msg.param2), float(msg.param3), float(msg.param4),
-             float(msg.param5), float(msg.param6), float(msg.param7))
+        p = (
+            float(msg.param1),
+            float(msg.param2),
+            float(msg.param3),
+            float(msg.param4),
+            float(msg.param5),
+            float(msg.param6),
+            float(msg.param7),
+        )
         self._dispatch(_Cmd(int(msg.command), p), msg)
 
     def _on_command_int(self, msg: Any) -> None:
@@ -477,16 +525,26 @@ class Autopilot:
             x, y = msg.x / 1e7, msg.y / 1e7
         else:
             x, y = float(msg.x), float(msg.y)
-        p = (float(msg.param1), float(msg.param2), float(msg.param3), float(msg.param4), x, y,
-             float(msg.z))
+        p = (
+            float(msg.param1),
+            float(msg.param2),
+            float(msg.param3),
+            float(msg.param4),
+            x,
+            y,
+            float(msg.z),
+        )
         self._dispatch(_Cmd(int(msg.command), p, frame), msg)
 
     def _dispatch(self, cmd: _Cmd, msg: Any) -> None:
         self.counters.commands += 1
-        if not self._px4 and any(math.isnan(cmd.params[i])
-                                 for i in _AP_INTEGER_PARAMS.get(cmd.command, ())):
-            self.crashed = (f"Floating point exception - aborting (NaN in an integer param of "
-                            f"command {cmd.command})")
+        if not self._px4 and any(
+            math.isnan(cmd.params[i]) for i in _AP_INTEGER_PARAMS.get(cmd.command, ())
+        ):
+            self.crashed = (
+                f"Floating point exception - aborting (NaN in an integer param of "
+                f"command {cmd.command})"
+            )
             _log.error("sysid %d: %s", self.settings.sysid, self.crashed)
             return
         handler = self._commands.get(cmd.command)
@@ -496,8 +554,11 @@ class Autopilot:
             result = int(M.MAV_RESULT_UNSUPPORTED)
         else:
             result, after = handler(self, cmd)
-        self._send(M.MAVLink_command_ack_message(
-            cmd.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+        self._send(
+            M.MAVLink_command_ack_message(
+                cmd.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+            )
+        )
         if after is not None:
             after()
 
@@ -614,8 +675,7 @@ class Autopilot:
         if not self.armed or not self.in_air:
             return int(M.MAV_RESULT_DENIED), None
         k = self.kin
-        n, e = (self.plane.to_north_east(lat, lon) if _finite(lat, lon)
-                else (k.north_m, k.east_m))
+        n, e = self.plane.to_north_east(lat, lon) if _finite(lat, lon) else (k.north_m, k.east_m)
         if not math.isfinite(alt):
             rel = k.alt_m
         elif cmd.frame in (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
@@ -662,6 +722,7 @@ class Autopilot:
 
         def reply() -> None:
             self._send(M.MAVLink_message_interval_message(mid, interval_us))
+
         return int(M.MAV_RESULT_ACCEPTED), reply
 
     def _cmd_request_message(self, cmd: _Cmd) -> _CmdResult:
@@ -697,8 +758,10 @@ class Autopilot:
             self.counters.setpoints_rejected += 1  # ArduCopter listens only in GUIDED
             return
         self.counters.setpoints += 1
-        if (self._sp_last_s is None
-                or self.now_s - self._sp_last_s > self.settings.offboard_loss_timeout_s):
+        if (
+            self._sp_last_s is None
+            or self.now_s - self._sp_last_s > self.settings.offboard_loss_timeout_s
+        ):
             self._sp_stream_start_s = self.now_s
         self._sp_last_s = self.now_s
         self._sp = sp
@@ -769,8 +832,9 @@ class Autopilot:
         pid = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
         name, value = self.tilt_limit_param()
         if pid.rstrip("\0") == name or msg.param_index == 0:
-            self._send(M.MAVLink_param_value_message(
-                name.encode(), value, M.MAV_PARAM_TYPE_REAL32, 1, 0))
+            self._send(
+                M.MAVLink_param_value_message(name.encode(), value, M.MAV_PARAM_TYPE_REAL32, 1, 0)
+            )
 
     def _on_timesync(self, msg: Any) -> None:
         if msg.tc1 == 0:
@@ -796,8 +860,7 @@ class Autopilot:
         return items if self._px4 else items[1:]
 
     def _home_for_store(self) -> tuple[int, int, float]:
-        return (round(self.plane.lat_deg * 1e7), round(self.plane.lon_deg * 1e7),
-                self.plane.alt_m)
+        return (round(self.plane.lat_deg * 1e7), round(self.plane.lon_deg * 1e7), self.plane.alt_m)
 
     def _on_set_current(self, seq: int) -> bool:
         items = self.store.items(0)
@@ -862,8 +925,9 @@ class Autopilot:
             if ev.at_item_seq == seq and i not in self._drift_fired:
                 self._drift_fired.add(i)
                 self.kin.push(ev.distance_m, ev.azimuth_deg, ev.duration_s)
-                self._statustext(M.MAV_SEVERITY_NOTICE,
-                                 f"Drift {ev.distance_m:.0f} m at item {seq}")
+                self._statustext(
+                    M.MAV_SEVERITY_NOTICE, f"Drift {ev.distance_m:.0f} m at item {seq}"
+                )
 
     def _finish_mission(self) -> None:
         if not self._mission_complete:
@@ -938,11 +1002,16 @@ class Autopilot:
                     return None
                 return (tn, te, -1.0)
             return (tn, te, talt)
-        radius = (float(item.param2) if cmd == M.MAV_CMD_NAV_WAYPOINT
-                  and math.isfinite(item.param2) and item.param2 > 0
-                  else self.settings.acceptance_radius_m)
-        hold_s = float(item.param1) if cmd in (M.MAV_CMD_NAV_WAYPOINT,
-                                               M.MAV_CMD_NAV_LOITER_TIME) else 0.0
+        radius = (
+            float(item.param2)
+            if cmd == M.MAV_CMD_NAV_WAYPOINT and math.isfinite(item.param2) and item.param2 > 0
+            else self.settings.acceptance_radius_m
+        )
+        hold_s = (
+            float(item.param1)
+            if cmd in (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_TIME)
+            else 0.0
+        )
         if not math.isfinite(hold_s) or hold_s < 0:
             hold_s = 0.0
         if self._legs is not None and not run.leg and run.reached_at_s is None:
@@ -971,16 +1040,24 @@ class Autopilot:
         k = self.kin
         origin = self._leg_end if self._leg_end is not None else (k.north_m, k.east_m)
         after = None if stops else self._next_leg_end(run.seq)
-        legs.start(origin, dest, corner_speed_m_s(origin, dest, after, self.cruise_speed_m_s),
-                   from_rest=self._leg_end is None or not legs.goes_straight_on)
+        legs.start(
+            origin,
+            dest,
+            corner_speed_m_s(origin, dest, after, self.cruise_speed_m_s),
+            from_rest=self._leg_end is None or not legs.goes_straight_on,
+        )
         run.leg = True
 
     def _next_leg_end(self, seq: int) -> tuple[float, float] | None:
         """Where the way-point after item ``seq`` is (m), if a line to it follows."""
-        for item in self.store.items(0)[seq + 1:]:
+        for item in self.store.items(0)[seq + 1 :]:
             cmd = int(item.command)
-            if cmd in (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_SPLINE_WAYPOINT,
-                       M.MAV_CMD_NAV_LOITER_TIME, M.MAV_CMD_NAV_LOITER_UNLIM):
+            if cmd in (
+                M.MAV_CMD_NAV_WAYPOINT,
+                M.MAV_CMD_NAV_SPLINE_WAYPOINT,
+                M.MAV_CMD_NAV_LOITER_TIME,
+                M.MAV_CMD_NAV_LOITER_UNLIM,
+            ):
                 n, e, _ = self._item_target(item)
                 return (n, e)
             if cmd in _FLOWN_NAV:
@@ -1018,12 +1095,19 @@ class Autopilot:
                 k = self.kin
                 self._sp = _Setpoint(pos=(k.north_m, k.east_m, k.down_m))
                 self._statustext(M.MAV_SEVERITY_WARNING, "Guided setpoint timeout: stop")
-        if (self._gcs_last_s is not None and not self._gcs_lost
-                and now - self._gcs_last_s > s.gcs_loss_timeout_s):
+        if (
+            self._gcs_last_s is not None
+            and not self._gcs_lost
+            and now - self._gcs_last_s > s.gcs_loss_timeout_s
+        ):
             self._gcs_lost = True
             self._statustext(M.MAV_SEVERITY_CRITICAL, "GCS connection lost")
-            if (s.gcs_loss_action != "none" and self.armed and self.in_air
-                    and self.mode not in (Mode.LAND, Mode.RTL)):
+            if (
+                s.gcs_loss_action != "none"
+                and self.armed
+                and self.in_air
+                and self.mode not in (Mode.LAND, Mode.RTL)
+            ):
                 self.counters.failsafes += 1
                 target = Mode.RTL if s.gcs_loss_action == "rtl" else Mode.HOLD
                 self._statustext(M.MAV_SEVERITY_CRITICAL, f"GCS loss failsafe: {target.value}")
@@ -1079,8 +1163,9 @@ class Autopilot:
             if self._rtl_phase == "return":
                 if math.hypot(k.north_m, k.east_m) < self.settings.acceptance_radius_m:
                     self._rtl_phase = "land"
-                return self._goto(0.0, 0.0, max(k.alt_m, rtl_alt - 1.0),
-                                  speed=self.cruise_speed_m_s)
+                return self._goto(
+                    0.0, 0.0, max(k.alt_m, rtl_alt - 1.0), speed=self.cruise_speed_m_s
+                )
             if k.on_ground:
                 return (0.0, 0.0, 0.0)
             cmd = self._goto(0.0, 0.0, k.alt_m, speed=self.cruise_speed_m_s)
@@ -1100,8 +1185,9 @@ class Autopilot:
                 return self._goto(k.north_m, k.east_m, alt, speed=self.cruise_speed_m_s)
             if self._run.leg and self._run.reached_at_s is None and self._legs is not None:
                 gn, ge, _ = k.ground_velocity()
-                vn, ve = self._legs.step(self._dt_s, (k.north_m, k.east_m), (gn, ge),
-                                         self.cruise_speed_m_s)
+                vn, ve = self._legs.step(
+                    self._dt_s, (k.north_m, k.east_m), (gn, ge), self.cruise_speed_m_s
+                )
                 return (vn, ve, -self.settings.position_gain_1_s * (alt - k.alt_m))
             return self._goto(n, e, alt, speed=self.cruise_speed_m_s)
         if mode == Mode.OFFBOARD:
@@ -1131,8 +1217,11 @@ class Autopilot:
                 self._battery = min(1.0, self._battery + dt_s / s.charge_s)
             if self._ground_since_s is None:
                 self._ground_since_s = now_s
-            elif (s.battery_swap_s > 0 and self._battery < 1.0
-                  and now_s - self._ground_since_s >= s.battery_swap_s):
+            elif (
+                s.battery_swap_s > 0
+                and self._battery < 1.0
+                and now_s - self._ground_since_s >= s.battery_swap_s
+            ):
                 self._battery = 1.0
                 self._statustext(M.MAV_SEVERITY_INFO, "Battery swapped")
 
@@ -1154,8 +1243,10 @@ class Autopilot:
         # Autopilot's wind estimate: low-passed true wind (what an EKF would converge to).
         a = 1.0 - math.exp(-dt_s / self.settings.wind_estimate_tau_s)
         wn, we = k.wind_n_e()
-        self._wind_est = (self._wind_est[0] + (wn - self._wind_est[0]) * a,
-                          self._wind_est[1] + (we - self._wind_est[1]) * a)
+        self._wind_est = (
+            self._wind_est[0] + (wn - self._wind_est[0]) * a,
+            self._wind_est[1] + (we - self._wind_est[1]) * a,
+        )
         self._battery_step(now_s, dt_s)
         gn, ge, _ = k.ground_velocity()
         if math.hypot(gn, ge) > 0.5:
@@ -1172,8 +1263,11 @@ class Autopilot:
             return
         if not self.settings.land_detect:
             return
-        landing = self.mode in (Mode.LAND, Mode.RTL) or (
-            self.mode == Mode.MISSION and self._run.phase == "descend") or self._mission_complete
+        landing = (
+            self.mode in (Mode.LAND, Mode.RTL)
+            or (self.mode == Mode.MISSION and self._run.phase == "descend")
+            or self._mission_complete
+        )
         if landing and self.now_s - self._land_since_s >= self.settings.auto_disarm_after_land_s:
             self._land_since_s = None
             self._disarm("Disarmed (landed)")
@@ -1219,21 +1313,29 @@ class Autopilot:
             base |= M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
         status = M.MAV_STATE_ACTIVE if self.armed else M.MAV_STATE_STANDBY
         autopilot = M.MAV_AUTOPILOT_PX4 if self._px4 else M.MAV_AUTOPILOT_ARDUPILOTMEGA
-        return M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, autopilot, base,
-                                           self.custom_mode, status, 3)
+        return M.MAVLink_heartbeat_message(
+            M.MAV_TYPE_QUADROTOR, autopilot, base, self.custom_mode, status, 3
+        )
 
     def _b_sys_status(self) -> Any:
-        sensors = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-                   | M.MAV_SYS_STATUS_SENSOR_3D_MAG | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-                   | M.MAV_SYS_STATUS_SENSOR_GPS | M.MAV_SYS_STATUS_AHRS
-                   | M.MAV_SYS_STATUS_SENSOR_BATTERY)
+        sensors = (
+            M.MAV_SYS_STATUS_SENSOR_3D_GYRO
+            | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+            | M.MAV_SYS_STATUS_SENSOR_3D_MAG
+            | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+            | M.MAV_SYS_STATUS_SENSOR_GPS
+            | M.MAV_SYS_STATUS_AHRS
+            | M.MAV_SYS_STATUS_SENSOR_BATTERY
+        )
         mv = int(14000 + 2800 * self._battery)
-        return M.MAVLink_sys_status_message(sensors, sensors, sensors, 200, mv, 500,
-                                            int(self._battery * 100), 0, 0, 0, 0, 0, 0)
+        return M.MAVLink_sys_status_message(
+            sensors, sensors, sensors, 200, mv, 500, int(self._battery * 100), 0, 0, 0, 0, 0, 0
+        )
 
     def _b_extended_sys_state(self) -> Any:
-        return M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED,
-                                                    self._landed_state())
+        return M.MAVLink_extended_sys_state_message(
+            M.MAV_VTOL_STATE_UNDEFINED, self._landed_state()
+        )
 
     def _landed_state(self) -> int:
         if self.kin.on_ground and (self.settings.land_detect or not self.armed):
@@ -1256,8 +1358,16 @@ class Autopilot:
         vn, ve, vd = self.kin.ground_velocity()
         hdg = int(math.degrees(self._yaw_rad) % 360 * 100) % 36000
         return M.MAVLink_global_position_int_message(
-            self._boot_ms(), lat, lon, round((self.plane.alt_m - d) * 1000), round(-d * 1000),
-            round(vn * 100), round(ve * 100), round(vd * 100), hdg)
+            self._boot_ms(),
+            lat,
+            lon,
+            round((self.plane.alt_m - d) * 1000),
+            round(-d * 1000),
+            round(vn * 100),
+            round(ve * 100),
+            round(vd * 100),
+            hdg,
+        )
 
     def _b_local_position_ned(self) -> Any:
         n, e, d = self.kin.measured_position()
@@ -1273,8 +1383,9 @@ class Autopilot:
             # Tilt roughly proportional to airspeed (a multicopter leans into its motion).
             fwd = k.vn_m_s * c + k.ve_m_s * s
             right = -k.vn_m_s * s + k.ve_m_s * c
-            return M.MAVLink_attitude_message(self._boot_ms(), 0.03 * right, -0.03 * fwd, yaw,
-                                              0.0, 0.0, 0.0)
+            return M.MAVLink_attitude_message(
+                self._boot_ms(), 0.03 * right, -0.03 * fwd, yaw, 0.0, 0.0, 0.0
+            )
         # The autopilot's response: the tilt whose thrust gives that horizontal acceleration
         # (acos(cos roll cos pitch) = atan(|a| / g) exactly).
         a_fwd = accel[0] * c + accel[1] * s
@@ -1289,17 +1400,33 @@ class Autopilot:
         vn, ve, _ = self.kin.ground_velocity()
         cog = int(math.degrees(math.atan2(ve, vn)) % 360 * 100) % 36000
         return M.MAVLink_gps_raw_int_message(
-            int(self.now_s * 1e6), M.GPS_FIX_TYPE_3D_FIX, lat, lon,
-            round((self.plane.alt_m - d) * 1000), 80, 120, round(math.hypot(vn, ve) * 100),
-            cog, 14)
+            int(self.now_s * 1e6),
+            M.GPS_FIX_TYPE_3D_FIX,
+            lat,
+            lon,
+            round((self.plane.alt_m - d) * 1000),
+            80,
+            120,
+            round(math.hypot(vn, ve) * 100),
+            cog,
+            14,
+        )
 
     def _b_battery_status(self) -> Any:
         mv = int(14000 + 2800 * self._battery)
         cells = [mv // 4] * 4 + [65535] * 6
         return M.MAVLink_battery_status_message(
-            0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 2500, cells,
-            1500 if self.armed else 0, -1, -1, int(self._battery * 100),
-            int(self._battery * self.settings.endurance_s))
+            0,
+            M.MAV_BATTERY_FUNCTION_ALL,
+            M.MAV_BATTERY_TYPE_LIPO,
+            2500,
+            cells,
+            1500 if self.armed else 0,
+            -1,
+            -1,
+            int(self._battery * 100),
+            int(self._battery * self.settings.endurance_s),
+        )
 
     def _b_mission_current(self) -> Any:
         items = self.store.items(0)
@@ -1318,34 +1445,60 @@ class Autopilot:
         seq = min(self.mission_current, max(total - 1, 0)) if total else 0
         if self._mission_complete:
             seq = total  # PX4 reports seq == total once the mission is done
-        return M.MAVLink_mission_current_message(seq & 0xFFFF, total & 0xFFFF, state,
-                                                 in_mission)
+        return M.MAVLink_mission_current_message(seq & 0xFFFF, total & 0xFFFF, state, in_mission)
 
     def _b_home_position(self) -> Any:
         p = self.plane
         return M.MAVLink_home_position_message(
-            round(p.lat_deg * 1e7), round(p.lon_deg * 1e7), round(p.alt_m * 1000), 0.0, 0.0,
-            0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(self.now_s * 1e6))
+            round(p.lat_deg * 1e7),
+            round(p.lon_deg * 1e7),
+            round(p.alt_m * 1000),
+            0.0,
+            0.0,
+            0.0,
+            [1.0, 0.0, 0.0, 0.0],
+            0.0,
+            0.0,
+            0.0,
+            int(self.now_s * 1e6),
+        )
 
     def _b_vfr_hud(self) -> Any:
         k = self.kin
         vn, ve, vd = k.ground_velocity()
         hdg = int(math.degrees(self._yaw_rad) % 360)
-        return M.MAVLink_vfr_hud_message(math.hypot(k.vn_m_s, k.ve_m_s), math.hypot(vn, ve),
-                                         hdg, 50 if self.armed else 0, self.plane.alt_m + k.alt_m,
-                                         -vd)
+        return M.MAVLink_vfr_hud_message(
+            math.hypot(k.vn_m_s, k.ve_m_s),
+            math.hypot(vn, ve),
+            hdg,
+            50 if self.armed else 0,
+            self.plane.alt_m + k.alt_m,
+            -vd,
+        )
 
     def _b_autopilot_version(self) -> Any:
         # Version 1.15.0 release (PX4) / 4.5.0 (ArduCopter), FIRMWARE_VERSION_TYPE_OFFICIAL.
         major, minor = (1, 15) if self._px4 else (4, 5)
         sw = (major << 24) | (minor << 16) | 255
         return M.MAVLink_autopilot_version_message(
-            _CAPABILITIES, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0x1209, 0x5741,
-            0x5348_0000_0000 + self.settings.sysid, [0] * 18)
+            _CAPABILITIES,
+            sw,
+            0,
+            0,
+            0,
+            [0] * 8,
+            [0] * 8,
+            [0] * 8,
+            0x1209,
+            0x5741,
+            0x5348_0000_0000 + self.settings.sysid,
+            [0] * 18,
+        )
 
     def _b_system_time(self) -> Any:
-        return M.MAVLink_system_time_message(int((self._boot_unix_s + self.now_s) * 1e6),
-                                             self._boot_ms())
+        return M.MAVLink_system_time_message(
+            int((self._boot_unix_s + self.now_s) * 1e6), self._boot_ms()
+        )
 
     _builders: ClassVar[dict[int, Callable[[Autopilot], Any]]] = {
         M.MAVLINK_MSG_ID_HEARTBEAT: _b_heartbeat,
@@ -1367,17 +1520,28 @@ class Autopilot:
 def _default_store_factory(settings: AutopilotSettings) -> StoreFactory:
     """Factory building sitl_harness.mission_store.MissionStore for these settings."""
 
-    def make(send: Callable[[Any], None], home: Callable[[], tuple[int, int, float]],
-             on_set_current: Callable[[int], bool],
-             on_mission_changed: Callable[[int], None]) -> MissionStoreLike:
+    def make(
+        send: Callable[[Any], None],
+        home: Callable[[], tuple[int, int, float]],
+        on_set_current: Callable[[int], bool],
+        on_mission_changed: Callable[[int], None],
+    ) -> MissionStoreLike:
         from sitl_harness import mission_store
 
         config = mission_store.MissionStoreConfig.for_flavour(
-            settings.flavour, capacity_items=settings.mission_capacity_items,
-            ready_after_s=settings.mission_ready_s)
+            settings.flavour,
+            capacity_items=settings.mission_capacity_items,
+            ready_after_s=settings.mission_ready_s,
+        )
         store: MissionStoreLike = mission_store.MissionStore(
-            config, sysid=settings.sysid, compid=settings.compid, send=send, home=home,
-            on_set_current=on_set_current, on_mission_changed=on_mission_changed)
+            config,
+            sysid=settings.sysid,
+            compid=settings.compid,
+            send=send,
+            home=home,
+            on_set_current=on_set_current,
+            on_mission_changed=on_mission_changed,
+        )
         return store
 
     return make

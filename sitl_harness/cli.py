@@ -50,13 +50,21 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f"{message} (see --help)")
 
 
-def _float(name: str, text: str, *, lo: float | None = None, hi: float | None = None,
-           lo_open: bool = False, example: str | None = None) -> float:
+def _float(
+    name: str,
+    text: str,
+    *,
+    lo: float | None = None,
+    hi: float | None = None,
+    lo_open: bool = False,
+    example: str | None = None,
+) -> float:
     try:
         value = float(text)
     except ValueError:
-        raise UsageError(f"{name}={text!r} is not a number; give e.g. "
-                         f"{example or f'{name} 1.5'}") from None
+        raise UsageError(
+            f"{name}={text!r} is not a number; give e.g. {example or f'{name} 1.5'}"
+        ) from None
     if not math.isfinite(value):
         raise UsageError(f"{name}={text!r} must be a finite number")
     if lo is not None and (value <= lo if lo_open else value < lo):
@@ -69,8 +77,10 @@ def _float(name: str, text: str, *, lo: float | None = None, hi: float | None = 
 def _parse_home(text: str) -> tuple[float, float, float]:
     parts = text.split(",")
     if len(parts) not in (2, 3):
-        raise UsageError(f"--home={text!r} must be LAT,LON or LAT,LON,ALT in degrees "
-                         "(e.g. --home 27.535,-80.352)")
+        raise UsageError(
+            f"--home={text!r} must be LAT,LON or LAT,LON,ALT in degrees "
+            "(e.g. --home 27.535,-80.352)"
+        )
     lat = _float("--home latitude", parts[0], lo=-89.0, hi=89.0)
     lon = _float("--home longitude", parts[1], lo=-180.0, hi=180.0)
     alt = _float("--home altitude", parts[2]) if len(parts) == 3 else 0.0
@@ -83,17 +93,20 @@ def _parse_address(text: str) -> Address | None:
     body = text
     for prefix in ("udpout://", "udp://", "udpout:", "udp:"):
         if text.startswith(prefix):
-            body = text[len(prefix):]
+            body = text[len(prefix) :]
             break
     host, sep, port_text = body.rpartition(":")
     if not sep or not host or ":" in host:
-        raise UsageError(f"--gcs={text!r} must be udpout:HOST:PORT (e.g. "
-                         "udpout:127.0.0.1:14550) or 'none'")
+        raise UsageError(
+            f"--gcs={text!r} must be udpout:HOST:PORT (e.g. udpout:127.0.0.1:14550) or 'none'"
+        )
     try:
         port = int(port_text)
     except ValueError:
-        raise UsageError(f"--gcs={text!r}: port {port_text!r} is not an integer; give "
-                         "udpout:HOST:PORT (e.g. udpout:127.0.0.1:14550)") from None
+        raise UsageError(
+            f"--gcs={text!r}: port {port_text!r} is not an integer; give "
+            "udpout:HOST:PORT (e.g. udpout:127.0.0.1:14550)"
+        ) from None
     if not 1 <= port <= 65535:
         raise UsageError(f"--gcs={text!r}: port {port} must be within 1..65535")
     return host, port
@@ -102,8 +115,10 @@ def _parse_address(text: str) -> Address | None:
 def _parse_drift(text: str) -> DriftEvent:
     parts = text.split(":")
     if len(parts) not in (3, 4):
-        raise UsageError(f"--drift={text!r} must be SEQ:DISTANCE_M:AZIMUTH_DEG[:DURATION_S] "
-                         "(e.g. --drift 5:20:90)")
+        raise UsageError(
+            f"--drift={text!r} must be SEQ:DISTANCE_M:AZIMUTH_DEG[:DURATION_S] "
+            "(e.g. --drift 5:20:90)"
+        )
     try:
         seq = int(parts[0])
     except ValueError:
@@ -124,20 +139,27 @@ def _parse_wind_steps(texts: Sequence[str]) -> tuple[WindStep, ...]:
         t_text, sep, wind_text = text.partition(":")
         n_text, comma, e_text = wind_text.partition(",")
         if not (sep and comma):
-            raise UsageError(f"--wind-step={text!r} must be T_S:N_M_S,E_M_S (e.g. {example}: "
-                             "from 60 s the mean wind is 3 m/s towards north, 1 m/s towards west)")
-        step = WindStep(_float("--wind-step time", t_text, lo=0.0, example=example),
-                        _float("--wind-step north", n_text, example=example),
-                        _float("--wind-step east", e_text, example=example))
+            raise UsageError(
+                f"--wind-step={text!r} must be T_S:N_M_S,E_M_S (e.g. {example}: "
+                "from 60 s the mean wind is 3 m/s towards north, 1 m/s towards west)"
+            )
+        step = WindStep(
+            _float("--wind-step time", t_text, lo=0.0, example=example),
+            _float("--wind-step north", n_text, example=example),
+            _float("--wind-step east", e_text, example=example),
+        )
         if steps and step.t_s <= steps[-1].t_s:
-            raise UsageError(f"--wind-step={text!r} comes after a step at {steps[-1].t_s:g} s; "
-                             "give the steps in increasing time order")
+            raise UsageError(
+                f"--wind-step={text!r} comes after a step at {steps[-1].t_s:g} s; "
+                "give the steps in increasing time order"
+            )
         steps.append(step)
     return tuple(steps)
 
 
-def _vehicle_event(flag: str, text: str, vehicles: int, times: str,
-                   example: str) -> tuple[int, list[str]]:
+def _vehicle_event(
+    flag: str, text: str, vehicles: int, times: str, example: str
+) -> tuple[int, list[str]]:
     """``INDEX:<times>`` of a per-vehicle scripted event: the vehicle index (within the
     ``vehicles`` simulated) and the time fields, as text."""
     index_text, *time_texts = text.split(":")
@@ -146,11 +168,15 @@ def _vehicle_event(flag: str, text: str, vehicles: int, times: str,
     try:
         index = int(index_text)
     except ValueError:
-        raise UsageError(f"{flag}={text!r}: vehicle index {index_text!r} is not an integer; "
-                         f"give INDEX:{times} (e.g. {example})") from None
+        raise UsageError(
+            f"{flag}={text!r}: vehicle index {index_text!r} is not an integer; "
+            f"give INDEX:{times} (e.g. {example})"
+        ) from None
     if not 0 <= index < vehicles:
-        raise UsageError(f"{flag}={text!r}: vehicle index {index} must be within "
-                         f"0..{vehicles - 1} (0-based, below --vehicles={vehicles})")
+        raise UsageError(
+            f"{flag}={text!r}: vehicle index {index} must be within "
+            f"0..{vehicles - 1} (0-based, below --vehicles={vehicles})"
+        )
     return index, time_texts
 
 
@@ -164,11 +190,13 @@ def _parse_failure(text: str, vehicles: int) -> VehicleFailure:
 def _parse_radio_outage(text: str, vehicles: int) -> RadioOutage:
     """One ``--radio-out INDEX:START_S:END_S``."""
     example = "--radio-out 1:60:120: vehicle 1 is out of radio contact from 60 s to 120 s"
-    index, (start_text, end_text) = _vehicle_event("--radio-out", text, vehicles,
-                                                   "START_S:END_S", example)
+    index, (start_text, end_text) = _vehicle_event(
+        "--radio-out", text, vehicles, "START_S:END_S", example
+    )
     start_s = _float("--radio-out start", start_text, lo=0.0, example="--radio-out 1:60:120")
-    end_s = _float("--radio-out end", end_text, lo=start_s, lo_open=True,
-                   example="--radio-out 1:60:120")
+    end_s = _float(
+        "--radio-out end", end_text, lo=start_s, lo_open=True, example="--radio-out 1:60:120"
+    )
     return RadioOutage(index, start_s, end_s)
 
 
@@ -176,52 +204,85 @@ def _parse_key(text: str) -> bytes:
     try:
         key = bytes.fromhex(text)
     except ValueError:
-        raise UsageError("--signing-key is not hexadecimal; give 64 hex digits (32 bytes)") \
-            from None
+        raise UsageError(
+            "--signing-key is not hexadecimal; give 64 hex digits (32 bytes)"
+        ) from None
     if len(key) != 32:
-        raise UsageError(f"--signing-key has {len(key)} bytes; give exactly 64 hex digits "
-                         "(32 bytes)")
+        raise UsageError(
+            f"--signing-key has {len(key)} bytes; give exactly 64 hex digits (32 bytes)"
+        )
     return key
 
 
 def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
     """The argument parser (strings only; values are validated in ``parse_settings``); ``prog``
     is the command's name in its usage line (``haucs sim`` when run through ``haucs``)."""
-    p = _Parser(prog=prog, description="Kinematic MAVLink 2 vehicle simulator (PX4/ArduCopter).",
-                formatter_class=RealDefaultsHelpFormatter)
+    p = _Parser(
+        prog=prog,
+        description="Kinematic MAVLink 2 vehicle simulator (PX4/ArduCopter).",
+        formatter_class=RealDefaultsHelpFormatter,
+    )
     p.add_argument("--vehicles", default="1", help="number of vehicles (1..50+)")
     p.add_argument("--home", required=True, help="LAT,LON[,ALT] of vehicle 0's home")
     p.add_argument("--home-spacing-m", default="5", help="east offset between vehicle homes")
-    p.add_argument("--gcs", default="udpout:127.0.0.1:14550",
-                   help="where every vehicle streams to (udpout:HOST:PORT or none)")
-    p.add_argument("--listen-base", default="14560",
-                   help="vehicle i binds 127.0.0.1:LISTEN_BASE+i (0: free ports)")
+    p.add_argument(
+        "--gcs",
+        default="udpout:127.0.0.1:14550",
+        help="where every vehicle streams to (udpout:HOST:PORT or none)",
+    )
+    p.add_argument(
+        "--listen-base",
+        default="14560",
+        help="vehicle i binds 127.0.0.1:LISTEN_BASE+i (0: free ports)",
+    )
     p.add_argument("--listen-host", default="127.0.0.1", help=argparse.SUPPRESS)
     p.add_argument("--sysid-base", default="1", help="vehicle i has sysid SYSID_BASE+i")
     p.add_argument("--flavour", "--flavor", default="px4", help="px4 or ardupilot")
-    p.add_argument("--plant", default=None,
-                   help="horizontal velocity response: kinematic (the paper's p_dot = v + w), "
-                   "ardupilot or px4 (the autopilot's own position controller, docs/plant.md; "
-                   "default: " + ", ".join(f"{v} for {k}" for k, v in FLAVOUR_PLANT.items()) + ")")
+    p.add_argument(
+        "--plant",
+        default=None,
+        help="horizontal velocity response: kinematic (the paper's p_dot = v + w), "
+        "ardupilot or px4 (the autopilot's own position controller, docs/plant.md; "
+        "default: " + ", ".join(f"{v} for {k}" for k, v in FLAVOUR_PLANT.items()) + ")",
+    )
     p.add_argument("--wind-n-m-s", default="0", help="mean wind towards north (m/s)")
     p.add_argument("--wind-e-m-s", default="0", help="mean wind towards east (m/s)")
     p.add_argument("--gust-m-s", default="0", help="gust intensity (std dev, m/s)")
     p.add_argument("--gust-tau-s", default="5", help="gust correlation time (s)")
-    p.add_argument("--turbulence-m-s", default="0",
-                   help="turbulence as ArduPilot SITL's SIM_WIND_TURB (m/s; docs/plant.md)")
-    p.add_argument("--wind-step", action="append", default=[],
-                   help="T_S:N_M_S,E_M_S: from sim time T_S (s since start) the mean wind is "
-                        "(N, E) m/s, gusts on top; repeatable, in increasing time order")
+    p.add_argument(
+        "--turbulence-m-s",
+        default="0",
+        help="turbulence as ArduPilot SITL's SIM_WIND_TURB (m/s; docs/plant.md)",
+    )
+    p.add_argument(
+        "--wind-step",
+        action="append",
+        default=[],
+        help="T_S:N_M_S,E_M_S: from sim time T_S (s since start) the mean wind is "
+        "(N, E) m/s, gusts on top; repeatable, in increasing time order",
+    )
     p.add_argument("--gps-noise-m", default="0", help="std dev of reported position noise (m)")
     p.add_argument("--max-speed-m-s", default="12", help="vehicle airspeed limit (m/s)")
-    p.add_argument("--drift", action="append", default=[],
-                   help="SEQ:DISTANCE_M:AZIMUTH_DEG[:DURATION_S], repeatable")
-    p.add_argument("--fail", action="append", default=[],
-                   help="INDEX:T_S: vehicle INDEX (0-based) dies at sim time T_S and goes "
-                        "silent (its port stays bound); repeatable")
-    p.add_argument("--radio-out", action="append", default=[],
-                   help="INDEX:START_S:END_S: vehicle INDEX (0-based) hears and sends nothing "
-                        "from sim time START_S until END_S, flying on; repeatable")
+    p.add_argument(
+        "--drift",
+        action="append",
+        default=[],
+        help="SEQ:DISTANCE_M:AZIMUTH_DEG[:DURATION_S], repeatable",
+    )
+    p.add_argument(
+        "--fail",
+        action="append",
+        default=[],
+        help="INDEX:T_S: vehicle INDEX (0-based) dies at sim time T_S and goes "
+        "silent (its port stays bound); repeatable",
+    )
+    p.add_argument(
+        "--radio-out",
+        action="append",
+        default=[],
+        help="INDEX:START_S:END_S: vehicle INDEX (0-based) hears and sends nothing "
+        "from sim time START_S until END_S, flying on; repeatable",
+    )
     p.add_argument("--loss", default="0", help="packet loss probability, each direction")
     p.add_argument("--duplicate", default="0", help="packet duplication probability")
     p.add_argument("--reorder", default="0", help="packet reordering probability")
@@ -229,32 +290,57 @@ def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
     p.add_argument("--speedup", default="1", help="sim time runs K times faster than wall time")
     p.add_argument("--seed", default="0", help="seed of wind, noise and link faults")
     p.add_argument("--signing-key", default=None, help="MAVLink 2 signing key, 64 hex digits")
-    p.add_argument("--signing-state-dir", default=None,
-                   help="where signing timestamps persist (default: ~/.local/state/sitl_harness)")
+    p.add_argument(
+        "--signing-state-dir",
+        default=None,
+        help="where signing timestamps persist (default: ~/.local/state/sitl_harness)",
+    )
     p.add_argument("--gcs-loss-action", default="rtl", help="rtl, hold or none")
     p.add_argument("--gcs-loss-timeout-s", default="5", help="GCS heartbeat loss failsafe (s)")
-    p.add_argument("--position-rate-hz", default=None,
-                   help="GLOBAL_POSITION_INT / LOCAL_POSITION_NED rate (default: 5 Hz)")
+    p.add_argument(
+        "--position-rate-hz",
+        default=None,
+        help="GLOBAL_POSITION_INT / LOCAL_POSITION_NED rate (default: 5 Hz)",
+    )
     p.add_argument("--physics-hz", default="50", help="physics steps per sim second")
-    p.add_argument("--mission-capacity", default=None,
-                   help="mission items the vehicle holds per type (more: MAV_MISSION_NO_SPACE; "
-                   "default 1000 for px4, 650 for ardupilot as ArduCopter 4.7 SITL)")
-    p.add_argument("--mission-ready-s", default=None,
-                   help="uploads get MAV_MISSION_NO_SPACE until this long after boot (default 0 "
-                   "for px4, 2 for ardupilot)")
-    p.add_argument("--ekf-settle-s", default=None,
-                   help="not armable until this long after boot (default 0 for px4, 40 for "
-                   "ardupilot as ArduCopter 4.7 SITL)")
-    p.add_argument("--no-land-detect", action="store_true",
-                   help="never detect a landing (ArduCopter in ground wind): no auto-disarm, "
-                   "a plain disarm is refused")
-    p.add_argument("--endurance-s", default="3600",
-                   help="armed seconds from a full battery to an empty one")
-    p.add_argument("--battery-swap-s", default="0",
-                   help="a vehicle disarmed on the ground this long gets a full battery (0: never)")
-    p.add_argument("--charge-s", default="0",
-                   help="a charging pad: a vehicle disarmed on the ground charges from empty to "
-                   "full in this many seconds, steadily (0: none)")
+    p.add_argument(
+        "--mission-capacity",
+        default=None,
+        help="mission items the vehicle holds per type (more: MAV_MISSION_NO_SPACE; "
+        "default 1000 for px4, 650 for ardupilot as ArduCopter 4.7 SITL)",
+    )
+    p.add_argument(
+        "--mission-ready-s",
+        default=None,
+        help="uploads get MAV_MISSION_NO_SPACE until this long after boot (default 0 "
+        "for px4, 2 for ardupilot)",
+    )
+    p.add_argument(
+        "--ekf-settle-s",
+        default=None,
+        help="not armable until this long after boot (default 0 for px4, 40 for "
+        "ardupilot as ArduCopter 4.7 SITL)",
+    )
+    p.add_argument(
+        "--no-land-detect",
+        action="store_true",
+        help="never detect a landing (ArduCopter in ground wind): no auto-disarm, "
+        "a plain disarm is refused",
+    )
+    p.add_argument(
+        "--endurance-s", default="3600", help="armed seconds from a full battery to an empty one"
+    )
+    p.add_argument(
+        "--battery-swap-s",
+        default="0",
+        help="a vehicle disarmed on the ground this long gets a full battery (0: never)",
+    )
+    p.add_argument(
+        "--charge-s",
+        default="0",
+        help="a charging pad: a vehicle disarmed on the ground charges from empty to "
+        "full in this many seconds, steadily (0: none)",
+    )
     p.add_argument("-v", "--verbose", action="count", default=0, help="log to stderr")
     return p
 
@@ -269,15 +355,16 @@ def _int(name: str, text: str, lo: int, hi: int) -> int:
     return value
 
 
-def parse_settings(argv: Sequence[str],
-                   prog: str = PROG) -> tuple[SimSettings, dict[str, object]]:
+def parse_settings(argv: Sequence[str], prog: str = PROG) -> tuple[SimSettings, dict[str, object]]:
     """Validate argv into simulation settings plus shell options (listen, gcs, speedup)."""
     a = build_parser(prog).parse_args(list(argv))
     vehicles = _int("--vehicles", a.vehicles, 1, 250)
     sysid_base = _int("--sysid-base", a.sysid_base, 1, 255)
     if sysid_base + vehicles - 1 > 255:
-        raise UsageError(f"--sysid-base={sysid_base} with --vehicles={vehicles} exceeds sysid "
-                         f"255; use --sysid-base <= {256 - vehicles}")
+        raise UsageError(
+            f"--sysid-base={sysid_base} with --vehicles={vehicles} exceeds sysid "
+            f"255; use --sysid-base <= {256 - vehicles}"
+        )
     listen_base = _int("--listen-base", a.listen_base, 0, 65535)
     if listen_base and listen_base + vehicles - 1 > 65535:
         raise UsageError(f"--listen-base={listen_base} + {vehicles} vehicles exceeds port 65535")
@@ -296,46 +383,72 @@ def parse_settings(argv: Sequence[str],
         w0_e_m_s=_float("--wind-e-m-s", a.wind_e_m_s),
         gust_sigma_m_s=_float("--gust-m-s", a.gust_m_s, lo=0.0),
         gust_tau_s=_float("--gust-tau-s", a.gust_tau_s, lo=0.0, lo_open=True),
-        turbulence_m_s=_float("--turbulence-m-s", a.turbulence_m_s, lo=0.0))
-    limits = VehicleLimits(max_speed_m_s=_float("--max-speed-m-s", a.max_speed_m_s, lo=0.0,
-                                                lo_open=True),
-                           gps_noise_m=_float("--gps-noise-m", a.gps_noise_m, lo=0.0))
+        turbulence_m_s=_float("--turbulence-m-s", a.turbulence_m_s, lo=0.0),
+    )
+    limits = VehicleLimits(
+        max_speed_m_s=_float("--max-speed-m-s", a.max_speed_m_s, lo=0.0, lo_open=True),
+        gps_noise_m=_float("--gps-noise-m", a.gps_noise_m, lo=0.0),
+    )
     faults = FaultSettings(
         loss=_float("--loss", a.loss, lo=0.0, hi=1.0),
         duplicate=_float("--duplicate", a.duplicate, lo=0.0, hi=1.0),
         reorder=_float("--reorder", a.reorder, lo=0.0, hi=1.0),
-        delay_s=_float("--delay-ms", a.delay_ms, lo=0.0, hi=60_000.0) / 1000.0)
+        delay_s=_float("--delay-ms", a.delay_ms, lo=0.0, hi=60_000.0) / 1000.0,
+    )
     overrides: tuple[tuple[int, float | None], ...] = ()
     if a.position_rate_hz is not None:
         hz = _float("--position-rate-hz", a.position_rate_hz, lo=0.0, hi=50.0, lo_open=True)
-        overrides = ((mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 1.0 / hz),
-                     (mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 1.0 / hz))
+        overrides = (
+            (mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 1.0 / hz),
+            (mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 1.0 / hz),
+        )
     key = _parse_key(a.signing_key) if a.signing_key is not None else None
     state_dir = None
     if key is not None:
-        state_dir = Path(a.signing_state_dir) if a.signing_state_dir else \
-            Path(os.path.expanduser("~/.local/state/sitl_harness"))
+        state_dir = (
+            Path(a.signing_state_dir)
+            if a.signing_state_dir
+            else Path(os.path.expanduser("~/.local/state/sitl_harness"))
+        )
     try:
         seed = int(a.seed)
     except ValueError:
         raise UsageError(f"--seed={a.seed!r} is not an integer") from None
     settings = SimSettings(
-        vehicles=vehicles, home_lat_deg=lat, home_lon_deg=lon, home_alt_m=alt,
+        vehicles=vehicles,
+        home_lat_deg=lat,
+        home_lon_deg=lon,
+        home_alt_m=alt,
         home_spacing_m=_float("--home-spacing-m", a.home_spacing_m, lo=0.0),
-        sysid_base=sysid_base, flavour=flavour, wind=wind, limits=limits, faults_in=faults,
-        faults_out=faults, seed=seed,
+        sysid_base=sysid_base,
+        flavour=flavour,
+        wind=wind,
+        limits=limits,
+        faults_in=faults,
+        faults_out=faults,
+        seed=seed,
         physics_hz=_float("--physics-hz", a.physics_hz, lo=1.0, hi=1000.0),
-        signing_key=key, signing_state_dir=state_dir, gcs_loss_action=action,
-        gcs_loss_timeout_s=_float("--gcs-loss-timeout-s", a.gcs_loss_timeout_s, lo=0.0,
-                                  lo_open=True),
+        signing_key=key,
+        signing_state_dir=state_dir,
+        gcs_loss_action=action,
+        gcs_loss_timeout_s=_float(
+            "--gcs-loss-timeout-s", a.gcs_loss_timeout_s, lo=0.0, lo_open=True
+        ),
         drift_events=tuple(_parse_drift(d) for d in a.drift),
         stream_overrides_s=overrides,
-        mission_capacity_items=(None if a.mission_capacity is None else
-                                _int("--mission-capacity", a.mission_capacity, 1, 65535)),
-        mission_ready_s=(None if a.mission_ready_s is None else
-                         _float("--mission-ready-s", a.mission_ready_s, lo=0.0)),
-        ekf_settle_s=(None if a.ekf_settle_s is None else
-                      _float("--ekf-settle-s", a.ekf_settle_s, lo=0.0)),
+        mission_capacity_items=(
+            None
+            if a.mission_capacity is None
+            else _int("--mission-capacity", a.mission_capacity, 1, 65535)
+        ),
+        mission_ready_s=(
+            None
+            if a.mission_ready_s is None
+            else _float("--mission-ready-s", a.mission_ready_s, lo=0.0)
+        ),
+        ekf_settle_s=(
+            None if a.ekf_settle_s is None else _float("--ekf-settle-s", a.ekf_settle_s, lo=0.0)
+        ),
         land_detect=not a.no_land_detect,
         endurance_s=_float("--endurance-s", a.endurance_s, lo=0.0, lo_open=True),
         battery_swap_s=_float("--battery-swap-s", a.battery_swap_s, lo=0.0),
@@ -343,9 +456,11 @@ def parse_settings(argv: Sequence[str],
         wind_steps=_parse_wind_steps(a.wind_step),
         failures=tuple(_parse_failure(f, vehicles) for f in a.fail),
         radio_outages=tuple(_parse_radio_outage(r, vehicles) for r in a.radio_out),
-        plant=plant)
+        plant=plant,
+    )
     shell: dict[str, object] = {
-        "listen_host": a.listen_host, "listen_base": listen_base,
+        "listen_host": a.listen_host,
+        "listen_base": listen_base,
         "gcs": _parse_address(a.gcs),
         "speedup": _float("--speedup", a.speedup, lo=0.0, lo_open=True, hi=1e6),
         "verbose": int(a.verbose),
@@ -356,8 +471,11 @@ def parse_settings(argv: Sequence[str],
 def _print_ready(addresses: list[VehicleAddress], flavour: str) -> None:
     for va in addresses:
         gcs = f"udpout:{va.gcs[0]}:{va.gcs[1]}" if va.gcs else "none"
-        print(f"vehicle {va.index} sysid={va.sysid} compid=1 flavour={flavour} "
-              f"listen=udpin:{va.listen[0]}:{va.listen[1]} gcs={gcs}", flush=True)
+        print(
+            f"vehicle {va.index} sysid={va.sysid} compid=1 flavour={flavour} "
+            f"listen=udpin:{va.listen[0]}:{va.listen[1]} gcs={gcs}",
+            flush=True,
+        )
     print(f"{PROG}: {len(addresses)} vehicle(s) running; Ctrl-C to stop", flush=True)
 
 
@@ -369,11 +487,15 @@ async def _run(settings: SimSettings, shell: dict[str, object]) -> None:
             loop.add_signal_handler(sig, stop.set)
     sim = Simulation(settings)
     gcs = shell["gcs"]
-    await serve(sim, listen_host=str(shell["listen_host"]),
-                listen_base=int(str(shell["listen_base"])),
-                gcs=gcs if isinstance(gcs, tuple) else None,
-                speedup=float(str(shell["speedup"])), stop=stop,
-                on_ready=lambda addrs: _print_ready(addrs, settings.flavour))
+    await serve(
+        sim,
+        listen_host=str(shell["listen_host"]),
+        listen_base=int(str(shell["listen_base"])),
+        gcs=gcs if isinstance(gcs, tuple) else None,
+        speedup=float(str(shell["speedup"])),
+        stop=stop,
+        on_ready=lambda addrs: _print_ready(addrs, settings.flavour),
+    )
 
 
 def main(argv: list[str] | None = None, prog: str = PROG) -> int:
@@ -392,13 +514,18 @@ def main(argv: list[str] | None = None, prog: str = PROG) -> int:
         return 2
     verbose = int(str(shell["verbose"]))
     level = {0: logging.WARNING, 1: logging.INFO}.get(verbose, logging.DEBUG)
-    logging.basicConfig(level=level, stream=sys.stderr,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=level, stream=sys.stderr, format="%(asctime)s %(levelname)s %(name)s: %(message)s"
+    )
     try:
         asyncio.run(_run(settings, shell))
     except OSError as exc:
-        print(f"{PROG}: error: cannot open UDP socket: {exc} (choose another --listen-base "
-              "or use 0 for free ports)", file=sys.stderr, flush=True)
+        print(
+            f"{PROG}: error: cannot open UDP socket: {exc} (choose another --listen-base "
+            "or use 0 for free ports)",
+            file=sys.stderr,
+            flush=True,
+        )
         return 2 if exc.errno in (98, 99, 13) else 1
     except KeyboardInterrupt:
         pass

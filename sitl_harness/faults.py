@@ -42,8 +42,13 @@ class FaultSettings:
     @property
     def is_clean(self) -> bool:
         """True when no fault is configured (the fast pass-through path)."""
-        return (self.loss == 0 and self.duplicate == 0 and self.reorder == 0
-                and self.delay_s == 0 and self.jitter_s == 0)
+        return (
+            self.loss == 0
+            and self.duplicate == 0
+            and self.reorder == 0
+            and self.delay_s == 0
+            and self.jitter_s == 0
+        )
 
 
 class FaultInjector:

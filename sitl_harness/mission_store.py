@@ -117,9 +117,19 @@ class StoredItem:
     def packed(self) -> bytes:
         """The item's fields packed as on the wire (little-endian, floats as float32)."""
         return _ITEM_STRUCT.pack(
-            self.seq, self.frame, self.command, self.current, self.autocontinue,
-            self.param1, self.param2, self.param3, self.param4,
-            self.x, self.y, self.z, self.mission_type,
+            self.seq,
+            self.frame,
+            self.command,
+            self.current,
+            self.autocontinue,
+            self.param1,
+            self.param2,
+            self.param3,
+            self.param4,
+            self.x,
+            self.y,
+            self.z,
+            self.mission_type,
         )
 
 
@@ -164,8 +174,10 @@ class MissionStoreConfig:
         # PX4 mavlink_mission aborts after 5 s; ArduPilot's MissionItemProtocol after 8 s.
         abort_after_s = 8.0 if flavour == "ardupilot" else 5.0
         ready_after_s = 2.0 if flavour == "ardupilot" else 0.0
-        return replace(cls(flavour=flavour, abort_after_s=abort_after_s,
-                           ready_after_s=ready_after_s), **changes)
+        return replace(
+            cls(flavour=flavour, abort_after_s=abort_after_s, ready_after_s=ready_after_s),
+            **changes,
+        )
 
 
 class State(enum.Enum):
@@ -346,8 +358,9 @@ class MissionStore:
             self._ack(sender, mavlink2.MAV_MISSION_NO_SPACE, mission_type)
             return
         if count > self.config.capacity_items:
-            log.warning("MISSION_COUNT %d > capacity %d: NO_SPACE", count,
-                        self.config.capacity_items)
+            log.warning(
+                "MISSION_COUNT %d > capacity %d: NO_SPACE", count, self.config.capacity_items
+            )
             self.counters["rejected"] += 1
             self._ack(sender, mavlink2.MAV_MISSION_NO_SPACE, mission_type)
             return
@@ -357,13 +370,20 @@ class MissionStore:
         if count == 0:
             # An empty upload is how clients clear a mission; ACK it at once.
             self._replace_active(mission_type, [])
-            self._ack(sender, mavlink2.MAV_MISSION_ACCEPTED, mission_type,
-                      self.mission_id(mission_type))
+            self._ack(
+                sender, mavlink2.MAV_MISSION_ACCEPTED, mission_type, self.mission_id(mission_type)
+            )
             self.counters["uploads_ok"] += 1
             return
         log.info("upload of %d items (type %d) from %s started", count, mission_type, sender)
-        self._transfer = _Transfer(State.RECEIVING, sender, mission_type, count,
-                                   last_progress_s=now_s, last_request_s=now_s)
+        self._transfer = _Transfer(
+            State.RECEIVING,
+            sender,
+            mission_type,
+            count,
+            last_progress_s=now_s,
+            last_request_s=now_s,
+        )
         if self.config.flavour == "ardupilot":
             # ArduCopter truncates on MISSION_COUNT: the change is live from here on.
             self._replace_active(mission_type, self._active[mission_type][:count])
@@ -371,9 +391,18 @@ class MissionStore:
 
     def _handle_mission_item_int(self, msg: Any, sender: Partner, now_s: float) -> None:
         item = StoredItem(
-            seq=msg.seq, frame=msg.frame, command=msg.command, current=msg.current,
-            autocontinue=msg.autocontinue, param1=msg.param1, param2=msg.param2,
-            param3=msg.param3, param4=msg.param4, x=msg.x, y=msg.y, z=msg.z,
+            seq=msg.seq,
+            frame=msg.frame,
+            command=msg.command,
+            current=msg.current,
+            autocontinue=msg.autocontinue,
+            param1=msg.param1,
+            param2=msg.param2,
+            param3=msg.param3,
+            param4=msg.param4,
+            x=msg.x,
+            y=msg.y,
+            z=msg.z,
             mission_type=msg.mission_type,
         )
         self._receive_item(item, 0, sender, now_s)
@@ -388,9 +417,18 @@ class MissionStore:
         if y is None:
             error, y = error or mavlink2.MAV_MISSION_INVALID_PARAM6_Y, 0
         item = StoredItem(
-            seq=msg.seq, frame=msg.frame, command=msg.command, current=msg.current,
-            autocontinue=msg.autocontinue, param1=msg.param1, param2=msg.param2,
-            param3=msg.param3, param4=msg.param4, x=x, y=y, z=msg.z,
+            seq=msg.seq,
+            frame=msg.frame,
+            command=msg.command,
+            current=msg.current,
+            autocontinue=msg.autocontinue,
+            param1=msg.param1,
+            param2=msg.param2,
+            param3=msg.param3,
+            param4=msg.param4,
+            x=x,
+            y=y,
+            z=msg.z,
             mission_type=msg.mission_type,
         )
         self._receive_item(item, error, sender, now_s)
@@ -409,11 +447,18 @@ class MissionStore:
         snapshot = self.items(mission_type)
         self._send_count(sender, len(snapshot), mission_type)
         if snapshot:
-            log.info("download of %d items (type %d) to %s started", len(snapshot),
-                     mission_type, sender)
-            self._transfer = _Transfer(State.SENDING, sender, mission_type, len(snapshot),
-                                       last_progress_s=now_s, last_request_s=now_s,
-                                       snapshot=snapshot)
+            log.info(
+                "download of %d items (type %d) to %s started", len(snapshot), mission_type, sender
+            )
+            self._transfer = _Transfer(
+                State.SENDING,
+                sender,
+                mission_type,
+                len(snapshot),
+                last_progress_s=now_s,
+                last_request_s=now_s,
+                snapshot=snapshot,
+            )
         else:
             # An empty download is complete with the MISSION_COUNT; the GCS's ACK is optional.
             self.counters["downloads_ok"] += 1
@@ -427,12 +472,16 @@ class MissionStore:
             self._deny_busy(sender, mission_type)
             return
         # Requests outside our download (a stale one, another GCS) are answered all the same.
-        download = t if t is not None and (sender, mission_type) == (t.partner,
-                                                                      t.mission_type) else None
+        download = (
+            t if t is not None and (sender, mission_type) == (t.partner, t.mission_type) else None
+        )
         items = download.snapshot if download is not None else self.items(mission_type)
         if mission_type not in MISSION_TYPES or seq >= len(items):
-            code = (mavlink2.MAV_MISSION_UNSUPPORTED if mission_type not in MISSION_TYPES
-                    else mavlink2.MAV_MISSION_INVALID_SEQUENCE)
+            code = (
+                mavlink2.MAV_MISSION_UNSUPPORTED
+                if mission_type not in MISSION_TYPES
+                else mavlink2.MAV_MISSION_INVALID_SEQUENCE
+            )
             self.counters["rejected"] += 1
             if download is not None:
                 self._end_transfer(Outcome.FAILED, ack=code)
@@ -443,10 +492,25 @@ class MissionStore:
             download.last_progress_s = now_s
         it = items[seq]
         self.counters["items_served"] += 1
-        self._send(mavlink2.MAVLink_mission_item_int_message(
-            sender[0], sender[1], it.seq, it.frame, it.command, it.current, it.autocontinue,
-            it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z, it.mission_type,
-        ))
+        self._send(
+            mavlink2.MAVLink_mission_item_int_message(
+                sender[0],
+                sender[1],
+                it.seq,
+                it.frame,
+                it.command,
+                it.current,
+                it.autocontinue,
+                it.param1,
+                it.param2,
+                it.param3,
+                it.param4,
+                it.x,
+                it.y,
+                it.z,
+                it.mission_type,
+            )
+        )
 
     def _handle_mission_ack(self, msg: Any, sender: Partner, now_s: float) -> None:
         t = self._transfer
@@ -457,8 +521,7 @@ class MissionStore:
             self._end_transfer(Outcome.OK, ack=None)
         else:
             # Any ACK from the partner mid-upload, or an error ACK on download, is a cancel.
-            log.info("partner %s ended the %s with MISSION_ACK %d", sender, t.state.value,
-                     msg.type)
+            log.info("partner %s ended the %s with MISSION_ACK %d", sender, t.state.value, msg.type)
             self._end_transfer(Outcome.CANCELLED, ack=None)
 
     def _handle_mission_clear_all(self, msg: Any, sender: Partner, now_s: float) -> None:
@@ -492,12 +555,20 @@ class MissionStore:
         t = self._transfer
         if t is None or t.state is not State.RECEIVING:
             last = self._last_upload
-            if t is None and last is not None and last[:2] == (sender, item.mission_type) and (
-                    last[2].packed() == self._as_stored(item).packed()):  # bytes: NaN == NaN
+            if (
+                t is None
+                and last is not None
+                and last[:2] == (sender, item.mission_type)
+                and (last[2].packed() == self._as_stored(item).packed())
+            ):  # bytes: NaN == NaN
                 # Our final ACK was lost and the partner re-sent its last item.
                 self.counters["duplicate_final_acks"] += 1
-                self._ack(sender, mavlink2.MAV_MISSION_ACCEPTED, item.mission_type,
-                          self.mission_id(item.mission_type))
+                self._ack(
+                    sender,
+                    mavlink2.MAV_MISSION_ACCEPTED,
+                    item.mission_type,
+                    self.mission_id(item.mission_type),
+                )
             else:
                 self.counters["ignored"] += 1
             return
@@ -505,8 +576,11 @@ class MissionStore:
             self.counters["ignored"] += 1  # a stray item from someone not uploading
             return
         if item.mission_type != t.mission_type:
-            code = (mavlink2.MAV_MISSION_UNSUPPORTED if item.mission_type not in MISSION_TYPES
-                    else mavlink2.MAV_MISSION_ERROR)
+            code = (
+                mavlink2.MAV_MISSION_UNSUPPORTED
+                if item.mission_type not in MISSION_TYPES
+                else mavlink2.MAV_MISSION_ERROR
+            )
             self._end_transfer(Outcome.FAILED, ack=code)
             return
         if item.seq >= t.count:
@@ -523,8 +597,11 @@ class MissionStore:
                 self.counters["rerequests"] += 1
                 self._request_next(now_s)
             return
-        error = 0 if self._home_at_zero(item.mission_type) and item.seq == 0 else (
-            error or _item_error(item))
+        error = (
+            0
+            if self._home_at_zero(item.mission_type) and item.seq == 0
+            else (error or _item_error(item))
+        )
         if error:
             self._end_transfer(Outcome.FAILED, ack=error)
             return
@@ -556,8 +633,11 @@ class MissionStore:
         t = self._transfer
         assert t is not None and t.state is State.RECEIVING
         t.last_request_s = now_s
-        request = (mavlink2.MAVLink_mission_request_message if self.config.flavour == "ardupilot"
-                   else mavlink2.MAVLink_mission_request_int_message)
+        request = (
+            mavlink2.MAVLink_mission_request_message
+            if self.config.flavour == "ardupilot"
+            else mavlink2.MAVLink_mission_request_int_message
+        )
         self._send(request(t.partner[0], t.partner[1], t.next_seq, t.mission_type))
 
     # ---- the one place a transfer ends ---------------------------------------------------
@@ -565,8 +645,12 @@ class MissionStore:
     def _expire(self, now_s: float) -> None:
         t = self._transfer
         if t is not None and now_s - t.last_progress_s >= self.config.abort_after_s:
-            log.warning("%s with %s: no progress for %.1f s, cancelling", t.state.value,
-                        t.partner, now_s - t.last_progress_s)
+            log.warning(
+                "%s with %s: no progress for %.1f s, cancelling",
+                t.state.value,
+                t.partner,
+                now_s - t.last_progress_s,
+            )
             self._end_transfer(Outcome.TIMED_OUT, ack=mavlink2.MAV_MISSION_OPERATION_CANCELLED)
 
     def _end_transfer(self, outcome: Outcome, *, ack: int | None) -> None:
@@ -587,8 +671,9 @@ class MissionStore:
             self._mission_changed(t.mission_type)  # a partial mission is now active
         if ack is not None:
             accepted = ack == mavlink2.MAV_MISSION_ACCEPTED
-            self._ack(t.partner, ack, t.mission_type,
-                      self.mission_id(t.mission_type) if accepted else 0)
+            self._ack(
+                t.partner, ack, t.mission_type, self.mission_id(t.mission_type) if accepted else 0
+            )
 
     # ---- helpers -----------------------------------------------------------------------------
 
@@ -603,9 +688,19 @@ class MissionStore:
     def _home_item(self) -> StoredItem:
         lat_e7, lon_e7, alt_m = self._home()
         return StoredItem(
-            seq=0, frame=mavlink2.MAV_FRAME_GLOBAL, command=mavlink2.MAV_CMD_NAV_WAYPOINT,
-            current=0, autocontinue=1, param1=0.0, param2=0.0, param3=0.0, param4=0.0,
-            x=lat_e7, y=lon_e7, z=alt_m, mission_type=MISSION,
+            seq=0,
+            frame=mavlink2.MAV_FRAME_GLOBAL,
+            command=mavlink2.MAV_CMD_NAV_WAYPOINT,
+            current=0,
+            autocontinue=1,
+            param1=0.0,
+            param2=0.0,
+            param3=0.0,
+            param4=0.0,
+            x=lat_e7,
+            y=lon_e7,
+            z=alt_m,
+            mission_type=MISSION,
         )
 
     def _replace_active(self, mission_type: int, items: list[StoredItem]) -> None:
@@ -630,21 +725,20 @@ class MissionStore:
 
     def _ack(self, target: Partner, result: int, mission_type: int, opaque_id: int = 0) -> None:
         if _ACK_HAS_OPAQUE_ID:
-            msg = mavlink2.MAVLink_mission_ack_message(target[0], target[1], result,
-                                                       mission_type, opaque_id=opaque_id)
+            msg = mavlink2.MAVLink_mission_ack_message(
+                target[0], target[1], result, mission_type, opaque_id=opaque_id
+            )
         else:
-            msg = mavlink2.MAVLink_mission_ack_message(target[0], target[1], result,
-                                                       mission_type)
+            msg = mavlink2.MAVLink_mission_ack_message(target[0], target[1], result, mission_type)
         self._send(msg)
 
     def _send_count(self, target: Partner, count: int, mission_type: int) -> None:
         if _COUNT_HAS_OPAQUE_ID:
-            msg = mavlink2.MAVLink_mission_count_message(target[0], target[1], count,
-                                                         mission_type,
-                                                         opaque_id=self.mission_id(mission_type))
+            msg = mavlink2.MAVLink_mission_count_message(
+                target[0], target[1], count, mission_type, opaque_id=self.mission_id(mission_type)
+            )
         else:
-            msg = mavlink2.MAVLink_mission_count_message(target[0], target[1], count,
-                                                         mission_type)
+            msg = mavlink2.MAVLink_mission_count_message(target[0], target[1], count, mission_type)
         self._send(msg)
 
 

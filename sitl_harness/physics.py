@@ -67,8 +67,9 @@ class WindSettings:
     turbulence_m_s: float = 0.0
 
     def __post_init__(self) -> None:
-        _require_finite(self, "w0_n_m_s", "w0_e_m_s", "gust_sigma_m_s", "gust_tau_s",
-                        "turbulence_m_s")
+        _require_finite(
+            self, "w0_n_m_s", "w0_e_m_s", "gust_sigma_m_s", "gust_tau_s", "turbulence_m_s"
+        )
         if self.gust_sigma_m_s < 0:
             raise ValueError(f"gust_sigma_m_s={self.gust_sigma_m_s} must be >= 0")
         if self.turbulence_m_s < 0:
@@ -105,8 +106,13 @@ class VehicleLimits:
     gps_noise_m: float = 0.0  # std dev of white position noise on reported positions
 
     def __post_init__(self) -> None:
-        for name in ("max_speed_m_s", "max_accel_m_s2", "velocity_tau_s", "max_climb_m_s",
-                     "max_descent_m_s"):
+        for name in (
+            "max_speed_m_s",
+            "max_accel_m_s2",
+            "velocity_tau_s",
+            "max_climb_m_s",
+            "max_descent_m_s",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name}={value} must be a finite number > 0")
@@ -158,13 +164,17 @@ class LocalTangentPlane:
 
     def to_lat_lon(self, north_m: float, east_m: float) -> tuple[float, float]:
         """Local metres -> (lat_deg, lon_deg)."""
-        return (self.lat_deg + north_m / self._m_per_deg_lat,
-                self.lon_deg + east_m / self._m_per_deg_lon)
+        return (
+            self.lat_deg + north_m / self._m_per_deg_lat,
+            self.lon_deg + east_m / self._m_per_deg_lon,
+        )
 
     def to_north_east(self, lat_deg: float, lon_deg: float) -> tuple[float, float]:
         """(lat_deg, lon_deg) -> local (north_m, east_m)."""
-        return ((lat_deg - self.lat_deg) * self._m_per_deg_lat,
-                (lon_deg - self.lon_deg) * self._m_per_deg_lon)
+        return (
+            (lat_deg - self.lat_deg) * self._m_per_deg_lat,
+            (lon_deg - self.lon_deg) * self._m_per_deg_lon,
+        )
 
 
 class GaussMarkov:
@@ -215,9 +225,15 @@ class Kinematics:
         "wind",
     )
 
-    def __init__(self, limits: VehicleLimits, wind: WindSettings, rng: random.Random,
-                 north_m: float = 0.0, east_m: float = 0.0,
-                 response: ResponseParams | None = None) -> None:
+    def __init__(
+        self,
+        limits: VehicleLimits,
+        wind: WindSettings,
+        rng: random.Random,
+        north_m: float = 0.0,
+        east_m: float = 0.0,
+        response: ResponseParams | None = None,
+    ) -> None:
         self.limits = limits
         self.response = response  # None: the paper's kinematic model
         self._response_state: ResponseState | None = None  # while airborne
@@ -227,8 +243,9 @@ class Kinematics:
         self._noise_rng = random.Random(rng.random())
         # Seeded from the noise generator, not the gusts' one, so a seed gives the same gusts
         # with or without turbulence.
-        self._turb_rng = (random.Random(self._noise_rng.random()) if wind.turbulence_m_s > 0
-                          else None)
+        self._turb_rng = (
+            random.Random(self._noise_rng.random()) if wind.turbulence_m_s > 0 else None
+        )
         self._turb_n_e = (0.0, 0.0)
         self.north_m = north_m
         self.east_m = east_m
@@ -249,8 +266,10 @@ class Kinematics:
 
     def wind_n_e(self) -> tuple[float, float]:
         """Current total wind W = w0 + gust + turbulence (m/s, towards north/east)."""
-        return (self.wind.w0_n_m_s + self._gust_n.value + self._turb_n_e[0],
-                self.wind.w0_e_m_s + self._gust_e.value + self._turb_n_e[1])
+        return (
+            self.wind.w0_n_m_s + self._gust_n.value + self._turb_n_e[0],
+            self.wind.w0_e_m_s + self._gust_e.value + self._turb_n_e[1],
+        )
 
     def set_mean_wind(self, w0_n_m_s: float, w0_e_m_s: float) -> None:
         """From now on the mean wind is (w0_n_m_s, w0_e_m_s) m/s; the gusts are unchanged."""
@@ -286,8 +305,15 @@ class Kinematics:
         g = self._noise_rng.gauss
         return (self.north_m + g(0, sd), self.east_m + g(0, sd), self.down_m + g(0, sd))
 
-    def step(self, dt_s: float, cmd_vn_m_s: float, cmd_ve_m_s: float, cmd_vd_m_s: float,
-             *, motors_on: bool) -> None:
+    def step(
+        self,
+        dt_s: float,
+        cmd_vn_m_s: float,
+        cmd_ve_m_s: float,
+        cmd_vd_m_s: float,
+        *,
+        motors_on: bool,
+    ) -> None:
         """Advance dt_s seconds with a commanded own velocity (m/s, NED)."""
         lim = self.limits
         # Gusts evolve always so one seed gives one wind history whatever the vehicle does.
@@ -315,10 +341,8 @@ class Kinematics:
             self._kinematic_step(dt_s, alpha, cmd_vn_m_s, cmd_ve_m_s)
         else:
             if self._response_state is None:
-                self._response_state = ResponseState(self.response, dt_s,
-                                                      wind_m_s=complex(wn, we))
-            vg = self._response_state.step(dt_s, complex(cmd_vn_m_s, cmd_ve_m_s),
-                                           complex(wn, we))
+                self._response_state = ResponseState(self.response, dt_s, wind_m_s=complex(wn, we))
+            vg = self._response_state.step(dt_s, complex(cmd_vn_m_s, cmd_ve_m_s), complex(wn, we))
             self.vn_m_s = float(vg.real) - wn
             self.ve_m_s = float(vg.imag) - we
         self.vd_m_s += (cmd_vd_m_s - self.vd_m_s) * alpha
@@ -351,8 +375,9 @@ class Kinematics:
         sd = self.wind.turbulence_m_s * math.sqrt(_SITL_TURB_VARIANCE_PER_T2 / (2.0 * n))
         self._turb_n_e = (self._turb_rng.gauss(0.0, sd), self._turb_rng.gauss(0.0, sd))
 
-    def _kinematic_step(self, dt_s: float, alpha: float, cmd_vn_m_s: float,
-                        cmd_ve_m_s: float) -> None:
+    def _kinematic_step(
+        self, dt_s: float, alpha: float, cmd_vn_m_s: float, cmd_ve_m_s: float
+    ) -> None:
         """The paper's own velocity: first-order response, then the acceleration limit."""
         dvn = (cmd_vn_m_s - self.vn_m_s) * alpha
         dve = (cmd_ve_m_s - self.ve_m_s) * alpha

@@ -62,8 +62,13 @@ class ResponseParams:
             value = getattr(self, f.name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{f.name}={value} must be a finite number >= 0")
-        for name in ("accel_max_m_s2", "jerk_max_m_s3", "vel_p_1_s", "att_tau_s",
-                     "pos_error_max_m"):
+        for name in (
+            "accel_max_m_s2",
+            "jerk_max_m_s3",
+            "vel_p_1_s",
+            "att_tau_s",
+            "pos_error_max_m",
+        ):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name}={getattr(self, name)} must be > 0")
         if not 0 < self.lean_max_deg < 80:
@@ -116,8 +121,9 @@ def _sqrt_controller(ops: _Ops, error: Vec, p: float, second_ord_lim: float) -> 
     """ArduPilot's sqrt_controller on vectors: p * error near zero, sqrt(2 D |e|) beyond."""
     n = abs(error)
     linear = second_ord_lim / (p * p)
-    out_len = ops.where(n <= linear, p * n,
-                        ops.sqrt(2.0 * second_ord_lim * ops.maximum(n - linear / 2.0, 0.0)))
+    out_len = ops.where(
+        n <= linear, p * n, ops.sqrt(2.0 * second_ord_lim * ops.maximum(n - linear / 2.0, 0.0))
+    )
     return error * (out_len / ops.maximum(n, 1e-12))
 
 
@@ -125,11 +131,11 @@ class ResponseState:
     """The plant's state: one vehicle's (complex numbers) or a batch's (numpy arrays of them),
     as the velocity and wind it starts with are."""
 
-    __slots__ = ("_ops", "accel", "accel_t", "i_term", "params", "pos_err", "queue", "vel",
-                 "vel_t")
+    __slots__ = ("_ops", "accel", "accel_t", "i_term", "params", "pos_err", "queue", "vel", "vel_t")
 
-    def __init__(self, params: ResponseParams, dt_s: float, vel_m_s: Vec = 0j,
-                 wind_m_s: Vec = 0j) -> None:
+    def __init__(
+        self, params: ResponseParams, dt_s: float, vel_m_s: Vec = 0j, wind_m_s: Vec = 0j
+    ) -> None:
         """At rest relative to the given ground velocity and steady in the given wind."""
         self.params = params
         self.vel: Vec = vel_m_s + 0 * wind_m_s
@@ -154,20 +160,26 @@ class ResponseState:
         self.queue.append(cmd_m_s)
         cmd = self.queue.pop(0)
         # Shaping of the velocity target (jerk- and acceleration-limited).
-        a_des = _limit(ops, _sqrt_controller(ops, cmd - self.vel_t,
-                                             p.jerk_max_m_s3 / p.accel_max_m_s2,
-                                             p.jerk_max_m_s3), p.accel_max_m_s2)
+        a_des = _limit(
+            ops,
+            _sqrt_controller(
+                ops, cmd - self.vel_t, p.jerk_max_m_s3 / p.accel_max_m_s2, p.jerk_max_m_s3
+            ),
+            p.accel_max_m_s2,
+        )
         self.accel_t = self.accel_t + _limit(ops, a_des - self.accel_t, p.jerk_max_m_s3 * dt_s)
         self.vel_t = self.vel_t + self.accel_t * dt_s
         # Position target: integrated velocity target, the error clamped.
         if p.pos_p_1_s > 0:
-            self.pos_err = _limit(ops, self.pos_err + (self.vel_t - self.vel) * dt_s,
-                                  p.pos_error_max_m)
+            self.pos_err = _limit(
+                ops, self.pos_err + (self.vel_t - self.vel) * dt_s, p.pos_error_max_m
+            )
         vel_err = self.vel_t + p.pos_p_1_s * self.pos_err - self.vel
         lean = p.accel_lean_m_s2
         self.i_term = _limit(ops, self.i_term + p.vel_i_1_s2 * vel_err * dt_s, lean)
-        a_cmd = _limit_cross_first(ops, self.accel_t + p.vel_p_1_s * vel_err + self.i_term,
-                                   self.vel_t, lean)
+        a_cmd = _limit_cross_first(
+            ops, self.accel_t + p.vel_p_1_s * vel_err + self.i_term, self.vel_t, lean
+        )
         self.accel = self.accel + (a_cmd - self.accel) * (1.0 - math.exp(-dt_s / p.att_tau_s))
         self.vel = self.vel + (self.accel - p.drag_m_s2(self.vel - wind_m_s)) * dt_s
         return self.vel
@@ -175,22 +187,39 @@ class ResponseState:
 
 #: Identified on ArduCopter 4.7 SITL by tests/bench/ardupilot_sysid.py (docs/plant.md), in the
 #: full wind at 10 m (SIM_WIND_T 1); lean_max_deg is the read-back ANGLE_MAX, not fitted.
-ARDUPILOT = ResponseParams(delay_s=0.12, accel_max_m_s2=2.5823, jerk_max_m_s3=6.1368,
-                           pos_p_1_s=0.3666, pos_error_max_m=0.477, vel_p_1_s=3.3834,
-                           vel_i_1_s2=2.6375, att_tau_s=0.0007, drag_1_s=0.2349,
-                           drag_quad_1_m=0.0317, lean_max_deg=30.0)
+ARDUPILOT = ResponseParams(
+    delay_s=0.12,
+    accel_max_m_s2=2.5823,
+    jerk_max_m_s3=6.1368,
+    pos_p_1_s=0.3666,
+    pos_error_max_m=0.477,
+    vel_p_1_s=3.3834,
+    vel_i_1_s2=2.6375,
+    att_tau_s=0.0007,
+    drag_1_s=0.2349,
+    drag_quad_1_m=0.0317,
+    lean_max_deg=30.0,
+)
 #: PX4's documented multicopter defaults (docs/plant.md): MPC_ACC_HOR 3 m/s^2 and MPC_JERK_AUTO
 #: 4 m/s^3 shape the target, MPC_XY_VEL_P_ACC 1.8 and MPC_XY_VEL_I_ACC 0.4 the velocity loop,
 #: MPC_TILTMAX_AIR 45 deg; no position target (OFFBOARD velocity-only leaves the position
 #: setpoint unset, so MPC_XY_P is unused); attitude lag 1 / MC_ROLL_P (6.5); the delay a guess,
 #: the drag the identified airframe's.
-PX4 = ResponseParams(delay_s=0.05, accel_max_m_s2=3.0, jerk_max_m_s3=4.0, pos_p_1_s=0.0,
-                     pos_error_max_m=2.0, vel_p_1_s=1.8, vel_i_1_s2=0.4, att_tau_s=0.15,
-                     drag_1_s=ARDUPILOT.drag_1_s, drag_quad_1_m=ARDUPILOT.drag_quad_1_m,
-                     lean_max_deg=45.0)
+PX4 = ResponseParams(
+    delay_s=0.05,
+    accel_max_m_s2=3.0,
+    jerk_max_m_s3=4.0,
+    pos_p_1_s=0.0,
+    pos_error_max_m=2.0,
+    vel_p_1_s=1.8,
+    vel_i_1_s2=0.4,
+    att_tau_s=0.15,
+    drag_1_s=ARDUPILOT.drag_1_s,
+    drag_quad_1_m=ARDUPILOT.drag_quad_1_m,
+    lean_max_deg=45.0,
+)
 #: The plants the simulator offers: the paper's kinematic model or an autopilot's response.
-PLANTS: dict[str, ResponseParams | None] = {"kinematic": None, "ardupilot": ARDUPILOT,
-                                             "px4": PX4}
+PLANTS: dict[str, ResponseParams | None] = {"kinematic": None, "ardupilot": ARDUPILOT, "px4": PX4}
 #: Each flavour's plant unless told otherwise.
 FLAVOUR_PLANT = {"px4": "kinematic", "ardupilot": "ardupilot"}
 

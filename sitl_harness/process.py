@@ -42,8 +42,14 @@ class SimulatorProcess:
     """``python -m sitl_harness ARGS`` in a child process (its stderr goes to ``stderr_path``),
     run in ``cwd`` (default: ours)."""
 
-    def __init__(self, args: Sequence[str], *, stderr_path: Path, cwd: Path | None = None,
-                 timeout_s: float = 20.0) -> None:
+    def __init__(
+        self,
+        args: Sequence[str],
+        *,
+        stderr_path: Path,
+        cwd: Path | None = None,
+        timeout_s: float = 20.0,
+    ) -> None:
         self.stderr_path = stderr_path
         self.lines: list[str] = []
         self.vehicles: dict[int, Address] = {}
@@ -75,7 +81,8 @@ class SimulatorProcess:
                 if left_s <= 0:
                     raise SimulatorStartError(
                         f"the simulator did not start within {timeout_s:g} s (its errors are in "
-                        f"{self.stderr_path})")
+                        f"{self.stderr_path})"
+                    )
                 if not sel.select(timeout=left_s):
                     continue
                 chunk = os.read(fd, 65536)  # unbuffered: select() and reads stay in step
@@ -84,7 +91,8 @@ class SimulatorProcess:
                     raise SimulatorStartError(
                         f"the simulator did not start: it exited with status "
                         f"{self.proc.returncode}: {self._last_error_line()} (its errors are in "
-                        f"{self.stderr_path})")
+                        f"{self.stderr_path})"
+                    )
                 self._take_output(chunk)
 
     def _take_output(self, chunk: bytes) -> None:

@@ -59,8 +59,13 @@ class SigningCounters:
 class TimestampStore:
     """Monotonic signing timestamp, persisted to ``path`` (or kept in memory when None)."""
 
-    def __init__(self, path: Path | None, *, wall_clock_s: Callable[[], float] = time.time,
-                 reserve_10us: int = 1_000_000) -> None:
+    def __init__(
+        self,
+        path: Path | None,
+        *,
+        wall_clock_s: Callable[[], float] = time.time,
+        reserve_10us: int = 1_000_000,
+    ) -> None:
         self._path = path
         self._wall = wall_clock_s
         self._reserve = reserve_10us
@@ -75,8 +80,11 @@ class TimestampStore:
         except FileNotFoundError:
             return 0
         except (OSError, ValueError) as exc:
-            _log.warning("signing timestamp file %s unreadable (%s); starting from the clock",
-                         self._path, exc)
+            _log.warning(
+                "signing timestamp file %s unreadable (%s); starting from the clock",
+                self._path,
+                exc,
+            )
             return 0
 
     def _persist(self, mark: int) -> None:

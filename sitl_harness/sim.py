@@ -49,8 +49,15 @@ from sitl_harness.plant import FLAVOUR_PLANT, plant_params
 from sitl_harness.signing import TimestampStore
 from sitl_harness.transport import Address, MavlinkCodec, UdpEndpoint
 
-__all__ = ["RadioOutage", "SimSettings", "SimVehicle", "Simulation", "VehicleAddress",
-           "VehicleFailure", "serve"]
+__all__ = [
+    "RadioOutage",
+    "SimSettings",
+    "SimVehicle",
+    "Simulation",
+    "VehicleAddress",
+    "VehicleFailure",
+    "serve",
+]
 
 _log = logging.getLogger(__name__)
 
@@ -69,8 +76,9 @@ class VehicleFailure:
         if self.index < 0:
             raise ValueError(f"index={self.index} must be >= 0 (vehicles are numbered from 0)")
         if not (math.isfinite(self.t_s) and self.t_s >= 0):
-            raise ValueError(f"t_s={self.t_s} must be a finite number >= 0 (seconds since the "
-                             "simulator started)")
+            raise ValueError(
+                f"t_s={self.t_s} must be a finite number >= 0 (seconds since the simulator started)"
+            )
 
 
 @dataclass(frozen=True, slots=True)
@@ -85,10 +93,15 @@ class RadioOutage:
     def __post_init__(self) -> None:
         if self.index < 0:
             raise ValueError(f"index={self.index} must be >= 0 (vehicles are numbered from 0)")
-        if not (math.isfinite(self.start_s) and 0 <= self.start_s < self.end_s
-                and math.isfinite(self.end_s)):
-            raise ValueError(f"start_s={self.start_s}, end_s={self.end_s} must be finite with "
-                             "0 <= start_s < end_s (seconds since the simulator started)")
+        if not (
+            math.isfinite(self.start_s)
+            and 0 <= self.start_s < self.end_s
+            and math.isfinite(self.end_s)
+        ):
+            raise ValueError(
+                f"start_s={self.start_s}, end_s={self.end_s} must be finite with "
+                "0 <= start_s < end_s (seconds since the simulator started)"
+            )
 
 
 @dataclass(frozen=True, slots=True)
@@ -133,13 +146,16 @@ class SimSettings:
             raise ValueError(f"vehicles={self.vehicles} must be within 1..250")
         if self.sysid_base < 1 or self.sysid_base + self.vehicles - 1 > 255:
             raise ValueError(
-                f"sysid_base={self.sysid_base} with {self.vehicles} vehicles leaves 1..255")
+                f"sysid_base={self.sysid_base} with {self.vehicles} vehicles leaves 1..255"
+            )
         if not 1.0 <= self.physics_hz <= 1000.0:
             raise ValueError(f"physics_hz={self.physics_hz} must be within 1..1000")
         for a, b in itertools.pairwise(self.wind_steps):
             if b.t_s <= a.t_s:
-                raise ValueError(f"wind_steps: t_s={b.t_s} follows t_s={a.t_s}; give the steps "
-                                 "in increasing time order")
+                raise ValueError(
+                    f"wind_steps: t_s={b.t_s} follows t_s={a.t_s}; give the steps "
+                    "in increasing time order"
+                )
         for name, events in (("failures", self.failures), ("radio_outages", self.radio_outages)):
             for e in events:
                 if e.index >= self.vehicles:
@@ -155,55 +171,81 @@ class SimSettings:
     def autopilot_settings(self, index: int) -> AutopilotSettings:
         """Autopilot settings of vehicle ``index``."""
         defaults = FLAVOUR_DEFAULTS[self.flavour]
-        capacity = (self.mission_capacity_items if self.mission_capacity_items is not None
-                    else int(defaults["mission_capacity_items"]))
+        capacity = (
+            self.mission_capacity_items
+            if self.mission_capacity_items is not None
+            else int(defaults["mission_capacity_items"])
+        )
         settle_s = self.ekf_settle_s if self.ekf_settle_s is not None else defaults["ekf_settle_s"]
-        ready_s = (self.mission_ready_s if self.mission_ready_s is not None
-                   else defaults["mission_ready_s"])
+        ready_s = (
+            self.mission_ready_s
+            if self.mission_ready_s is not None
+            else defaults["mission_ready_s"]
+        )
         return AutopilotSettings(
-            flavour=self.flavour, sysid=self.sysid_base + index, compid=1,
-            gcs_loss_action=self.gcs_loss_action, gcs_loss_timeout_s=self.gcs_loss_timeout_s,
-            drift_events=self.drift_events, stream_overrides_s=self.stream_overrides_s,
-            mission_capacity_items=capacity, mission_ready_s=ready_s, ekf_settle_s=settle_s,
+            flavour=self.flavour,
+            sysid=self.sysid_base + index,
+            compid=1,
+            gcs_loss_action=self.gcs_loss_action,
+            gcs_loss_timeout_s=self.gcs_loss_timeout_s,
+            drift_events=self.drift_events,
+            stream_overrides_s=self.stream_overrides_s,
+            mission_capacity_items=capacity,
+            mission_ready_s=ready_s,
+            ekf_settle_s=settle_s,
             land_detect=self.land_detect,
-            endurance_s=self.endurance_s, battery_swap_s=self.battery_swap_s,
-            charge_s=self.charge_s)
+            endurance_s=self.endurance_s,
+            battery_swap_s=self.battery_swap_s,
+            charge_s=self.charge_s,
+        )
 
 
 class SimVehicle:
     """One vehicle: autopilot + kinematics + codec + fault injectors, on the shared clock."""
 
-    def __init__(self, settings: SimSettings, index: int, *,
-                 wall_clock_s: Callable[[], float] = time.time) -> None:
+    def __init__(
+        self, settings: SimSettings, index: int, *, wall_clock_s: Callable[[], float] = time.time
+    ) -> None:
         self.index = index
         self.sysid = settings.sysid_base + index
         self.now_s = 0.0
         self.errors = 0  # unexpected exceptions caught (should stay 0)
         self.failed = False  # a scripted failure: silent and deaf from then on
         self.radio_out = False  # a scripted radio outage: silent and deaf while it lasts
-        base = LocalTangentPlane(settings.home_lat_deg, settings.home_lon_deg,
-                                 settings.home_alt_m)
+        base = LocalTangentPlane(settings.home_lat_deg, settings.home_lon_deg, settings.home_alt_m)
         lat, lon = base.to_lat_lon(0.0, settings.home_spacing_m * index)
         self.plane = LocalTangentPlane(lat, lon, settings.home_alt_m)
         seed = settings.seed
         # String seeds are hashed deterministically by random.Random (no PYTHONHASHSEED issue).
-        self.kin = Kinematics(settings.limits, settings.wind,
-                              random.Random(f"{seed}:wind:{self.sysid}"),
-                              response=plant_params(settings.plant_name))
+        self.kin = Kinematics(
+            settings.limits,
+            settings.wind,
+            random.Random(f"{seed}:wind:{self.sysid}"),
+            response=plant_params(settings.plant_name),
+        )
         ts_store: TimestampStore | None = None
         if settings.signing_key is not None:
-            path = (settings.signing_state_dir / f"signing-ts-{self.sysid}.txt"
-                    if settings.signing_state_dir is not None else None)
+            path = (
+                settings.signing_state_dir / f"signing-ts-{self.sysid}.txt"
+                if settings.signing_state_dir is not None
+                else None
+            )
             ts_store = TimestampStore(path, wall_clock_s=wall_clock_s)
-        self.codec = MavlinkCodec(self.sysid, 1, signing_key=settings.signing_key,
-                                  timestamps=ts_store)
-        self.fault_in = FaultInjector(settings.faults_in,
-                                      random.Random(f"{seed}:in:{self.sysid}"))
-        self.fault_out = FaultInjector(settings.faults_out,
-                                       random.Random(f"{seed}:out:{self.sysid}"))
-        self.autopilot = Autopilot(settings.autopilot_settings(index), self.kin, self.plane,
-                                   self._send, boot_unix_s=wall_clock_s(),
-                                   seed=seed * 1000 + self.sysid)
+        self.codec = MavlinkCodec(
+            self.sysid, 1, signing_key=settings.signing_key, timestamps=ts_store
+        )
+        self.fault_in = FaultInjector(settings.faults_in, random.Random(f"{seed}:in:{self.sysid}"))
+        self.fault_out = FaultInjector(
+            settings.faults_out, random.Random(f"{seed}:out:{self.sysid}")
+        )
+        self.autopilot = Autopilot(
+            settings.autopilot_settings(index),
+            self.kin,
+            self.plane,
+            self._send,
+            boot_unix_s=wall_clock_s(),
+            seed=seed * 1000 + self.sysid,
+        )
 
     def _send(self, msg: Any) -> None:
         if self.radio_out:
@@ -220,8 +262,9 @@ class SimVehicle:
         """Die at sim time now_s (scripted failure): no more steps, messages or input."""
         if not self.failed:
             self.failed = True
-            _log.info("sysid %d: failed at %.3f s (scripted), silent from now on", self.sysid,
-                      now_s)
+            _log.info(
+                "sysid %d: failed at %.3f s (scripted), silent from now on", self.sysid, now_s
+            )
 
     def step(self, dt_s: float) -> None:
         """Process due input and advance the autopilot by one physics step."""
@@ -242,8 +285,12 @@ class SimVehicle:
                 self.autopilot.handle(msg, self.now_s)
                 if self.autopilot.crashed is not None:  # as the real process would abort
                     self.failed = True
-                    _log.error("sysid %d: crashed at %.3f s: %s; silent from now on",
-                               self.sysid, self.now_s, self.autopilot.crashed)
+                    _log.error(
+                        "sysid %d: crashed at %.3f s: %s; silent from now on",
+                        self.sysid,
+                        self.now_s,
+                        self.autopilot.crashed,
+                    )
                     return
 
     def deliver(self, data: bytes) -> None:
@@ -262,19 +309,24 @@ class SimVehicle:
 class Simulation:
     """All vehicles on one sim clock (no I/O)."""
 
-    def __init__(self, settings: SimSettings, *,
-                 wall_clock_s: Callable[[], float] = time.time) -> None:
+    def __init__(
+        self, settings: SimSettings, *, wall_clock_s: Callable[[], float] = time.time
+    ) -> None:
         self.settings = settings
         self.dt_s = 1.0 / settings.physics_hz
         self.steps = 0
-        self.vehicles = [SimVehicle(settings, i, wall_clock_s=wall_clock_s)
-                         for i in range(settings.vehicles)]
+        self.vehicles = [
+            SimVehicle(settings, i, wall_clock_s=wall_clock_s) for i in range(settings.vehicles)
+        ]
         self._wind_steps = deque(settings.wind_steps)
         self._failures = deque(sorted(settings.failures, key=lambda f: f.t_s))
         # (sim time, vehicle index, radio out from then on?), in time order.
-        self._radio = deque(sorted(
-            [(o.start_s, o.index, True) for o in settings.radio_outages]
-            + [(o.end_s, o.index, False) for o in settings.radio_outages]))
+        self._radio = deque(
+            sorted(
+                [(o.start_s, o.index, True) for o in settings.radio_outages]
+                + [(o.end_s, o.index, False) for o in settings.radio_outages]
+            )
+        )
 
     @property
     def now_s(self) -> float:
@@ -298,15 +350,23 @@ class Simulation:
             w = self._wind_steps.popleft()
             for v in self.vehicles:
                 v.kin.set_mean_wind(w.w0_n_m_s, w.w0_e_m_s)
-            _log.info("mean wind %.1f m/s north, %.1f m/s east from %.3f s (scripted)",
-                      w.w0_n_m_s, w.w0_e_m_s, now_s)
+            _log.info(
+                "mean wind %.1f m/s north, %.1f m/s east from %.3f s (scripted)",
+                w.w0_n_m_s,
+                w.w0_e_m_s,
+                now_s,
+            )
         while self._failures and self._failures[0].t_s <= due_s:
             self.vehicles[self._failures.popleft().index].fail(now_s)
         while self._radio and self._radio[0][0] <= due_s:
             _, index, out = self._radio.popleft()
             self.vehicles[index].radio_out = out
-            _log.info("sysid %d: radio %s at %.3f s (scripted)", self.vehicles[index].sysid,
-                      "out" if out else "back", now_s)
+            _log.info(
+                "sysid %d: radio %s at %.3f s (scripted)",
+                self.vehicles[index].sysid,
+                "out" if out else "back",
+                now_s,
+            )
 
     def run_for(self, seconds: float) -> None:
         """Advance sim time by ``seconds`` (rounded to whole steps)."""
@@ -351,10 +411,17 @@ class ServeStats:
         return self.sim_s / self.wall_s if self.wall_s > 0 else 0.0
 
 
-async def serve(sim: Simulation, *, listen_host: str = "127.0.0.1", listen_base: int = 0,
-                gcs: Address | None = None, speedup: float = 1.0,
-                stop: asyncio.Event, on_ready: Callable[[list[VehicleAddress]], None] | None
-                = None, max_steps_per_wakeup: int = 25) -> ServeStats:
+async def serve(
+    sim: Simulation,
+    *,
+    listen_host: str = "127.0.0.1",
+    listen_base: int = 0,
+    gcs: Address | None = None,
+    speedup: float = 1.0,
+    stop: asyncio.Event,
+    on_ready: Callable[[list[VehicleAddress]], None] | None = None,
+    max_steps_per_wakeup: int = 25,
+) -> ServeStats:
     """Run the simulation over UDP until ``stop`` is set. ``listen_base`` 0: free ports."""
     if not speedup > 0:
         raise ValueError(f"speedup={speedup} must be > 0")
@@ -369,6 +436,7 @@ async def serve(sim: Simulation, *, listen_host: str = "127.0.0.1", listen_base:
         def on_datagram(data: bytes, addr: Address) -> None:
             sim.deliver(i, data)
             flush(i)
+
         return on_datagram
 
     stats = ServeStats()
@@ -379,8 +447,12 @@ async def serve(sim: Simulation, *, listen_host: str = "127.0.0.1", listen_base:
             endpoints.append(ep)
             await ep.open()
         if on_ready is not None:
-            on_ready([VehicleAddress(i, v.sysid, endpoints[i].listen, gcs)
-                      for i, v in enumerate(sim.vehicles)])
+            on_ready(
+                [
+                    VehicleAddress(i, v.sysid, endpoints[i].listen, gcs)
+                    for i, v in enumerate(sim.vehicles)
+                ]
+            )
         loop = asyncio.get_running_loop()
         t0 = loop.time()
         sim0 = sim.now_s

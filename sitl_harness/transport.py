@@ -84,8 +84,15 @@ class SeqTracker:
 class MavlinkCodec:
     """Pack and parse MAVLink 2 for one vehicle (sysid, compid)."""
 
-    def __init__(self, sysid: int, compid: int = 1, *, signing_key: bytes | None = None,
-                 timestamps: TimestampStore | None = None, link_id: int = 0) -> None:
+    def __init__(
+        self,
+        sysid: int,
+        compid: int = 1,
+        *,
+        signing_key: bytes | None = None,
+        timestamps: TimestampStore | None = None,
+        link_id: int = 0,
+    ) -> None:
         self._sink = _Sink()
         self._out = mavlink2.MAVLink(self._sink, srcSystem=sysid, srcComponent=compid)
         self._in = mavlink2.MAVLink(None)
@@ -100,8 +107,14 @@ class MavlinkCodec:
             self._out.signing.sign_outgoing = True
         self.rx = SeqTracker()
         self.counters: dict[str, int] = {
-            "datagrams": 0, "frames_ok": 0, "bad_data": 0, "unknown_msgid": 0,
-            "truncated": 0, "rejected_signing": 0, "mavlink1": 0, "parser_errors": 0,
+            "datagrams": 0,
+            "frames_ok": 0,
+            "bad_data": 0,
+            "unknown_msgid": 0,
+            "truncated": 0,
+            "rejected_signing": 0,
+            "mavlink1": 0,
+            "parser_errors": 0,
             "sent": 0,
         }
 
@@ -188,8 +201,9 @@ class UdpEndpoint:
 
     MAX_PEERS = 8
 
-    def __init__(self, listen: Address, gcs: Address | None,
-                 on_datagram: Callable[[bytes, Address], None]) -> None:
+    def __init__(
+        self, listen: Address, gcs: Address | None, on_datagram: Callable[[bytes, Address], None]
+    ) -> None:
         self.listen = listen
         self.gcs = gcs
         self._on_datagram = on_datagram
@@ -201,7 +215,8 @@ class UdpEndpoint:
         """Bind the socket; returns the bound address (port 0 picks a free one)."""
         loop = asyncio.get_running_loop()
         transport, protocol = await loop.create_datagram_endpoint(
-            lambda: _Protocol(self._received), local_addr=self.listen)
+            lambda: _Protocol(self._received), local_addr=self.listen
+        )
         self._transport = transport
         self._protocol = protocol
         sock = transport.get_extra_info("sockname")

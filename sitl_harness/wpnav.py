@@ -35,8 +35,9 @@ WPNAV_JERK_M_S3 = 1.0
 CORNER_DV_M_S = 1.0
 
 
-def braking_distance_m(v_m_s: float, v_end_m_s: float, accel_m_s2: float,
-                       jerk_m_s3: float) -> float:
+def braking_distance_m(
+    v_m_s: float, v_end_m_s: float, accel_m_s2: float, jerk_m_s3: float
+) -> float:
     """Distance (m) to slow from v_m_s to v_end_m_s with a jerk-limited, symmetric deceleration
     of at most accel_m_s2 (0 if v_m_s <= v_end_m_s)."""
     dv = v_m_s - v_end_m_s
@@ -73,11 +74,25 @@ def corner_speed_m_s(origin: Vec2, corner: Vec2, after: Vec2 | None, speed_m_s: 
 class LegFollower:
     """The moving target of one vehicle's AUTO legs (see the module docstring)."""
 
-    __slots__ = ("_dir", "_length_m", "_origin", "_progress_m", "_v_end_m_s", "accel_m_s2",
-                 "gain_1_s", "jerk_m_s3", "target_accel_m_s2", "target_speed_m_s")
+    __slots__ = (
+        "_dir",
+        "_length_m",
+        "_origin",
+        "_progress_m",
+        "_v_end_m_s",
+        "accel_m_s2",
+        "gain_1_s",
+        "jerk_m_s3",
+        "target_accel_m_s2",
+        "target_speed_m_s",
+    )
 
-    def __init__(self, gain_1_s: float, accel_m_s2: float = WPNAV_ACCEL_M_S2,
-                 jerk_m_s3: float = WPNAV_JERK_M_S3) -> None:
+    def __init__(
+        self,
+        gain_1_s: float,
+        accel_m_s2: float = WPNAV_ACCEL_M_S2,
+        jerk_m_s3: float = WPNAV_JERK_M_S3,
+    ) -> None:
         self.accel_m_s2 = accel_m_s2
         self.jerk_m_s3 = jerk_m_s3
         self.gain_1_s = gain_1_s
@@ -114,8 +129,10 @@ class LegFollower:
 
     def target(self) -> Vec2:
         """The target point (m)."""
-        return (self._origin[0] + self._dir[0] * self._progress_m,
-                self._origin[1] + self._dir[1] * self._progress_m)
+        return (
+            self._origin[0] + self._dir[0] * self._progress_m,
+            self._origin[1] + self._dir[1] * self._progress_m,
+        )
 
     def _speed_cap_m_s(self, speed_m_s: float) -> float:
         """The highest speed (m/s) from which the leg's end can still be met at its corner
@@ -162,5 +179,7 @@ class LegFollower:
         self._progress_m = min(self._progress_m + v * scaler * dt_s, self._length_m)
         tn, te = self.target()
         g = self.gain_1_s
-        return (self._dir[0] * v * scaler + g * (tn - pos[0]),
-                self._dir[1] * v * scaler + g * (te - pos[1]))
+        return (
+            self._dir[0] * v * scaler + g * (tn - pos[0]),
+            self._dir[1] * v * scaler + g * (te - pos[1]),
+        )

@@ -33,8 +33,9 @@ def _f(v: float | None) -> float:
 def _item(seq: int, row: list[Any]) -> MissionItem:
     frame, command, p1, p2, p3, p4, x, y, z = row[:9]
     autocontinue = row[9] if len(row) > 9 else 1
-    return MissionItem(seq, frame, command, 0, autocontinue, _f(p1), _f(p2), _f(p3), _f(p4),
-                       x, y, float(z))
+    return MissionItem(
+        seq, frame, command, 0, autocontinue, _f(p1), _f(p2), _f(p3), _f(p4), x, y, float(z)
+    )
 
 
 UPLOADED = [_item(i, r["uploaded"]) for i, r in enumerate(ROWS)]
@@ -42,16 +43,39 @@ READ_BACK = [_item(i, r["read_back"]) for i, r in enumerate(ROWS)]
 
 
 def _fields(it: Any) -> tuple[Any, ...]:
-    return (it.frame, it.command, it.autocontinue, it.param1, it.param2, it.param3, it.param4,
-            it.x, it.y, it.z)
+    return (
+        it.frame,
+        it.command,
+        it.autocontinue,
+        it.param1,
+        it.param2,
+        it.param3,
+        it.param4,
+        it.x,
+        it.y,
+        it.z,
+    )
 
 
 @pytest.mark.parametrize("seq", range(1, len(ROWS)))  # seq 0 is home: the vehicle's own
 def test_both_models_give_what_arducopter_read_back(seq: int) -> None:
     up, real = UPLOADED[seq], READ_BACK[seq]
     assert _fields(stored_item(up)) == _fields(real)
-    sim = StoredItem(seq, up.frame, up.command, 0, up.autocontinue, up.param1, up.param2,
-                     up.param3, up.param4, up.x, up.y, up.z, 0)
+    sim = StoredItem(
+        seq,
+        up.frame,
+        up.command,
+        0,
+        up.autocontinue,
+        up.param1,
+        up.param2,
+        up.param3,
+        up.param4,
+        up.x,
+        up.y,
+        up.z,
+        0,
+    )
     assert _fields(ap_storage.stored(sim)) == _fields(real)
 
 
@@ -76,7 +100,7 @@ def _positioned() -> list[int]:
 )
 def test_every_real_difference_still_fails(name: str, change: Any) -> None:
     for seq in _positioned():
-        wrong = [*READ_BACK[:seq], change(READ_BACK[seq]), *READ_BACK[seq + 1:]]
+        wrong = [*READ_BACK[:seq], change(READ_BACK[seq]), *READ_BACK[seq + 1 :]]
         problems = compare_items(UPLOADED, wrong, flavour="ardupilot")
         assert problems and problems[0].startswith(f"item {seq}:"), (name, seq)
 
@@ -84,8 +108,11 @@ def test_every_real_difference_still_fails(name: str, change: Any) -> None:
 def test_a_changed_hold_time_or_delay_fails() -> None:
     holds = [i for i in range(1, len(ROWS)) if READ_BACK[i].command in (16, 22, 21, 93)]
     for seq in holds:
-        wrong = [*READ_BACK[:seq], replace(READ_BACK[seq], param1=READ_BACK[seq].param1 + 1),
-                 *READ_BACK[seq + 1:]]
+        wrong = [
+            *READ_BACK[:seq],
+            replace(READ_BACK[seq], param1=READ_BACK[seq].param1 + 1),
+            *READ_BACK[seq + 1 :],
+        ]
         assert compare_items(UPLOADED, wrong, flavour="ardupilot"), seq
 
 
@@ -98,5 +125,6 @@ def test_order_and_count_matter() -> None:
 def test_unmeasured_commands_are_compared_as_sent() -> None:
     loiter = MissionItem(1, 3, 19, 0, 1, 2.5, 0.0, 3.0, 0.0, 275_000_000, -803_000_000, 7.0)
     assert stored_item(loiter) == loiter
-    assert compare_items([READ_BACK[0], loiter], [READ_BACK[0], replace(loiter, param3=0.0)],
-                         flavour="ardupilot")
+    assert compare_items(
+        [READ_BACK[0], loiter], [READ_BACK[0], replace(loiter, param3=0.0)], flavour="ardupilot"
+    )

@@ -67,8 +67,9 @@ def test_sampling_summary_says_the_rounds_the_verdict_and_the_fleet_needed(
     assert main([*argv, "--revisit-s", "3600", "--out", str(tmp_path)]) == 0
     lines = capsys.readouterr().out.splitlines()
     doc = json.loads((tmp_path / "plan.json").read_text())
-    assert doc["params"] | {"endurance_s": 2400.0, "reserve_pct": 25.0, "swap_s": 300.0} == (
-        doc["params"]
+    assert (
+        doc["params"] | {"endurance_s": 2400.0, "reserve_pct": 25.0, "swap_s": 300.0}
+        == (doc["params"])
     )
     for line, aup, timing in zip(lines, doc["aups"], doc["sampling"]["aups"], strict=False):
         assert line.startswith(f"{aup['name']}: {timing['ponds']} pond(s), ")
@@ -152,8 +153,9 @@ def test_southern_and_western_coordinates_are_values(tmp_path: Path) -> None:
 
 
 def test_plan_document_says_which_method_and_why(tmp_path: Path) -> None:
-    proc = run("plan", str(MISSIONS / "al_auburn_l_shaped_pond.geojson"), "--out", str(tmp_path),
-               "--json")
+    proc = run(
+        "plan", str(MISSIONS / "al_auburn_l_shaped_pond.geojson"), "--out", str(tmp_path), "--json"
+    )
     assert proc.returncode == 0 and proc.stderr == ""
     area = json.loads(proc.stdout)["areas"][0]
     assert area["method"] == "cells" and "sweeping the hull would take" in area["method_reason"]
@@ -398,8 +400,9 @@ def test_the_line_guard_refuses_before_the_heavy_work_with_the_swath_that_fits(
     assert time.monotonic() - t0 < 2.0  # planning it would take seconds
     err = capsys.readouterr().err
     assert "the farm would need about 10,268 lines (11,285 line-equivalents" in err
-    assert err.endswith("fix: give --swath-m of at least 0.57, or plan the ponds in several "
-                        "files\n")
+    assert err.endswith(
+        "fix: give --swath-m of at least 0.57, or plan the ponds in several files\n"
+    )
 
 
 def test_mission_limits_warn_and_strict_refuses_writing_nothing(
@@ -427,11 +430,40 @@ def test_mission_limits_warn_and_strict_refuses_writing_nothing(
     assert err.endswith(" (and 1 more problem)\n") and not out.exists()
     # px4 holds 2,000; a limit given is the limit; a battery for it all (with the reserve: 130
     # min x 0.75 > 91.7 min) silences the other
-    assert main(["plan", farm, "--swath-m", "2", "--endurance-min", "130", "--strict", "--out",
-                 str(out)]) == 0
+    assert (
+        main(
+            [
+                "plan",
+                farm,
+                "--swath-m",
+                "2",
+                "--endurance-min",
+                "130",
+                "--strict",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     assert capsys.readouterr().err == ""
-    assert main(["plan", farm, "--swath-m", "2", "--endurance-min", "130", "--max-items", "900",
-                 "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "plan",
+                farm,
+                "--swath-m",
+                "2",
+                "--endurance-min",
+                "130",
+                "--max-items",
+                "900",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     assert "more than --max-items 900 (given)" in capsys.readouterr().err
 
 
@@ -441,7 +473,10 @@ def test_a_kml_farm_plans_and_a_shapefile_says_how_to_convert(
     assert main(["plan", str(MISSIONS / "fl_fort_pierce_ponds.kml"), "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert sorted(a["pond"] for a in doc["areas"]) == [
-        "North pond", "South pond", "Twin ponds part 0", "Twin ponds part 1"
+        "North pond",
+        "South pond",
+        "Twin ponds part 0",
+        "Twin ponds part 1",
     ]
     shp = tmp_path / "farm.shp"
     shp.write_bytes(b"\x00\x00\x27\x0a" + bytes(96))
@@ -480,8 +515,14 @@ class _Keyboard:
     ids=["no", "eof", "yes", "--yes", "not a terminal"],
 )
 def test_fly_asks_before_arming_only_at_a_terminal(
-    answer: str | None, tty: bool, extra: list[str], asked: int, flown: bool,
-    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch,
+    answer: str | None,
+    tty: bool,
+    extra: list[str],
+    asked: int,
+    flown: bool,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     import socket
 
@@ -493,8 +534,15 @@ def test_fly_asks_before_arming_only_at_a_terminal(
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    argv = ["fly", str(tmp_path / "plan.json"), "--connect", f"udpin:127.0.0.1:{port}",
-            "--timeout-s", "0.2", *extra]
+    argv = [
+        "fly",
+        str(tmp_path / "plan.json"),
+        "--connect",
+        f"udpin:127.0.0.1:{port}",
+        "--timeout-s",
+        "0.2",
+        *extra,
+    ]
     assert main(argv) == 1  # no vehicle there: flying fails fast; declining is 1 too
     err = capsys.readouterr().err
     assert keyboard.asked == asked
@@ -506,13 +554,26 @@ def test_fly_asks_before_arming_only_at_a_terminal(
     assert ("haucs: not flown: nothing was armed" in err) is not flown
 
 
-def test_fly_refuses_a_tilt_limit_that_cannot_be(tmp_path: Path,
-                                                 capsys: pytest.CaptureFixture[str]) -> None:
+def test_fly_refuses_a_tilt_limit_that_cannot_be(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     farm = str(MISSIONS / "fl_fort_pierce_single_pond.geojson")
     assert main(["plan", farm, "--out", str(tmp_path)]) == 0
     capsys.readouterr()
-    assert main(["fly", str(tmp_path / "plan.json"), "--connect", "udpin:127.0.0.1:14550",
-                 "--tilt-limit-deg", "95", "--yes"]) == 2
+    assert (
+        main(
+            [
+                "fly",
+                str(tmp_path / "plan.json"),
+                "--connect",
+                "udpin:127.0.0.1:14550",
+                "--tilt-limit-deg",
+                "95",
+                "--yes",
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert "--tilt-limit-deg 95 must be within 5..90" in err
     assert len(err.strip().splitlines()) == 1 and "Traceback" not in err

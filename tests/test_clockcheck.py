@@ -10,13 +10,16 @@ import pytest
 from gcs.link.clockcheck import ClockCheck, clock_ratio, speedup_problem
 
 
-def _samples(ratio: float, n: int = 50, rate_hz: float = 25.0, jitter_s: float = 0.0,
-             seed: int = 1) -> list[tuple[float, float]]:
+def _samples(
+    ratio: float, n: int = 50, rate_hz: float = 25.0, jitter_s: float = 0.0, seed: int = 1
+) -> list[tuple[float, float]]:
     """(vehicle_s, link_s): positions every 1/rate_hz vehicle s, received at vehicle/ratio
     plus a late-only delay."""
     rng = random.Random(seed)
-    return [(1000.0 + i / rate_hz, 50.0 + (i / rate_hz) / ratio + 0.002
-             + rng.uniform(0, jitter_s)) for i in range(n)]
+    return [
+        (1000.0 + i / rate_hz, 50.0 + (i / rate_hz) / ratio + 0.002 + rng.uniform(0, jitter_s))
+        for i in range(n)
+    ]
 
 
 @pytest.mark.parametrize("ratio", [1.0, 16.0, 1 / 16, 5.0, 0.2])
@@ -47,11 +50,11 @@ def test_a_wrong_speedup_is_one_line_naming_the_ratio_and_the_fix() -> None:
     assert fast == (
         "--speedup 1: the vehicle's clock (time_boot_ms) runs 15.9 times as fast as ours, i.e. "
         "at 15.9x real time; --speedup must be the simulator's speed-up; fix: run with "
-        "--speedup 16 (the simulator's speed-up)")
+        "--speedup 16 (the simulator's speed-up)"
+    )
     slow = speedup_problem(1 / 16, 16.0)
     assert slow is not None and "runs 0.0625 times as fast" in slow
-    assert slow.endswith("fix: run without --speedup (a real vehicle, or a simulator at real "
-                         "time)")
+    assert slow.endswith("fix: run without --speedup (a real vehicle, or a simulator at real time)")
     assert "fix:" in (speedup_problem(math.inf, 1.0) or "")
 
 
@@ -63,7 +66,7 @@ def test_clock_check_waits_for_its_window_in_wall_time_then_settles_once() -> No
     assert first == 13  # 0.52 s of wall time: the first sample past the window
     assert "runs 0.0625 times as fast" in str(results[first])
     assert check.settled and check.ratio == pytest.approx(1 / 16)
-    assert all(r is None for r in results[first + 1:])
+    assert all(r is None for r in results[first + 1 :])
     ok = ClockCheck()
     assert all(ok.add(i / 25, i / 25, 1.0) is None for i in range(30)) and ok.settled
     assert ok.wait_s(16.0) == pytest.approx(10.5 * 16)

@@ -54,8 +54,13 @@ SLOW = settings(max_examples=15, deadline=None, derandomize=True)
 # --- helpers: pattern, gusts, plant -------------------------------------------------------------
 
 
-def bfp(lines: int = 4, length_m: float = 50.0, swath_m: float = 10.0, heading_deg: float = 90.0,
-        per_leg: int = 4) -> ReferencePath:
+def bfp(
+    lines: int = 4,
+    length_m: float = 50.0,
+    swath_m: float = 10.0,
+    heading_deg: float = 90.0,
+    per_leg: int = 4,
+) -> ReferencePath:
     """A back-and-forth pattern (NED): lines along ``heading_deg``, stacked to its right."""
     h = math.radians(heading_deg)
     t = (math.cos(h), math.sin(h))
@@ -79,8 +84,10 @@ class BandGust:
 
     def __init__(self, rng: random.Random, bound_m_s: float = 2.0) -> None:
         self.parts = [
-            [(bound_m_s / 3, 2 * math.pi / rng.uniform(2.0, 8.0), rng.uniform(0, 2 * math.pi))
-             for _ in range(3)]
+            [
+                (bound_m_s / 3, 2 * math.pi / rng.uniform(2.0, 8.0), rng.uniform(0, 2 * math.pi))
+                for _ in range(3)
+            ]
             for _ in range(2)
         ]
 
@@ -92,8 +99,14 @@ class BandGust:
 class ClippedGaussMarkov:
     """The simulator's gust process (exact discretisation), clipped to a bound, per axis."""
 
-    def __init__(self, rng: random.Random, sigma_m_s: float, tau_s: float, bound_m_s: float,
-                 dt_s: float = DT_S) -> None:
+    def __init__(
+        self,
+        rng: random.Random,
+        sigma_m_s: float,
+        tau_s: float,
+        bound_m_s: float,
+        dt_s: float = DT_S,
+    ) -> None:
         self.rng, self.sigma, self.bound = rng, sigma_m_s, bound_m_s
         self.a = math.exp(-dt_s / tau_s)
         self.v = [rng.gauss(0, sigma_m_s), rng.gauss(0, sigma_m_s)]
@@ -123,8 +136,9 @@ class Run:
     def on_lines(self, t_min_s: float) -> list[float]:
         """Cross-track errors on the flight lines (every other main-to-main leg), t >= t_min."""
         line_legs = self.line_legs()
-        return [s.d.cross_track_m for s in self.samples
-                if s.t_s >= t_min_s and s.d.leg in line_legs]
+        return [
+            s.d.cross_track_m for s in self.samples if s.t_s >= t_min_s and s.d.leg in line_legs
+        ]
 
     def line_legs(self) -> set[int]:
         mains = [i for i, k in enumerate(self.path.kinds) if k == "main"]
@@ -134,11 +148,19 @@ class Run:
         return legs
 
 
-def simulate(ctrl: PathController, *, wind: Vec2 = (0.0, 0.0),
-             gust: Callable[[float], Vec2] | None = None, tau_s: float = TAU_S,
-             accel_m_s2: float = math.inf, t_end_s: float = 400.0,
-             start: Vec2 | None = None, state: ControlState | None = None,
-             pushes: dict[int, Vec2] | None = None, dt_s: float = DT_S) -> Run:
+def simulate(
+    ctrl: PathController,
+    *,
+    wind: Vec2 = (0.0, 0.0),
+    gust: Callable[[float], Vec2] | None = None,
+    tau_s: float = TAU_S,
+    accel_m_s2: float = math.inf,
+    t_end_s: float = 400.0,
+    start: Vec2 | None = None,
+    state: ControlState | None = None,
+    pushes: dict[int, Vec2] | None = None,
+    dt_s: float = DT_S,
+) -> Run:
     """Closed loop: controller at 1/dt_s Hz on the kinematic plant, until done or t_end_s."""
     run = Run(ctrl.path)
     p = list(start if start is not None else ctrl.path.points_n_e_m[0])
@@ -204,8 +226,9 @@ def main_indices(path: ReferencePath) -> list[int]:
         ({"max_dt_s": 0.0}, "max_dt_s"),
     ],
 )
-def test_bad_gains_are_refused_with_the_field_named(kwargs: dict[str, object],
-                                                    fragment: str) -> None:
+def test_bad_gains_are_refused_with_the_field_named(
+    kwargs: dict[str, object], fragment: str
+) -> None:
     with pytest.raises(InputError, match=fragment):
         SmcGains(**kwargs)  # type: ignore[arg-type]
 
@@ -235,8 +258,7 @@ def test_bad_reference_settings_are_refused(kwargs: dict[str, object], fragment:
         ([(0.0, 0.0), (1.0, 1.0)], ["main"], "kinds"),
     ],
 )
-def test_bad_paths_are_refused(points: list[Vec2], kinds: list[str] | None,
-                               fragment: str) -> None:
+def test_bad_paths_are_refused(points: list[Vec2], kinds: list[str] | None, fragment: str) -> None:
     with pytest.raises(InputError, match=fragment):
         ReferencePath.build(points, kinds)
 
@@ -258,8 +280,9 @@ vec = st.tuples(finite, finite)
 
 @FAST
 @given(st.lists(vec, min_size=1, max_size=4), st.floats(0.1, 50.0))
-def test_priority_saturation_bounds_the_sum_and_keeps_earlier_terms(terms: list[Vec2],
-                                                                    v_max: float) -> None:
+def test_priority_saturation_bounds_the_sum_and_keeps_earlier_terms(
+    terms: list[Vec2], v_max: float
+) -> None:
     (sn, se), lams = saturate_priority(terms, v_max)
     assert math.hypot(sn, se) <= v_max * (1 + 1e-9) + 1e-9
     assert all(0.0 <= lam <= 1.0 for lam in lams)
@@ -270,16 +293,23 @@ def test_priority_saturation_bounds_the_sum_and_keeps_earlier_terms(terms: list[
         assert math.isclose(sn, total[0], abs_tol=1e-6 * (1 + abs(total[0])))
     else:
         # The cut term is cut exactly to the limit: the running sum then has norm v_max.
-        part = [sum(lam * t[i] for lam, t in zip(lams[: first_cut + 1], terms, strict=False))
-                for i in (0, 1)]
+        part = [
+            sum(lam * t[i] for lam, t in zip(lams[: first_cut + 1], terms, strict=False))
+            for i in (0, 1)
+        ]
         assert math.hypot(*part) == pytest.approx(v_max, rel=1e-6, abs=1e-6)
 
 
 @FAST
-@given(st.floats(0, 2 * math.pi), st.tuples(st.floats(-15, 15), st.floats(-15, 15)),
-       st.floats(0.5, 12.0), st.floats(0.1, 10.0))
-def test_reference_pace_is_the_largest_feasible_one(heading: float, w: Vec2, budget: float,
-                                                    cruise: float) -> None:
+@given(
+    st.floats(0, 2 * math.pi),
+    st.tuples(st.floats(-15, 15), st.floats(-15, 15)),
+    st.floats(0.5, 12.0),
+    st.floats(0.1, 10.0),
+)
+def test_reference_pace_is_the_largest_feasible_one(
+    heading: float, w: Vec2, budget: float, cruise: float
+) -> None:
     t = (math.cos(heading), math.sin(heading))
     u = reference_speed_limit(t, w, budget, cruise)
     assert 0.0 <= u <= cruise
@@ -310,7 +340,8 @@ def test_feedback_law_shapes() -> None:
     # Inside the layer: slope K1 + K2/phi = 2.5 1/s; outside: K1 |X| + K2, capped by braking.
     assert feedback_law((0.2, -0.2), GAINS, "smc") == pytest.approx((-0.5, 0.5))
     assert feedback_law((5.0, 0.0), GAINS, "smc")[0] == pytest.approx(
-        -min(1.0 * 5 + 3.0, math.sqrt(2 * 4.0 * 5)))
+        -min(1.0 * 5 + 3.0, math.sqrt(2 * 4.0 * 5))
+    )
     assert feedback_law((0.2, 0.0), GAINS, "p")[0] == pytest.approx(-0.2)
     # The braking cap never undercuts K2 outside the layer (the bound on brake_m_s2).
     for x in (2.0, 2.5, 4.0, 10.0, 100.0):
@@ -323,10 +354,17 @@ ANY_VARIANT = st.sampled_from(("smc", "smc-fixed", "p"))
 
 
 @FAST
-@given(ANY_VARIANT, vec, st.tuples(st.floats(-1e3, 1e3), st.floats(-1e3, 1e3)),
-       st.floats(0, 1e4), st.floats(0, 20.0), st.floats(-10.0, 1e4))
-def test_command_never_exceeds_v_max(variant: Variant, pos: Vec2, w_hat: Vec2, arc: float,
-                                     speed: float, t_s: float) -> None:
+@given(
+    ANY_VARIANT,
+    vec,
+    st.tuples(st.floats(-1e3, 1e3), st.floats(-1e3, 1e3)),
+    st.floats(0, 1e4),
+    st.floats(0, 20.0),
+    st.floats(-10.0, 1e4),
+)
+def test_command_never_exceeds_v_max(
+    variant: Variant, pos: Vec2, w_hat: Vec2, arc: float, speed: float, t_s: float
+) -> None:
     path = bfp(lines=3)
     ctrl = PathController(path, variant=variant)
     # Any state, even an estimate outside the ball (as if w_max had been lowered).
@@ -340,8 +378,10 @@ def test_command_never_exceeds_v_max(variant: Variant, pos: Vec2, w_hat: Vec2, a
 
 
 @SLOW
-@given(st.lists(st.tuples(st.floats(-5e3, 5e3), st.floats(-5e3, 5e3)), min_size=5,
-                max_size=60), st.floats(0.001, 0.25))
+@given(
+    st.lists(st.tuples(st.floats(-5e3, 5e3), st.floats(-5e3, 5e3)), min_size=5, max_size=60),
+    st.floats(0.001, 0.25),
+)
 def test_wind_estimate_never_leaves_the_ball(positions: list[Vec2], dt: float) -> None:
     ctrl = PathController(bfp(lines=3), gains=SmcGains(w_max_m_s=6.0))
     state = ctrl.initial_state()
@@ -363,9 +403,9 @@ def test_wind_estimate_never_leaves_the_ball(positions: list[Vec2], dt: float) -
     speed=st.floats(0, 5.0),
     variant=st.sampled_from(("smc", "smc-fixed")),
 )
-def test_sliding_condition_outside_the_boundary_layer(heading: float, x_leg: Vec2, w_hat: Vec2,
-                                                      resid: Vec2, speed: float,
-                                                      variant: Variant) -> None:
+def test_sliding_condition_outside_the_boundary_layer(
+    heading: float, x_leg: Vec2, w_hat: Vec2, resid: Vec2, speed: float, variant: Variant
+) -> None:
     """With the true kinematics X_dot = v + w - pd_dot (no lag) and a residual disturbance
     d = w - W0hat (wind the estimate does not cover: gusts plus estimate error) with
     |d_i| < K2_i on each leg axis i, every axis with |X_i| >= phi has
@@ -467,7 +507,8 @@ def test_time_is_taken_from_the_caller_and_gaps_are_clamped() -> None:
     assert d.dt_clamped and d.dt_s == GAINS.max_dt_s
     assert late.ref_arc_m == pytest.approx(15.0 + 5.0 * GAINS.max_dt_s)
     assert math.hypot(late.w_hat_n_e_m_s[0] - 1.0, late.w_hat_n_e_m_s[1]) <= (
-        GAINS.adapt_per_s2 * GAINS.adapt_error_cap_m * math.sqrt(2) * GAINS.max_dt_s + 1e-12)
+        GAINS.adapt_per_s2 * GAINS.adapt_error_cap_m * math.sqrt(2) * GAINS.max_dt_s + 1e-12
+    )
 
 
 # --- reference behaviour ------------------------------------------------------------------------
@@ -540,15 +581,22 @@ def test_resume_starts_at_the_nearest_point_of_the_path() -> None:
     wind=st.tuples(st.floats(-5.5, 5.5), st.floats(-5.5, 5.5)),
     tau_s=st.sampled_from((0.0, TAU_S)),
 )
-def test_any_start_within_two_swaths_converges(arc_frac: float, offset_m: float, angle: float,
-                                               wind: Vec2, tau_s: float) -> None:
+def test_any_start_within_two_swaths_converges(
+    arc_frac: float, offset_m: float, angle: float, wind: Vec2, tau_s: float
+) -> None:
     path = bfp(lines=6)  # 350 m: at <= 5 m/s with a stop per corner, > 35 s from 60 % on
     ctrl = PathController(path)
     on_path, _ = path.point_at(arc_frac * path.length_m)
     start = (on_path[0] + offset_m * math.cos(angle), on_path[1] + offset_m * math.sin(angle))
     assert path.distance_m(start) <= 20.0 + 1e-9
-    run = simulate(ctrl, wind=wind, tau_s=tau_s, t_end_s=35.0, start=start,
-                   state=ctrl.initial_state(resume_from_n_e_m=start))
+    run = simulate(
+        ctrl,
+        wind=wind,
+        tau_s=tau_s,
+        t_end_s=35.0,
+        start=start,
+        state=ctrl.initial_state(resume_from_n_e_m=start),
+    )
     late = [s for s in run.samples if s.t_s >= 20.0]
     assert late, "finished before 20 s: the test no longer measures convergence"
     assert max(math.hypot(*s.d.error_n_e_m) for s in late) < 0.5
@@ -575,8 +623,7 @@ def test_tracking_in_8_m_s_wind(azimuth_deg: float, gusts: bool) -> None:
     path = bfp(lines=4)
     w0 = wind_towards(8.0, azimuth_deg)
     gust = BandGust(random.Random(int(azimuth_deg))) if gusts else None
-    run = simulate(PathController(path), wind=w0, gust=gust, accel_m_s2=ACCEL_M_S2,
-                   t_end_s=400.0)
+    run = simulate(PathController(path), wind=w0, gust=gust, accel_m_s2=ACCEL_M_S2, t_end_s=400.0)
     assert run.samples[-1].d.done
     xs = run.on_lines(30.0)
     assert len(xs) > 500
@@ -597,9 +644,13 @@ def test_tracking_with_the_simulators_gust_process(seed: int) -> None:
     part, so its mean after 30 s is compared with the mean wind that actually blew then."""
     path = bfp(lines=4)
     w0 = wind_towards(8.0, 45.0 + 60.0 * seed)
-    run = simulate(PathController(path), wind=w0,
-                   gust=ClippedGaussMarkov(random.Random(seed), 0.8, 2.0, 2.0),
-                   accel_m_s2=ACCEL_M_S2, t_end_s=400.0)
+    run = simulate(
+        PathController(path),
+        wind=w0,
+        gust=ClippedGaussMarkov(random.Random(seed), 0.8, 2.0, 2.0),
+        accel_m_s2=ACCEL_M_S2,
+        t_end_s=400.0,
+    )
     xs = run.on_lines(30.0)
     assert rms(xs) < 0.5 and max(abs(x) for x in xs) < 2.0
     late = [s for s in run.samples if s.t_s >= 30.0]
@@ -623,9 +674,14 @@ def test_15_m_drifts_at_main_waypoints_4_and_10_are_recovered(push_azimuth_deg: 
     mains = main_indices(path)
     at = (mains[3], mains[9])  # main way-points 4 and 10, counted from 1
     push = wind_towards(15.0, push_azimuth_deg)
-    run = simulate(PathController(path), wind=wind_towards(8.0, 200.0),
-                   gust=BandGust(random.Random(7)), accel_m_s2=ACCEL_M_S2, t_end_s=600.0,
-                   pushes={i: push for i in at})
+    run = simulate(
+        PathController(path),
+        wind=wind_towards(8.0, 200.0),
+        gust=BandGust(random.Random(7)),
+        accel_m_s2=ACCEL_M_S2,
+        t_end_s=600.0,
+        pushes={i: push for i in at},
+    )
     assert set(run.pushes) == set(at)
     for i in at:
         t_push = run.pushes[i]
@@ -652,8 +708,13 @@ def _compare(azimuth_deg: float) -> dict[str, tuple[float, int]]:
     path = bfp(lines=4)
     out: dict[str, tuple[float, int]] = {}
     for variant in ("smc", "smc-fixed", "p"):
-        run = simulate(PathController(path, variant=variant), wind=wind_towards(8.0, azimuth_deg),
-                       gust=BandGust(random.Random(11)), accel_m_s2=ACCEL_M_S2, t_end_s=110.0)
+        run = simulate(
+            PathController(path, variant=variant),
+            wind=wind_towards(8.0, azimuth_deg),
+            gust=BandGust(random.Random(11)),
+            accel_m_s2=ACCEL_M_S2,
+            t_end_s=110.0,
+        )
         assert run.state is not None
         out[variant] = (rms(run.on_lines(30.0)), sum(e.reached for e in run.state.events))
     return out

@@ -179,9 +179,7 @@ def test_corners_between_lines_are_covered() -> None:
     # A triangle: the tip pokes out beyond any line's centre; lines must still reach it.
     tri = Polygon([(0, 0), (100, 0), (50, 37)])
     cov = plan_area(tri, 10.0, 0.0)
-    assert coverage_ratio(tri, cov.candidates[0][0].lines, 10.0) == pytest.approx(
-        1.0, abs=1e-9
-    )
+    assert coverage_ratio(tri, cov.candidates[0][0].lines, 10.0) == pytest.approx(1.0, abs=1e-9)
 
 
 def test_route_options_fly_every_line_once_alternating() -> None:

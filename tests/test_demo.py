@@ -21,8 +21,20 @@ def test_demo_flies_the_whole_job_and_its_report_passes_its_checks(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / "demo"
-    code = main(["demo", "--farm", str(MISSIONS / "fl_fort_pierce_single_pond.geojson"),
-                 "--aups", "2", "--swath-m", "40", "--out", str(out), "--json"])
+    code = main(
+        [
+            "demo",
+            "--farm",
+            str(MISSIONS / "fl_fort_pierce_single_pond.geojson"),
+            "--aups",
+            "2",
+            "--swath-m",
+            "40",
+            "--out",
+            str(out),
+            "--json",
+        ]
+    )
     captured = capsys.readouterr()
     assert code == 0, captured.err
     summary = json.loads(captured.out)
@@ -32,8 +44,13 @@ def test_demo_flies_the_whole_job_and_its_report_passes_its_checks(
         assert m["waypoints_reached"] == m["waypoints_total"] > 4
         assert m["rms_cross_track_m"] < 1.0
     assert json.loads((out / "summary.json").read_text()) == summary
-    for name in ("plan/plan.json", "plan/aup-2.plan", "report/metrics.json", "report/fleet.png",
-                 "report/aup-1-path.png"):
+    for name in (
+        "plan/plan.json",
+        "plan/aup-2.plan",
+        "report/metrics.json",
+        "report/fleet.png",
+        "report/aup-1-path.png",
+    ):
         assert (out / name).stat().st_size > 0, name
     assert len(json.loads((out / "report" / "metrics.json").read_text())["aups"]) == 2
 

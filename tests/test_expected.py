@@ -35,8 +35,7 @@ def test_width_azimuth_lines_and_area(name: str, k: int, facts: dict, farms: dic
         assert abs(diff) <= 0.05
     assert len(cov.candidates[0][0].lines) == facts["lines_swath_10m"]
     assert (
-        len(plan_area(pond.polygon_m, 20.0, 0.0).candidates[0][0].lines)
-        == facts["lines_swath_20m"]
+        len(plan_area(pond.polygon_m, 20.0, 0.0).candidates[0][0].lines) == facts["lines_swath_20m"]
     )
     assert pond.area_m2 == pytest.approx(facts["area_m2"], rel=1e-4, abs=0.05)
     assert (

@@ -76,7 +76,9 @@ def test_items_have_the_flavours_shape(flavour: str) -> None:
 
 @pytest.mark.parametrize(("flavour", "kwargs"), FILE_CASES, ids=FILE_IDS)
 def test_waypoints_file_loads_in_mavwp_and_round_trips(
-    flavour: str, kwargs: dict, tmp_path: Path  # type: ignore[type-arg]
+    flavour: str,
+    kwargs: dict,
+    tmp_path: Path,  # type: ignore[type-arg]
 ) -> None:
     _, doc, files = _plan(flavour, **kwargs)
     write_files(tmp_path, files)
@@ -106,9 +108,9 @@ def test_qgc_plan_file_has_qgroundcontrols_structure(flavour: str, kwargs: dict)
     qgc = json.loads(files["aup-1.plan"])
     assert qgc["fileType"] == "Plan" and qgc["version"] == 1
     mission = qgc["mission"]
-    assert mission["version"] == 2 and mission["firmwareType"] == {"px4": 12, "ardupilot": 3}[
-        flavour
-    ]
+    assert (
+        mission["version"] == 2 and mission["firmwareType"] == {"px4": 12, "ardupilot": 3}[flavour]
+    )
     assert len(mission["plannedHomePosition"]) == 3
     items = [i for i in doc["aups"][0]["items"] if i["kind"] != "home"]
     assert len(mission["items"]) == len(items)
@@ -157,7 +159,10 @@ def test_landing_to_sample_lands_waits_and_takes_off_again_on_ardupilot() -> Non
     for k in range(0, len(body), 4):
         approach, sample, dwell, climb = body[k : k + 4]
         assert [i["command"] for i in body[k : k + 4]] == [
-            MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_LAND, MAV_CMD_NAV_DELAY, MAV_CMD_NAV_TAKEOFF,
+            MAV_CMD_NAV_WAYPOINT,
+            MAV_CMD_NAV_LAND,
+            MAV_CMD_NAV_DELAY,
+            MAV_CMD_NAV_TAKEOFF,
         ]
         assert [i["kind"] for i in body[k : k + 4]] == ["approach", "sample", "dwell", "climb"]
         assert (approach["z"], sample["z"], climb["z"]) == (alt, 0.0, alt)

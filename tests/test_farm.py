@@ -292,8 +292,9 @@ def test_a_polar_farm_that_is_no_swap_is_refused_without_naming_one() -> None:
         parse_farm(json.dumps(feature(svalbard)), source="f.geojson")
     message = str(info.value)
     assert "latitude 78.2 is beyond 70 degrees N" in message and "swap" not in message
-    assert message.endswith("fix: check the export's coordinates, or pass --allow-polar for a "
-                            "real farm there")
+    assert message.endswith(
+        "fix: check the export's coordinates, or pass --allow-polar for a real farm there"
+    )
     assert parse_farm(json.dumps(feature(svalbard)), allow_polar=True).ponds
     northern_norway = rect(23.0, 69.9, 0.002, 0.001)  # within 70 degrees: no flag needed
     assert parse_farm(json.dumps(feature(northern_norway))).ponds
@@ -306,8 +307,10 @@ KML22 = "http://www.opengis.net/kml/2.2"
 
 def _kml_polygon(rings: list[list[list[Any]]]) -> str:
     def coords(ring: list[list[Any]]) -> str:
-        return "<coordinates>" + " ".join(",".join(str(v) for v in p) for p in ring) + (
-            "</coordinates>"
+        return (
+            "<coordinates>"
+            + " ".join(",".join(str(v) for v in p) for p in ring)
+            + ("</coordinates>")
         )
 
     inner = "".join(
@@ -402,7 +405,7 @@ def test_older_and_namespace_less_kml_is_read_as_kml_22(ns: str, tmp_path: Path)
         ),
         (
             f'<kml xmlns="{KML22}"><Placemark><name>m</name><MultiGeometry>'
-            f'{_kml_polygon(SQUARE)}<Point><coordinates>{LON},{LAT}</coordinates></Point>'
+            f"{_kml_polygon(SQUARE)}<Point><coordinates>{LON},{LAT}</coordinates></Point>"
             "</MultiGeometry></Placemark></kml>",
             ["'MultiGeometry of Point, Polygon' is not a pond outline"],
         ),
@@ -433,8 +436,12 @@ def test_bad_kml_is_one_line_with_a_fix(text: str, words: list[str], tmp_path: P
     [
         ("farm.shp", b"\x00\x00\x27\x0a" + bytes(96), "an ESRI shapefile, not GeoJSON or KML"),
         ("ponds.zip", b"PK\x03\x04rest", "a zip archive (a zipped shapefile?)"),
-        ("farm.kmz", b"PK\x03\x04rest", "a KMZ (zipped KML), not GeoJSON or KML; fix: convert it "
-         "(a KMZ: unzip it and give its doc.kml)"),
+        (
+            "farm.kmz",
+            b"PK\x03\x04rest",
+            "a KMZ (zipped KML), not GeoJSON or KML; fix: convert it "
+            "(a KMZ: unzip it and give its doc.kml)",
+        ),
         ("farm.geojson", b"PK\x03\x04rest", "a zip archive (a zipped shapefile or a KMZ?)"),
         ("farm.gpkg", b"SQLite format 3\x00", "a GeoPackage"),
         ("track.gpx", b"<gpx></gpx>", "a GPX file"),

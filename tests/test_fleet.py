@@ -170,8 +170,10 @@ def test_each_aup_takes_the_ponds_next_to_its_own_home(mode: str, write_geojson)
     # Given in the other order: AUP 1 starts north-east. Its ponds must follow its home.
     plan = plan_farm(farm, PlanParams(aups=2, homes_lat_lon_deg=(ne, sw), mode=mode))
     names = [sorted(a.pond.name for a in (aup.areas or aup.visits)) for aup in plan.aups]
-    assert names == [[f"NE{i}{j}" for i in range(2) for j in range(2)],
-                     [f"SW{i}{j}" for i in range(2) for j in range(2)]]
+    assert names == [
+        [f"NE{i}{j}" for i in range(2) for j in range(2)],
+        [f"SW{i}{j}" for i in range(2) for j in range(2)],
+    ]
     for aup, home in zip(plan.aups, (ne, sw), strict=True):
         home_m = _local(farm, home)
         assert distance_m(aup.home_m, home_m) < 1e-6 and distance_m(aup.land_m, home_m) < 1e-6

@@ -56,11 +56,26 @@ def sim_factory(tmp_path: Path) -> Iterator[Callable[..., tuple[SimProcess, int]
 
     def make(*args: str, speedup: float = SPEEDUP) -> tuple[SimProcess, int]:
         port = free_udp_port()
-        sims.append(SimProcess(
-            "--home", f"{HOME[0]},{HOME[1]}", "--listen-base", "0",
-            "--gcs", f"udpout:127.0.0.1:{port}", "--speedup", str(speedup),
-            "--gcs-loss-action", "none", "--position-rate-hz", str(RATE_HZ), "--seed", "7",
-            *args, cwd=tmp_path))
+        sims.append(
+            SimProcess(
+                "--home",
+                f"{HOME[0]},{HOME[1]}",
+                "--listen-base",
+                "0",
+                "--gcs",
+                f"udpout:127.0.0.1:{port}",
+                "--speedup",
+                str(speedup),
+                "--gcs-loss-action",
+                "none",
+                "--position-rate-hz",
+                str(RATE_HZ),
+                "--seed",
+                "7",
+                *args,
+                cwd=tmp_path,
+            )
+        )
         return sims[-1], port
 
     yield make
@@ -75,9 +90,13 @@ def _run(coro: Any) -> Any:
     return asyncio.run(bounded())
 
 
-async def _fly(port: int, plans: list[FlyPlan], settings: list[FlySettings],
-               on_status: Callable[[FlyStatus], None] | None = None, speedup: float = SPEEDUP
-               ) -> tuple[FlightResult, ...]:
+async def _fly(
+    port: int,
+    plans: list[FlyPlan],
+    settings: list[FlySettings],
+    on_status: Callable[[FlyStatus], None] | None = None,
+    speedup: float = SPEEDUP,
+) -> tuple[FlightResult, ...]:
     async with MavlinkLink(f"udpin:127.0.0.1:{port}", time_scale=speedup) as link:
         return await fly_fleet(link, plans, settings, on_status=on_status)
 
@@ -106,29 +125,51 @@ def _main_seq(plan: FlyPlan, k: int) -> int:
 # ---- tracking in wind, through the CLI ---------------------------------------------------------
 
 
-@pytest.mark.parametrize(("wind_n", "wind_e"), [(0.0, 8.0), (-5.657, -5.657)],
-                         ids=["8-towards-east", "8-towards-south-west"])
+@pytest.mark.parametrize(
+    ("wind_n", "wind_e"),
+    [(0.0, 8.0), (-5.657, -5.657)],
+    ids=["8-towards-east", "8-towards-south-west"],
+)
 def test_smc_holds_the_lines_in_wind_and_gusts(
-        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]],
-        capsys: pytest.CaptureFixture[str], wind_n: float, wind_e: float) -> None:
+    tmp_path: Path,
+    sim_factory: Callable[..., tuple[SimProcess, int]],
+    capsys: pytest.CaptureFixture[str],
+    wind_n: float,
+    wind_e: float,
+) -> None:
     plan_path = _pond(tmp_path, 60, 40)
     _, port = sim_factory("--wind-n-m-s", str(wind_n), "--wind-e-m-s", str(wind_e), *GUST)
     report = tmp_path / "report"
     capsys.readouterr()  # the plan's own output
     t0 = time.monotonic()
-    code = main(["fly", str(plan_path), "--connect", f"udpin:127.0.0.1:{port}", "--speedup",
-                 str(SPEEDUP), "--rate-hz", str(RATE_HZ), "--report", str(report), "--json",
-                 "--yes"])  # --yes: `pytest -s` at a terminal must not stop to ask
+    code = main(
+        [
+            "fly",
+            str(plan_path),
+            "--connect",
+            f"udpin:127.0.0.1:{port}",
+            "--speedup",
+            str(SPEEDUP),
+            "--rate-hz",
+            str(RATE_HZ),
+            "--report",
+            str(report),
+            "--json",
+            "--yes",
+        ]
+    )  # --yes: `pytest -s` at a terminal must not stop to ask
     wall_s = time.monotonic() - t0
     out = capsys.readouterr()
     assert code == 0, out.err
     doc = json.loads(out.out)
     assert doc["ok"] is True
     m = doc["aups"][0]
-    print(f"wind ({wind_n}, {wind_e}) gust 0.8/2s: rms {m['rms_cross_track_m']} m max "
-          f"{m['max_cross_track_m']} m wind est ({m['wind_estimate_n_m_s']}, "
-          f"{m['wind_estimate_e_m_s']}) flight {m['flight_time_s']} s wall {wall_s:.1f} s "
-          f"late {m['setpoints_late']}/{m['setpoints_sent']}")
+    print(
+        f"wind ({wind_n}, {wind_e}) gust 0.8/2s: rms {m['rms_cross_track_m']} m max "
+        f"{m['max_cross_track_m']} m wind est ({m['wind_estimate_n_m_s']}, "
+        f"{m['wind_estimate_e_m_s']}) flight {m['flight_time_s']} s wall {wall_s:.1f} s "
+        f"late {m['setpoints_late']}/{m['setpoints_sent']}"
+    )
     assert m["rms_cross_track_m"] < 0.5
     assert m["max_cross_track_m"] < 2.0
     assert abs(m["wind_estimate_n_m_s"] - wind_n) < 0.5
@@ -145,7 +186,8 @@ def test_smc_holds_the_lines_in_wind_and_gusts(
 
 
 def test_ardupilot_guided_flight_lands_with_every_main_waypoint_in_order(
-        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]) -> None:
+    tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]
+) -> None:
     plan = load_fly_plans(_pond(tmp_path, 40, 20, "--flavour", "ardupilot"))[0]
     assert plan.flavour == "ardupilot"
     _, port = sim_factory("--flavour", "ardupilot", "--wind-e-m-s", "2")
@@ -154,8 +196,11 @@ def test_ardupilot_guided_flight_lands_with_every_main_waypoint_in_order(
         async with MavlinkLink(f"udpin:127.0.0.1:{port}", time_scale=SPEEDUP) as link:
             modes: list[int] = []
             link.core.add_listener(
-                lambda m, _t: modes.append(int(m.custom_mode)) if m.get_type() == "HEARTBEAT"
-                else None, 1)
+                lambda m, _t: (
+                    modes.append(int(m.custom_mode)) if m.get_type() == "HEARTBEAT" else None
+                ),
+                1,
+            )
             listeners_before = len(link.core._event_listeners)
             (r,) = await fly_fleet(link, [plan], FlySettings(position_rate_hz=RATE_HZ))
             return r, modes, listeners_before, len(link.core._event_listeners)
@@ -166,14 +211,16 @@ def test_ardupilot_guided_flight_lands_with_every_main_waypoint_in_order(
     assert listeners_after == listeners_before  # the flight took its event listener away
     # ArduCopter GUIDED (4) for take-off and tracking, then LAND (9); nothing in between.
     flown = [m for i, m in enumerate(modes) if i == 0 or m != modes[i - 1]]
-    assert 4 in flown and flown[flown.index(4):] == [4, 9], flown
+    assert 4 in flown and flown[flown.index(4) :] == [4, 9], flown
     mains = [i for i, kind in enumerate(plan.kinds) if kind == "main"]
     reached = [e.index for e in r.events if e.reached and plan.kinds[e.index] == "main"]
     assert reached == mains, (reached, mains)
     assert [e.index for e in r.events] == sorted(e.index for e in r.events)
     m = flight_metrics(r)
-    print(f"ardupilot: rms {m['rms_cross_track_m']} m, {m['waypoints_reached']}/"
-          f"{m['waypoints_total']} way-points, flight {m['flight_time_s']} s, modes {flown}")
+    print(
+        f"ardupilot: rms {m['rms_cross_track_m']} m, {m['waypoints_reached']}/"
+        f"{m['waypoints_total']} way-points, flight {m['flight_time_s']} s, modes {flown}"
+    )
     assert m["in_order"] is True
     assert m["waypoints_reached"] == m["waypoints_total"]
 
@@ -183,16 +230,26 @@ def test_ardupilot_guided_flight_lands_with_every_main_waypoint_in_order(
 
 @pytest.mark.slow
 def test_drift_15m_at_main_waypoints_4_and_10_is_recovered(
-        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]) -> None:
+    tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]
+) -> None:
     plan = load_fly_plans(_pond(tmp_path, 60, 60))[0]
     # In offboard the simulator fires a drift when the vehicle first comes within its acceptance
     # radius of that mission item, so the mission is uploaded (upload=True) for it to know.
     seq4, seq10 = _main_seq(plan, 4), _main_seq(plan, 10)
     # At half the usual speed-up: the upload and the pushes leave less slack for a busy machine.
-    _, port = sim_factory("--wind-e-m-s", "5", *GUST,
-                          "--drift", f"{seq4}:15:180", "--drift", f"{seq10}:15:0", speedup=10.0)
-    (r,) = _run(_fly(port, [plan], [FlySettings(position_rate_hz=RATE_HZ, upload=True)],
-                     speedup=10.0))
+    _, port = sim_factory(
+        "--wind-e-m-s",
+        "5",
+        *GUST,
+        "--drift",
+        f"{seq4}:15:180",
+        "--drift",
+        f"{seq10}:15:0",
+        speedup=10.0,
+    )
+    (r,) = _run(
+        _fly(port, [plan], [FlySettings(position_rate_hz=RATE_HZ, upload=True)], speedup=10.0)
+    )
     m = flight_metrics(r)
     print("drift recoveries:", m["recoveries"], "rms", m["rms_cross_track_m"])
     assert r.ok, r.message
@@ -212,29 +269,35 @@ def test_drift_15m_at_main_waypoints_4_and_10_is_recovered(
 
 @pytest.mark.slow
 def test_adaptive_smc_has_the_lowest_rms_in_cross_wind(
-        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]) -> None:
+    tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]
+) -> None:
     plan = load_fly_plans(_pond(tmp_path, 60, 40))[0]
     controllers = ("smc", "smc-fixed", "p", "auto")
     # Lines run east-west; 8 m/s towards the north is a pure cross wind. Four vehicles at the
     # same home in the same run: the same mean wind (gusts are seeded per vehicle).
     # Four loops at 25 Hz: a lower speed-up, so that neither process falls behind on 2 cores.
     speedup = 8.0
-    _, port = sim_factory("--vehicles", "4", "--home-spacing-m", "0", "--wind-n-m-s", "8",
-                          *GUST, speedup=speedup)
+    _, port = sim_factory(
+        "--vehicles", "4", "--home-spacing-m", "0", "--wind-n-m-s", "8", *GUST, speedup=speedup
+    )
     plans = [plan.with_sysid(i + 1) for i in range(4)]
     # p and smc-fixed have no wind compensation: a standing error, and the reference waits at
     # way-points; their flights are bounded (they end "failed" on the timeout, their error on
     # the lines flown so far is still measured).
-    settings = [FlySettings(controller=c, position_rate_hz=RATE_HZ, flight_timeout_s=240.0)
-                for c in controllers]
+    settings = [
+        FlySettings(controller=c, position_rate_hz=RATE_HZ, flight_timeout_s=240.0)
+        for c in controllers
+    ]
     results = _run(_fly(port, plans, settings, speedup=speedup))
     rows = [flight_metrics(r) for r in results]
     print("\n| controller | RMS cross-track (m) | max (m) | way-points | flight (s) | outcome |")
     print("|---|---|---|---|---|---|")
     for m in rows:
-        print(f"| {m['controller']} | {m['rms_cross_track_m']} | {m['max_cross_track_m']} | "
-              f"{m['waypoints_reached']}/{m['waypoints_total']} | {m['flight_time_s']} | "
-              f"{m['outcome']} |")
+        print(
+            f"| {m['controller']} | {m['rms_cross_track_m']} | {m['max_cross_track_m']} | "
+            f"{m['waypoints_reached']}/{m['waypoints_total']} | {m['flight_time_s']} | "
+            f"{m['outcome']} |"
+        )
     rms = {m["controller"]: m["rms_cross_track_m"] for m in rows}
     assert results[0].ok and results[3].ok
     assert all(v is not None for v in rms.values()), rms
@@ -266,8 +329,9 @@ def _read_in_bursts(link: MavlinkLink, per_read: int) -> list[float]:
         chunk = b"".join(held)
         held.clear()
         msgs = receive(chunk, addr, now)
-        stamps.extend(m.time_boot_ms / 1000.0 for m in msgs
-                      if m.get_type() == "GLOBAL_POSITION_INT")
+        stamps.extend(
+            m.time_boot_ms / 1000.0 for m in msgs if m.get_type() == "GLOBAL_POSITION_INT"
+        )
         return msgs
 
     core.receive = bursty  # type: ignore[method-assign]
@@ -275,7 +339,8 @@ def _read_in_bursts(link: MavlinkLink, per_read: int) -> list[float]:
 
 
 def test_a_backlog_of_positions_is_answered_once_from_the_freshest(
-        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]) -> None:
+    tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]
+) -> None:
     plan = load_fly_plans(_pond(tmp_path, 40, 20))[0]
     _, port = sim_factory("--wind-e-m-s", "3")
 
@@ -299,7 +364,8 @@ def test_a_backlog_of_positions_is_answered_once_from_the_freshest(
 
 @pytest.mark.parametrize("resume", [True, False], ids=["resumes", "stops"])
 def test_stalled_loop_trips_the_vehicle_failsafe_and_is_reported(
-        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]], resume: bool) -> None:
+    tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]], resume: bool
+) -> None:
     plan = load_fly_plans(_pond(tmp_path, 60, 40))[0]
     _, port = sim_factory("--wind-e-m-s", "3")
     stalled: list[float] = []
@@ -336,8 +402,8 @@ def test_stalled_loop_trips_the_vehicle_failsafe_and_is_reported(
 
 @pytest.mark.parametrize("outage_s", [1.8, 8.0], ids=["short", "long-rtl"])
 def test_link_outage_lets_the_failsafe_act_then_resumes_the_path(
-        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]],
-        outage_s: float) -> None:
+    tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]], outage_s: float
+) -> None:
     """A radio outage at the ground station (both directions) of `outage_s` vehicle seconds,
     in 3 m/s cross wind: the vehicle holds after 1 s without setpoints. Short: with the last
     heartbeat up to 1 s before it, still shorter than the link's 3 s loss detection, so found by
@@ -345,8 +411,9 @@ def test_link_outage_lets_the_failsafe_act_then_resumes_the_path(
     lost after 3 s, and it goes RTL after 5 s without our heartbeat. When the link is back the
     loop takes it back to OFFBOARD and flies on, skipping no way-point."""
     plan = load_fly_plans(_pond(tmp_path, 60, 40))[0]
-    _, port = sim_factory("--wind-e-m-s", "3", "--gcs-loss-action", "rtl",
-                          "--gcs-loss-timeout-s", "5")
+    _, port = sim_factory(
+        "--wind-e-m-s", "3", "--gcs-loss-action", "rtl", "--gcs-loss-timeout-s", "5"
+    )
 
     async def scenario() -> tuple[FlightResult, float]:
         async with MavlinkLink(f"udpin:127.0.0.1:{port}", time_scale=SPEEDUP) as link:
@@ -356,8 +423,9 @@ def test_link_outage_lets_the_failsafe_act_then_resumes_the_path(
                 if st.phase == "track" and st.t_s > 15.0 and not window:
                     window.extend((link.clock(), link.clock() + outage_s))
 
-            (r,) = await fly_fleet(link, [plan], FlySettings(position_rate_hz=RATE_HZ),
-                                   on_status=on_status)
+            (r,) = await fly_fleet(
+                link, [plan], FlySettings(position_rate_hz=RATE_HZ), on_status=on_status
+            )
             assert window
             return r, window[1]
 
@@ -375,13 +443,16 @@ def test_link_outage_lets_the_failsafe_act_then_resumes_the_path(
     # Back on the path: within 1 m of the line, some time after the resume (reported).
     after = [smp for smp in r.samples if smp.phase == "track" and smp.t_s > resumed.t_s]
     back = next(smp.t_s for smp in after if abs(smp.cross_track_m) < 1.0)
-    print(f"outage {outage_s:g} s: back within 1 m of the path {back - resumed.t_s:.2f} s "
-          "after the resume")
+    print(
+        f"outage {outage_s:g} s: back within 1 m of the path {back - resumed.t_s:.2f} s "
+        "after the resume"
+    )
     assert back - resumed.t_s < 15.0
 
 
 def test_pilot_mode_change_stops_commanding(
-        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]) -> None:
+    tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]
+) -> None:
     plan = load_fly_plans(_pond(tmp_path, 60, 40))[0]
     sim, port = sim_factory()
     host, vport = sim.vehicles[1]
@@ -393,8 +464,11 @@ def test_pilot_mode_change_stops_commanding(
             def on_status(st: FlyStatus) -> None:
                 if st.phase == "track" and st.t_s > 12.0 and not sent:
                     sent.append(st.t_s)  # a second GCS switches to POSCTL (3, 0)
-                    pilot.send(mavlink2.MAVLink_command_long_message(
-                        1, 1, mavlink2.MAV_CMD_DO_SET_MODE, 0, 1.0, 3.0, 0.0, 0, 0, 0, 0))
+                    pilot.send(
+                        mavlink2.MAVLink_command_long_message(
+                            1, 1, mavlink2.MAV_CMD_DO_SET_MODE, 0, 1.0, 3.0, 0.0, 0, 0, 0, 0
+                        )
+                    )
 
             (r,) = await _fly(port, [plan], [FlySettings(position_rate_hz=RATE_HZ)], on_status)
             return r
@@ -406,7 +480,8 @@ def test_pilot_mode_change_stops_commanding(
 
 
 def test_cancel_holds_then_lands(
-        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]) -> None:
+    tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]
+) -> None:
     plan = load_fly_plans(_pond(tmp_path, 60, 40))[0]
     _, port = sim_factory()
 
@@ -418,13 +493,17 @@ def test_cancel_holds_then_lands(
                 if st.phase == "track" and st.t_s > 12.0:
                     tracking.set()
 
-            task = asyncio.create_task(fly(link, plan, FlySettings(position_rate_hz=RATE_HZ),
-                                           on_status=on_status))
+            task = asyncio.create_task(
+                fly(link, plan, FlySettings(position_rate_hz=RATE_HZ), on_status=on_status)
+            )
             await asyncio.wait_for(tracking.wait(), 30.0)
             modes: list[int] = []
             link.core.add_listener(
-                lambda m, _t: modes.append(int(m.custom_mode)) if m.get_type() == "HEARTBEAT"
-                else None, 1)
+                lambda m, _t: (
+                    modes.append(int(m.custom_mode)) if m.get_type() == "HEARTBEAT" else None
+                ),
+                1,
+            )
             task.cancel()
             with pytest.raises(asyncio.CancelledError):
                 await task
@@ -451,8 +530,20 @@ def _three_ponds(tmp_path: Path, *plan_args: str) -> FlyPlan:
     lat0 = HOME[0] + 0.0002
     m_lon = 1 / (111_000 * math.cos(math.radians(lat0)))
     rings = [_ring(lat0, HOME[1] + (20 + 60 * i) * m_lon, 40, 30) for i in range(3)]
-    (plan,) = load_fly_plans(_plan(tmp_path, "3-ponds", rings, "--mode", "sampling", "--dwell-s",
-                                   str(DWELL_S), "--sample-alt-m", str(SAMPLE_ALT_M), *plan_args))
+    (plan,) = load_fly_plans(
+        _plan(
+            tmp_path,
+            "3-ponds",
+            rings,
+            "--mode",
+            "sampling",
+            "--dwell-s",
+            str(DWELL_S),
+            "--sample-alt-m",
+            str(SAMPLE_ALT_M),
+            *plan_args,
+        )
+    )
     assert plan.kinds == ("sample",) * 3
     return plan
 
@@ -463,8 +554,11 @@ def _held_s(plan: FlyPlan, r: FlightResult, index: int) -> float:
     n, e = plan.waypoints_n_e_m[index]
     held = 0.0
     for a, b in itertools.pairwise(r.samples):
-        if (a.phase == b.phase == "sample" and math.hypot(b.north_m - n, b.east_m - e) <= 0.5
-                and abs(b.alt_m - plan.sample_alt_m) <= 0.3):
+        if (
+            a.phase == b.phase == "sample"
+            and math.hypot(b.north_m - n, b.east_m - e) <= 0.5
+            and abs(b.alt_m - plan.sample_alt_m) <= 0.3
+        ):
             held += b.t_s - a.t_s
     return held
 
@@ -476,11 +570,13 @@ def _check_samples(plan: FlyPlan, r: FlightResult) -> None:
     assert all(p.complete for p in r.pond_samples)
     for p in r.pond_samples:
         held = _held_s(plan, r, p.index)
-        print(f"pond {p.index + 1}: {held:.2f} s held in the log ({p.held_s:.2f} s counted), "
-              f"dwell {p.dwell_start_t_s - p.start_t_s:.1f} s after arrival, whole sample "
-              f"{p.end_t_s - p.start_t_s:.1f} s, alt {p.alt_m:.2f} m (max off "
-              f"{p.max_alt_error_m:.2f} m), horizontal {p.rms_error_m:.2f} m RMS "
-              f"{p.max_error_m:.2f} m max")
+        print(
+            f"pond {p.index + 1}: {held:.2f} s held in the log ({p.held_s:.2f} s counted), "
+            f"dwell {p.dwell_start_t_s - p.start_t_s:.1f} s after arrival, whole sample "
+            f"{p.end_t_s - p.start_t_s:.1f} s, alt {p.alt_m:.2f} m (max off "
+            f"{p.max_alt_error_m:.2f} m), horizontal {p.rms_error_m:.2f} m RMS "
+            f"{p.max_error_m:.2f} m max"
+        )
         assert held >= DWELL_S - 1.0 / RATE_HZ
     m = flight_metrics(r)
     assert (m["samples_done"], m["samples_total"]) == (3, 3)
@@ -488,25 +584,33 @@ def _check_samples(plan: FlyPlan, r: FlightResult) -> None:
 
 
 def test_hover_samples_every_pond_in_order_in_cross_wind(
-        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]) -> None:
+    tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]
+) -> None:
     plan = _three_ponds(tmp_path)
     assert (plan.sample, plan.sample_alt_m, plan.dwell_s, plan.climb_m_s) == (
-        "hover", SAMPLE_ALT_M, DWELL_S, 1.5)
+        "hover",
+        SAMPLE_ALT_M,
+        DWELL_S,
+        1.5,
+    )
     _, port = sim_factory(*CROSS_WIND)
     statuses: list[FlyStatus] = []
 
     async def scenario() -> tuple[FlightResult, dict[str, int]]:
         async with MavlinkLink(f"udpin:127.0.0.1:{port}", time_scale=SPEEDUP) as link:
-            (r,) = await fly_fleet(link, [plan], FlySettings(position_rate_hz=RATE_HZ),
-                                   on_status=statuses.append)
+            (r,) = await fly_fleet(
+                link, [plan], FlySettings(position_rate_hz=RATE_HZ), on_status=statuses.append
+            )
             return r, link.counters.sent_by_type
 
     t0 = time.monotonic()
     r, sent = _run(scenario())
     m = flight_metrics(r)
-    print(f"hover: transit RMS {m['rms_cross_track_m']} m max {m['max_cross_track_m']} m, flight "
-          f"{m['flight_time_s']} s, wall {time.monotonic() - t0:.1f} s, late "
-          f"{m['setpoints_late']}/{m['setpoints_sent']}")
+    print(
+        f"hover: transit RMS {m['rms_cross_track_m']} m max {m['max_cross_track_m']} m, flight "
+        f"{m['flight_time_s']} s, wall {time.monotonic() - t0:.1f} s, late "
+        f"{m['setpoints_late']}/{m['setpoints_sent']}"
+    )
     _check_samples(plan, r)
     assert sent.get("SET_POSITION_TARGET_GLOBAL_INT", 0) > 3 * DWELL_S * RATE_HZ
     assert m["rms_cross_track_m"] is not None and m["rms_cross_track_m"] < 0.5
@@ -523,7 +627,8 @@ def test_hover_samples_every_pond_in_order_in_cross_wind(
 
 
 def test_ardupilot_lands_on_the_water_to_sample_and_takes_off_again(
-        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]) -> None:
+    tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]
+) -> None:
     plan = _three_ponds(tmp_path, "--sample", "land", "--flavour", "ardupilot")
     assert (plan.sample, plan.sample_alt_m) == ("land", 0.0)
     _, port = sim_factory("--flavour", "ardupilot", *CROSS_WIND)
@@ -532,8 +637,11 @@ def test_ardupilot_lands_on_the_water_to_sample_and_takes_off_again(
         async with MavlinkLink(f"udpin:127.0.0.1:{port}", time_scale=SPEEDUP) as link:
             modes: list[int] = []
             link.core.add_listener(
-                lambda m, _t: modes.append(int(m.custom_mode)) if m.get_type() == "HEARTBEAT"
-                else None, 1)
+                lambda m, _t: (
+                    modes.append(int(m.custom_mode)) if m.get_type() == "HEARTBEAT" else None
+                ),
+                1,
+            )
             (r,) = await fly_fleet(link, [plan], FlySettings(position_rate_hz=RATE_HZ))
             return r, modes
 
@@ -542,11 +650,13 @@ def test_ardupilot_lands_on_the_water_to_sample_and_takes_off_again(
     print("ardupilot land-to-sample modes", flown)
     assert r.outcome == "landed", (r.outcome, r.message)
     # GUIDED (4), LAND (9) on each pond's water and back to GUIDED, LAND at the end.
-    assert flown[flown.index(4):] == [4, 9] * 4, flown
+    assert flown[flown.index(4) :] == [4, 9] * 4, flown
     assert [p.index for p in r.pond_samples] == [0, 1, 2]
     for p in r.pond_samples:
-        print(f"pond {p.index + 1}: {p.held_s:.2f} s on the water, touched down "
-              f"{p.max_error_m:.2f} m from the point, whole sample {p.end_t_s - p.start_t_s:.1f} s")
+        print(
+            f"pond {p.index + 1}: {p.held_s:.2f} s on the water, touched down "
+            f"{p.max_error_m:.2f} m from the point, whole sample {p.end_t_s - p.start_t_s:.1f} s"
+        )
         assert p.complete and p.held_s >= DWELL_S
         assert p.max_error_m < 1.0
     m = flight_metrics(r)
@@ -554,11 +664,23 @@ def test_ardupilot_lands_on_the_water_to_sample_and_takes_off_again(
 
 
 def test_one_pond_is_a_sampling_plan_too(
-        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]) -> None:
+    tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]
+) -> None:
     lat0 = HOME[0] + 0.0002
     ring = _ring(lat0, HOME[1] + 20 / (111_000 * math.cos(math.radians(lat0))), 40, 30)
-    (plan,) = load_fly_plans(_plan(tmp_path, "1-pond", [ring], "--mode", "sampling",
-                                   "--dwell-s", "5", "--sample-alt-m", str(SAMPLE_ALT_M)))
+    (plan,) = load_fly_plans(
+        _plan(
+            tmp_path,
+            "1-pond",
+            [ring],
+            "--mode",
+            "sampling",
+            "--dwell-s",
+            "5",
+            "--sample-alt-m",
+            str(SAMPLE_ALT_M),
+        )
+    )
     assert plan.kinds == ("sample",)
     _, port = sim_factory("--wind-e-m-s", "3")
     (r,) = _run(_fly(port, [plan], [FlySettings(position_rate_hz=RATE_HZ)]))
@@ -569,14 +691,18 @@ def test_one_pond_is_a_sampling_plan_too(
     write_report(tmp_path / "report", [r])  # one way-point: distances are to that point
 
 
-@pytest.mark.parametrize(("change", "words"), [
-    ({"sample": "winch"}, "sampling.sample='winch' must be 'hover' or 'land'"),
-    ({"sample": "land"}, "sample='land' with flavour='px4': only ArduPilot takes off again"),
-    ({"sample_alt_m": 7.5}, "sampling.sample_alt_m=7.5 must be above 0 and below alt_m=7"),
-    ({"vertical_m_s": 0}, "sampling.vertical_m_s=0 must be a number within 0.05..10"),
-])
-def test_a_bad_sampling_block_is_one_line(tmp_path: Path, change: dict[str, Any],
-                                          words: str) -> None:
+@pytest.mark.parametrize(
+    ("change", "words"),
+    [
+        ({"sample": "winch"}, "sampling.sample='winch' must be 'hover' or 'land'"),
+        ({"sample": "land"}, "sample='land' with flavour='px4': only ArduPilot takes off again"),
+        ({"sample_alt_m": 7.5}, "sampling.sample_alt_m=7.5 must be above 0 and below alt_m=7"),
+        ({"vertical_m_s": 0}, "sampling.vertical_m_s=0 must be a number within 0.05..10"),
+    ],
+)
+def test_a_bad_sampling_block_is_one_line(
+    tmp_path: Path, change: dict[str, Any], words: str
+) -> None:
     lat0 = HOME[0] + 0.0002
     path = _plan(tmp_path, "bad", [_ring(lat0, HOME[1], 40, 30)], "--mode", "sampling")
     doc = json.loads(path.read_text())
@@ -588,7 +714,8 @@ def test_a_bad_sampling_block_is_one_line(tmp_path: Path, change: dict[str, Any]
 
 
 def test_auto_flies_its_own_samples_and_the_loop_records_them(
-        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]) -> None:
+    tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]
+) -> None:
     """`--controller auto` on a sampling plan: the autopilot holds each sample way-point itself
     (NAV_WAYPOINT hold time, timed from its own acceptance); the loop watches and records each
     sample as it would its own, the dwell counted only within 0.5 m / 0.3 m of the point (the
@@ -600,9 +727,11 @@ def test_auto_flies_its_own_samples_and_the_loop_records_them(
     assert [p.index for p in r.pond_samples] == [0, 1, 2]
     for p in r.pond_samples:
         held = _held_s(plan, r, p.index)
-        print(f"auto pond {p.index + 1}: {p.held_s:.2f} s counted ({held:.2f} s in the log), "
-              f"in place {p.dwell_start_t_s - p.start_t_s:.1f} s after its item became current, "
-              f"alt {p.alt_m:.2f} m, {p.rms_error_m:.2f} m RMS ({p.max_error_m:.2f} m max)")
+        print(
+            f"auto pond {p.index + 1}: {p.held_s:.2f} s counted ({held:.2f} s in the log), "
+            f"in place {p.dwell_start_t_s - p.start_t_s:.1f} s after its item became current, "
+            f"alt {p.alt_m:.2f} m, {p.rms_error_m:.2f} m RMS ({p.max_error_m:.2f} m max)"
+        )
         assert abs(p.held_s - held) <= 2.0 / RATE_HZ
         assert 0.0 < p.held_s <= DWELL_S + 2.0 / RATE_HZ  # it left when its own hold was over
         assert p.complete == (p.held_s >= DWELL_S)
@@ -613,7 +742,8 @@ def test_auto_flies_its_own_samples_and_the_loop_records_them(
 
 
 def test_link_outage_during_a_hover_sample_takes_that_sample_again(
-        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]) -> None:
+    tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]
+) -> None:
     """A 2.5 s radio outage in the second pond's dwell: the vehicle holds (its offboard
     failsafe); when the link is back the loop resumes and samples that pond from the start."""
     plan = _three_ponds(tmp_path)
@@ -624,12 +754,17 @@ def test_link_outage_during_a_hover_sample_takes_that_sample_again(
             window = _radio_outage(link)
 
             def on_status(st: FlyStatus) -> None:
-                if (st.phase == "sample" and st.waypoints_done == 1 and st.alt_m < 2.0
-                        and not window):
+                if (
+                    st.phase == "sample"
+                    and st.waypoints_done == 1
+                    and st.alt_m < 2.0
+                    and not window
+                ):
                     window.extend((link.clock(), link.clock() + 2.5))
 
-            (r,) = await fly_fleet(link, [plan], FlySettings(position_rate_hz=RATE_HZ),
-                                   on_status=on_status)
+            (r,) = await fly_fleet(
+                link, [plan], FlySettings(position_rate_hz=RATE_HZ), on_status=on_status
+            )
             return r, window
 
     r, window = _run(scenario())
@@ -650,8 +785,9 @@ def test_link_outage_during_a_hover_sample_takes_that_sample_again(
 # ---- CLI ---------------------------------------------------------------------------------------
 
 
-def test_cli_bad_plan_is_one_line_exit_2(tmp_path: Path,
-                                         capsys: pytest.CaptureFixture[str]) -> None:
+def test_cli_bad_plan_is_one_line_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     bad = tmp_path / "plan.json"
     bad.write_text("{not json")
     assert main(["fly", str(bad), "--connect", "udpin:127.0.0.1:1"]) == 2
@@ -677,8 +813,20 @@ def test_cli_no_vehicle_is_exit_1(tmp_path: Path, capsys: pytest.CaptureFixture[
     plan = _pond(tmp_path, 60, 40)
     capsys.readouterr()
     port = free_udp_port()
-    assert main(["fly", str(plan), "--connect", f"udpin:127.0.0.1:{port}", "--timeout-s",
-                 "0.5", "--yes"]) == 1
+    assert (
+        main(
+            [
+                "fly",
+                str(plan),
+                "--connect",
+                f"udpin:127.0.0.1:{port}",
+                "--timeout-s",
+                "0.5",
+                "--yes",
+            ]
+        )
+        == 1
+    )
     err = capsys.readouterr().err
     assert err.startswith("haucs: error: aup-1 (sysid 1): failed: no HEARTBEAT")
     assert err.count("\n") == 1
@@ -688,27 +836,46 @@ def test_cli_no_vehicle_is_exit_1(tmp_path: Path, capsys: pytest.CaptureFixture[
 
 
 def test_cli_unwritable_tlog_is_one_line_exit_2_before_anything_flies(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     plan = _pond(tmp_path, 60, 40)
     capsys.readouterr()
     port = free_udp_port()  # nothing listens: a flight would fail with exit 1, not 2
-    assert main(["fly", str(plan), "--connect", f"udpin:127.0.0.1:{port}",
-                 "--tlog", str(tmp_path)]) == 2
+    assert (
+        main(["fly", str(plan), "--connect", f"udpin:127.0.0.1:{port}", "--tlog", str(tmp_path)])
+        == 2
+    )
     err = capsys.readouterr().err
-    assert err == (f"haucs: error: --tlog: {tmp_path}: Is a directory; fix: give a file name, "
-                   "not a folder\n")
+    assert err == (
+        f"haucs: error: --tlog: {tmp_path}: Is a directory; fix: give a file name, not a folder\n"
+    )
 
 
 def test_cli_fly_writes_a_tlog_of_every_frame(
-        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]],
-        capsys: pytest.CaptureFixture[str]) -> None:
+    tmp_path: Path,
+    sim_factory: Callable[..., tuple[SimProcess, int]],
+    capsys: pytest.CaptureFixture[str],
+) -> None:
     plan_path = _pond(tmp_path, 30, 20)
     _, port = sim_factory()
     tlog = tmp_path / "logs" / "flight.tlog"
     capsys.readouterr()
     t0 = time.time()
-    code = main(["fly", str(plan_path), "--connect", f"udpin:127.0.0.1:{port}", "--speedup",
-                 str(SPEEDUP), "--rate-hz", str(RATE_HZ), "--tlog", str(tlog), "--json"])
+    code = main(
+        [
+            "fly",
+            str(plan_path),
+            "--connect",
+            f"udpin:127.0.0.1:{port}",
+            "--speedup",
+            str(SPEEDUP),
+            "--rate-hz",
+            str(RATE_HZ),
+            "--tlog",
+            str(tlog),
+            "--json",
+        ]
+    )
     t1 = time.time()
     out = capsys.readouterr()
     assert code == 0, out.err
@@ -727,21 +894,39 @@ def test_cli_fly_writes_a_tlog_of_every_frame(
     assert setpoints == m["setpoints_sent"]  # every setpoint the loop sent is in the log
     positions = sum(1 for m_ in theirs if m_.get_type() == "GLOBAL_POSITION_INT")
     assert positions >= m["samples"]  # every position the loop saw (and those before it)
-    print(f"tlog: {len(msgs)} frames ({len(ours)} ours), {tlog.stat().st_size} bytes, "
-          f"flight {m['flight_time_s']} s, wall {t1 - t0:.1f} s")
+    print(
+        f"tlog: {len(msgs)} frames ({len(ours)} ours), {tlog.stat().st_size} bytes, "
+        f"flight {m['flight_time_s']} s, wall {t1 - t0:.1f} s"
+    )
 
 
 @pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full (Linux)")
 def test_cli_a_tlog_write_error_is_one_warning_not_a_failure(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     plan = _pond(tmp_path, 60, 40)
     capsys.readouterr()
     port = free_udp_port()  # no vehicle: the flight fails on its own (exit 1), after 0.5 s
-    assert main(["fly", str(plan), "--connect", f"udpin:127.0.0.1:{port}", "--timeout-s", "0.5",
-                 "--tlog", "/dev/full"]) == 1
+    assert (
+        main(
+            [
+                "fly",
+                str(plan),
+                "--connect",
+                f"udpin:127.0.0.1:{port}",
+                "--timeout-s",
+                "0.5",
+                "--tlog",
+                "/dev/full",
+            ]
+        )
+        == 1
+    )
     err = capsys.readouterr().err.splitlines()
-    assert err[0] == ("haucs: warning: --tlog: /dev/full: No space left on device; recording "
-                      "stopped after 1 frame(s) (the link went on)")
+    assert err[0] == (
+        "haucs: warning: --tlog: /dev/full: No space left on device; recording "
+        "stopped after 1 frame(s) (the link went on)"
+    )
     assert err[1].startswith("haucs: error: aup-1 (sysid 1): failed: no HEARTBEAT")
 
 
@@ -753,7 +938,8 @@ def _notes(r: FlightResult) -> list[str]:
 
 
 def test_ardupilot_just_booted_is_armed_once_it_is_armable(
-        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]) -> None:
+    tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]
+) -> None:
     (plan,) = load_fly_plans(_pond(tmp_path, 30, 20, "--flavour", "ardupilot"))
     _, port = sim_factory("--flavour", "ardupilot", "--ekf-settle-s", "20")
     (r,) = _run(_fly(port, [plan], [FlySettings(position_rate_hz=RATE_HZ)]))
@@ -768,7 +954,8 @@ def test_ardupilot_just_booted_is_armed_once_it_is_armable(
 
 
 def test_ardupilot_never_armable_fails_with_its_reasons(
-        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]) -> None:
+    tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]
+) -> None:
     (plan,) = load_fly_plans(_pond(tmp_path, 30, 20, "--flavour", "ardupilot"))
     _, port = sim_factory("--flavour", "ardupilot", "--ekf-settle-s", "1000")
     (r,) = _run(_fly(port, [plan], [FlySettings(position_rate_hz=RATE_HZ, arm_timeout_s=15)]))
@@ -778,17 +965,18 @@ def test_ardupilot_never_armable_fails_with_its_reasons(
 
 
 def test_a_landing_the_vehicle_never_detects_ends_in_a_forced_disarm(
-        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]) -> None:
+    tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]
+) -> None:
     (plan,) = load_fly_plans(_pond(tmp_path, 30, 20, "--flavour", "ardupilot"))
-    _, port = sim_factory("--flavour", "ardupilot", "--ekf-settle-s", "0",
-                          "--no-land-detect")
+    _, port = sim_factory("--flavour", "ardupilot", "--ekf-settle-s", "0", "--no-land-detect")
     (r,) = _run(_fly(port, [plan], [FlySettings(position_rate_hz=RATE_HZ)]))
     assert r.ok, (r.outcome, r.message)
     assert any("force-disarmed by us" in t for t in _notes(r)), _notes(r)[-5:]
 
 
 def test_a_vehicle_that_dies_is_reported_as_not_answering(
-        tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]) -> None:
+    tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]
+) -> None:
     (plan,) = load_fly_plans(_pond(tmp_path, 30, 20))
     # Real time, so that its first heartbeat (t = 0) finds us listening before it dies at 0.3 s.
     _, port = sim_factory("--fail", "0:0.3", speedup=1.0)
@@ -796,4 +984,5 @@ def test_a_vehicle_that_dies_is_reported_as_not_answering(
     assert r.outcome == "link-lost", (r.outcome, r.message)
     # Dead while we set up its streams, or a moment later during the clock check.
     assert ("stopped answering" in r.message and "crashed, rebooted" in r.message) or (
-        "went silent before take-off" in r.message and "nothing was armed" in r.message)
+        "went silent before take-off" in r.message and "nothing was armed" in r.message
+    )

@@ -64,8 +64,9 @@ def violations(graph: dict[str, set[str]]) -> list[str]:
                 continue
             there = layer_of(dst)
             if here is not None and there is not None and there > here:
-                out.append(f"{src} (layer {LAYERS[here]}) imports {dst} "
-                           f"(layer {LAYERS[there]}, above it)")
+                out.append(
+                    f"{src} (layer {LAYERS[here]}) imports {dst} (layer {LAYERS[there]}, above it)"
+                )
     out.extend(f"import cycle: {' -> '.join(c)}" for c in _cycles(graph))
     return out
 
@@ -110,16 +111,16 @@ def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
 def gcs_graph() -> dict[str, set[str]]:
     graph = {}
     for path in sorted((ROOT / "gcs").rglob("*.py")):
-        graph[module_name(path)] = {m for m in imports_of(path)
-                                    if m.split(".")[0] in ("gcs", "sitl_harness")}
+        graph[module_name(path)] = {
+            m for m in imports_of(path) if m.split(".")[0] in ("gcs", "sitl_harness")
+        }
     return graph
 
 
 def test_every_module_is_in_a_layer() -> None:
     loose = [p.name for p in (ROOT / "gcs").glob("*.py") if p.name != "__init__.py"]
     assert loose == [], f"modules outside the layers: {loose}; put each in one of {LAYERS}"
-    packages = sorted(p.name for p in (ROOT / "gcs").iterdir()
-                      if (p / "__init__.py").is_file())
+    packages = sorted(p.name for p in (ROOT / "gcs").iterdir() if (p / "__init__.py").is_file())
     assert packages == sorted(LAYERS)
 
 
@@ -136,14 +137,23 @@ def test_the_simulator_imports_no_more_of_gcs_than_its_core() -> None:
                 assert m.startswith("gcs.core."), f"{module_name(path)} imports {m}"
 
 
-@pytest.mark.parametrize(("graph", "expected"), [
-    ({"gcs.core.geo": {"gcs.flight.fly"}, "gcs.flight.fly": set()},
-     "gcs.core.geo (layer core) imports gcs.flight.fly (layer flight, above it)"),
-    ({"gcs.flight.fly": {"sitl_harness.sim"}},
-     "gcs.flight.fly imports the simulator sitl_harness.sim: only gcs.cli may"),
-    ({"gcs.planning.a": {"gcs.planning.b"}, "gcs.planning.b": {"gcs.planning.a"}},
-     "import cycle: gcs.planning.a -> gcs.planning.b -> gcs.planning.a"),
-])
+@pytest.mark.parametrize(
+    ("graph", "expected"),
+    [
+        (
+            {"gcs.core.geo": {"gcs.flight.fly"}, "gcs.flight.fly": set()},
+            "gcs.core.geo (layer core) imports gcs.flight.fly (layer flight, above it)",
+        ),
+        (
+            {"gcs.flight.fly": {"sitl_harness.sim"}},
+            "gcs.flight.fly imports the simulator sitl_harness.sim: only gcs.cli may",
+        ),
+        (
+            {"gcs.planning.a": {"gcs.planning.b"}, "gcs.planning.b": {"gcs.planning.a"}},
+            "import cycle: gcs.planning.a -> gcs.planning.b -> gcs.planning.a",
+        ),
+    ],
+)
 def test_the_rule_finds_what_it_should(graph: dict[str, set[str]], expected: str) -> None:
     assert violations(graph) == [expected]
     assert violations({"gcs.cli.demo": {"sitl_harness.process", "gcs.core.aio"}}) == []

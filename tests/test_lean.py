@@ -14,8 +14,14 @@ EAST, WEST, NORTH = (0.0, 1.0), (0.0, -1.0), (1.0, 0.0)
 NE = (math.sqrt(0.5), math.sqrt(0.5))
 
 
-def _hold_tilt(g: LeanGovernor, tilt_deg: float, seconds: float, heading: tuple[float, float],
-               t0_s: float = 0.0, dt_s: float = 0.04) -> tuple[float, float]:
+def _hold_tilt(
+    g: LeanGovernor,
+    tilt_deg: float,
+    seconds: float,
+    heading: tuple[float, float],
+    t0_s: float = 0.0,
+    dt_s: float = 0.04,
+) -> tuple[float, float]:
     """Fly `seconds` at a constant tilt (as a pitch); returns (the last cap, the end time)."""
     cap, t = g.cruise_m_s, t0_s
     for _ in range(round(seconds / dt_s)):
@@ -50,8 +56,11 @@ def test_above_the_target_the_cap_falls_at_the_gain_and_stops_at_the_floor() -> 
     g = LeanGovernor(30.0, 5.0, s)
     cap, _ = _hold_tilt(g, 29.0, 2.0, EAST)  # 1 deg over for 2 s (the filter settles first)
     fall = 5.0 - cap
-    assert 0.8 * 2 * s.slow_gain_m_s_per_rad_s * math.radians(1) < fall \
+    assert (
+        0.8 * 2 * s.slow_gain_m_s_per_rad_s * math.radians(1)
+        < fall
         < 2 * s.slow_gain_m_s_per_rad_s * math.radians(1) + 1e-9
+    )
     cap, _ = _hold_tilt(g, 35.0, 60.0, EAST)
     assert cap == s.floor_m_s
 
@@ -74,8 +83,9 @@ def test_each_direction_keeps_its_own_cap_and_a_straight_on_leg_keeps_the_curren
     g = LeanGovernor(30.0, 5.0)
     into_wind, t = _hold_tilt(g, 31.0, 5.0, EAST)
     # an observation way-point on the same line: within 30 deg, the same cap
-    assert g.step(0.04, (math.sin(math.radians(10)), math.cos(math.radians(10)))) \
-        == pytest.approx(into_wind, abs=0.05)
+    assert g.step(0.04, (math.sin(math.radians(10)), math.cos(math.radians(10)))) == pytest.approx(
+        into_wind, abs=0.05
+    )
     # the next line back, downwind, never flown: cruise
     down, t = _hold_tilt(g, 10.0, 5.0, WEST, t0_s=t)
     assert down == 5.0
@@ -98,9 +108,16 @@ def test_one_spike_of_tilt_is_filtered() -> None:
     assert g.tilt_deg == before
 
 
-@pytest.mark.parametrize("kwargs", [{"margin_deg": 0.0}, {"recover_m_s2": -1.0},
-                                    {"filter_tau_s": math.nan}, {"floor_m_s": math.inf},
-                                    {"recover_max_m_s2": 0.0}])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"margin_deg": 0.0},
+        {"recover_m_s2": -1.0},
+        {"filter_tau_s": math.nan},
+        {"floor_m_s": math.inf},
+        {"recover_max_m_s2": 0.0},
+    ],
+)
 def test_bad_settings_are_refused_by_name(kwargs: dict[str, float]) -> None:
     with pytest.raises(InputError, match=next(iter(kwargs))):
         LeanSettings(**kwargs)
@@ -121,8 +138,9 @@ def test_the_controller_paces_the_reference_no_faster_than_the_cap() -> None:
     for i in range(400):  # 20 s at 20 Hz, the vehicle on the reference
         t = i * 0.05
         (_, st_free, d_free) = c.step(t, c.path.point_at(st_free.ref_arc_m)[0], st_free)
-        (_, st_cap, d_cap) = c.step(t, c.path.point_at(st_cap.ref_arc_m)[0], st_cap,
-                                    pace_cap_m_s=2.0)
+        (_, st_cap, d_cap) = c.step(
+            t, c.path.point_at(st_cap.ref_arc_m)[0], st_cap, pace_cap_m_s=2.0
+        )
         free, capped = max(free, d_free.ref_speed_m_s), max(capped, d_cap.ref_speed_m_s)
     assert free == pytest.approx(5.0)
     assert capped == pytest.approx(2.0)

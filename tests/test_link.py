@@ -43,8 +43,15 @@ A1 = ("127.0.0.1", 5001)
 A2 = ("127.0.0.1", 5002)
 
 
-def frame(msg: Any, sysid: int = 1, compid: int = 1, *, key: bytes | None = None,
-          ts: int | None = None, link_id: int = 0) -> bytes:
+def frame(
+    msg: Any,
+    sysid: int = 1,
+    compid: int = 1,
+    *,
+    key: bytes | None = None,
+    ts: int | None = None,
+    link_id: int = 0,
+) -> bytes:
     mav = M.MAVLink(None, srcSystem=sysid, srcComponent=compid)
     if key is not None:
         mav.signing.secret_key = key
@@ -172,8 +179,11 @@ def test_gcs_heartbeat_is_1_hz_and_the_deadman_withholds_it_when_the_loop_stalls
         link.poll(t)
     assert len(wire.sent) == 2  # t = 0 and t = 1
     hb = wire.messages()[0]
-    assert (hb.get_type(), hb.type, hb.autopilot) == ("HEARTBEAT", M.MAV_TYPE_GCS,
-                                                     M.MAV_AUTOPILOT_INVALID)
+    assert (hb.get_type(), hb.type, hb.autopilot) == (
+        "HEARTBEAT",
+        M.MAV_TYPE_GCS,
+        M.MAV_AUTOPILOT_INVALID,
+    )
     link.kick(0.1)  # the loop's last sign of life
     link.poll(2.05)  # 1.95 s after the kick: still alive
     assert len(wire.sent) == 3
@@ -205,7 +215,10 @@ def test_a_vehicle_is_lost_after_3_s_without_heartbeat_and_recovers_on_the_next(
     v = link.vehicle(3)
     assert v is not None and not v.lost
     assert [(e.kind, e.sysid, e.now_s) for e in events] == [
-        ("found", 3, 10.0), ("lost", 3, 13.0), ("recovered", 3, 21.0)]
+        ("found", 3, 10.0),
+        ("lost", 3, 13.0),
+        ("recovered", 3, 21.0),
+    ]
 
 
 def test_a_stream_closed_by_the_peer_closes_every_vehicle_heard_on_it() -> None:
@@ -213,8 +226,10 @@ def test_a_stream_closed_by_the_peer_closes_every_vehicle_heard_on_it() -> None:
     link.receive(frame(heartbeat(), 3), A1, 10.0)
     link.receive(frame(heartbeat(), 4), A1, 10.5)
     link.peer_closed(11.0)
-    assert [(e.kind, e.sysid) for e in events if e.kind == "closed"] == [("closed", 3),
-                                                                          ("closed", 4)]
+    assert [(e.kind, e.sysid) for e in events if e.kind == "closed"] == [
+        ("closed", 3),
+        ("closed", 4),
+    ]
     v = link.vehicle(3)
     assert v is not None and v.lost
 
@@ -291,7 +306,7 @@ def _field(kind: str) -> st.SearchStrategy[Any]:
     if kind == "float":
         return st.floats(width=32)  # NaN and infinities included
     unsigned = kind.startswith("u")
-    bits = int(kind[4 if unsigned else 3:-2])
+    bits = int(kind[4 if unsigned else 3 : -2])
     low, high = (0, 2**bits - 1) if unsigned else (-(2 ** (bits - 1)), 2 ** (bits - 1) - 1)
     return st.one_of(st.just(0), st.integers(low, high))  # zeros: MAVLink 2 truncation
 
@@ -299,14 +314,18 @@ def _field(kind: str) -> st.SearchStrategy[Any]:
 @st.composite
 def _messages(draw: st.DrawFn) -> Any:
     cls = _FRAME_CODECS[draw(st.sampled_from(sorted(_FRAME_CODECS)))].cls
-    values = {name: draw(_field(kind)) for name, kind in zip(cls.fieldnames, cls.fieldtypes,
-                                                               strict=True)}
+    values = {
+        name: draw(_field(kind)) for name, kind in zip(cls.fieldnames, cls.fieldtypes, strict=True)
+    }
     return cls(**values)
 
 
 def _comparable(msg: Any) -> dict[str, Any]:
-    fields = {k: "nan" if isinstance(v, float) and math.isnan(v) else v
-              for k, v in vars(msg).items() if k != "_payload"}  # pymavlink's is off by 4
+    fields = {
+        k: "nan" if isinstance(v, float) and math.isnan(v) else v
+        for k, v in vars(msg).items()
+        if k != "_payload"
+    }  # pymavlink's is off by 4
     fields["_header"] = vars(fields["_header"])
     return fields
 
@@ -352,13 +371,22 @@ def request(seq: int, mission_type: int = 0, target: tuple[int, int] = GCS_IDS) 
 
 
 def item(seq: int) -> Any:
-    return M.MAVLink_mission_item_int_message(1, 1, seq, 6, 16, 0, 1, 0.0, 2.0, 0.0, 90.0,
-                                              275350000, -803520000, 7.5, 0)
+    return M.MAVLink_mission_item_int_message(
+        1, 1, seq, 6, 16, 0, 1, 0.0, 2.0, 0.0, 90.0, 275350000, -803520000, 7.5, 0
+    )
 
 
 def expecting(seq: int, reply: Any, msg_ids: tuple[int, ...] = (51, 40)) -> Expected:
-    return Expected(msg_ids, (("seq", seq), ("target_system", GCS_IDS[0]),
-                              ("target_component", GCS_IDS[1]), ("mission_type", 0)), reply)
+    return Expected(
+        msg_ids,
+        (
+            ("seq", seq),
+            ("target_system", GCS_IDS[0]),
+            ("target_component", GCS_IDS[1]),
+            ("mission_type", 0),
+        ),
+        reply,
+    )
 
 
 def test_an_armed_reply_leaves_before_its_request_is_parsed_and_only_once() -> None:
@@ -382,8 +410,10 @@ def test_an_armed_reply_leaves_before_its_request_is_parsed_and_only_once() -> N
     assert len(wire.sent) == 2 and on_wire_at_dispatch == [1, 1] and c.early_replies == 1
 
 
-@pytest.mark.parametrize("case", ["seq", "sender", "compid", "target", "crc", "two frames",
-                                  "legacy id not armed", "disarmed"])
+@pytest.mark.parametrize(
+    "case",
+    ["seq", "sender", "compid", "target", "crc", "two frames", "legacy id not armed", "disarmed"],
+)
 def test_no_early_reply_unless_the_datagram_is_exactly_the_expected_frame(case: str) -> None:
     link, wire, _ = core()
     ids = (51,) if case == "legacy id not armed" else (51, 40)
@@ -432,23 +462,28 @@ _MATCHED = {
     "MISSION_REQUEST_INT": lambda v: M.MAVLink_mission_request_int_message(*v),
     "MISSION_REQUEST": lambda v: M.MAVLink_mission_request_message(*v),
     "MISSION_ITEM_INT": lambda v: M.MAVLink_mission_item_int_message(
-        v[0], v[1], v[2], 3, 16, 0, 1, 0.5, 0.0, 0.0, 0.0, 1, -1, 2.0, v[3]),
+        v[0], v[1], v[2], 3, 16, 0, 1, 0.5, 0.0, 0.0, 0.0, 1, -1, 2.0, v[3]
+    ),
 }
 
 
 @settings(max_examples=300, deadline=None)
-@given(st.sampled_from(sorted(_MATCHED)), st.tuples(st.integers(0, 3), st.integers(0, 3),
-       st.integers(0, 3), st.integers(0, 2)), st.tuples(st.integers(0, 3), st.integers(0, 3),
-       st.integers(0, 3), st.integers(0, 2)), st.booleans())
-def test_frame_matcher_agrees_with_pymavlink_s_parse(kind: str, sent: tuple[int, int, int, int],
-                                                     wanted: tuple[int, int, int, int],
-                                                     signed: bool) -> None:
+@given(
+    st.sampled_from(sorted(_MATCHED)),
+    st.tuples(st.integers(0, 3), st.integers(0, 3), st.integers(0, 3), st.integers(0, 2)),
+    st.tuples(st.integers(0, 3), st.integers(0, 3), st.integers(0, 3), st.integers(0, 2)),
+    st.booleans(),
+)
+def test_frame_matcher_agrees_with_pymavlink_s_parse(
+    kind: str, sent: tuple[int, int, int, int], wanted: tuple[int, int, int, int], signed: bool
+) -> None:
     target_system, target_component, seq, mission_type = sent
     msg = _MATCHED[kind]((target_system, target_component, seq, mission_type))
     data = frame(msg, key=KEY if signed else None)
     parsed = M.MAVLink(None).decode(bytearray(data))
-    fields = tuple(zip(("target_system", "target_component", "seq", "mission_type"), wanted,
-                       strict=True))
+    fields = tuple(
+        zip(("target_system", "target_component", "seq", "mission_type"), wanted, strict=True)
+    )
     matches = frame_matcher(Expected((parsed.get_msgId(),), fields, None))
     truth = not signed and all(getattr(parsed, name) == value for name, value in fields)
     assert matches(data) is truth
@@ -480,8 +515,12 @@ def test_incoming_signing_rejects_unsigned_wrong_key_replayed_and_too_old() -> N
     assert not link.receive(replay, A1, 0.0)
     assert not link.receive(frame(heartbeat(), 9, key=KEY, ts=now - 7_000_000), A1, 0.0)
     c = link.counters
-    assert (c.rejected_unsigned, c.rejected_bad_signature, c.rejected_replayed,
-            c.rejected_too_old) == (1, 1, 1, 1)
+    assert (
+        c.rejected_unsigned,
+        c.rejected_bad_signature,
+        c.rejected_replayed,
+        c.rejected_too_old,
+    ) == (1, 1, 1, 1)
 
 
 def test_a_forged_future_timestamp_does_not_lock_out_the_genuine_stream() -> None:
@@ -581,7 +620,10 @@ def test_a_crashed_station_s_timestamps_are_never_reused_even_with_the_clock_set
     state = tmp_path / "signing.json"
     crashed = subprocess.run(
         [sys.executable, "-c", _CRASHING_STATION, str(state), str(WALL_S)],
-        capture_output=True, text=True, timeout=60, check=False,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
     )
     assert crashed.returncode == 1, crashed.stderr
     last_sent = int(crashed.stdout)
@@ -635,10 +677,26 @@ def test_signing_state_lives_under_xdg_state_home_by_default(
     [
         ("{not json", "is not a haucs-signing-state/1 JSON document"),
         ('{"format": "haucs-signing-state/1", "key_id": "x"}', "is not a haucs-signing-state/1"),
-        (json.dumps({"format": "haucs-signing-state/1", "key_id": signing_key_id(KEY),
-                     "last_timestamp_10us": -5}), "is not a haucs-signing-state/1"),
-        (json.dumps({"format": "haucs-signing-state/1", "key_id": "0123456789abcdef",
-                     "last_timestamp_10us": 5}), "belongs to signing key 0123456789abcdef"),
+        (
+            json.dumps(
+                {
+                    "format": "haucs-signing-state/1",
+                    "key_id": signing_key_id(KEY),
+                    "last_timestamp_10us": -5,
+                }
+            ),
+            "is not a haucs-signing-state/1",
+        ),
+        (
+            json.dumps(
+                {
+                    "format": "haucs-signing-state/1",
+                    "key_id": "0123456789abcdef",
+                    "last_timestamp_10us": 5,
+                }
+            ),
+            "belongs to signing key 0123456789abcdef",
+        ),
         (b"\xff\xfe", "is unreadable"),
     ],
 )
@@ -692,8 +750,9 @@ def test_udpout_heartbeats_reach_the_vehicle_and_its_answer_is_demultiplexed() -
         port: list[int] = []
         vehicle = await _udp_vehicle(port, got)
         try:
-            async with MavlinkLink(f"udpout:127.0.0.1:{port[0]}",
-                                   LinkSettings(service_period_s=0.01)) as link:
+            async with MavlinkLink(
+                f"udpout:127.0.0.1:{port[0]}", LinkSettings(service_period_s=0.01)
+            ) as link:
                 info = await asyncio.wait_for(link.wait_vehicle(42, 5.0), 6.0)
                 assert info is not None and info.sysid == 42
         finally:
@@ -713,8 +772,11 @@ def test_udp_sockets_ask_for_a_large_receive_buffer(caplog: pytest.LogCaptureFix
 
     with caplog.at_level(logging.DEBUG, logger="gcs.link.endpoint"):
         default = asyncio.run(main())
-    granted = [int(m[1]) for r in caplog.records
-               if (m := re.match(r"udp receive buffer (\d+) bytes", r.getMessage()))]
+    granted = [
+        int(m[1])
+        for r in caplog.records
+        if (m := re.match(r"udp receive buffer (\d+) bytes", r.getMessage()))
+    ]
     assert len(granted) == 1 and granted[0] > default
 
 
@@ -737,7 +799,7 @@ def test_tcp_link_parses_a_stream_split_anywhere() -> None:
 
         async def serve(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
             for i in range(0, len(data), 7):  # frames cut across TCP segments
-                writer.write(data[i:i + 7])
+                writer.write(data[i : i + 7])
                 await writer.drain()
             await reader.read(100)
             writer.close()

@@ -81,8 +81,24 @@ def make_items(n: int, mission_type: int = MISSION, seed: int = 0) -> tuple[Miss
         else:
             command = {MISSION: 16, FENCE: 5001, RALLY: 5100}[mission_type]
             p1 = float(n) if mission_type == FENCE else 0.0
-            items.append(MissionItem(seq, 6, command, 0, 1, p1, 1.9, 0.0, NAN, x, y,
-                                     rng.uniform(5.0, 30.0), mission_type, "main"))
+            items.append(
+                MissionItem(
+                    seq,
+                    6,
+                    command,
+                    0,
+                    1,
+                    p1,
+                    1.9,
+                    0.0,
+                    NAN,
+                    x,
+                    y,
+                    rng.uniform(5.0, 30.0),
+                    mission_type,
+                    "main",
+                )
+            )
     return tuple(items)
 
 
@@ -103,10 +119,19 @@ class Recorder:
         return self.sent[-1]
 
 
-def request(seq: int, mission_type: int = MISSION, *, legacy: bool = False,
-            src: tuple[int, int] = VEHICLE, target: tuple[int, int] = GCS) -> Any:
-    kind = (mavlink2.MAVLink_mission_request_message if legacy
-            else mavlink2.MAVLink_mission_request_int_message)
+def request(
+    seq: int,
+    mission_type: int = MISSION,
+    *,
+    legacy: bool = False,
+    src: tuple[int, int] = VEHICLE,
+    target: tuple[int, int] = GCS,
+) -> Any:
+    kind = (
+        mavlink2.MAVLink_mission_request_message
+        if legacy
+        else mavlink2.MAVLink_mission_request_int_message
+    )
     return wire(kind(*target, seq, mission_type), src)
 
 
@@ -119,9 +144,24 @@ def count(n: int, mission_type: int = MISSION) -> Any:
 
 
 def item_msg(it: MissionItem) -> Any:
-    return wire(mavlink2.MAVLink_mission_item_int_message(
-        *GCS, it.seq, it.frame, it.command, it.current, it.autocontinue, it.param1, it.param2,
-        it.param3, it.param4, it.x, it.y, it.z, it.mission_type))
+    return wire(
+        mavlink2.MAVLink_mission_item_int_message(
+            *GCS,
+            it.seq,
+            it.frame,
+            it.command,
+            it.current,
+            it.autocontinue,
+            it.param1,
+            it.param2,
+            it.param3,
+            it.param4,
+            it.x,
+            it.y,
+            it.z,
+            it.mission_type,
+        )
+    )
 
 
 def upload(n: int = 5, policy: TimeoutPolicy = FIXED, **kwargs: Any) -> tuple[Upload, Recorder]:
@@ -140,15 +180,21 @@ def store(flavour: str = "px4", **config: Any) -> Callable[[Sim], MissionStore]:
     config.setdefault("ready_after_s", 0.0)  # a booted vehicle
 
     def make(sim: Sim) -> MissionStore:
-        return MissionStore(MissionStoreConfig.for_flavour(flavour, **config), sysid=VEHICLE[0],
-                            compid=VEHICLE[1], send=sim.vehicle_send,
-                            home=lambda: (*HOME_E7, 12.0))
+        return MissionStore(
+            MissionStoreConfig.for_flavour(flavour, **config),
+            sysid=VEHICLE[0],
+            compid=VEHICLE[1],
+            send=sim.vehicle_send,
+            home=lambda: (*HOME_E7, 12.0),
+        )
+
     return make
 
 
 def fake(flavour: str = "px4", **kwargs: Any) -> Callable[[Sim], FakeVehicle]:
     def make(sim: Sim) -> FakeVehicle:
         return FakeVehicle(sim.vehicle_send, flavour=flavour, **kwargs)
+
     return make
 
 
@@ -168,23 +214,58 @@ def on_vehicle(vehicle: Any, mission_type: int = MISSION) -> list[MissionItem]:
     """The vehicle's active mission as `MissionItem`s (as a download would report it)."""
     if isinstance(vehicle, FakeVehicle):
         return vehicle.reported(mission_type)
-    return [MissionItem(s.seq, s.frame, s.command, s.current, s.autocontinue, s.param1,
-                        s.param2, s.param3, s.param4, s.x, s.y, s.z, s.mission_type)
-            for s in vehicle.items(mission_type)]
+    return [
+        MissionItem(
+            s.seq,
+            s.frame,
+            s.command,
+            s.current,
+            s.autocontinue,
+            s.param1,
+            s.param2,
+            s.param3,
+            s.param4,
+            s.x,
+            s.y,
+            s.z,
+            s.mission_type,
+        )
+        for s in vehicle.items(mission_type)
+    ]
 
 
-def round_trip(sim: Sim, items: Sequence[MissionItem], *, mission_type: int = MISSION,
-               policy: TimeoutPolicy | None = None,
-               max_s: float = 600.0) -> tuple[TransferResult, TransferResult | None]:
+def round_trip(
+    sim: Sim,
+    items: Sequence[MissionItem],
+    *,
+    mission_type: int = MISSION,
+    policy: TimeoutPolicy | None = None,
+    max_s: float = 600.0,
+) -> tuple[TransferResult, TransferResult | None]:
     """Upload, then (if that worked) download with the RTT estimate carried over."""
     rtt = RttEstimator()
-    up = Upload(*VEHICLE, mission_type, items, sim.gcs_send, policy, rtt=rtt,
-                source_system=GCS[0], source_component=GCS[1])
+    up = Upload(
+        *VEHICLE,
+        mission_type,
+        items,
+        sim.gcs_send,
+        policy,
+        rtt=rtt,
+        source_system=GCS[0],
+        source_component=GCS[1],
+    )
     sim.run(up, max_s=max_s)
     if not result_of(up).ok:
         return result_of(up), None
-    down = Download(*VEHICLE, mission_type, sim.gcs_send, policy, rtt=rtt,
-                    source_system=GCS[0], source_component=GCS[1])
+    down = Download(
+        *VEHICLE,
+        mission_type,
+        sim.gcs_send,
+        policy,
+        rtt=rtt,
+        source_system=GCS[0],
+        source_component=GCS[1],
+    )
     sim.run(down, max_s=max_s)
     return result_of(up), result_of(down)
 
@@ -280,8 +361,9 @@ def test_heavy_loss_succeeds_or_times_out_cleanly(vehicle: str, loss: float) -> 
         assert up.elapsed_s < 300.0
         if down is not None:
             # The vehicle may give up first (PX4: 5 s without a request) and say so.
-            assert down.outcome in (Outcome.SUCCESS, Outcome.TIMEOUT,
-                                    Outcome.VEHICLE_CANCELLED), f"seed {seed}: {down.message}"
+            assert down.outcome in (Outcome.SUCCESS, Outcome.TIMEOUT, Outcome.VEHICLE_CANCELLED), (
+                f"seed {seed}: {down.message}"
+            )
             if down.ok:
                 assert compare_items(new, down.items) == [], f"seed {seed}"
         # Atomic vehicles keep either mission whole, never a mix; both sides end idle.
@@ -352,8 +434,7 @@ def test_no_reply_to_the_first_count_only_succeeds(vehicle: str) -> None:
     items = make_items(10)
     up, down = round_trip(sim, items)
     assert dropped and up.ok and up.retries == 1
-    assert down is not None and compare_items(items, down.items,
-                                              flavour=flavour_of(vehicle)) == []
+    assert down is not None and compare_items(items, down.items, flavour=flavour_of(vehicle)) == []
 
 
 def test_no_request_for_item_1_times_out() -> None:
@@ -404,9 +485,14 @@ def test_requests_in_any_order_complete_once_every_item_was_requested() -> None:
 
 
 @pytest.mark.parametrize("seq", [0, 1])
-@pytest.mark.parametrize("code", [mavlink2.MAV_MISSION_ERROR,
-                                  mavlink2.MAV_MISSION_UNSUPPORTED_FRAME,
-                                  mavlink2.MAV_MISSION_INVALID_PARAM5_X])
+@pytest.mark.parametrize(
+    "code",
+    [
+        mavlink2.MAV_MISSION_ERROR,
+        mavlink2.MAV_MISSION_UNSUPPORTED_FRAME,
+        mavlink2.MAV_MISSION_INVALID_PARAM5_X,
+    ],
+)
 def test_error_ack_at_an_item_is_rejected_with_code_and_seq(seq: int, code: int) -> None:
     op, rec = upload(5)
     for s in range(seq + 1):
@@ -490,8 +576,7 @@ def test_lost_final_ack_recovered_by_resending_the_last_item(vehicle: str) -> No
     items = make_items(10)
     up, down = round_trip(sim, items)
     assert lost and up.ok and up.retries == 1, up.message
-    assert down is not None and compare_items(items, down.items,
-                                              flavour=flavour_of(vehicle)) == []
+    assert down is not None and compare_items(items, down.items, flavour=flavour_of(vehicle)) == []
 
 
 def test_legacy_mission_request_is_answered_with_mission_item_int() -> None:
@@ -506,8 +591,9 @@ def test_legacy_mission_request_is_answered_with_mission_item_int() -> None:
 # ---- 4. retry timing --------------------------------------------------------------------------
 
 
-def start_op(kind: str, policy: TimeoutPolicy = FIXED) -> tuple[Upload | Download | Clear,
-                                                                Recorder, str]:
+def start_op(
+    kind: str, policy: TimeoutPolicy = FIXED
+) -> tuple[Upload | Download | Clear, Recorder, str]:
     rec = Recorder()
     op: Upload | Download | Clear
     if kind == "upload":
@@ -561,8 +647,9 @@ def test_four_timeouts_then_progress_resets_the_step_budget() -> None:
 class Relay:
     """A vehicle answering instantly, the GCS seeing each answer `factor` x the timeout late."""
 
-    def __init__(self, op: Upload | Download | Clear, vehicle: FakeVehicle,
-                 outbox: list[Any]) -> None:
+    def __init__(
+        self, op: Upload | Download | Clear, vehicle: FakeVehicle, outbox: list[Any]
+    ) -> None:
         self.op, self.vehicle, self.outbox = op, vehicle, outbox
 
     def run(self, rec: Recorder, factor: float) -> float:
@@ -616,13 +703,15 @@ def test_timeouts_stay_within_the_spec_bound() -> None:
     assert policy.step_timeout_s(fast, 0, vehicle_paced=False) == policy.min_timeout_s
     # Backoff doubles per retry of a step, up to the bound.
     assert [policy.step_timeout_s(fast, r, vehicle_paced=True) for r in range(4)] == (
-        pytest.approx([0.272, 0.544, 1.088, 1.5], abs=1e-3))
+        pytest.approx([0.272, 0.544, 1.088, 1.5], abs=1e-3)
+    )
 
 
 @settings(max_examples=100, deadline=None)
 @given(st.lists(st.floats(0.0, 10.0), max_size=20), st.integers(0, 40), st.booleans())
-def test_step_timeout_is_always_within_bounds(samples: list[float], retries: int,
-                                              paced: bool) -> None:
+def test_step_timeout_is_always_within_bounds(
+    samples: list[float], retries: int, paced: bool
+) -> None:
     policy = TimeoutPolicy()
     rtt = RttEstimator()
     for s in samples:
@@ -651,10 +740,17 @@ def test_upload_rtt_ignores_answers_later_than_a_vehicle_rerequest() -> None:
     assert op.rtt.samples == 2
 
 
-@pytest.mark.parametrize("kwargs", [
-    {"min_timeout_s": 0.0}, {"min_timeout_s": 2.0}, {"initial_timeout_s": 3.0},
-    {"max_retries": -1}, {"backoff": 0.5}, {"margin_s": -0.1},
-])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"min_timeout_s": 0.0},
+        {"min_timeout_s": 2.0},
+        {"initial_timeout_s": 3.0},
+        {"max_retries": -1},
+        {"backoff": 0.5},
+        {"margin_s": -0.1},
+    ],
+)
 def test_bad_policy_is_an_input_error(kwargs: dict[str, float]) -> None:
     with pytest.raises(InputError):
         TimeoutPolicy(**kwargs)  # type: ignore[arg-type]
@@ -727,8 +823,9 @@ def test_download_converts_legacy_mission_item() -> None:
     op.start(0.0)
     op.handle(count(3), 0.1)
     legacy = [
-        mavlink2.MAVLink_mission_item_message(*GCS, 0, 3, 16, 1, 1, 0, 2, 0, NAN,
-                                              27.5123456, -80.3654321, 10.0, 0),
+        mavlink2.MAVLink_mission_item_message(
+            *GCS, 0, 3, 16, 1, 1, 0, 2, 0, NAN, 27.5123456, -80.3654321, 10.0, 0
+        ),
         mavlink2.MAVLink_mission_item_message(*GCS, 1, 2, 178, 0, 1, 1, 2.5, -1, 0, 7, 3, 0, 0),
         mavlink2.MAVLink_mission_item_message(*GCS, 2, 1, 16, 0, 1, 0, 0, 0, 0, 1.25, -2.5, 0, 0),
     ]
@@ -748,8 +845,12 @@ def test_download_legacy_item_with_nan_position_is_a_protocol_error() -> None:
     op = Download(*VEHICLE, MISSION, rec, FIXED)
     op.start(0.0)
     op.handle(count(1), 0.1)
-    op.handle(wire(mavlink2.MAVLink_mission_item_message(*GCS, 0, 0, 16, 1, 1, 0, 0, 0, 0,
-                                                          NAN, 0.0, 0, 0)), 0.2)
+    op.handle(
+        wire(
+            mavlink2.MAVLink_mission_item_message(*GCS, 0, 0, 16, 1, 1, 0, 0, 0, 0, NAN, 0.0, 0, 0)
+        ),
+        0.2,
+    )
     assert result_of(op).outcome is Outcome.PROTOCOL_ERROR
     assert rec.last.type == CANCELLED
 
@@ -794,8 +895,11 @@ def test_download_item_timeouts() -> None:
 
 
 def test_result_table_covers_the_whole_enum() -> None:
-    codes = {c for c, e in mavlink2.enums["MAV_MISSION_RESULT"].items()
-             if not e.name.endswith("ENUM_END")}
+    codes = {
+        c
+        for c, e in mavlink2.enums["MAV_MISSION_RESULT"].items()
+        if not e.name.endswith("ENUM_END")
+    }
     assert set(MISSION_RESULTS) == codes
     for code, info in MISSION_RESULTS.items():
         assert info.name == mavlink2.enums["MAV_MISSION_RESULT"][code].name
@@ -833,13 +937,16 @@ def mutate(seq: int, **changes: Any) -> Callable[[list[MissionItem]], list[Missi
     def apply(items: list[MissionItem]) -> list[MissionItem]:
         items[seq] = replace(items[seq], **changes)
         return items
+
     return apply
 
 
 BAD_MISSIONS: dict[str, tuple[Callable[[list[MissionItem]], list[MissionItem]], str]] = {
     "empty": (lambda items: [], "is empty"),
-    "seq gap": (lambda items: items[:2] + [replace(it, seq=it.seq + 1) for it in items[2:]],
-                "index 2 has seq=3"),
+    "seq gap": (
+        lambda items: items[:2] + [replace(it, seq=it.seq + 1) for it in items[2:]],
+        "index 2 has seq=3",
+    ),
     "seq order": (lambda items: [items[0], items[2], items[1], *items[3:]], "index 1 has seq=2"),
     "two currents": (mutate(4, current=1), "2 items with current=1"),
     "no current": (mutate(0, current=0), "0 items with current=1"),
@@ -953,15 +1060,32 @@ def test_messages_for_others_are_ignored() -> None:
 
 def test_second_gcs_is_denied_while_the_first_completes() -> None:
     out: list[Any] = []
-    vehicle = MissionStore(MissionStoreConfig.for_flavour("px4"), sysid=1, compid=1,
-                           send=out.append, home=lambda: (*HOME_E7, 0.0))
+    vehicle = MissionStore(
+        MissionStoreConfig.for_flavour("px4"),
+        sysid=1,
+        compid=1,
+        send=out.append,
+        home=lambda: (*HOME_E7, 0.0),
+    )
     gcs_b = (254, 190)
     queues: dict[tuple[int, int], list[Any]] = {GCS: [], gcs_b: []}
     ops = {
-        GCS: Upload(*VEHICLE, MISSION, make_items(10, seed=1), queues[GCS].append,
-                    source_system=GCS[0], source_component=GCS[1]),
-        gcs_b: Upload(*VEHICLE, MISSION, make_items(10, seed=2), queues[gcs_b].append,
-                      source_system=gcs_b[0], source_component=gcs_b[1]),
+        GCS: Upload(
+            *VEHICLE,
+            MISSION,
+            make_items(10, seed=1),
+            queues[GCS].append,
+            source_system=GCS[0],
+            source_component=GCS[1],
+        ),
+        gcs_b: Upload(
+            *VEHICLE,
+            MISSION,
+            make_items(10, seed=2),
+            queues[gcs_b].append,
+            source_system=gcs_b[0],
+            source_component=gcs_b[1],
+        ),
     }
     now = 0.0
     ops[GCS].start(now)
@@ -1059,7 +1183,8 @@ def test_compare_ardupilot_quirks() -> None:
     # Frame 6 -> 3 is one frame; 6 -> 0 (absolute altitude) is not.
     wrong = [*reported[:2], replace(reported[2], frame=0), *reported[3:]]
     assert compare_items(items, wrong, flavour="ardupilot") == [
-        "item 2: frame uploaded 3, vehicle has 0"]
+        "item 2: frame uploaded 3, vehicle has 0"
+    ]
     with pytest.raises(InputError):
         compare_items(items, items, flavour="inav")
 
@@ -1067,11 +1192,20 @@ def test_compare_ardupilot_quirks() -> None:
 finite32 = st.floats(min_value=-1e30, max_value=1e30, allow_nan=False, width=64)
 param = st.one_of(finite32, st.just(NAN))
 global_items = st.builds(
-    MissionItem, seq=st.just(0), frame=st.sampled_from([0, 3, 5, 6, 10, 11]),
-    command=st.integers(0, 65535), current=st.integers(0, 1), autocontinue=st.integers(0, 1),
-    param1=param, param2=param, param3=param, param4=param,
-    x=st.integers(-900_000_000, 900_000_000), y=st.integers(-1_800_000_000, 1_800_000_000),
-    z=finite32, mission_type=st.sampled_from([0, 1, 2]),
+    MissionItem,
+    seq=st.just(0),
+    frame=st.sampled_from([0, 3, 5, 6, 10, 11]),
+    command=st.integers(0, 65535),
+    current=st.integers(0, 1),
+    autocontinue=st.integers(0, 1),
+    param1=param,
+    param2=param,
+    param3=param,
+    param4=param,
+    x=st.integers(-900_000_000, 900_000_000),
+    y=st.integers(-1_800_000_000, 1_800_000_000),
+    z=finite32,
+    mission_type=st.sampled_from([0, 1, 2]),
 )
 
 
@@ -1081,38 +1215,51 @@ def test_wire_round_trip_verifies(item: MissionItem) -> None:
     back = item_from_message(wire(item_to_message(item, *VEHICLE), GCS))
     assert compare_items([item], [back]) == []
     assert (back.seq, back.frame, back.command, back.x, back.y) == (
-        item.seq, item.frame, item.command, item.x, item.y)
+        item.seq,
+        item.frame,
+        item.command,
+        item.x,
+        item.y,
+    )
 
 
 @settings(max_examples=100, deadline=None)
-@given(global_items, st.sampled_from(["seq", "frame", "command", "autocontinue",
-                                      "mission_type"]), st.integers(1, 3))
+@given(
+    global_items,
+    st.sampled_from(["seq", "frame", "command", "autocontinue", "mission_type"]),
+    st.integers(1, 3),
+)
 def test_any_integer_change_is_a_mismatch(item: MissionItem, name: str, delta: int) -> None:
     value = getattr(item, name) + delta
     if name == "frame":
         value = {0: 1, 3: 4, 5: 1, 6: 1, 10: 1, 11: 1}[item.frame]  # a different frame
     changed = replace(item, **{name: value})
     assert [p.split(" uploaded")[0] for p in compare_items([item], [changed])] == [
-        f"item 0: {name}"]
+        f"item 0: {name}"
+    ]
 
 
 @settings(max_examples=100, deadline=None)
 @given(global_items, st.sampled_from(["x", "y"]), st.integers(-1, 1), st.integers(2, 50))
-def test_lat_lon_tolerance_is_one_e7(item: MissionItem, name: str, small: int,
-                                     big: int) -> None:
+def test_lat_lon_tolerance_is_one_e7(item: MissionItem, name: str, small: int, big: int) -> None:
     close = replace(item, **{name: getattr(item, name) + small})
     assert compare_items([item], [close]) == []
     far = replace(item, **{name: getattr(item, name) + big})
     assert compare_items([item], [far]) == [
         f"item 0: {name} uploaded {getattr(item, name)}, vehicle has {getattr(far, name)} "
-        "(tolerance 1)"]
+        "(tolerance 1)"
+    ]
 
 
 @settings(max_examples=100, deadline=None)
-@given(global_items, st.sampled_from(["param1", "param2", "param3", "param4", "z"]),
-       st.floats(1e-3, 1e3))
-def test_float_changes_beyond_float32_are_mismatches(item: MissionItem, name: str,
-                                                     scale: float) -> None:
+@given(
+    global_items,
+    st.sampled_from(["param1", "param2", "param3", "param4", "z"]),
+    st.floats(1e-3, 1e3),
+)
+def test_float_changes_beyond_float32_are_mismatches(
+    item: MissionItem, name: str, scale: float
+) -> None:
     value = getattr(item, name)
     changes: dict[str, Any] = {name: 0.0}
     if math.isnan(value):
@@ -1172,14 +1319,17 @@ class Checked:
 
     def handle(self, msg: Any, now_s: float) -> bool:
         expected = self.op.expected
-        hit = (expected is not None and (msg.get_srcSystem(), msg.get_srcComponent()) == VEHICLE
-               and frame_matcher(expected)(bytes(msg.get_msgbuf())))
+        hit = (
+            expected is not None
+            and (msg.get_srcSystem(), msg.get_srcComponent()) == VEHICLE
+            and frame_matcher(expected)(bytes(msg.get_msgbuf()))
+        )
         before = len(self.sent)
         taken = self.op.handle(msg, now_s)
         if hit:
             assert expected is not None
             self.hits += 1
-            assert taken and self.sent[before:before + 1] == [expected.reply], msg
+            assert taken and self.sent[before : before + 1] == [expected.reply], msg
             assert self.sent[before] is expected.reply
         return taken
 
@@ -1196,9 +1346,10 @@ def test_an_expected_reply_is_exactly_what_the_operation_sends(vehicle: str) -> 
             sim.gcs_send(msg)
 
         items = make_items(80, seed=seed)
-        ops = [Upload(*VEHICLE, MISSION, items, send, source_system=GCS[0],
-                      source_component=GCS[1]),
-               Download(*VEHICLE, MISSION, send, source_system=GCS[0], source_component=GCS[1])]
+        ops = [
+            Upload(*VEHICLE, MISSION, items, send, source_system=GCS[0], source_component=GCS[1]),
+            Download(*VEHICLE, MISSION, send, source_system=GCS[0], source_component=GCS[1]),
+        ]
         for op in ops:
             checked = Checked(op, sent)
             sim.run(checked, max_s=600.0)
@@ -1211,8 +1362,9 @@ def test_no_reply_is_expected_without_our_own_ids_or_after_the_last_request() ->
     op, rec = upload(3)  # no source ids: any target would be ours, so nothing is certain
     assert op.expected is None
     rec = Recorder()
-    op = Upload(*VEHICLE, MISSION, make_items(2), rec, FIXED, source_system=GCS[0],
-                source_component=GCS[1])
+    op = Upload(
+        *VEHICLE, MISSION, make_items(2), rec, FIXED, source_system=GCS[0], source_component=GCS[1]
+    )
     assert op.expected is None  # not started
     op.start(0.0)
     first = op.expected
@@ -1237,15 +1389,15 @@ def test_no_reply_is_expected_without_our_own_ids_or_after_the_last_request() ->
 
 
 @pytest.mark.parametrize("vehicle", ["fake-px4", "store-ardupilot"])
-def test_a_download_hands_each_item_over_once_in_order_and_the_check_matches(
-        vehicle: str) -> None:
+def test_a_download_hands_each_item_over_once_in_order_and_the_check_matches(vehicle: str) -> None:
     for seed in range(4):
         sim = new_sim(vehicle, seed, duplicate=0.2, jitter_s=0.03, loss=0.05)
         items = make_items(40, seed=seed)
         up, _ = round_trip(sim, items)
         assert up.ok
-        down = Download(*VEHICLE, MISSION, sim.gcs_send, source_system=GCS[0],
-                        source_component=GCS[1])
+        down = Download(
+            *VEHICLE, MISSION, sim.gcs_send, source_system=GCS[0], source_component=GCS[1]
+        )
         check = ReadBack(items, flavour=flavour_of(vehicle))
         handed: list[MissionItem] = []
         down.on_item = lambda it, check=check, handed=handed: (handed.append(it), check.add(it))
@@ -1256,8 +1408,9 @@ def test_a_download_hands_each_item_over_once_in_order_and_the_check_matches(
         partial = ReadBack(items, flavour=flavour_of(vehicle))
         for it in handed[:5] + changed:
             partial.add(it)
-        assert partial.problems() == compare_items(items, handed[:5] + changed,
-                                                   flavour=flavour_of(vehicle))
+        assert partial.problems() == compare_items(
+            items, handed[:5] + changed, flavour=flavour_of(vehicle)
+        )
         assert len(partial.problems()) == 1 and partial.problems()[0].startswith("item 5: z")
         short = ReadBack(items)
         short.add(handed[0])

@@ -45,18 +45,26 @@ def test_positions_that_did_not_arrive_are_the_links_outage() -> None:
     assert w.sent(1.6, 30.0, 1.6) is not None
     assert not w.stalled(30.0)
     assert w.why_left(30.5, heartbeat_gap_s=1.0, lost=False) == (
-        Cause.LINK_LOST, "a 1.6 s link outage")
+        Cause.LINK_LOST,
+        "a 1.6 s link outage",
+    )
     assert w.why_left(35.5, heartbeat_gap_s=1.0, lost=False)[0] is Cause.OPERATOR
 
 
-@pytest.mark.parametrize(("heartbeat_gap_s", "lost", "how"), [
-    (2.5, False, "a 2.5 s link outage"),
-    (1.0, True, "link loss"),
-])
+@pytest.mark.parametrize(
+    ("heartbeat_gap_s", "lost", "how"),
+    [
+        (2.5, False, "a 2.5 s link outage"),
+        (1.0, True, "link loss"),
+    ],
+)
 def test_heartbeats_that_paused_or_a_lost_link_are_a_link_loss(
-        heartbeat_gap_s: float, lost: bool, how: str) -> None:
+    heartbeat_gap_s: float, lost: bool, how: str
+) -> None:
     assert watch().why_left(40.0, heartbeat_gap_s=heartbeat_gap_s, lost=lost) == (
-        Cause.LINK_LOST, how)
+        Cause.LINK_LOST,
+        how,
+    )
 
 
 def test_a_stall_explains_the_change_before_an_outage_does() -> None:

@@ -46,7 +46,7 @@ def _visible_text_boxes(fig: Figure, ax: Any) -> list[Bbox]:
 
 
 def _no_two_overlap(boxes: list[Bbox]) -> bool:
-    return not any(a.overlaps(b) for i, a in enumerate(boxes) for b in boxes[i + 1:])
+    return not any(a.overlaps(b) for i, a in enumerate(boxes) for b in boxes[i + 1 :])
 
 
 def _legend_texts(ax: Any) -> list[str]:
@@ -79,12 +79,16 @@ def _furniture_box(fig: Figure, ax: Any) -> Bbox:
 
 
 def _marker_lines(ax: Any) -> list[Line2D]:
-    return [ln for ln in ax.get_lines()
-            if ln.get_gid() != "map-furniture" and ln.get_marker() not in (None, "None", "")]
+    return [
+        ln
+        for ln in ax.get_lines()
+        if ln.get_gid() != "map-furniture" and ln.get_marker() not in (None, "None", "")
+    ]
 
 
 def test_plan_title_is_the_fleets_and_the_legend_has_every_aup(
-        farm_plan: FarmPlan, figures: list[Figure]) -> None:
+    farm_plan: FarmPlan, figures: list[Figure]
+) -> None:
     fig = plan_figure(farm_plan)
     figures.append(fig)
     ax = fig.axes[0]
@@ -117,7 +121,8 @@ def test_plan_title_is_the_fleets_and_the_legend_has_every_aup(
 
 
 def test_scale_bar_and_north_arrow_cover_no_marker(
-        farm_plan: FarmPlan, figures: list[Figure]) -> None:
+    farm_plan: FarmPlan, figures: list[Figure]
+) -> None:
     fig = plan_figure(farm_plan)
     figures.append(fig)
     ax = fig.axes[0]
@@ -143,10 +148,10 @@ def test_plan_labels_do_not_collide(farm_plan: FarmPlan, figures: list[Figure]) 
     assert _no_two_overlap(boxes)
 
 
-def test_a_farm_filling_every_corner_gets_a_band_for_the_scale_bar(
-        figures: list[Figure]) -> None:
-    plan = plan_farm(load_farm(MISSIONS / "paper_wind_case_farm.geojson"),
-                     PlanParams(aups=3, swath_m=60.0))
+def test_a_farm_filling_every_corner_gets_a_band_for_the_scale_bar(figures: list[Figure]) -> None:
+    plan = plan_farm(
+        load_farm(MISSIONS / "paper_wind_case_farm.geojson"), PlanParams(aups=3, swath_m=60.0)
+    )
     fig = plan_figure(plan)
     figures.append(fig)
     ax = fig.axes[0]
@@ -157,8 +162,9 @@ def test_a_farm_filling_every_corner_gets_a_band_for_the_scale_bar(
 
 
 def test_a_free_corner_is_used_as_it_is(figures: list[Figure]) -> None:
-    plan = plan_farm(load_farm(MISSIONS / "lh_farm_60_ponds.geojson"),
-                     PlanParams(aups=2, mode="sampling"))
+    plan = plan_farm(
+        load_farm(MISSIONS / "lh_farm_60_ponds.geojson"), PlanParams(aups=2, mode="sampling")
+    )
     fig = plan_figure(plan)
     figures.append(fig)
     ax = fig.axes[0]
@@ -188,8 +194,20 @@ def _flight(mains: int = 12, spacing_m: float = 2.0) -> FlightResult:
         steps = max(int(math.hypot(n1 - n0, e1 - e0)), 1)
         for i in range(steps):
             f = i / steps
-            samples.append(FlightSample(t, n0 + f * (n1 - n0), e0 + f * (e1 - e0) + off, 7.0,
-                                        "track", off, 1.0, -2.0, 0.0, 0.0))
+            samples.append(
+                FlightSample(
+                    t,
+                    n0 + f * (n1 - n0),
+                    e0 + f * (e1 - e0) + off,
+                    7.0,
+                    "track",
+                    off,
+                    1.0,
+                    -2.0,
+                    0.0,
+                    0.0,
+                )
+            )
             t += 1.0
 
     home = (0.0, -500.0)
@@ -200,14 +218,33 @@ def _flight(mains: int = 12, spacing_m: float = 2.0) -> FlightResult:
         fly_to(*a, *b, 0.3 if a[1] == b[1] else 0.0)
     events.append(WaypointEvent(len(wps) - 1, kinds[-1], t, True))
     fly_to(*wps[-1], *home, 0.0)
-    samples.append(FlightSample(t, *home, 0.0, "land", math.nan, math.nan, math.nan, math.nan,
-                                math.nan))
-    return FlightResult(1, "aup-1", "smc", "px4", "landed", "done", tuple(wps), tuple(kinds),
-                        tuple(samples), tuple(events), (), 0.0, 0.0, t, len(samples), 0, 0.04)
+    samples.append(
+        FlightSample(t, *home, 0.0, "land", math.nan, math.nan, math.nan, math.nan, math.nan)
+    )
+    return FlightResult(
+        1,
+        "aup-1",
+        "smc",
+        "px4",
+        "landed",
+        "done",
+        tuple(wps),
+        tuple(kinds),
+        tuple(samples),
+        tuple(events),
+        (),
+        0.0,
+        0.0,
+        t,
+        len(samples),
+        0,
+        0.04,
+    )
 
 
 def test_errors_picture_shows_the_tracked_error_only_with_transit_shaded_apart(
-        figures: list[Figure]) -> None:
+    figures: list[Figure],
+) -> None:
     r = _flight()
     m = flight_metrics(r)
     assert m["max_cross_track_m"] < 0.5  # the 500 m transit legs are not scored
@@ -215,8 +252,9 @@ def test_errors_picture_shows_the_tracked_error_only_with_transit_shaded_apart(
     figures.append(fig)
     err, wind = fig.axes
     assert err.get_ylim()[1] < 2.0  # scaled to the real error, not to the transit
-    plotted = np.concatenate([ln.get_ydata() for ln in err.get_lines()
-                              if ln.get_label().startswith("distance")])
+    plotted = np.concatenate(
+        [ln.get_ydata() for ln in err.get_lines() if ln.get_label().startswith("distance")]
+    )
     assert np.nanmax(plotted) == pytest.approx(m["max_cross_track_m"], abs=1e-3)
     entries = _legend_texts(err)
     assert f"RMS {m['rms_cross_track_m']:.2f} m, max {m['max_cross_track_m']:.2f} m" in entries
@@ -243,9 +281,15 @@ def test_path_picture_numbers_main_waypoints_without_collisions(figures: list[Fi
     assert {"1", str(len(numbers))} <= {t.get_text() for t in shown}  # first and last kept
     assert _no_two_overlap(_visible_text_boxes(fig, ax))
     entries = _legend_texts(ax)
-    for entry in ("planned path", "flown in transit (not scored)", "flown on the path (smc)",
-                  "main way-points (numbered in flight order)", "observation way-points",
-                  "take-off", "landing"):
+    for entry in (
+        "planned path",
+        "flown in transit (not scored)",
+        "flown on the path (smc)",
+        "main way-points (numbered in flight order)",
+        "observation way-points",
+        "take-off",
+        "landing",
+    ):
         assert entry in entries
 
 

@@ -137,7 +137,8 @@ def _check_plan(farm: Farm, plan: FarmPlan) -> None:
     ],
 )
 def test_every_pond_is_sampled_once_inside_it_and_the_times_are_the_missions_own(
-    name: str, kwargs: dict,  # type: ignore[type-arg]
+    name: str,
+    kwargs: dict,  # type: ignore[type-arg]
 ) -> None:
     farm = load_farm(MISSIONS / name)
     # One battery for the whole round and no measured overheads: the plan's time is the
@@ -177,8 +178,10 @@ def test_the_fleet_needed_is_the_smallest_that_meets_the_revisit_period(revisit_
     assert not fewer.sampling.met and enough.sampling.met
     assert enough.sampling.aups_needed == k
     assert one.sampling.round_s_by_aups == pytest.approx(
-        [plan_farm(farm, PlanParams(mode="sampling", aups=n, **battery)).sampling.round_s  # type: ignore[union-attr]
-         for n in range(1, k + 1)]
+        [
+            plan_farm(farm, PlanParams(mode="sampling", aups=n, **battery)).sampling.round_s  # type: ignore[union-attr]
+            for n in range(1, k + 1)
+        ]
     )
 
 
@@ -234,7 +237,8 @@ def test_more_aups_than_ponds_is_refused() -> None:
 
 @pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
 def test_the_simulated_autopilot_flies_a_hover_sampling_mission_as_planned(
-    flavour: str, write_geojson  # type: ignore[no-untyped-def]
+    flavour: str,
+    write_geojson,  # type: ignore[no-untyped-def]
 ) -> None:
     """The mission items, uploaded to the simulator's autopilot and flown in its own mission
     mode: every sample point is held at sample_alt_m for the dwell, and the flight takes about
@@ -246,8 +250,15 @@ def test_the_simulated_autopilot_flies_a_hover_sampling_mission_as_planned(
     home = (27.535, -80.352)  # the simulator's home
     d_lon, d_lat = 1 / 98_700.0, 1 / 110_850.0  # degrees per metre, about
     ponds = [
-        feature(rect(home[1] + (40 + 90 * i) * d_lon, home[0] + (30 + 70 * j) * d_lat,
-                     60 * d_lon, 45 * d_lat), name=f"P{i}{j}")
+        feature(
+            rect(
+                home[1] + (40 + 90 * i) * d_lon,
+                home[0] + (30 + 70 * j) * d_lat,
+                60 * d_lon,
+                45 * d_lat,
+            ),
+            name=f"P{i}{j}",
+        )
         for i, j in itertools.product(range(2), range(2))
     ]
     farm = load_farm(write_geojson(collection(*ponds)))
@@ -261,8 +272,22 @@ def test_the_simulated_autopilot_flies_a_hover_sampling_mission_as_planned(
     g.heartbeat_hz = 1.0
     wire = [
         mavlink2.MAVLink_mission_item_int_message(
-            g.target, 1, i.seq, i.frame, i.command, i.current, i.autocontinue, i.param1,
-            i.param2, i.param3, i.param4, i.x, i.y, i.z, 0)
+            g.target,
+            1,
+            i.seq,
+            i.frame,
+            i.command,
+            i.current,
+            i.autocontinue,
+            i.param1,
+            i.param2,
+            i.param3,
+            i.param4,
+            i.x,
+            i.y,
+            i.z,
+            0,
+        )
         for i in items
     ]
     assert g.upload(wire) == mavlink2.MAV_MISSION_ACCEPTED

@@ -77,8 +77,9 @@ def test_split_cuts_at_main_waypoints_into_pieces_of_about_equal_length() -> Non
     assert sorted(who for _, who in given_to) == [1, 2]
     # From homes at either end: each piece to the AUP next to it, whatever the loads' order.
     homes = {1: (0.0, 200.0), 2: (0.0, 0.0)}
-    given_to = share_out(pieces, {1: 0.0, 2: 10.0},
-                         lambda i, who: sortie_m(pieces[i], pts, homes[who]))
+    given_to = share_out(
+        pieces, {1: 0.0, 2: 10.0}, lambda i, who: sortie_m(pieces[i], pts, homes[who])
+    )
     assert sorted((p.start, who) for p, who in given_to) == [(0, 2), (10, 1)]
     assert sortie_m(pieces[0], pts, homes[1]) == 200.0 + 100.0 + 100.0
 
@@ -140,7 +141,7 @@ def _config_text(farm: Path, port: int, homes: list[tuple[float, float]], **extr
         (lambda t: t.replace("resume_m_s = 4.0", "resume_m_s = 9.0"), "wind.resume_m_s=9.0"),
         (lambda t: t.replace("sysid = 2", "sysid = 1"), "aup.sysid=1 is given twice"),
         (lambda t: t.replace("[27.", "[127."), "aup[0].home="),
-        (lambda t: t.replace('connect = "', 'connect = 3 #'), "connect=3"),
+        (lambda t: t.replace('connect = "', "connect = 3 #"), "connect=3"),
         (lambda t: t + "\n[plan]\n", "not valid TOML"),
         (lambda t: t.replace("position_rate_hz = 10.0", "position_rate_hz = 90.0"), "2..50"),
     ],
@@ -227,7 +228,8 @@ def _assert_whole_farm_covered(cfg: Path) -> None:
 
 @pytest.mark.slow
 def test_a_killed_aup_s_work_is_finished_by_the_others_and_a_lost_one_comes_back(
-        fleet: Any) -> None:
+    fleet: Any,
+) -> None:
     """A bad day: vehicle index 1 (sysid 2) is out of radio contact from 150 s to 250 s (lost
     10 s in; its failsafe flies it home and lands it), and index 2 (sysid 3) dies at 200 s.
     Every piece of the dead one's work is flown by the others; sysid 2, heard again and
@@ -257,10 +259,14 @@ def test_a_killed_aup_s_work_is_finished_by_the_others_and_a_lost_one_comes_back
     # Nothing went to sysid 3 after its loss, nor to sysid 2 between its loss and its return;
     # what sysid 2 took back it flew itself, and nobody else did.
     assert not [e for e in sorties if e["sysid"] == 3 and e["t_s"] > lost[3]["t_s"]]
-    assert not [e for e in sorties
-                if e["sysid"] == 2 and lost[2]["t_s"] < e["t_s"] < rejoined[0]["t_s"]]
-    flown = [(e["sysid"], (e["plan"], e["start"], e["end"])) for e in sorties
-             if e["t_s"] > rejoined[0]["t_s"]]
+    assert not [
+        e for e in sorties if e["sysid"] == 2 and lost[2]["t_s"] < e["t_s"] < rejoined[0]["t_s"]
+    ]
+    flown = [
+        (e["sysid"], (e["plan"], e["start"], e["end"]))
+        for e in sorties
+        if e["t_s"] > rejoined[0]["t_s"]
+    ]
     assert back <= {seg for who, seg in flown if who == 2}
     assert not [seg for who, seg in flown if who != 2 and seg in back]
     assert "aup-3" in {e["plan"] for e in sorties if e["sysid"] == 1 and e["t_s"] > lost[3]["t_s"]}
@@ -339,9 +345,9 @@ def test_a_restarted_station_resumes_without_reflying_finished_lines(fleet: Any)
     starts = [i for i, e in enumerate(ev) if e["event"] == "start"]
     assert len(starts) == 2 and ev[starts[1]]["resumed"]
     assert ev[starts[1]]["resolved"] == sum(len(v) for v in before.resolved.values())
-    assert not any(e["event"] == "uploaded" for e in ev[starts[1]:])  # verified once is enough
+    assert not any(e["event"] == "uploaded" for e in ev[starts[1] :])  # verified once is enough
     # No leg whose both ends were resolved before the kill is flown again.
-    for e in ev[starts[1]:]:
+    for e in ev[starts[1] :]:
         if e["event"] != "sortie":
             continue
         done = before.resolved.get(e["plan"], set())
@@ -386,8 +392,9 @@ def _no_vehicle_config(folder: Path, **top: str) -> Path:
     """A one-AUP station on a port nobody sends to: it finds no AUP (3 s of its clock, 0.1 s
     of wall time) and ends with exit 1."""
     text = _config_text(bundled_farm(), free_udp_port(), [(27.535, -80.352)])
-    text = text.replace("discovery_timeout_s = 10.0", "discovery_timeout_s = 3.0\n"
-                        "rejoin_wait_s = 3.0")
+    text = text.replace(
+        "discovery_timeout_s = 10.0", "discovery_timeout_s = 3.0\nrejoin_wait_s = 3.0"
+    )
     cfg = folder / "station.toml"
     cfg.write_text("".join(f"{k} = {v}\n" for k, v in top.items()) + text)
     return cfg
@@ -421,10 +428,13 @@ def test_a_configured_tlog_is_appended_to_and_false_writes_none(
     capsys.readouterr()
 
 
-@pytest.mark.parametrize(("value", "message"), [
-    ("3", "tlog=3 must be true (state_dir/session-<UTC time>.tlog), a path"),
-    ('"."', ": tlog: {folder}: Is a directory; fix: give a file name, not a folder"),
-])
+@pytest.mark.parametrize(
+    ("value", "message"),
+    [
+        ("3", "tlog=3 must be true (state_dir/session-<UTC time>.tlog), a path"),
+        ('"."', ": tlog: {folder}: Is a directory; fix: give a file name, not a folder"),
+    ],
+)
 def test_a_bad_tlog_is_one_line_exit_2_before_the_link_opens(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], value: str, message: str
 ) -> None:
@@ -473,8 +483,9 @@ def test_work_that_found_nobody_is_flown_by_the_first_aup_back(tmp_path: Path) -
     step = 20.0 / (111_320.0 * math.cos(math.radians(home[0])))
     homes = [home, (home[0], home[1] + step)]
     port = free_udp_port()
-    with _simulator(tmp_path, port, home, 2, "--wind-e-m-s", "2", "--fail", "1:20",
-                    "--radio-out", "0:40:120"):
+    with _simulator(
+        tmp_path, port, home, 2, "--wind-e-m-s", "2", "--fail", "1:20", "--radio-out", "0:40:120"
+    ):
         text = _config_text(_small_farm(tmp_path, home, ponds=2), port, homes)
         cfg = tmp_path / "station.toml"
         cfg.write_text(text.replace("swath_m = 100.0", "swath_m = 10.0"))
@@ -628,7 +639,8 @@ def test_status_says_local_time_wall_time_since_the_start_and_sim_time_labelled(
     doc = json.loads((tmp_path / "state" / "status.json").read_text())
     assert doc["elapsed_s"] == 12.5  # wall seconds, not the link's clock
     assert doc["started_at"] == dt.datetime.fromtimestamp(1000.0).astimezone().isoformat(
-        timespec="seconds")
+        timespec="seconds"
+    )
     assert doc["time_of_day"] == time.strftime("%H:%M:%S", time.localtime(1012.5))
     assert doc["elapsed_sim_s"] >= 3.0  # time_scale 30: the discovery's 3 s of sim time
     assert doc["t_s"] > doc["elapsed_sim_s"]  # the raw link clock, kept for the journal
@@ -670,8 +682,11 @@ def _charging_station(tmp_path: Path, swap_s: float) -> tuple[Station, _ManualLi
     step = 20.0 / (111_320.0 * math.cos(math.radians(home[0])))
     homes = [home, (home[0], home[1] + step)]
     text = _config_text(_small_farm(tmp_path, home, ponds=4), 14999, homes)
-    text = text.replace("swath_m = 100.0", 'swath_m = 10.0\nmode = "sampling"\ndwell_s = 10.0\n'
-                        f"sample_alt_m = 1.5\nendurance_s = 180.0\nswap_s = {swap_s}")
+    text = text.replace(
+        "swath_m = 100.0",
+        'swath_m = 10.0\nmode = "sampling"\ndwell_s = 10.0\n'
+        f"sample_alt_m = 1.5\nendurance_s = 180.0\nswap_s = {swap_s}",
+    )
     text = text.replace("[fleet]\n", "[fleet]\ncharge_wait_s = 60.0\n")
     cfg = tmp_path / "station.toml"
     cfg.write_text(text)
@@ -764,9 +779,7 @@ def test_an_aup_nothing_charges_is_stranded_at_once_and_its_work_goes_to_the_oth
     }
     station._journal.close()  # type: ignore[union-attr]
     ev = _events(tmp_path / "station.toml")
-    assert [e["event"] for e in ev] == ["charging", "not_charging"] + ["reassign"] * (
-        len(ev) - 2
-    )
+    assert [e["event"] for e in ev] == ["charging", "not_charging"] + ["reassign"] * (len(ev) - 2)
 
 
 @pytest.mark.slow
@@ -782,8 +795,11 @@ def test_a_sampling_round_is_flown_in_the_plans_sorties_with_a_swap_and_takes_th
         "20",
         # 5 m/s, the HAUCS cruise speed the plan's overheads were measured at (docs/battery.md)
         ("speed_m_s = 10.0", "speed_m_s = 5.0"),
-        ("swath_m = 100.0", 'swath_m = 10.0\nmode = "sampling"\ndwell_s = 5.0\n'
-         "sample_alt_m = 1.5\nendurance_s = 200.0\nswap_s = 20.0"),
+        (
+            "swath_m = 100.0",
+            'swath_m = 10.0\nmode = "sampling"\ndwell_s = 5.0\n'
+            "sample_alt_m = 1.5\nendurance_s = 200.0\nswap_s = 20.0",
+        ),
     )
     assert summary.finished, summary.message
     doc = json.loads((cfg.parent / "state" / "plan" / "plan.json").read_text())

@@ -43,12 +43,14 @@ def _heartbeat(mav: Any) -> bytes:
 
 
 def _position(mav: Any, t_ms: int) -> bytes:
-    return bytes(mav.global_position_int_encode(t_ms, 275345000, -803520000, 10000, 7000, 0, 0,
-                                                0, 0).pack(mav))
+    return bytes(
+        mav.global_position_int_encode(t_ms, 275345000, -803520000, 10000, 7000, 0, 0, 0, 0).pack(
+            mav
+        )
+    )
 
 
-def test_an_exchange_reads_back_with_pymavlink_every_frame_in_order(
-        tmp_path: Path) -> None:
+def test_an_exchange_reads_back_with_pymavlink_every_frame_in_order(tmp_path: Path) -> None:
     path = tmp_path / "session.tlog"
     wire: list[bytes] = []
     core = LinkCore(LinkSettings(), lambda data, addr: wire.append(bytes(data)))
@@ -76,9 +78,14 @@ def test_an_exchange_reads_back_with_pymavlink_every_frame_in_order(
         assert rec.frames == len(expected)
     msgs = read_tlog(path)
     assert [bytes(m.get_msgbuf()) for m in msgs] == expected
-    assert [m.get_type() for m in msgs] == ["HEARTBEAT", "HEARTBEAT", "COMMAND_LONG",
-                                            "GLOBAL_POSITION_INT", "GLOBAL_POSITION_INT",
-                                            "HEARTBEAT"]
+    assert [m.get_type() for m in msgs] == [
+        "HEARTBEAT",
+        "HEARTBEAT",
+        "COMMAND_LONG",
+        "GLOBAL_POSITION_INT",
+        "GLOBAL_POSITION_INT",
+        "HEARTBEAT",
+    ]
     stamps = [m._timestamp for m in msgs]
     assert all(b > a for a, b in itertools.pairwise(stamps))
     assert EPOCH_S < stamps[0] < stamps[-1] < EPOCH_S + 1.0
@@ -92,12 +99,11 @@ def test_a_stream_is_cut_into_frames_across_chunks(tmp_path: Path) -> None:
     data = b"\x55\xaa noise " + b"".join(frames)
     with TlogRecorder.open(path, clock=Clock(step_s=0.01)) as rec:
         for i in range(0, len(data), 7):  # chunks that split every frame
-            rec.received(data[i:i + 7], stream=True)
+            rec.received(data[i : i + 7], stream=True)
     assert [bytes(m.get_msgbuf()) for m in read_tlog(path)] == frames
 
 
-def test_records_are_written_by_size_and_by_time_and_memory_stays_bounded(
-        tmp_path: Path) -> None:
+def test_records_are_written_by_size_and_by_time_and_memory_stays_bounded(tmp_path: Path) -> None:
     path = tmp_path / "long.tlog"
     clock = Clock()
     frame = _position(_vehicle(), 0)
@@ -129,13 +135,13 @@ def test_timestamps_never_go_back_with_the_clock(tmp_path: Path) -> None:
         clock.now_s += 3600.5
         rec.sent(frame)
     stamps = [m._timestamp for m in read_tlog(path)]
-    assert stamps == [pytest.approx(EPOCH_S), pytest.approx(EPOCH_S),
-                      pytest.approx(EPOCH_S + 0.5)]
+    assert stamps == [pytest.approx(EPOCH_S), pytest.approx(EPOCH_S), pytest.approx(EPOCH_S + 0.5)]
 
 
 @pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full (Linux)")
 def test_a_write_error_warns_once_and_stops_recording_without_raising(
-        caplog: pytest.LogCaptureFixture) -> None:
+    caplog: pytest.LogCaptureFixture,
+) -> None:
     clock = Clock(step_s=FLUSH_S)  # every record is due to be written
     core = LinkCore(LinkSettings(), lambda data, addr: None)
     rec = TlogRecorder.open(Path("/dev/full"), clock=clock)  # a disk that is full
@@ -155,12 +161,16 @@ def test_a_write_error_warns_once_and_stops_recording_without_raising(
 def test_an_unwritable_path_is_one_line_naming_the_option(tmp_path: Path) -> None:
     with pytest.raises(InputError) as exc:
         TlogRecorder.open(tmp_path)  # a folder
-    assert str(exc.value) == (f"--tlog: {tmp_path}: Is a directory; fix: give a file name, "
-                              "not a folder")
+    assert str(exc.value) == (
+        f"--tlog: {tmp_path}: Is a directory; fix: give a file name, not a folder"
+    )
     blocker = tmp_path / "file"
     blocker.write_text("")
-    with pytest.raises(InputError, match=r"^station.toml: tlog: .*/file/x\.tlog: Not a "
-                                         r"directory; fix: "):
+    with pytest.raises(
+        InputError,
+        match=r"^station.toml: tlog: .*/file/x\.tlog: Not a "
+        r"directory; fix: ",
+    ):
         TlogRecorder.open(blocker / "x.tlog", option="station.toml: tlog")
 
 

@@ -42,8 +42,13 @@ def write(tmp_path: Path, doc: Any, name: str = "plan.json") -> Path:
 
 
 def haucs(*args: str, timeout_s: float = 60) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "gcs.cli", *args], capture_output=True,
-                          text=True, timeout=timeout_s, cwd=ROOT)
+    return subprocess.run(
+        [sys.executable, "-m", "gcs.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+        cwd=ROOT,
+    )
 
 
 def one_error_line(stderr: str) -> str:
@@ -61,19 +66,30 @@ def one_error_line(stderr: str) -> str:
         (["--connect", "udpin:127.0.0.1:99999"], plan_doc(), "port '99999'"),
         ([], plan_doc(), "--connect"),
         (["--connect", "udpin:127.0.0.1:1", "--sysid", "0"], plan_doc(), "sysid 0"),
-        (["--connect", "udpin:127.0.0.1:1", "--sysid", "9"], plan_doc(sysids=(1, 2)),
-         "no AUP with that sysid; its AUPs have sysids 1, 2"),
-        (["--connect", "udpin:127.0.0.1:1", "--flavour", "ardupilot"], plan_doc(),
-         "--flavour ardupilot contradicts"),
-        (["--connect", "udpin:127.0.0.1:1", "--signing-key", "abc"], plan_doc(),
-         "--signing-key"),
-        (["--connect", "udpin:127.0.0.1:1", "--signing-state", "s.json"], plan_doc(),
-         "signing state s.json given without a signing key; give --signing-key"),
+        (
+            ["--connect", "udpin:127.0.0.1:1", "--sysid", "9"],
+            plan_doc(sysids=(1, 2)),
+            "no AUP with that sysid; its AUPs have sysids 1, 2",
+        ),
+        (
+            ["--connect", "udpin:127.0.0.1:1", "--flavour", "ardupilot"],
+            plan_doc(),
+            "--flavour ardupilot contradicts",
+        ),
+        (["--connect", "udpin:127.0.0.1:1", "--signing-key", "abc"], plan_doc(), "--signing-key"),
+        (
+            ["--connect", "udpin:127.0.0.1:1", "--signing-state", "s.json"],
+            plan_doc(),
+            "signing state s.json given without a signing key; give --signing-key",
+        ),
         (["--connect", "udpin:127.0.0.1:1", "--timeout-s", "-1"], plan_doc(), "'-1'"),
         (["--connect", "udpin:127.0.0.1:1"], "{not json", "not valid JSON"),
         (["--connect", "udpin:127.0.0.1:1"], {"format": "other"}, "is not 'haucs-plan/1'"),
-        (["--connect", "udpin:127.0.0.1:1"], '{"format": "haucs-plan/1", "aups": [NaN]}',
-         "NaN is not valid JSON"),
+        (
+            ["--connect", "udpin:127.0.0.1:1"],
+            '{"format": "haucs-plan/1", "aups": [NaN]}',
+            "NaN is not valid JSON",
+        ),
         (["--connect", "udpin:127.0.0.1:1"], {**plan_doc(), "aups": []}, "non-empty list"),
         (["--connect", "udpin:127.0.0.1:1"], plan_doc(sysids=(1, 1)), "used by two AUPs"),
     ],
@@ -91,8 +107,9 @@ def test_bad_upload_input_exits_2_with_one_line(
     assert says in one_error_line(out.err)
 
 
-def test_a_bad_item_in_the_plan_names_it(tmp_path: Path,
-                                         capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_bad_item_in_the_plan_names_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     doc = plan_doc()
     doc["aups"][0]["items"][3]["x"] = "north"
     assert main(["upload", str(write(tmp_path, doc)), "--connect", "udpin:127.0.0.1:1"]) == 2
@@ -108,8 +125,15 @@ def test_missing_plan_file_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture
 
 def test_no_vehicle_exits_1_with_one_line_per_vehicle(tmp_path: Path) -> None:
     path = write(tmp_path, plan_doc(sysids=(1, 2)))
-    proc = haucs("upload", str(path), "--connect", f"udpin:127.0.0.1:{free_udp_port()}",
-                 "--timeout-s", "0.5", "--json")
+    proc = haucs(
+        "upload",
+        str(path),
+        "--connect",
+        f"udpin:127.0.0.1:{free_udp_port()}",
+        "--timeout-s",
+        "0.5",
+        "--json",
+    )
     assert proc.returncode == 1
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 2 and all(line.startswith("haucs: error: aup-") for line in lines)
@@ -141,12 +165,22 @@ def test_upload_json_then_download_waypoints_against_the_simulator(tmp_path: Pat
         assert "planned for ardupilot but vehicle 2 is px4" in line
         assert "re-plan with haucs plan --flavour px4" in line
         out = tmp_path / "got.waypoints"
-        got = haucs("download", "--connect", url, "--sysid", "2", "--out", str(out),
-                    "--speedup", str(SPEEDUP))
+        got = haucs(
+            "download",
+            "--connect",
+            url,
+            "--sysid",
+            "2",
+            "--out",
+            str(out),
+            "--speedup",
+            str(SPEEDUP),
+        )
         assert got.returncode == 0, got.stderr
         assert "vehicle 2 (px4): 40 mission items" in got.stdout
-        summary = haucs("download", "--connect", url, "--sysid", "1", "--speedup",
-                        str(SPEEDUP), "--json")
+        summary = haucs(
+            "download", "--connect", url, "--sysid", "1", "--speedup", str(SPEEDUP), "--json"
+        )
         assert summary.returncode == 0, summary.stderr
         assert len(json.loads(summary.stdout)["items"]) == 40
     rows = out.read_text().splitlines()
@@ -158,8 +192,15 @@ def test_upload_json_then_download_waypoints_against_the_simulator(tmp_path: Pat
 
 
 def test_download_without_a_vehicle_exits_1(tmp_path: Path) -> None:
-    proc = haucs("download", "--connect", f"udpin:127.0.0.1:{free_udp_port()}", "--sysid", "3",
-                 "--timeout-s", "0.5")
+    proc = haucs(
+        "download",
+        "--connect",
+        f"udpin:127.0.0.1:{free_udp_port()}",
+        "--sysid",
+        "3",
+        "--timeout-s",
+        "0.5",
+    )
     assert proc.returncode == 1
     assert "no HEARTBEAT from vehicle 3" in one_error_line(proc.stderr)
 
@@ -169,8 +210,17 @@ def test_signing_state_defaults_to_xdg_state_home_and_a_corrupt_one_exits_2(
 ) -> None:
     monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path))
     key = bytes(range(32))
-    args = ["download", "--connect", f"udpin:127.0.0.1:{free_udp_port()}", "--sysid", "3",
-            "--timeout-s", "0.2", "--signing-key", key.hex()]
+    args = [
+        "download",
+        "--connect",
+        f"udpin:127.0.0.1:{free_udp_port()}",
+        "--sysid",
+        "3",
+        "--timeout-s",
+        "0.2",
+        "--signing-key",
+        key.hex(),
+    ]
     assert main(args) == 1  # nobody there, but the state was kept
     (state,) = (tmp_path / "haucs").glob("signing-*.json")
     assert json.loads(state.read_text())["last_timestamp_10us"] > 0

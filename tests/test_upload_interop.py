@@ -64,8 +64,16 @@ def _same_float(sent: float, got: float) -> bool:
 def assert_exact(sent: tuple[MissionItem, ...], got: list[Any]) -> None:
     assert len(got) == len(sent)
     for a, b in zip(sent, got, strict=True):
-        for name in ("seq", "frame", "command", "current", "autocontinue", "x", "y",
-                     "mission_type"):
+        for name in (
+            "seq",
+            "frame",
+            "command",
+            "current",
+            "autocontinue",
+            "x",
+            "y",
+            "mission_type",
+        ):
             assert getattr(a, name) == getattr(b, name), (a.seq, name)
         for name in ("param1", "param2", "param3", "param4", "z"):
             assert _same_float(getattr(a, name), getattr(b, name)), (a.seq, name)
@@ -82,8 +90,11 @@ def test_mavsdk_mission_raw_server_receives_exactly_what_we_upload(
     async def main() -> UploadReport:
         async with MavlinkLink(f"udpin:127.0.0.1:{port}") as link:
             return await asyncio.wait_for(
-                upload_and_verify(link, VehicleJob(vehicle.sysid, "aup-1", "px4", items),
-                                  timeout_s=30.0), 40.0)
+                upload_and_verify(
+                    link, VehicleJob(vehicle.sysid, "aup-1", "px4", items), timeout_s=30.0
+                ),
+                40.0,
+            )
 
     report = asyncio.run(main())
     assert vehicle.arrived.wait(5.0), "MAVSDK never reported the incoming mission"

@@ -32,8 +32,9 @@ WALL_LIMIT_S = 60.0  # no test here may take longer: a hang fails instead of blo
 FORBIDDEN = ("COMMAND_LONG", "COMMAND_INT", "SET_MODE", "MISSION_SET_CURRENT")
 
 
-def mission(n: int, *, flavour: str = "px4", alt_m: float = 7.0, east: int = 0) -> tuple[
-        MissionItem, ...]:
+def mission(
+    n: int, *, flavour: str = "px4", alt_m: float = 7.0, east: int = 0
+) -> tuple[MissionItem, ...]:
     """n items: take-off then way-points (ArduPilot: home at seq 0 first), NaN yaw for PX4."""
     frame = 3 if flavour == "ardupilot" else 6
     yaw = 0.0 if flavour == "ardupilot" else math.nan
@@ -45,17 +46,41 @@ def mission(n: int, *, flavour: str = "px4", alt_m: float = 7.0, east: int = 0) 
             items.append(MissionItem(0, 0, 16, 1, 1, 0.0, 0.0, 0.0, 0.0, lat_e7, lon_e7, 0.0))
             continue
         first = i == (1 if flavour == "ardupilot" else 0)
-        items.append(MissionItem(i, frame, 22 if first else 16, int(i == 0), 1, 0.0,
-                                 1.0 + (i % 3), 0.0, yaw, lat_e7, lon_e7,
-                                 alt_m + 0.25 * (i % 7)))
+        items.append(
+            MissionItem(
+                i,
+                frame,
+                22 if first else 16,
+                int(i == 0),
+                1,
+                0.0,
+                1.0 + (i % 3),
+                0.0,
+                yaw,
+                lat_e7,
+                lon_e7,
+                alt_m + 0.25 * (i % 7),
+            )
+        )
     return tuple(items)
 
 
 def start_sim(tmp_path: Path, *args: str, gcs_port: int | None) -> SimProcess:
     gcs = f"udpout:127.0.0.1:{gcs_port}" if gcs_port is not None else "none"
-    return SimProcess("--home", f"{HOME[0]},{HOME[1]}", "--listen-base", "0", "--gcs", gcs,
-                      "--speedup", str(SPEEDUP), "--gcs-loss-action", "none", *args,
-                      cwd=tmp_path)
+    return SimProcess(
+        "--home",
+        f"{HOME[0]},{HOME[1]}",
+        "--listen-base",
+        "0",
+        "--gcs",
+        gcs,
+        "--speedup",
+        str(SPEEDUP),
+        "--gcs-loss-action",
+        "none",
+        *args,
+        cwd=tmp_path,
+    )
 
 
 def run(coro: Any) -> Any:
@@ -113,7 +138,7 @@ def test_500_items_upload_and_verify_despite_loss(
 
 @pytest.mark.slow
 def test_30_percent_loss_ends_in_success_or_a_clean_timeout(
-    sim_factory: Callable[..., tuple[SimProcess, int]]
+    sim_factory: Callable[..., tuple[SimProcess, int]],
 ) -> None:
     _sim, port = sim_factory("--loss", "0.3", "--seed", "5")
     items = mission(500)
@@ -121,8 +146,9 @@ def test_30_percent_loss_ends_in_success_or_a_clean_timeout(
 
     async def main() -> UploadReport:
         async with MavlinkLink(f"udpin:127.0.0.1:{port}", time_scale=SPEEDUP) as link:
-            report = await upload_and_verify(link, VehicleJob(1, "aup-1", "px4", items),
-                                             timeout_s=timeout_s)
+            report = await upload_and_verify(
+                link, VehicleJob(1, "aup-1", "px4", items), timeout_s=timeout_s
+            )
             no_start_commands(link)
             return report
 
@@ -137,7 +163,7 @@ def test_30_percent_loss_ends_in_success_or_a_clean_timeout(
 
 
 def test_five_aups_on_one_endpoint_upload_concurrently(
-    sim_factory: Callable[..., tuple[SimProcess, int]]
+    sim_factory: Callable[..., tuple[SimProcess, int]],
 ) -> None:
     sim, port = sim_factory("--vehicles", "5", "--loss", "0.05", "--seed", "2")
     jobs = [VehicleJob(s, f"aup-{s}", "px4", mission(150 + 10 * s, east=s)) for s in range(1, 6)]
@@ -159,8 +185,7 @@ def test_five_aups_on_one_endpoint_upload_concurrently(
     assert all(r.ok for r in reports), [r.error for r in reports]
     for job, back in zip(jobs, backs, strict=True):
         assert compare_items(job.items, back) == []  # each vehicle got its own mission
-    assert all({"discover", "upload", "verify", "done"} <= stages
-               for stages in progress.values())
+    assert all({"discover", "upload", "verify", "done"} <= stages for stages in progress.values())
     # Concurrent, not one after the other: the slowest took far less than the sum.
     assert max(r.seconds for r in reports) < 0.8 * sum(r.seconds for r in reports)
     assert len(sim.vehicles) == 5
@@ -197,9 +222,13 @@ class ItemCutter:
                 continue
             self._gcs = addr
             # MAVLink 2: msgid in bytes 7..9; MISSION_ITEM_INT (73) has seq at payload 28..29.
-            if (self.cut_from_seq is not None and len(data) > 40 and data[0] == 0xFD
-                    and int.from_bytes(data[7:10], "little") == 73
-                    and int.from_bytes(data[10 + 28:10 + 30], "little") >= self.cut_from_seq):
+            if (
+                self.cut_from_seq is not None
+                and len(data) > 40
+                and data[0] == 0xFD
+                and int.from_bytes(data[7:10], "little") == 73
+                and int.from_bytes(data[10 + 28 : 10 + 30], "little") >= self.cut_from_seq
+            ):
                 self.dropped += 1
                 continue
             self.sock.sendto(data, self.vehicle)
@@ -217,14 +246,13 @@ def test_ardupilot_upload_cut_mid_way_is_reported_as_a_partial_mission(tmp_path:
     with start_sim(tmp_path, "--flavour", "ardupilot", gcs_port=None) as sim:
         relay = ItemCutter(sim.vehicles[1])
         try:
+
             async def main() -> tuple[UploadReport, UploadReport, tuple[MissionItem, ...]]:
                 url = f"udpout:127.0.0.1:{relay.port}"
                 async with MavlinkLink(url, LinkSettings(), time_scale=SPEEDUP) as link:
-                    first = await upload_and_verify(link, VehicleJob(1, "aup-1", "ardupilot",
-                                                                     old))
+                    first = await upload_and_verify(link, VehicleJob(1, "aup-1", "ardupilot", old))
                     relay.cut_from_seq = cut_at
-                    second = await upload_and_verify(link, VehicleJob(1, "aup-1", "ardupilot",
-                                                                      new))
+                    second = await upload_and_verify(link, VehicleJob(1, "aup-1", "ardupilot", new))
                     relay.cut_from_seq = None
                     back = (await download(link, 1)).items
                     no_start_commands(link)
@@ -252,6 +280,7 @@ def test_ardupilot_upload_task_killed_mid_way_leaves_a_mix_the_read_back_catches
     new = mission(n, flavour="ardupilot", alt_m=12.0)
     port = free_udp_port()
     with start_sim(tmp_path, "--flavour", "ardupilot", gcs_port=port):
+
         async def main() -> tuple[list[str], int]:
             async with MavlinkLink(f"udpin:127.0.0.1:{port}", time_scale=SPEEDUP) as link:
                 assert (await upload_and_verify(link, VehicleJob(1, "a", "ardupilot", old))).ok
@@ -261,8 +290,11 @@ def test_ardupilot_upload_task_killed_mid_way_leaves_a_mix_the_read_back_catches
                     if stage == "upload" and fraction > 0.5:
                         halfway.set()
 
-                task = asyncio.create_task(upload_and_verify(
-                    link, VehicleJob(1, "a", "ardupilot", new), on_progress=on_progress))
+                task = asyncio.create_task(
+                    upload_and_verify(
+                        link, VehicleJob(1, "a", "ardupilot", new), on_progress=on_progress
+                    )
+                )
                 await asyncio.wait_for(halfway.wait(), 20)
                 task.cancel()
                 with pytest.raises(asyncio.CancelledError):

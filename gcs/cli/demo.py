@@ -147,20 +147,32 @@ def run_demo(
     try:
         jobs, fly_plans = read_plan(plan_path)
         fly_settings = FlySettings(controller="smc", position_rate_hz=settings.rate_hz)
-        up = (UploadBoard(progress, jobs, live=live, prefix="haucs demo: upload")
-              if progress is not None else None)
-        flying = (FlyBoard(progress, fly_plans, live=live, speedup=settings.speedup,
-                           prefix="haucs demo: fly") if progress is not None else None)
+        up = (
+            UploadBoard(progress, jobs, live=live, prefix="haucs demo: upload")
+            if progress is not None
+            else None
+        )
+        flying = (
+            FlyBoard(
+                progress, fly_plans, live=live, speedup=settings.speedup, prefix="haucs demo: fly"
+            )
+            if progress is not None
+            else None
+        )
 
         async def mission() -> tuple[Any, Any]:
             async with MavlinkLink(f"udpin:127.0.0.1:{port}", time_scale=settings.speedup) as link:
                 uploads = await upload_fleet(
-                    link, jobs, on_progress=up.update if up is not None else None)
+                    link, jobs, on_progress=up.update if up is not None else None
+                )
                 if not all(u.ok for u in uploads):
                     return uploads, ()
                 return uploads, await fly_fleet(
-                    link, fly_plans, fly_settings,
-                    on_status=flying.update if flying is not None else None)
+                    link,
+                    fly_plans,
+                    fly_settings,
+                    on_status=flying.update if flying is not None else None,
+                )
 
         uploads, flights = aio.run(mission())
     finally:

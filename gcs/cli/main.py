@@ -168,8 +168,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=PLAN_DEFAULTS["speed_m_s"],
         help="cruise ground speed, m/s",
     )
-    p.add_argument("--aups", type=int, default=PLAN_DEFAULTS["aups"],
-                   help="number of AUPs sharing the farm (1-50)")
+    p.add_argument(
+        "--aups",
+        type=int,
+        default=PLAN_DEFAULTS["aups"],
+        help="number of AUPs sharing the farm (1-50)",
+    )
     p.add_argument(
         "--home",
         type=_lat_lon,
@@ -327,8 +331,12 @@ def _add_demo_parser(sub: Any) -> None:
     p.add_argument("--wind-n-m-s", type=float, default=d.wind_n_m_s, help="wind towards north")
     p.add_argument("--wind-e-m-s", type=float, default=d.wind_e_m_s, help="wind towards east")
     p.add_argument("--gust-m-s", type=_non_negative, default=d.gust_m_s, help="gust intensity")
-    p.add_argument("--speedup", type=_positive, default=d.speedup,
-                   help="simulated time runs this many times faster than real time")
+    p.add_argument(
+        "--speedup",
+        type=_positive,
+        default=d.speedup,
+        help="simulated time runs this many times faster than real time",
+    )
     p.add_argument("--seed", type=int, default=d.seed, help="seed of wind and gusts")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.set_defaults(func=_cmd_demo)
@@ -345,28 +353,40 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         if not math.isfinite(getattr(args, name)) or abs(getattr(args, name)) > 10:
             raise InputError(f"--{name.replace('_', '-')} {getattr(args, name)} must be in -10..10")
     settings = DemoSettings(
-        farm=args.farm, out=args.out, aups=args.aups, swath_m=args.swath_m,
-        speed_m_s=args.speed_m_s, wind_n_m_s=args.wind_n_m_s, wind_e_m_s=args.wind_e_m_s,
-        gust_m_s=args.gust_m_s, speedup=args.speedup, seed=args.seed,
+        farm=args.farm,
+        out=args.out,
+        aups=args.aups,
+        swath_m=args.swath_m,
+        speed_m_s=args.speed_m_s,
+        wind_n_m_s=args.wind_n_m_s,
+        wind_e_m_s=args.wind_e_m_s,
+        gust_m_s=args.gust_m_s,
+        speedup=args.speedup,
+        seed=args.seed,
     )
     _configure_logging(0)
     if not args.json:
-        print(f"haucs demo: planning, simulating {args.aups} AUP(s), uploading and flying ...",
-              flush=True)
+        print(
+            f"haucs demo: planning, simulating {args.aups} AUP(s), uploading and flying ...",
+            flush=True,
+        )
     mode = _progress_mode(args)
-    summary = run_demo(settings, progress=sys.stderr if mode is not None else None,
-                       live=bool(mode))
+    summary = run_demo(settings, progress=sys.stderr if mode is not None else None, live=bool(mode))
     if args.json:
         sys.stdout.write(json.dumps(summary, allow_nan=False) + "\n")
     else:
         for u in summary["uploads"]:
-            print(f"{u['name']} (sysid {u['sysid']}): {u['items']} items uploaded, "
-                  f"verified={u['verified']}")
+            print(
+                f"{u['name']} (sysid {u['sysid']}): {u['items']} items uploaded, "
+                f"verified={u['verified']}"
+            )
         for m in summary["flights"]:
-            print(f"{m['name']}: {m['waypoints_reached']}/{m['waypoints_total']} way-points, "
-                  f"RMS cross-track {m['rms_cross_track_m']} m, max {m['max_cross_track_m']} m, "
-                  f"wind estimate ({m['wind_estimate_n_m_s']}, {m['wind_estimate_e_m_s']}) m/s, "
-                  f"flight {_vehicle_s(m['flight_time_s'], args.speedup)}")
+            print(
+                f"{m['name']}: {m['waypoints_reached']}/{m['waypoints_total']} way-points, "
+                f"RMS cross-track {m['rms_cross_track_m']} m, max {m['max_cross_track_m']} m, "
+                f"wind estimate ({m['wind_estimate_n_m_s']}, {m['wind_estimate_e_m_s']}) m/s, "
+                f"flight {_vehicle_s(m['flight_time_s'], args.speedup)}"
+            )
         verdict = "all checks passed" if summary["ok"] else "; ".join(summary["problems"])
         print(f"report in {summary['out']}/ ({summary['wall_s']} s): {verdict}")
     for problem in summary["problems"]:
@@ -378,8 +398,9 @@ def _sysid(text: str) -> int:
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number (a sysid 1..255)") \
-            from None
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a whole number (a sysid 1..255)"
+        ) from None
     if not 1 <= value <= 255:
         raise argparse.ArgumentTypeError(f"sysid {value} must be within 1..255")
     return value
@@ -623,12 +644,15 @@ def _cmd_download(args: argparse.Namespace) -> int:
         home = {"lat_deg": got.home_e7[0] / 1e7, "lon_deg": got.home_e7[1] / 1e7}
     else:
         first = next((i for i in got.items if i.x or i.y), None)
-        home = {"lat_deg": first.x / 1e7 if first else 0.0,
-                "lon_deg": first.y / 1e7 if first else 0.0}
+        home = {
+            "lat_deg": first.x / 1e7 if first else 0.0,
+            "lon_deg": first.y / 1e7 if first else 0.0,
+        }
     if args.out is not None and rows:
         text = waypoints_text({"items": rows, "home": home})
-        write_files(args.out.parent if str(args.out.parent) else Path("."),
-                    {args.out.name: text.encode()})
+        write_files(
+            args.out.parent if str(args.out.parent) else Path("."), {args.out.name: text.encode()}
+        )
     if args.json:
         doc = {
             "sysid": got.sysid,
@@ -672,41 +696,54 @@ def _add_fly_parser(sub: Any) -> None:
         "--sysid", type=_sysid, help="only the AUP with this sysid (a one-AUP plan: this vehicle)"
     )
     p.add_argument(
-        "--controller", choices=("smc", "smc-fixed", "p", "auto"), default="smc",
+        "--controller",
+        choices=("smc", "smc-fixed", "p", "auto"),
+        default="smc",
         help="tracking law, or auto: the vehicle's own mission mode",
     )
     p.add_argument(
-        "--rate-hz", type=_positive, default=25.0,
+        "--rate-hz",
+        type=_positive,
+        default=25.0,
         help="position messages and setpoints per second (20-50)",
     )
     p.add_argument(
-        "--setpoints", choices=SETPOINTS,
+        "--setpoints",
+        choices=SETPOINTS,
         help="what the offboard loop sends: velocity only, or the reference point as a position "
         "target with the law's velocity as feed-forward (default: position on ArduPilot, "
         "velocity on PX4)",
     )
     p.add_argument(
-        "--tilt-limit-deg", type=_positive, metavar="DEG",
+        "--tilt-limit-deg",
+        type=_positive,
+        metavar="DEG",
         help="the vehicle's tilt limit for the lean governor (default: read ANGLE_MAX / "
         "MPC_TILTMAX_AIR from the vehicle)",
     )
     p.add_argument(
-        "--upload", action="store_true",
+        "--upload",
+        action="store_true",
         help="also upload (and verify) the mission before an offboard flight",
     )
     f = FlySettings()
     p.add_argument(
-        "--arm-timeout-s", type=_positive, default=f.arm_timeout_s,
+        "--arm-timeout-s",
+        type=_positive,
+        default=f.arm_timeout_s,
         help="wait this long (vehicle seconds) for a vehicle that is not armable yet, e.g. "
         "just booted, showing its pre-arm reasons",
     )
     p.add_argument("--report", type=Path, metavar="DIR", help="write metrics.json and pictures")
     p.add_argument(
-        "--tlog", type=Path, metavar="FILE",
+        "--tlog",
+        type=Path,
+        metavar="FILE",
         help="record every MAVLink frame received and sent, time-stamped (.tlog, as MAVProxy)",
     )
     p.add_argument(
-        "--yes", action="store_true",
+        "--yes",
+        action="store_true",
         help="arm and fly without asking (asked only when stdin is a terminal)",
     )
     _add_link_arguments(
@@ -741,11 +778,10 @@ def _confirm_flight(args: argparse.Namespace, plans: Sequence[Any]) -> bool:
     for p in plans:
         samples = p.kinds.count("sample")
         what = plural(samples, "sample point") if samples else plural(len(p.kinds), "way-point")
-        lines.append(
-            f"  {p.name} (sysid {p.sysid}): {what} at {p.alt_m:g} m, {p.speed_m_s:g} m/s"
-        )
-    sys.stderr.write("\n".join(lines) + f"\narm and take off {plural(len(plans), 'vehicle')}? "
-                     "[y/N] ")
+        lines.append(f"  {p.name} (sysid {p.sysid}): {what} at {p.alt_m:g} m, {p.speed_m_s:g} m/s")
+    sys.stderr.write(
+        "\n".join(lines) + f"\narm and take off {plural(len(plans), 'vehicle')}? [y/N] "
+    )
     sys.stderr.flush()
     answer = sys.stdin.readline()
     return answer.strip().lower() in ("y", "yes")
@@ -782,21 +818,28 @@ def _cmd_fly(args: argparse.Namespace) -> int:
     if not args.yes and _stdin_is_terminal() and not _confirm_flight(args, plans):
         sys.stderr.write("haucs: not flown: nothing was armed (answer y to fly, or pass --yes)\n")
         return 1
-    settings = FlySettings(controller=args.controller, position_rate_hz=args.rate_hz,
-                           upload=args.upload, arm_timeout_s=args.arm_timeout_s,
-                           discovery_timeout_s=args.timeout_s, setpoints=args.setpoints,
-                           tilt_limit_deg=args.tilt_limit_deg)
+    settings = FlySettings(
+        controller=args.controller,
+        position_rate_hz=args.rate_hz,
+        upload=args.upload,
+        arm_timeout_s=args.arm_timeout_s,
+        discovery_timeout_s=args.timeout_s,
+        setpoints=args.setpoints,
+        tilt_limit_deg=args.tilt_limit_deg,
+    )
     mode = _progress_mode(args)
-    lines = (FlyBoard(sys.stderr, plans, live=mode, speedup=args.speedup)
-             if mode is not None else None)
+    lines = (
+        FlyBoard(sys.stderr, plans, live=mode, speedup=args.speedup) if mode is not None else None
+    )
     link_settings = _link_settings(args)
     tlog = TlogRecorder.open(args.tlog) if args.tlog is not None else None  # the last check
 
     async def run() -> Any:
         async with MavlinkLink(args.connect, link_settings, time_scale=args.speedup) as link:
             link.core.recorder = tlog
-            return await fly_fleet(link, plans, settings,
-                                   on_status=lines.update if lines is not None else None)
+            return await fly_fleet(
+                link, plans, settings, on_status=lines.update if lines is not None else None
+            )
 
     try:
         results = aio.run(run())
@@ -816,8 +859,9 @@ def _cmd_fly(args: argparse.Namespace) -> int:
         sys.stdout.write(json.dumps(doc, allow_nan=False) + "\n")
     for r, m in zip(results, metrics, strict=True):
         if not r.ok:
-            sys.stderr.write(f"haucs: error: {r.name} (sysid {r.sysid}): {r.outcome}: "
-                             f"{r.message}\n")
+            sys.stderr.write(
+                f"haucs: error: {r.name} (sysid {r.sysid}): {r.outcome}: {r.message}\n"
+            )
         elif not args.json:
             rms = m["rms_cross_track_m"]
             samples = (
@@ -836,8 +880,17 @@ def _cmd_fly(args: argparse.Namespace) -> int:
 
 #: PlanParams inputs that `haucs plan` takes as options of the same name (``alt_m``: ``--alt-m``).
 _PLAN_OPTIONS = frozenset(
-    ("swath_m", "margin_m", "alt_m", "speed_m_s", "aups", "observation_points", "dwell_s",
-     "revisit_s", "sample_alt_m")
+    (
+        "swath_m",
+        "margin_m",
+        "alt_m",
+        "speed_m_s",
+        "aups",
+        "observation_points",
+        "dwell_s",
+        "revisit_s",
+        "sample_alt_m",
+    )
 )
 
 
@@ -898,9 +951,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     except ParamError as exc:
         raise InputError(exc.render(_plan_option(exc.name))) from None
     doc = plan_document(plan)
-    problems = mission_problems(
-        doc["aups"], args.max_items, args.endurance_min, args.reserve_pct
-    )
+    problems = mission_problems(doc["aups"], args.max_items, args.endurance_min, args.reserve_pct)
     if problems and args.strict:
         more = f" (and {plural(len(problems) - 1, 'more problem')})" if len(problems) > 1 else ""
         raise InputError(problems[0] + more)
@@ -973,8 +1024,11 @@ def _add_station_parser(sub: Any) -> None:
         ),
     )
     p.add_argument("config", type=Path, help="station configuration (TOML)")
-    p.add_argument("--status", action="store_true",
-                   help="print the running (or last) station's status as JSON and exit")
+    p.add_argument(
+        "--status",
+        action="store_true",
+        help="print the running (or last) station's status as JSON and exit",
+    )
     p.add_argument("--json", action="store_true", help="print the final summary as JSON")
     p.add_argument("-v", "--verbose", action="count", default=0, help="log to stderr")
     p.set_defaults(func=_cmd_station)
@@ -995,8 +1049,11 @@ def _cmd_station(args: argparse.Namespace) -> int:
         return 0
     _configure_logging(args.verbose)
     mode = _progress_mode(args)
-    board = (StationBoard(sys.stderr, [(a.sysid, a.name) for a in config.aups], live=mode)
-             if mode is not None else None)
+    board = (
+        StationBoard(sys.stderr, [(a.sysid, a.name) for a in config.aups], live=mode)
+        if mode is not None
+        else None
+    )
 
     def on_status(doc: dict[str, Any]) -> None:
         if board is not None and doc["t_s"] is not None:

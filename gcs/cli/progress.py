@@ -115,9 +115,15 @@ class StatusBoard:
             row = self._rows.setdefault(key, _Row(text, phase))
             changed |= phase != row.phase or note != row.note
             row.text, row.phase, row.note = text, phase, note
-            if not self._live and phase and phase not in QUIET_PHASES and (
-                phase != row.logged_phase or note != row.logged_note
-                or now - row.logged_s >= self._log_every_s
+            if (
+                not self._live
+                and phase
+                and phase not in QUIET_PHASES
+                and (
+                    phase != row.logged_phase
+                    or note != row.logged_note
+                    or now - row.logged_s >= self._log_every_s
+                )
             ):
                 row.logged_phase, row.logged_note, row.logged_s = phase, note, now
                 self._stream.write(f"{self._prefix}: {text}\n")
@@ -131,9 +137,7 @@ class StatusBoard:
             return
         cols = max(20, self._width() - 1)
         up = f"\x1b[{self._drawn}F" if self._drawn else ""
-        self._stream.write(
-            up + "".join(f"\x1b[2K{r.text[:cols]}\n" for r in self._rows.values())
-        )
+        self._stream.write(up + "".join(f"\x1b[2K{r.text[:cols]}\n" for r in self._rows.values()))
         self._stream.flush()
         self._drawn = len(self._rows)
         self._drawn_s = self._clock()
@@ -152,7 +156,7 @@ def remaining_flight_s(plan: FlyPlan, done: int) -> float:
     """Vehicle seconds left of `plan` once `done` way-points are resolved: the path from the
     last resolved way-point (the first when none is) through the rest to the landing point at
     the plan's cruise speed, plus the dwell of each sample way-point left."""
-    pts = [*plan.waypoints_n_e_m[max(0, done - 1):], plan.land_n_e_m]
+    pts = [*plan.waypoints_n_e_m[max(0, done - 1) :], plan.land_n_e_m]
     path_m = sum(math.dist(a, b) for a, b in itertools.pairwise(pts))
     samples_left = sum(1 for k in plan.kinds[done:] if k == "sample")
     return path_m / plan.speed_m_s + samples_left * plan.dwell_s
@@ -205,7 +209,10 @@ class FlyBoard:
         self.board = StatusBoard(
             stream,
             [(p.sysid, f"{p.name} (sysid {p.sysid}) waiting for its heartbeat") for p in plans],
-            live=live, prefix=prefix, clock=clock, width=width,
+            live=live,
+            prefix=prefix,
+            clock=clock,
+            width=width,
         )
 
     def eta_s(self, st: FlyStatus) -> float | None:
@@ -223,9 +230,12 @@ class FlyBoard:
 
     def update(self, st: FlyStatus) -> None:
         """Show `st` (the `on_status` callback of `gcs.flight.fly.fly_fleet`)."""
-        self.board.set(st.sysid, st.phase,
-                       fly_row(st, eta_wall_s=self.eta_s(st), speedup=self._speedup),
-                       getattr(st, "note", ""))
+        self.board.set(
+            st.sysid,
+            st.phase,
+            fly_row(st, eta_wall_s=self.eta_s(st), speedup=self._speedup),
+            getattr(st, "note", ""),
+        )
 
 
 # ---- haucs upload ----------------------------------------------------------------------------
@@ -258,7 +268,10 @@ class UploadBoard:
         self.board = StatusBoard(
             stream,
             [(j.sysid, upload_row(j.name, j.sysid, "discover", 0.0, len(j.items))) for j in jobs],
-            live=live, prefix=prefix, clock=clock, width=width,
+            live=live,
+            prefix=prefix,
+            clock=clock,
+            width=width,
         )
 
     def update(self, sysid: int, stage: str, fraction: float) -> None:

@@ -234,9 +234,7 @@ class FlySettings:
                 f"controller={self.controller!r} must be one of {', '.join(CONTROLLERS)}"
             )
         if self.setpoints is not None and self.setpoints not in SETPOINTS:
-            raise InputError(
-                f"setpoints={self.setpoints!r} must be one of {', '.join(SETPOINTS)}"
-            )
+            raise InputError(f"setpoints={self.setpoints!r} must be one of {', '.join(SETPOINTS)}")
         if self.tilt_limit_deg is not None and not (
             math.isfinite(self.tilt_limit_deg) and 5.0 <= self.tilt_limit_deg < 90.0
         ):
@@ -481,7 +479,6 @@ class _Flight:
     landed_t_s: float | None = None
     last_status_s: float = -math.inf
     clock_check: ClockCheck = field(default_factory=ClockCheck)  # is --speedup right?
-
 
     def __post_init__(self) -> None:
         self.gaps = GapWatch(self.settings.stall_s, self.settings.outage_s)
@@ -819,10 +816,14 @@ class _Flight:
         self.plan_events = self.events()
         self.diverted = True
         self.done = False
-        pts = [pos, point] if math.hypot(point[0] - pos[0], point[1] - pos[1]) > 0.5 else [
-            pos,
-            (pos[0] + 0.5, pos[1]),
-        ]
+        pts = (
+            [pos, point]
+            if math.hypot(point[0] - pos[0], point[1] - pos[1]) > 0.5
+            else [
+                pos,
+                (pos[0] + 0.5, pos[1]),
+            ]
+        )
         self.controller = replace(self.controller, path=ReferencePath.build(pts, ["main", "main"]))
         self.state = self.controller.initial_state(w_hat_n_e_m_s=self.state.w_hat_n_e_m_s)
         self.note(f"diverted to ({point[0]:.1f}, {point[1]:.1f}) m north/east: landing there")
@@ -857,11 +858,26 @@ class _Flight:
         """The reference point at the plan's altitude as a position target, the law's command
         as velocity feed-forward (position setpoints, see `FLAVOUR_SETPOINTS`)."""
         lat, lon = self.plan.to_geo_deg(ref_n_e)
-        self._send_global_target(t, _POSITION_VELOCITY_MASK, round(lat * 1e7), round(lon * 1e7),
-                                 self.plan.alt_m, v_n_e, 0.0)
+        self._send_global_target(
+            t,
+            _POSITION_VELOCITY_MASK,
+            round(lat * 1e7),
+            round(lon * 1e7),
+            self.plan.alt_m,
+            v_n_e,
+            0.0,
+        )
 
-    def _send_global_target(self, t: float, mask: int, lat_e7: int, lon_e7: int, alt_m: float,
-                            v_n_e: Vec2, vz_m_s: float) -> None:
+    def _send_global_target(
+        self,
+        t: float,
+        mask: int,
+        lat_e7: int,
+        lon_e7: int,
+        alt_m: float,
+        v_n_e: Vec2,
+        vz_m_s: float,
+    ) -> None:
         """One SET_POSITION_TARGET_GLOBAL_INT (relative altitude) answering the position
         stamped ``t``."""
         self._send_setpoint(
@@ -1099,8 +1115,9 @@ class _Flight:
         """DO_SET_MODE; returns the MAV_RESULT (a refusal raises unless `accept_refusal`)."""
         accept = (_ACCEPTED, *_REFUSED) if accept_refusal else (_ACCEPTED,)
         if self.flavour == "ardupilot":
-            return await self.command(M.MAV_CMD_DO_SET_MODE, (_CUSTOM, float(ap)), what,
-                                      accept=accept)
+            return await self.command(
+                M.MAV_CMD_DO_SET_MODE, (_CUSTOM, float(ap)), what, accept=accept
+            )
         return await self.command(
             M.MAV_CMD_DO_SET_MODE, (_CUSTOM, float(px4[0]), float(px4[1])), what, accept=accept
         )
@@ -1140,7 +1157,8 @@ class _Flight:
         )
         for msgid, interval_us, what, needed in streams:
             result = await self.command(
-                M.MAV_CMD_SET_MESSAGE_INTERVAL, (float(msgid), interval_us),
+                M.MAV_CMD_SET_MESSAGE_INTERVAL,
+                (float(msgid), interval_us),
                 f"{what} stream rate",
                 accept=(_ACCEPTED,) if needed else (_ACCEPTED, _UNSUPPORTED, *_REFUSED),
             )
@@ -1152,8 +1170,11 @@ class _Flight:
             "first position and heartbeat",
         )
         if not self.airborne():  # before arming: is --speedup right? (gcs.link.clockcheck)
-            await self.wait(lambda: self.clock_check.settled or self.lost,
-                            self.clock_check.wait_s(self.link.time_scale), "vehicle clock check")
+            await self.wait(
+                lambda: self.clock_check.settled or self.lost,
+                self.clock_check.wait_s(self.link.time_scale),
+                "vehicle clock check",
+            )
             if self.lost:  # it went silent on the ground: nothing was armed
                 raise _Abort(
                     "link-lost",
@@ -1184,8 +1205,9 @@ class _Flight:
                 self.plan.sysid,
             )
             try:
-                await self.wait(lambda: name in self.param_values, s.command_timeout_s,
-                                f"parameter {name}")
+                await self.wait(
+                    lambda: name in self.param_values, s.command_timeout_s, f"parameter {name}"
+                )
             except _Abort:
                 if self.stop is not None:
                     raise
@@ -1193,11 +1215,14 @@ class _Flight:
             value = self.param_values[name] * unit_deg
             if 5.0 <= value < 90.0:
                 return value
-            self.note(f"{name}={self.param_values[name]:g} is no tilt limit: the pace is not "
-                      "governed by the tilt (set --tilt-limit-deg)")
+            self.note(
+                f"{name}={self.param_values[name]:g} is no tilt limit: the pace is not "
+                "governed by the tilt (set --tilt-limit-deg)"
+            )
             return None
-        self.note(f"{name} not answered: the pace is not governed by the tilt (set "
-                  "--tilt-limit-deg)")
+        self.note(
+            f"{name} not answered: the pace is not governed by the tilt (set --tilt-limit-deg)"
+        )
         return None
 
     def here_deg(self) -> tuple[float, float]:
@@ -1205,8 +1230,10 @@ class _Flight:
         return self.plan.to_geo_deg(self.pos_n_e_m if self.pos_n_e_m is not None else (0.0, 0.0))
 
     def airborne(self) -> bool:
-        return self.armed and self.alt_m > self.settings.alt_tolerance_m and (
-            self.landed_state != _ON_GROUND
+        return (
+            self.armed
+            and self.alt_m > self.settings.alt_tolerance_m
+            and (self.landed_state != _ON_GROUND)
         )
 
     async def _takeoff(self) -> None:
@@ -1228,8 +1255,9 @@ class _Flight:
         while True:
             try:
                 if self.flavour == "ardupilot" and not self.in_offboard():
-                    mode = await self.set_mode((0, 0), _AP_GUIDED, "GUIDED mode",
-                                               accept_refusal=True)
+                    mode = await self.set_mode(
+                        (0, 0), _AP_GUIDED, "GUIDED mode", accept_refusal=True
+                    )
                     if mode == _ACCEPTED:
                         await self.wait(self.in_offboard, 5.0, "vehicle reports GUIDED")
                 if self.flavour != "ardupilot" or self.in_offboard():
@@ -1380,8 +1408,9 @@ class _Flight:
         self.phase = "land"
         assert self.pos_n_e_m is not None
         self.note("diverted point reached: landing" if self.diverted else "path done: landing")
-        await self.command(M.MAV_CMD_NAV_LAND, (0.0, 0.0, 0.0, math.nan, *self.here_deg(), 0.0),
-                           "land")
+        await self.command(
+            M.MAV_CMD_NAV_LAND, (0.0, 0.0, 0.0, math.nan, *self.here_deg(), 0.0), "land"
+        )
         await self._wait_landed()
 
     async def _follow(self) -> None:
@@ -1427,7 +1456,8 @@ class _Flight:
     def _settled(self, v: _Visit) -> bool:
         """Within the sample tolerance of the point and (nearly) at rest over it."""
         return self._off_point_m(v) <= self.settings.sample_tolerance_m and (
-            self.ground_speed_m_s <= _STILL_M_S)
+            self.ground_speed_m_s <= _STILL_M_S
+        )
 
     def _off_point_m(self, v: _Visit) -> float:
         p = self.pos_n_e_m
@@ -1456,8 +1486,12 @@ class _Flight:
         and take-off."""
         s = self.settings
         await self._to_altitude(v, _LAND_FROM_M, "descent before landing")
-        await self.wait(lambda: self._settled(v), s.sample_timeout_s, "settling before landing",
-                        suspendable=True)
+        await self.wait(
+            lambda: self._settled(v),
+            s.sample_timeout_s,
+            "settling before landing",
+            suspendable=True,
+        )
         v.landing = True
         v.streaming = False
         self.last_send_clock_s = None  # the setpoint stream pauses on purpose: not a stall
@@ -1569,13 +1603,19 @@ class _Flight:
             return self.mission_seq is None or self.mission_seq >= final_s
 
         await self.wait(
-            lambda: (len(self.auto_events) >= n and self.visit is None and on_final_leg())
-            or (self.alt_m < 0.2 and not self.armed),
+            lambda: (
+                (len(self.auto_events) >= n and self.visit is None and on_final_leg())
+                or (self.alt_m < 0.2 and not self.armed)
+            ),
             s.flight_timeout_s,
             "AUTO mission",
         )
-        if not self.armed and self.mission_seq is not None and self.mission_seq < final_s and (
-                len(self.auto_events) < n or self.visit is not None):
+        if (
+            not self.armed
+            and self.mission_seq is not None
+            and self.mission_seq < final_s
+            and (len(self.auto_events) < n or self.visit is not None)
+        ):
             raise _Abort(
                 "failed",
                 f"vehicle {self.plan.sysid} disarmed on the ground at mission item "

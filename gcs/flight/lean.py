@@ -47,8 +47,16 @@ class LeanSettings:
     same_heading_deg: float = 30.0  # a leg this close in direction takes up the cap of the last
 
     def __post_init__(self) -> None:
-        for name in ("margin_deg", "filter_tau_s", "slow_gain_m_s_per_rad_s", "recover_m_s2",
-                     "recover_per_rad_s2", "recover_max_m_s2", "floor_m_s", "same_heading_deg"):
+        for name in (
+            "margin_deg",
+            "filter_tau_s",
+            "slow_gain_m_s_per_rad_s",
+            "recover_m_s2",
+            "recover_per_rad_s2",
+            "recover_max_m_s2",
+            "floor_m_s",
+            "same_heading_deg",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise InputError(f"LeanSettings: {name}={value!r} must be a finite number > 0")
@@ -62,16 +70,28 @@ def tilt_rad(roll_rad: float, pitch_rad: float) -> float:
 class LeanGovernor:
     """One vehicle's pace cap from its tilt (mutable; time comes in with every call)."""
 
-    __slots__ = ("_cap_m_s", "_heading", "_memory", "_target_rad", "_tilt_rad", "_tilt_t_s",
-                 "cruise_m_s", "settings", "tilt_limit_deg")
+    __slots__ = (
+        "_cap_m_s",
+        "_heading",
+        "_memory",
+        "_target_rad",
+        "_tilt_rad",
+        "_tilt_t_s",
+        "cruise_m_s",
+        "settings",
+        "tilt_limit_deg",
+    )
 
-    def __init__(self, tilt_limit_deg: float, cruise_m_s: float,
-                 settings: LeanSettings | None = None) -> None:
+    def __init__(
+        self, tilt_limit_deg: float, cruise_m_s: float, settings: LeanSettings | None = None
+    ) -> None:
         s = settings or LeanSettings()
         if not (math.isfinite(tilt_limit_deg) and s.margin_deg < tilt_limit_deg < 90.0):
-            raise InputError(f"lean governor: tilt_limit_deg={tilt_limit_deg!r} must be within "
-                             f"({s.margin_deg:g}, 90) (the vehicle's ANGLE_MAX / "
-                             "MPC_TILTMAX_AIR)")
+            raise InputError(
+                f"lean governor: tilt_limit_deg={tilt_limit_deg!r} must be within "
+                f"({s.margin_deg:g}, 90) (the vehicle's ANGLE_MAX / "
+                "MPC_TILTMAX_AIR)"
+            )
         if not (math.isfinite(cruise_m_s) and cruise_m_s > 0):
             raise InputError(f"lean governor: cruise_m_s={cruise_m_s!r} must be > 0")
         self.settings = s
@@ -125,9 +145,11 @@ class LeanGovernor:
         if h is not None and h[0] * tangent[0] + h[1] * tangent[1] >= cos_same:
             return  # the same leg, or one straight on (an observation way-point)
         if h is not None:
-            self._memory = [m for m in self._memory
-                            if m[0][0] * h[0] + m[0][1] * h[1] < cos_same] + [(h, self._cap_m_s)]
+            self._memory = [
+                m for m in self._memory if m[0][0] * h[0] + m[0][1] * h[1] < cos_same
+            ] + [(h, self._cap_m_s)]
         self._heading = tangent
-        self._cap_m_s = next((c for d, c in self._memory
-                              if d[0] * tangent[0] + d[1] * tangent[1] >= cos_same),
-                             self.cruise_m_s)
+        self._cap_m_s = next(
+            (c for d, c in self._memory if d[0] * tangent[0] + d[1] * tangent[1] >= cos_same),
+            self.cruise_m_s,
+        )

@@ -103,15 +103,20 @@ def tracked_mask(result: FlightResult, dist: Sequence[float] | None = None) -> l
     # so up to 2 m off) ends when the vehicle is first within SETTLED_M of the path.
     # (A law with a standing error never gets that close: then the transient ends when the
     # next way-point is resolved.)
-    settled = next((s.t_s for s, d in zip(result.samples, dist, strict=True)
-                    if s.t_s >= t0 and d <= SETTLED_M), math.inf)
+    settled = next(
+        (
+            s.t_s
+            for s, d in zip(result.samples, dist, strict=True)
+            if s.t_s >= t0 and d <= SETTLED_M
+        ),
+        math.inf,
+    )
     settled = min(settled, next((e.t_s for e in result.events if e.index >= 1), math.inf))
     start = max(t0, settled)
     return [start <= s.t_s <= t1 and s.phase != "sample" for s in result.samples]
 
 
-def flight_metrics(result: FlightResult, *, dist: Sequence[float] | None = None
-                   ) -> dict[str, Any]:
+def flight_metrics(result: FlightResult, *, dist: Sequence[float] | None = None) -> dict[str, Any]:
     """The metrics of one flight (see the module docstring); `dist`:
     `path_distances_m(result)` (metres), when already computed."""
     dist = path_distances_m(result) if dist is None else dist
@@ -120,15 +125,23 @@ def flight_metrics(result: FlightResult, *, dist: Sequence[float] | None = None
     mx = max(on_lines) if on_lines else None
     w_n = w_e = None
     if result.tracking_t_s is not None:
-        late = [s for s in result.samples if s.t_s >= result.tracking_t_s + WIND_SETTLE_S
-                and math.isfinite(s.w_hat_n_m_s) and s.phase == "track"]
+        late = [
+            s
+            for s in result.samples
+            if s.t_s >= result.tracking_t_s + WIND_SETTLE_S
+            and math.isfinite(s.w_hat_n_m_s)
+            and s.phase == "track"
+        ]
         if late:
             w_n = sum(s.w_hat_n_m_s for s in late) / len(late)
             w_e = sum(s.w_hat_e_m_s for s in late) / len(late)
     indices = [e.index for e in result.events if e.reached]
     in_order = indices == sorted(set(indices))
-    flight_time = (result.landed_t_s - result.takeoff_t_s
-                   if result.landed_t_s is not None and result.takeoff_t_s is not None else None)
+    flight_time = (
+        result.landed_t_s - result.takeoff_t_s
+        if result.landed_t_s is not None and result.takeoff_t_s is not None
+        else None
+    )
     return {
         "name": result.name,
         "sysid": result.sysid,
@@ -162,8 +175,10 @@ def _recoveries(result: FlightResult, dist: Sequence[float]) -> list[dict[str, A
     for k, notice in enumerate(drifts):
         t_next = min(drifts[k + 1].t_s if k + 1 < len(drifts) else math.inf, t_end)
         idx = [i for i, s in enumerate(samples) if notice.t_s <= s.t_s < t_next]
-        err = [abs(samples[i].cross_track_m) if math.isfinite(samples[i].cross_track_m)
-               else dist[i] for i in idx]
+        err = [
+            abs(samples[i].cross_track_m) if math.isfinite(samples[i].cross_track_m) else dist[i]
+            for i in idx
+        ]
         peak = max(err, default=0.0)
         back: float | None = None
         off = False
@@ -173,8 +188,14 @@ def _recoveries(result: FlightResult, dist: Sequence[float]) -> list[dict[str, A
             elif off and e <= BACK_WITHIN_M:
                 back = samples[i].t_s - notice.t_s
                 break
-        out.append({"t_s": _round(notice.t_s, 2), "text": notice.text.removeprefix("vehicle: "),
-                    "peak_m": _round(peak, 2), "back_within_1m_s": _round(back, 2)})
+        out.append(
+            {
+                "t_s": _round(notice.t_s, 2),
+                "text": notice.text.removeprefix("vehicle: "),
+                "peak_m": _round(peak, 2),
+                "back_within_1m_s": _round(back, 2),
+            }
+        )
     return out
 
 
@@ -228,44 +249,84 @@ def errors_figure(r: FlightResult, *, dist: Sequence[float] | None = None) -> Fi
     lines), with transit and sampling shaded apart; below, the adaptive wind estimate (m/s)
     and its mean as in metrics.json. `dist`: `path_distances_m(r)`, when already computed.
     The caller closes the figure (`gcs.planfile.plot.save_png`)."""
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 6.5), dpi=DPI, sharex=True,
-                                 layout="constrained")
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 6.5), dpi=DPI, sharex=True, layout="constrained")
     t = [s.t_s for s in r.samples]
     dist = path_distances_m(r) if dist is None else dist
     scored = tracked_mask(r, dist)
     m = flight_metrics(r, dist=dist)
     a1.plot(t, _only(dist, scored), color="C0", lw=1, label="distance to the planned path")
-    a1.plot(t, _only([s.cross_track_m for s in r.samples], scored), color="C1", lw=0.8,
-            label="cross-track to the current leg (signed)")
+    a1.plot(
+        t,
+        _only([s.cross_track_m for s in r.samples], scored),
+        color="C1",
+        lw=0.8,
+        label="cross-track to the current leg (signed)",
+    )
     rms, mx = m["rms_cross_track_m"], m["max_cross_track_m"]
     if rms is not None:
         a1.axhline(rms, color="0.25", ls="--", lw=0.8, label=f"RMS {rms:.2f} m, max {mx:.2f} m")
     else:
-        a1.text(0.5, 0.5, "no sample on the tracked path", transform=a1.transAxes,
-                ha="center", va="center", color="0.4")
-    transit = _spans(t, [not k and s.phase != "sample" for k, s in zip(scored, r.samples,
-                                                                          strict=True)])
+        a1.text(
+            0.5,
+            0.5,
+            "no sample on the tracked path",
+            transform=a1.transAxes,
+            ha="center",
+            va="center",
+            color="0.4",
+        )
+    transit = _spans(
+        t, [not k and s.phase != "sample" for k, s in zip(scored, r.samples, strict=True)]
+    )
     sampling = _spans(t, [s.phase == "sample" for s in r.samples])
     for ax in (a1, a2):
         for k, (ta, tb) in enumerate(transit):
-            ax.axvspan(ta, tb, color="0.88", zorder=0, lw=0,
-                       label=_TRANSIT if ax is a1 and k == 0 else None)
+            ax.axvspan(
+                ta,
+                tb,
+                color="0.88",
+                zorder=0,
+                lw=0,
+                label=_TRANSIT if ax is a1 and k == 0 else None,
+            )
         for k, (ta, tb) in enumerate(sampling):
-            ax.axvspan(ta, tb, color="#d8f0d8", zorder=0, lw=0,
-                       label=_SAMPLING if ax is a1 and k == 0 else None)
+            ax.axvspan(
+                ta,
+                tb,
+                color="#d8f0d8",
+                zorder=0,
+                lw=0,
+                label=_SAMPLING if ax is a1 and k == 0 else None,
+            )
     a1.set_ylabel("error on the tracked path (m)")
     for key, colour, label in (("n", "C0", "north"), ("e", "C1", "east")):
-        a2.plot(t, [getattr(s, f"w_hat_{key}_m_s") for s in r.samples], color=colour, lw=1,
-                label=f"wind estimate {label}")
+        a2.plot(
+            t,
+            [getattr(s, f"w_hat_{key}_m_s") for s in r.samples],
+            color=colour,
+            lw=1,
+            label=f"wind estimate {label}",
+        )
         mean = m[f"wind_estimate_{key}_m_s"]
         if mean is not None:
-            a2.axhline(mean, color=colour, ls=":", lw=1.2,
-                       label=f"mean {label} {mean:+.2f} m/s (from {WIND_SETTLE_S:g} s in)")
+            a2.axhline(
+                mean,
+                color=colour,
+                ls=":",
+                lw=1.2,
+                label=f"mean {label} {mean:+.2f} m/s (from {WIND_SETTLE_S:g} s in)",
+            )
     a2.set_ylabel("wind estimate (m/s)")
     a2.set_xlabel("vehicle time (s)")
     for ax in (a1, a2):  # above the data, never on it
-        ax.legend(loc="lower left", bbox_to_anchor=(0.0, 1.0), ncol=2, fontsize=7.5,
-                  frameon=False, borderaxespad=0.2)
+        ax.legend(
+            loc="lower left",
+            bbox_to_anchor=(0.0, 1.0),
+            ncol=2,
+            fontsize=7.5,
+            frameon=False,
+            borderaxespad=0.2,
+        )
     fig.suptitle(f"{r.name} ({r.controller}, {r.outcome}): tracking error and wind estimate")
     return fig
 
@@ -277,37 +338,98 @@ def path_figure(r: FlightResult, *, dist: Sequence[float] | None = None) -> Figu
     from transit, take-off and the end, a legend beside the map. `dist`: as for
     `errors_figure`. The caller closes the figure."""
     fig, ax = plt.subplots(figsize=(8.5, 6.5), dpi=DPI)
-    ax.plot([p[1] for p in r.waypoints_n_e_m], [p[0] for p in r.waypoints_n_e_m], "-",
-            color="0.65", lw=2.5, label="planned path", zorder=1)
+    ax.plot(
+        [p[1] for p in r.waypoints_n_e_m],
+        [p[0] for p in r.waypoints_n_e_m],
+        "-",
+        color="0.65",
+        lw=2.5,
+        label="planned path",
+        zorder=1,
+    )
     scored = tracked_mask(r, dist)
     east = [s.east_m for s in r.samples]
     north = [s.north_m for s in r.samples]
     # The unscored line keeps the samples next to each scored run, so the two lines join.
-    near = [not (k and (i == 0 or scored[i - 1]) and (i + 1 == len(scored) or scored[i + 1]))
-            for i, k in enumerate(scored)]
-    ax.plot(_only(east, near), _only(north, near), "--", color="C0", lw=0.9, alpha=0.6,
-            label="flown in transit (not scored)", zorder=2)
-    ax.plot(_only(east, scored), _only(north, scored), "-", color="C0", lw=1.1,
-            label=f"flown on the path ({r.controller})", zorder=2)
-    marks = {"main": ("s", 5, "main way-points (numbered in flight order)"),
-             "sample": ("*", 10, "sample points (numbered in flight order)"),
-             "observation": ("o", 2.5, "observation way-points")}
+    near = [
+        not (k and (i == 0 or scored[i - 1]) and (i + 1 == len(scored) or scored[i + 1]))
+        for i, k in enumerate(scored)
+    ]
+    ax.plot(
+        _only(east, near),
+        _only(north, near),
+        "--",
+        color="C0",
+        lw=0.9,
+        alpha=0.6,
+        label="flown in transit (not scored)",
+        zorder=2,
+    )
+    ax.plot(
+        _only(east, scored),
+        _only(north, scored),
+        "-",
+        color="C0",
+        lw=1.1,
+        label=f"flown on the path ({r.controller})",
+        zorder=2,
+    )
+    marks = {
+        "main": ("s", 5, "main way-points (numbered in flight order)"),
+        "sample": ("*", 10, "sample points (numbered in flight order)"),
+        "observation": ("o", 2.5, "observation way-points"),
+    }
     for kind, (marker, size, label) in marks.items():
         pts = [p for p, k in zip(r.waypoints_n_e_m, r.kinds, strict=True) if k == kind]
         if pts:
             colour = "C2" if kind == "observation" else "C3"
-            ax.plot([p[1] for p in pts], [p[0] for p in pts], marker, color=colour, ms=size,
-                    ls="none", label=label, zorder=3)
+            ax.plot(
+                [p[1] for p in pts],
+                [p[0] for p in pts],
+                marker,
+                color=colour,
+                ms=size,
+                ls="none",
+                label=label,
+                zorder=3,
+            )
     if r.samples:
         first, last = r.samples[0], r.samples[-1]
-        ax.plot(first.east_m, first.north_m, "^", color="green", ms=10, ls="none",
-                label="take-off", zorder=4)
-        ax.plot(last.east_m, last.north_m, "v", color="black", mfc="none", ms=10, ls="none",
-                label="landing" if r.ok else f"last position ({r.outcome})", zorder=4)
+        ax.plot(
+            first.east_m,
+            first.north_m,
+            "^",
+            color="green",
+            ms=10,
+            ls="none",
+            label="take-off",
+            zorder=4,
+        )
+        ax.plot(
+            last.east_m,
+            last.north_m,
+            "v",
+            color="black",
+            mfc="none",
+            ms=10,
+            ls="none",
+            label="landing" if r.ok else f"last position ({r.outcome})",
+            zorder=4,
+        )
     numbered = [p for p, k in zip(r.waypoints_n_e_m, r.kinds, strict=True) if k != "observation"]
-    labels = [ax.annotate(str(k + 1), (e, n), textcoords="offset points", xytext=(4, 4),
-                          fontsize=8, fontweight="bold", color="C3", zorder=5)
-              for k, (n, e) in enumerate(numbered)]
+    labels = [
+        ax.annotate(
+            str(k + 1),
+            (e, n),
+            textcoords="offset points",
+            xytext=(4, 4),
+            fontsize=8,
+            fontweight="bold",
+            color="C3",
+            zorder=5,
+        )
+        for k, (n, e) in enumerate(numbered)
+    ]
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
     ax.set_aspect("equal", adjustable="datalim")
@@ -315,6 +437,5 @@ def path_figure(r: FlightResult, *, dist: Sequence[float] | None = None) -> Figu
     ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, borderaxespad=0.0)
     ax.set_title(f"{r.name}: planned vs flown ({r.outcome})")
     # The first and the last way-point keep their numbers; the others where there is room.
-    thin_labels([*labels[:1], *labels[-1:], *labels[1:-1]] if len(labels) > 1 else labels,
-                fig)
+    thin_labels([*labels[:1], *labels[-1:], *labels[1:-1]] if len(labels) > 1 else labels, fig)
     return fig

@@ -68,6 +68,7 @@ LOSSY_LINK_POLICY = TimeoutPolicy(max_retries=12, max_timeout_s=0.5)
 # (vehicle time) before it counts as the mission being too large.
 NO_SPACE_RETRY_S = 5.0
 
+
 @dataclass(frozen=True, slots=True)
 class UploadReport:
     """How one vehicle's upload ended.
@@ -286,8 +287,9 @@ async def upload_and_verify(
         waited_s = link.clock() - first_s
         if result.outcome is not Outcome.NO_SPACE or waited_s + 1.0 > NO_SPACE_RETRY_S:
             break
-        log.info("vehicle %d: NO_SPACE %.1f s after the first try: asking again", job.sysid,
-                 waited_s)
+        log.info(
+            "vehicle %d: NO_SPACE %.1f s after the first try: asking again", job.sysid, waited_s
+        )
         clock.retries += 1
         await asyncio.sleep(1.0 / link.time_scale)
     if not result.ok:

@@ -99,8 +99,16 @@ def stored_item(item: MissionItem) -> MissionItem:
         frame, x, y, z = 0, 0, 0, 0.0
     p1, p2, p3, p4 = (f(p) for f, p in zip(rule, _params(item), strict=True))
     return replace(
-        item, frame=frame, autocontinue=1, param1=p1, param2=p2, param3=p3, param4=p4,
-        x=x, y=y, z=z,
+        item,
+        frame=frame,
+        autocontinue=1,
+        param1=p1,
+        param2=p2,
+        param3=p3,
+        param4=p4,
+        x=x,
+        y=y,
+        z=z,
     )
 
 

@@ -678,9 +678,7 @@ def _byte_ranges(
 ) -> tuple[tuple[int, int, bytes], ...]:
     """`fields` as (start, stop, bytes) slices of a whole frame, adjacent fields merged."""
     layout = _field_layout(msgid)
-    pieces = sorted(
-        (10 + layout[name][0], layout[name][1].pack(value)) for name, value in fields
-    )
+    pieces = sorted((10 + layout[name][0], layout[name][1].pack(value)) for name, value in fields)
     ranges: list[tuple[int, int, bytes]] = []
     for start, packed in pieces:
         if ranges and ranges[-1][1] == start:
@@ -1742,8 +1740,8 @@ class ReadBack:
             [stored_item(item) for item in uploaded] if flavour == "ardupilot" else uploaded
         )
         # ArduPilot's seq 0 of a MISSION is home, which the vehicle replaces with its own.
-        self._skip_first = flavour == "ardupilot" and bool(uploaded) and (
-            uploaded[0].mission_type == MISSION
+        self._skip_first = (
+            flavour == "ardupilot" and bool(uploaded) and (uploaded[0].mission_type == MISSION)
         )
         self._limits = dict(FLOAT_TOLERANCES[flavour]) if tolerances is None else dict(tolerances)
         self._problems: list[str] = []

@@ -75,8 +75,7 @@ def _frame_length(buf: bytes | bytearray, start: int) -> int | None:
 class TlogRecorder:
     """Writes a ``.tlog`` (see the module docstring). Use `open`; a context manager."""
 
-    def __init__(self, file: IO[bytes], path: Path, clock: Callable[[], float] = time.time
-                 ) -> None:
+    def __init__(self, file: IO[bytes], path: Path, clock: Callable[[], float] = time.time) -> None:
         self.path = path
         self._file: IO[bytes] | None = file
         self._clock = clock  # wall-clock seconds since the Unix epoch
@@ -88,8 +87,14 @@ class TlogRecorder:
         self.error: str | None = None  # why recording stopped early, if it did
 
     @classmethod
-    def open(cls, path: Path, *, option: str = "--tlog", append: bool = False,
-             clock: Callable[[], float] = time.time) -> TlogRecorder:
+    def open(
+        cls,
+        path: Path,
+        *,
+        option: str = "--tlog",
+        append: bool = False,
+        clock: Callable[[], float] = time.time,
+    ) -> TlogRecorder:
         """Open `path` for recording (its folder is created); `append` keeps what is in it.
         `InputError` naming `option` when it cannot be written."""
         try:
@@ -99,8 +104,7 @@ class TlogRecorder:
                 raise NotADirectoryError(errno.ENOTDIR, os.strerror(errno.ENOTDIR)) from None
             file = path.open("ab" if append else "wb", buffering=0)
         except OSError as exc:
-            raise InputError(f"{option}: {path}: {exc.strerror or exc}; fix: "
-                             f"{_fix(exc)}") from None
+            raise InputError(f"{option}: {path}: {exc.strerror or exc}; fix: {_fix(exc)}") from None
         return cls(file, path, clock)
 
     @property
@@ -137,7 +141,7 @@ class TlogRecorder:
             length = _frame_length(buf, i)
             if length is None or i + length > n:
                 break
-            self._record(bytes(buf[i:i + length]))
+            self._record(bytes(buf[i : i + length]))
             i += length
         return buf[i:] if keep_partial else bytearray()  # shorter than one frame
 
@@ -164,8 +168,10 @@ class TlogRecorder:
                     raise OSError(errno.EIO, "the file took no bytes")
                 data = data[written:]
         except (OSError, ValueError) as exc:
-            self.error = (f"{getattr(exc, 'strerror', None) or exc}; recording stopped after "
-                          f"{self.frames} frame(s) (the link went on)")
+            self.error = (
+                f"{getattr(exc, 'strerror', None) or exc}; recording stopped after "
+                f"{self.frames} frame(s) (the link went on)"
+            )
             log.warning("tlog %s: %s", self.path, self.error)
             self._stop()
 
@@ -187,8 +193,12 @@ class TlogRecorder:
     def __enter__(self) -> TlogRecorder:
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
         self.close()
 
 

@@ -178,8 +178,9 @@ def plan_document(plan: FarmPlan) -> dict[str, Any]:
             "aups_needed": s.aups_needed,
             "max_aups": s.max_aups,
             # null: a fleet of that size leaves a pond beyond a full battery from its AUP's home
-            "round_s_by_aups": [round(t, 1) if math.isfinite(t) else None
-                                for t in s.round_s_by_aups],
+            "round_s_by_aups": [
+                round(t, 1) if math.isfinite(t) else None for t in s.round_s_by_aups
+            ],
             "sorties": s.sorties,
             "swaps": s.swaps,
         }

@@ -79,9 +79,11 @@ def thin_labels(texts: Sequence[Text], fig: Figure, pad_px: float = 1.0) -> list
     grid: dict[tuple[int, int], list[Any]] = {}  # kept boxes by the grid cells they touch
     kept: list[Text] = []
     for text, box in zip(texts, boxes, strict=True):
-        cells = [(i, j)
-                 for i in range(math.floor(box.x0 / cell), math.floor(box.x1 / cell) + 1)
-                 for j in range(math.floor(box.y0 / cell), math.floor(box.y1 / cell) + 1)]
+        cells = [
+            (i, j)
+            for i in range(math.floor(box.x0 / cell), math.floor(box.x1 / cell) + 1)
+            for j in range(math.floor(box.y0 / cell), math.floor(box.y1 / cell) + 1)
+        ]
         if any(box.overlaps(other) for c in cells for other in grid.get(c, ())):
             text.set_visible(False)
             continue
@@ -148,8 +150,13 @@ def plan_figure(plan: FarmPlan, *, dpi: int = DPI) -> Figure:
     ax.set_title(_title(plan), fontsize=10)
     ax.set_xlabel("east (m)")
     ax.set_ylabel("north (m)")
-    ax.legend(handles=_legend_handles(plan, many), loc="upper left", bbox_to_anchor=(1.02, 1.0),
-              fontsize=7.5, borderaxespad=0.0)
+    ax.legend(
+        handles=_legend_handles(plan, many),
+        loc="upper left",
+        bbox_to_anchor=(1.02, 1.0),
+        fontsize=7.5,
+        borderaxespad=0.0,
+    )
     ax.grid(True, lw=0.3, alpha=0.5)
     thin_labels(tags, fig)
     return fig
@@ -189,8 +196,7 @@ def _draw_aup(ax: Any, aup: AupPlan, colour: str, *, small: bool) -> None:
             ox, oy = zip(*obs, strict=True)
             ax.plot(ox, oy, ".", color="0.35", ms=2, ls="none", zorder=4)
     ax.plot(*aup.home_m, "^", color="green", ms=10, ls="none", zorder=5, gid="take-off")
-    ax.plot(*aup.land_m, "v", color="black", ms=9, mfc="none", ls="none", zorder=5,
-            gid="landing")
+    ax.plot(*aup.land_m, "v", color="black", ms=9, mfc="none", ls="none", zorder=5, gid="landing")
 
 
 def _legend_handles(plan: FarmPlan, small: bool) -> list[Line2D]:
@@ -199,33 +205,63 @@ def _legend_handles(plan: FarmPlan, small: bool) -> list[Line2D]:
     sampling = plan.sampling
     for k, aup in enumerate(plan.aups):
         if sampling is not None:
-            detail = (f"{len(aup.visits)} pond(s), {aup.path_length_m / 1000:.2f} km, "
-                      f"round ~{aup.duration_s / 60:.0f} min")
+            detail = (
+                f"{len(aup.visits)} pond(s), {aup.path_length_m / 1000:.2f} km, "
+                f"round ~{aup.duration_s / 60:.0f} min"
+            )
         else:
             lines = sum(len(a.route.lines) for a in aup.areas)
-            detail = (f"{lines} lines, {aup.path_length_m / 1000:.2f} km, "
-                      f"~{aup.duration_s / 60:.0f} min")
-        handles.append(Line2D([], [], color=AUP_COLOURS[k % len(AUP_COLOURS)], lw=2,
-                              label=f"{aup.name}: {detail}"))
+            detail = (
+                f"{lines} lines, {aup.path_length_m / 1000:.2f} km, ~{aup.duration_s / 60:.0f} min"
+            )
+        handles.append(
+            Line2D(
+                [], [], color=AUP_COLOURS[k % len(AUP_COLOURS)], lw=2, label=f"{aup.name}: {detail}"
+            )
+        )
     grey = "0.3"
     if sampling is not None:
-        handles.append(Line2D([], [], color=grey, marker="*", ms=8, ls="none",
-                              label="sample points (AUP colour)"))
+        handles.append(
+            Line2D(
+                [], [], color=grey, marker="*", ms=8, ls="none", label="sample points (AUP colour)"
+            )
+        )
     else:
         handles += [
             Line2D([], [], color=grey, lw=0.9, label="coverage lines"),
-            Line2D([], [], color=grey, lw=0.9, ls="--",
-                   label="transit: take-off, area to area, landing"),
-            Line2D([], [], color=grey, marker="o", ms=1.2 if small else 2.5, ls="none",
-                   label="main way-points (AUP colour)"),
-            Line2D([], [], color="0.35", marker=".", ms=4, ls="none",
-                   label="observation way-points"),
+            Line2D(
+                [],
+                [],
+                color=grey,
+                lw=0.9,
+                ls="--",
+                label="transit: take-off, area to area, landing",
+            ),
+            Line2D(
+                [],
+                [],
+                color=grey,
+                marker="o",
+                ms=1.2 if small else 2.5,
+                ls="none",
+                label="main way-points (AUP colour)",
+            ),
+            Line2D(
+                [], [], color="0.35", marker=".", ms=4, ls="none", label="observation way-points"
+            ),
         ]
     handles += [
         Line2D([], [], color="green", marker="^", ms=8, ls="none", label="take-off"),
         Line2D([], [], color="black", marker="v", mfc="none", ms=8, ls="none", label="landing"),
-        Line2D([], [], color=grey, marker="$A1$", ms=9, ls="none",
-               label="area (pond or part) id, at its entry"),
+        Line2D(
+            [],
+            [],
+            color=grey,
+            marker="$A1$",
+            ms=9,
+            ls="none",
+            label="area (pond or part) id, at its entry",
+        ),
     ]
     return handles
 
@@ -242,12 +278,20 @@ def _add_furniture(ax: Any, obstacles: np.ndarray) -> None:
     box_w = bar + 0.10 * span  # the bar, then the arrow at its right
     box_h = 0.10 * span
     gap = 0.02 * span
-    corners = [(x0 + gap, y0 + gap), (x1 - gap - box_w, y0 + gap),
-               (x0 + gap, y1 - gap - box_h), (x1 - gap - box_w, y1 - gap - box_h)]
+    corners = [
+        (x0 + gap, y0 + gap),
+        (x1 - gap - box_w, y0 + gap),
+        (x0 + gap, y1 - gap - box_h),
+        (x1 - gap - box_w, y1 - gap - box_h),
+    ]
     pad = 0.01 * span
     for bx, by in corners:
-        inside = ((obstacles[:, 0] >= bx - pad) & (obstacles[:, 0] <= bx + box_w + pad)
-                  & (obstacles[:, 1] >= by - pad) & (obstacles[:, 1] <= by + box_h + pad))
+        inside = (
+            (obstacles[:, 0] >= bx - pad)
+            & (obstacles[:, 0] <= bx + box_w + pad)
+            & (obstacles[:, 1] >= by - pad)
+            & (obstacles[:, 1] <= by + box_h + pad)
+        )
         if not inside.any():
             break
     else:
@@ -257,16 +301,41 @@ def _add_furniture(ax: Any, obstacles: np.ndarray) -> None:
         ax.set_ylim(by - gap, y1)
     white = {"facecolor": "white", "edgecolor": "0.6", "alpha": 0.9, "boxstyle": "round"}
     bar_y = by + 0.25 * box_h
-    ax.plot([bx, bx + bar], [bar_y, bar_y], "k-", lw=3, zorder=8, gid=_FURNITURE_GID,
-            solid_capstyle="butt")
+    ax.plot(
+        [bx, bx + bar],
+        [bar_y, bar_y],
+        "k-",
+        lw=3,
+        zorder=8,
+        gid=_FURNITURE_GID,
+        solid_capstyle="butt",
+    )
     label = f"{bar / 1000:g} km" if bar >= 1000 else f"{bar:g} m"
-    ax.text(bx + bar / 2, bar_y + 0.12 * box_h, label, ha="center", va="bottom", fontsize=8,
-            zorder=8, bbox=white, gid=_FURNITURE_GID)
+    ax.text(
+        bx + bar / 2,
+        bar_y + 0.12 * box_h,
+        label,
+        ha="center",
+        va="bottom",
+        fontsize=8,
+        zorder=8,
+        bbox=white,
+        gid=_FURNITURE_GID,
+    )
     ax_x = bx + bar + 0.05 * span
-    ax.annotate("N", xy=(ax_x, by + box_h), xytext=(ax_x, by + 0.2 * box_h), ha="center",
-                va="center", fontsize=11, fontweight="bold", bbox=white, zorder=8,
-                arrowprops={"arrowstyle": "-|>", "color": "black", "lw": 1.5},
-                gid=_FURNITURE_GID)
+    ax.annotate(
+        "N",
+        xy=(ax_x, by + box_h),
+        xytext=(ax_x, by + 0.2 * box_h),
+        ha="center",
+        va="center",
+        fontsize=11,
+        fontweight="bold",
+        bbox=white,
+        zorder=8,
+        arrowprops={"arrowstyle": "-|>", "color": "black", "lw": 1.5},
+        gid=_FURNITURE_GID,
+    )
 
 
 def _title(plan: FarmPlan) -> str:

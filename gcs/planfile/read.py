@@ -44,8 +44,6 @@ class VehicleJob:
     items: tuple[MissionItem, ...]
 
 
-
-
 def _item_from_json(where: str, index: int, raw: Any) -> MissionItem:
     if not isinstance(raw, dict):
         raise InputError(
@@ -156,8 +154,6 @@ def _jobs(path: Path, doc: dict[str, Any]) -> tuple[VehicleJob, ...]:
 
 def _reject_constant(name: str) -> Any:
     raise ValueError(f"{name} is not valid JSON (strict JSON has no NaN/Infinity; use null)")
-
-
 
 
 @dataclass(frozen=True, slots=True)
@@ -339,5 +335,3 @@ def _fly_plan(
         dwell_s=sampling.dwell_s,
         climb_m_s=sampling.climb_m_s,
     )
-
-

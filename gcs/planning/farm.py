@@ -102,9 +102,7 @@ def load_farm(
             f"{src}: not UTF-8 text (byte {exc.start}); fix: export the farm as GeoJSON or KML "
             "(UTF-8)"
         ) from None
-    return parse_farm(
-        text, source=src, max_extent_m=max_extent_m, allow_polar=allow_polar, fmt=fmt
-    )
+    return parse_farm(text, source=src, max_extent_m=max_extent_m, allow_polar=allow_polar, fmt=fmt)
 
 
 #: Formats read elsewhere, by file extension: what they are, for the message that says how to

@@ -95,9 +95,7 @@ def split_directions(poly: Polygon) -> tuple[float, float]:
     return az, (az + 90.0) % 180.0
 
 
-def partition_run(
-    cost: Callable[[int, int, int], float], n: int, k: int
-) -> list[tuple[int, int]]:
+def partition_run(cost: Callable[[int, int, int], float], n: int, k: int) -> list[tuple[int, int]]:
     """Cut items 0..n-1 (in tour order) into ``k`` contiguous runs minimising the largest
     ``cost(r, i, j)``: the estimated time of run ``r`` (0..k-1, in order) flying items i..j-1.
     Exact DP, O(k n^2)."""

@@ -88,36 +88,92 @@ class PlanParams:
     def __post_init__(self) -> None:
         # (name, value, ok, why it is refused, the fix); "{name}" in a fix is the input's label
         checks: list[tuple[str, float, bool, str, str]] = [
-            ("swath_m", self.swath_m, self.swath_m > 0,
-             "the width of the strip one line covers must be > 0 m", "give {name} > 0"),
-            ("margin_m", self.margin_m, self.margin_m >= 0,
-             "a distance inside each pond's edge cannot be negative", "give {name} >= 0"),
-            ("alt_m", self.alt_m, 0 < self.alt_m <= MAX_ALT_M,
-             f"must be in (0, {MAX_ALT_M:g}] m: {MAX_ALT_M:g} m above ground is the ceiling for "
-             "small drones (EU open category; FAA Part 107: 400 ft)",
-             f"give {{name}} at most {MAX_ALT_M:g} (HAUCS drones cruise at 7 m)"),
-            ("speed_m_s", self.speed_m_s, 0 < self.speed_m_s <= 30,
-             "must be in (0, 30] m/s, faster than any multirotor AUP cruises",
-             "give {name} at most 30 (HAUCS drones cruise at 5 m/s)"),
-            ("climb_m_s", self.climb_m_s, 0 < self.climb_m_s <= 10,
-             "must be in (0, 10] m/s", "give {name} within (0, 10]"),
-            ("acceptance_radius_m", self.acceptance_radius_m, self.acceptance_radius_m > 0,
-             "must be > 0 m", "give {name} > 0"),
-            ("turn_s", self.turn_s, 0 <= self.turn_s <= 60,
-             "must be in [0, 60] s", "give {name} within [0, 60]"),
-            ("layer_m", self.layer_m, 0 <= self.layer_m <= 20,
-             "must be in [0, 20] m", "give {name} within [0, 20]"),
-            ("endurance_s", self.endurance_s, self.endurance_s > 0,
-             "a battery's flight time must be > 0 s", "give {name} > 0 (HAUCS-class AUPs: 20-30 "
-             "min)"),
-            ("reserve_pct", self.reserve_pct, 0 <= self.reserve_pct < 100,
-             "the charge left at every landing must be in [0, 100) %",
-             "give {name} within [0, 100) (the station's default: 25)"),
-            ("swap_s", self.swap_s, self.swap_s >= 0,
-             "a battery swap cannot take negative time", "give {name} >= 0"),
+            (
+                "swath_m",
+                self.swath_m,
+                self.swath_m > 0,
+                "the width of the strip one line covers must be > 0 m",
+                "give {name} > 0",
+            ),
+            (
+                "margin_m",
+                self.margin_m,
+                self.margin_m >= 0,
+                "a distance inside each pond's edge cannot be negative",
+                "give {name} >= 0",
+            ),
+            (
+                "alt_m",
+                self.alt_m,
+                0 < self.alt_m <= MAX_ALT_M,
+                f"must be in (0, {MAX_ALT_M:g}] m: {MAX_ALT_M:g} m above ground is the ceiling for "
+                "small drones (EU open category; FAA Part 107: 400 ft)",
+                f"give {{name}} at most {MAX_ALT_M:g} (HAUCS drones cruise at 7 m)",
+            ),
+            (
+                "speed_m_s",
+                self.speed_m_s,
+                0 < self.speed_m_s <= 30,
+                "must be in (0, 30] m/s, faster than any multirotor AUP cruises",
+                "give {name} at most 30 (HAUCS drones cruise at 5 m/s)",
+            ),
+            (
+                "climb_m_s",
+                self.climb_m_s,
+                0 < self.climb_m_s <= 10,
+                "must be in (0, 10] m/s",
+                "give {name} within (0, 10]",
+            ),
+            (
+                "acceptance_radius_m",
+                self.acceptance_radius_m,
+                self.acceptance_radius_m > 0,
+                "must be > 0 m",
+                "give {name} > 0",
+            ),
+            (
+                "turn_s",
+                self.turn_s,
+                0 <= self.turn_s <= 60,
+                "must be in [0, 60] s",
+                "give {name} within [0, 60]",
+            ),
+            (
+                "layer_m",
+                self.layer_m,
+                0 <= self.layer_m <= 20,
+                "must be in [0, 20] m",
+                "give {name} within [0, 20]",
+            ),
+            (
+                "endurance_s",
+                self.endurance_s,
+                self.endurance_s > 0,
+                "a battery's flight time must be > 0 s",
+                "give {name} > 0 (HAUCS-class AUPs: 20-30 min)",
+            ),
+            (
+                "reserve_pct",
+                self.reserve_pct,
+                0 <= self.reserve_pct < 100,
+                "the charge left at every landing must be in [0, 100) %",
+                "give {name} within [0, 100) (the station's default: 25)",
+            ),
+            (
+                "swap_s",
+                self.swap_s,
+                self.swap_s >= 0,
+                "a battery swap cannot take negative time",
+                "give {name} >= 0",
+            ),
             ("settle_s", self.settle_s, self.settle_s >= 0, "must be >= 0 s", "give {name} >= 0"),
-            ("sortie_overhead_s", self.sortie_overhead_s, self.sortie_overhead_s >= 0,
-             "must be >= 0 s", "give {name} >= 0"),
+            (
+                "sortie_overhead_s",
+                self.sortie_overhead_s,
+                self.sortie_overhead_s >= 0,
+                "must be >= 0 s",
+                "give {name} >= 0",
+            ),
         ]
         for name, value, ok, reason, fix in checks:
             if not math.isfinite(value):
@@ -125,11 +181,16 @@ class PlanParams:
             if not ok:
                 raise ParamError(name, value, reason, fix)
         if self.observation_points < 0:
-            raise ParamError("observation_points", self.observation_points,
-                             "a count of way-points cannot be negative", "give {name} >= 0")
+            raise ParamError(
+                "observation_points",
+                self.observation_points,
+                "a count of way-points cannot be negative",
+                "give {name} >= 0",
+            )
         if not 1 <= self.aups <= 50:
-            raise ParamError("aups", self.aups, "must be within 1..50 AUPs",
-                             "give {name} within 1..50")
+            raise ParamError(
+                "aups", self.aups, "must be within 1..50 AUPs", "give {name} within 1..50"
+            )
         if self.flavour not in ("px4", "ardupilot"):
             raise PlanError(f"flavour={self.flavour!r} must be 'px4' or 'ardupilot'")
         for name in ("home", "land"):
@@ -177,11 +238,21 @@ class PlanParams:
         if self.sample not in SAMPLE_KINDS:
             raise PlanError(f"sample={self.sample!r} must be 'hover' or 'land'")
         checks: list[tuple[str, float, bool, str, str]] = [
-            ("dwell_s", self.dwell_s, 0 <= self.dwell_s <= 3600,
-             "must be in [0, 3600] s (an hour on one pond)", "give {name} within [0, 3600]"),
+            (
+                "dwell_s",
+                self.dwell_s,
+                0 <= self.dwell_s <= 3600,
+                "must be in [0, 3600] s (an hour on one pond)",
+                "give {name} within [0, 3600]",
+            ),
             ("revisit_s", self.revisit_s, self.revisit_s > 0, "must be > 0 s", "give {name} > 0"),
-            ("sample_alt_m", self.sample_alt_m, self.sample_alt_m > 0,
-             "must be > 0 m above home", "give {name} > 0"),
+            (
+                "sample_alt_m",
+                self.sample_alt_m,
+                self.sample_alt_m > 0,
+                "must be > 0 m above home",
+                "give {name} > 0",
+            ),
         ]
         for name, value, ok, reason, fix in checks:
             if not (math.isfinite(value) and ok):
@@ -314,7 +385,6 @@ def fleet_altitudes_m(
     return [params.alt_m + k * step_m for k in range(len(paths))], separation
 
 
-
 #: A take-off or landing point farther than this from every pond is not at the farm, m.
 NEAR_FARM_M = 5_000.0
 
@@ -377,4 +447,3 @@ def _near_farm(farm: Farm, what: str, lat_lon: LatLon) -> XY:
             )
         raise PlanError(f"{head}; fix: give --{what} LAT,LON at the farm (latitude first)")
     return farm.georef.point_to_local(lon, lat)
-

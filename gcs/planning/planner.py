@@ -57,6 +57,7 @@ from gcs.planning.sorties import Sortie, cut_sorties
 
 log = logging.getLogger(__name__)
 
+
 def plan_farm(farm: Farm, params: PlanParams) -> FarmPlan:
     """Plan coverage of every pond, split among ``params.aups`` AUPs, take-off to landing (or,
     with ``params.mode == "sampling"``, one water sample per pond:
@@ -234,9 +235,7 @@ def _assemble(
     return plan, [list(m) for m in shares]
 
 
-def coverage_flight_s(
-    length_m: float, turn_rad: float, params: PlanParams, alt_m: float
-) -> float:
+def coverage_flight_s(length_m: float, turn_rad: float, params: PlanParams, alt_m: float) -> float:
     """Estimated coverage flight: ``length_m`` at cruise speed, the time lost turning by
     ``turn_rad`` in all, the take-off to ``alt_m`` and the landing."""
     return (
@@ -272,8 +271,9 @@ def _cover(piece: _Piece, params: PlanParams) -> AreaCoverage:
     try:
         return cover_pond(piece.polygon_m, params, piece.pond.polygon_m)
     except ParamError as exc:
-        raise ParamError(exc.name, exc.value, f"pond {piece.name!r}: {exc.reason}", exc.fix) \
-            from None
+        raise ParamError(
+            exc.name, exc.value, f"pond {piece.name!r}: {exc.reason}", exc.fix
+        ) from None
     except PlanError as exc:
         raise PlanError(f"pond {piece.name!r}: {exc}") from None
 

@@ -188,9 +188,7 @@ def _round_in_sorties_s(
     """The round of an AUP visiting ``points`` in this order, sorties and swaps included, s;
     infinite when a point is beyond a full battery."""
     try:
-        return sampling_sorties(
-            [""] * len(points), points, home, land, params, alt_m
-        )[-1].end_s
+        return sampling_sorties([""] * len(points), points, home, land, params, alt_m)[-1].end_s
     except PlanError:
         return math.inf
 

@@ -299,8 +299,12 @@ def load_config(path: Path) -> StationConfig:
     tlog = doc.get("tlog", True)
     if not isinstance(tlog, bool):
         if not isinstance(tlog, str) or not tlog:
-            raise r.fail("tlog", tlog, "must be true (state_dir/session-<UTC time>.tlog), a "
-                         "path (a string, relative to this file) or false (no log)")
+            raise r.fail(
+                "tlog",
+                tlog,
+                "must be true (state_dir/session-<UTC time>.tlog), a "
+                "path (a string, relative to this file) or false (no log)",
+            )
         tlog = r.path(doc, "tlog", None)
     return StationConfig(
         path,

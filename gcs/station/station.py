@@ -473,8 +473,9 @@ class Station:
         if c is None or pct is None or not aup.queue:
             return None, "unknown"
         fleet = self.config.fleet
-        target = min(fleet.battery_ready_pct, self._need_pct(aup, aup.queue[0]) +
-                     fleet.battery_reserve_pct)
+        target = min(
+            fleet.battery_ready_pct, self._need_pct(aup, aup.queue[0]) + fleet.battery_reserve_pct
+        )
         if c.rise is not None and c.last is not None and c.last[0] > c.rise[0]:
             rate = (c.last[1] - c.rise[1]) / (c.last[0] - c.rise[0])
             return max(0.0, (target - pct) / rate), "rate"
@@ -590,9 +591,7 @@ class Station:
             return
         # In service: those that can fly now first, else those waiting for a battery.
         serving = {
-            s: a
-            for s, a in self._aups.items()
-            if a.state not in (AupState.LOST, AupState.STRANDED)
+            s: a for s, a in self._aups.items() if a.state not in (AupState.LOST, AupState.STRANDED)
         }
         alive = {s: a for s, a in serving.items() if a.state != AupState.CHARGING} or serving
         if not alive:
@@ -602,6 +601,7 @@ class Station:
         for seg in work:
             src = self._plans[seg.plan]
             pieces += split(seg, len(alive), src.waypoints_n_e_m, src.kinds)
+
         def cost_m(i: int, who: int) -> float:
             points = self._plans[pieces[i].plan].waypoints_n_e_m
             return sortie_m(pieces[i], points, alive[who].plan.land_n_e_m)

@@ -126,9 +126,7 @@ def sortie_m(segment: Segment, points_n_e_m: Sequence[Vec2], home_n_e_m: Vec2) -
     """Flight of a sortie that flies `segment` from and back to ``home_n_e_m``, metres."""
     first, last = points_n_e_m[segment.start], points_n_e_m[segment.end]
     return (
-        math.dist(home_n_e_m, first)
-        + length_m(segment, points_n_e_m)
-        + math.dist(last, home_n_e_m)
+        math.dist(home_n_e_m, first) + length_m(segment, points_n_e_m) + math.dist(last, home_n_e_m)
     )
 
 

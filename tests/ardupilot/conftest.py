@@ -33,15 +33,32 @@ def start_sitl(tmp_path: Path) -> Iterator[StartSitl]:
     """`start_sitl(lat, lon, sysid=1, udp_port=None, params=None, speedup=SPEEDUP)` starts an
     instance (params: ArduPilot parameters for EXTRA_PARM) and returns it once it answers."""
     if not SITL.is_file():
-        pytest.skip(f"ArduCopter SITL not found at {SITL} (the shared/ardupilot folder beside "
-                    "the checkout, or $HAUCS_ARDUPILOT_SITL)")
+        pytest.skip(
+            f"ArduCopter SITL not found at {SITL} (the shared/ardupilot folder beside "
+            "the checkout, or $HAUCS_ARDUPILOT_SITL)"
+        )
     started: list[Sitl] = []
 
-    def start(lat: float, lon: float, *, sysid: int = 1, udp_port: int | None = None,
-              params: dict[str, float] | None = None, speedup: float = SPEEDUP) -> Sitl:
+    def start(
+        lat: float,
+        lon: float,
+        *,
+        sysid: int = 1,
+        udp_port: int | None = None,
+        params: dict[str, float] | None = None,
+        speedup: float = SPEEDUP,
+    ) -> Sitl:
         try:
-            sitl = launch(lat, lon, tmp_path / "sitl", sysid=sysid, udp_port=udp_port,
-                          params=params, speedup=speedup, taken={s.index for s in started})
+            sitl = launch(
+                lat,
+                lon,
+                tmp_path / "sitl",
+                sysid=sysid,
+                udp_port=udp_port,
+                params=params,
+                speedup=speedup,
+                taken={s.index for s in started},
+            )
         except SitlError as e:
             pytest.fail(str(e))
         started.append(sitl)

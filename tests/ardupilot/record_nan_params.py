@@ -48,8 +48,13 @@ class Instance:
         self.run = Path(run_root) / str(INDEX)
 
     def start(self) -> socket.socket:
-        subprocess.run([str(SITL), "start", "27.535", "-80.352", str(INDEX)], env=self.env,
-                       check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        subprocess.run(
+            [str(SITL), "start", "27.535", "-80.352", str(INDEX)],
+            env=self.env,
+            check=True,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         sock = socket.create_connection(("127.0.0.1", PORT))
         sock.settimeout(0.05)
         return sock
@@ -66,8 +71,13 @@ class Instance:
         return "Floating point exception" in log
 
     def stop(self) -> None:
-        subprocess.run([str(SITL), "stop", str(INDEX)], env=self.env, check=False,
-                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        subprocess.run(
+            [str(SITL), "stop", str(INDEX)],
+            env=self.env,
+            check=False,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
 
 
 def main() -> None:
@@ -91,8 +101,9 @@ def main() -> None:
                     except OSError:
                         break
                 dead = not sitl.alive()
-                result[f"{command}:{i + 1}"] = "crash" if dead and sitl.crashed() else (
-                    "died" if dead else "alive")
+                result[f"{command}:{i + 1}"] = (
+                    "crash" if dead and sitl.crashed() else ("died" if dead else "alive")
+                )
                 if dead:
                     sock.close()
                     sock = sitl.start()

@@ -64,8 +64,9 @@ def record(url: str) -> dict[str, Any]:
     target = (c.target_system, c.target_component)
     c.mav.mission_count_send(*target, len(PROBE), 0)
     while True:
-        m = c.recv_match(type=["MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_ACK"],
-                         blocking=True, timeout=5)
+        m = c.recv_match(
+            type=["MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_ACK"], blocking=True, timeout=5
+        )
         if m is None:
             raise SystemExit("upload timed out")
         if m.get_type() == "MISSION_ACK":
@@ -81,20 +82,35 @@ def record(url: str) -> dict[str, Any]:
         c.mav.mission_request_int_send(*target, seq, 0)
         r = c.recv_match(type="MISSION_ITEM_INT", blocking=True, timeout=5)
         f, cmd, p1, p2, p3, p4, x, y, z = PROBE[seq]
-        rows.append({
-            "uploaded": [f, cmd, _num(p1), _num(p2), _num(p3), _num(p4), x, y, z],
-            "read_back": [r.frame, r.command, _num(r.param1), _num(r.param2), _num(r.param3),
-                          _num(r.param4), r.x, r.y, r.z, r.autocontinue],
-        })
+        rows.append(
+            {
+                "uploaded": [f, cmd, _num(p1), _num(p2), _num(p3), _num(p4), x, y, z],
+                "read_back": [
+                    r.frame,
+                    r.command,
+                    _num(r.param1),
+                    _num(r.param2),
+                    _num(r.param3),
+                    _num(r.param4),
+                    r.x,
+                    r.y,
+                    r.z,
+                    r.autocontinue,
+                ],
+            }
+        )
     c.mav.mission_ack_send(*target, 0, 0)
     version = c.recv_match(type="AUTOPILOT_VERSION", blocking=False)
-    return {"autopilot": "ArduCopter V4.7.0-dev SITL (../shared/ardupilot)",
-            "version": None if version is None else version.flight_sw_version,
-            "fields": "frame, command, param1-4, x, y, z (, autocontinue); null = NaN",
-            "items": rows}
+    return {
+        "autopilot": "ArduCopter V4.7.0-dev SITL (../shared/ardupilot)",
+        "version": None if version is None else version.flight_sw_version,
+        "fields": "frame, command, param1-4, x, y, z (, autocontinue); null = NaN",
+        "items": rows,
+    }
 
 
 if __name__ == "__main__":
-    json.dump(record(sys.argv[1] if len(sys.argv) > 1 else "tcp:127.0.0.1:5760"), sys.stdout,
-              indent=1)
+    json.dump(
+        record(sys.argv[1] if len(sys.argv) > 1 else "tcp:127.0.0.1:5760"), sys.stdout, indent=1
+    )
     sys.stdout.write("\n")

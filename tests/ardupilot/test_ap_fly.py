@@ -44,8 +44,19 @@ def _texts(r: FlightResult) -> list[str]:
 
 def _landed_well(r: FlightResult) -> dict[str, Any]:
     m = flight_metrics(r)
-    print(r.controller, r.outcome, m["waypoints_reached"], "/", m["waypoints_total"], "RMS",
-          m["rms_cross_track_m"], "max", m["max_cross_track_m"], "flight", m["flight_time_s"])
+    print(
+        r.controller,
+        r.outcome,
+        m["waypoints_reached"],
+        "/",
+        m["waypoints_total"],
+        "RMS",
+        m["rms_cross_track_m"],
+        "max",
+        m["max_cross_track_m"],
+        "flight",
+        m["flight_time_s"],
+    )
     assert r.outcome == "landed", (r.outcome, r.message, _texts(r)[-8:])
     assert m["waypoints_reached"] == m["waypoints_total"]
     assert any(t.startswith("landed") for t in _texts(r))
@@ -54,52 +65,73 @@ def _landed_well(r: FlightResult) -> dict[str, Any]:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("controller", ["smc", "auto"])
-def test_fly_from_boot_to_disarmed(start_sitl: StartSitl, tmp_path: Path,
-                                   controller: str) -> None:
+def test_fly_from_boot_to_disarmed(start_sitl: StartSitl, tmp_path: Path, controller: str) -> None:
     sitl = start_sitl(*HOME, params=WIND)
     plan = plan_pond(tmp_path, HOME, 60, 40, "--flavour", "ardupilot")
     r = _fly(sitl.endpoint, plan, controller=controller)
     texts = _texts(r)
     # It booted a moment ago: arming was refused with its reasons until the EKF had settled.
     assert any(t.startswith("not armable yet") for t in texts), texts[:10]
-    assert any(t.startswith("vehicle: PreArm:") or t.startswith("vehicle: Arm:")
-               for t in texts), texts[:10]
+    assert any(t.startswith("vehicle: PreArm:") or t.startswith("vehicle: Arm:") for t in texts), (
+        texts[:10]
+    )
     m = _landed_well(r)
     if controller == "smc":
         # position setpoints with the lean governor (docs/tracking.md). Corners count here
         # (distance to the polyline): measured 0.20-0.22 m RMS, 0.64-0.75 m max, AUTO 0.12 m.
-        assert any("position setpoints, pace kept 2 deg below the 30 deg tilt limit" in t
-                   for t in texts), texts
+        assert any(
+            "position setpoints, pace kept 2 deg below the 30 deg tilt limit" in t for t in texts
+        ), texts
         assert m["rms_cross_track_m"] < 0.3 and m["max_cross_track_m"] < 1.0
     assert sitl.alive()  # nothing we sent hurt it
 
 
 @pytest.mark.slow
-def test_the_cli_flies_it_too(start_sitl: StartSitl, tmp_path: Path,
-                              capsys: pytest.CaptureFixture[str]) -> None:
+def test_the_cli_flies_it_too(
+    start_sitl: StartSitl, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     sitl = start_sitl(*HOME)
     plan = plan_pond(tmp_path, HOME, 30, 20, "--flavour", "ardupilot")
     capsys.readouterr()
-    code = main(["fly", str(plan), "--connect", sitl.endpoint, "--speedup", f"{SPEEDUP:g}",
-                 "--yes"])
+    code = main(
+        ["fly", str(plan), "--connect", sitl.endpoint, "--speedup", f"{SPEEDUP:g}", "--yes"]
+    )
     out = capsys.readouterr()
     assert code == 0, out.err
     assert "landed" in out.out
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("controller", "sample"), [("smc", "land"), ("auto", "land"),
-                                                    ("smc", "hover")])
+@pytest.mark.parametrize(
+    ("controller", "sample"), [("smc", "land"), ("auto", "land"), ("smc", "hover")]
+)
 def test_sampling_on_the_water_or_hovering_and_on_again(
-        start_sitl: StartSitl, tmp_path: Path, controller: str, sample: str) -> None:
+    start_sitl: StartSitl, tmp_path: Path, controller: str, sample: str
+) -> None:
     sitl = start_sitl(*HOME, params=SAMPLING)
-    plan = plan_pond(tmp_path, HOME, 60, 40, "--flavour", "ardupilot", "--mode", "sampling",
-                     "--sample", sample, "--dwell-s", "10", "--sample-alt-m", "1.5")
+    plan = plan_pond(
+        tmp_path,
+        HOME,
+        60,
+        40,
+        "--flavour",
+        "ardupilot",
+        "--mode",
+        "sampling",
+        "--sample",
+        sample,
+        "--dwell-s",
+        "10",
+        "--sample-alt-m",
+        "1.5",
+    )
     r = _fly(sitl.endpoint, plan, controller=controller)
     _landed_well(r)
     (taken,) = r.pond_samples
-    print(f"{controller} {sample}: {taken.held_s:.1f} s in place, {taken.rms_error_m:.2f} m RMS "
-          f"({taken.max_error_m:.2f} m max) from the point, altitude {taken.alt_m:.2f} m")
+    print(
+        f"{controller} {sample}: {taken.held_s:.1f} s in place, {taken.rms_error_m:.2f} m RMS "
+        f"({taken.max_error_m:.2f} m max) from the point, altitude {taken.alt_m:.2f} m"
+    )
     # AUTO's NAV_DELAY is timed by the vehicle from its own landing detection.
     assert taken.complete or (controller == "auto" and taken.held_s >= 9.0)
     assert taken.max_error_m < 1.0  # it settles over the point before it goes down
@@ -112,18 +144,24 @@ def test_sampling_on_the_water_or_hovering_and_on_again(
 
 @pytest.mark.slow
 def test_a_radio_cut_mid_flight_lets_the_failsafe_act_then_fly_resumes(
-        start_sitl: StartSitl, tmp_path: Path) -> None:
+    start_sitl: StartSitl, tmp_path: Path
+) -> None:
     sitl = start_sitl(*HOME, params=GCS_FAILSAFE)
     plan = plan_pond(tmp_path, HOME, 60, 40, "--flavour", "ardupilot")
     host, port = sitl.endpoint.removeprefix("tcp:").rsplit(":", 1)
 
     async def run() -> tuple[FlightResult, int]:
-        async with CuttableRadio(host, int(port)) as radio, MavlinkLink(
-                radio.url, time_scale=SPEEDUP) as link:
+        async with (
+            CuttableRadio(host, int(port)) as radio,
+            MavlinkLink(radio.url, time_scale=SPEEDUP) as link,
+        ):
             modes: list[int] = []
             link.core.add_listener(
-                lambda m, _t: modes.append(int(m.custom_mode)) if m.get_type() == "HEARTBEAT"
-                else None, 1)
+                lambda m, _t: (
+                    modes.append(int(m.custom_mode)) if m.get_type() == "HEARTBEAT" else None
+                ),
+                1,
+            )
 
             def on_status(st: Any) -> None:
                 if st.phase == "track" and not radio.cuts:
@@ -132,7 +170,7 @@ def test_a_radio_cut_mid_flight_lets_the_failsafe_act_then_fly_resumes(
             (r,) = await fly_fleet(link, load_fly_plans(plan), FlySettings(), on_status=on_status)
             flown = [m for i, m in enumerate(modes) if i == 0 or m != modes[i - 1]]
             print("modes", flown, "dropped", radio.dropped_bytes, "bytes")
-            assert 6 in flown[flown.index(4):]  # RTL: its own GCS failsafe acted
+            assert 6 in flown[flown.index(4) :]  # RTL: its own GCS failsafe acted
             return r, radio.dropped_bytes
 
     r, dropped = asyncio.run(asyncio.wait_for(run(), WALL_LIMIT_S))
@@ -144,18 +182,19 @@ def test_a_radio_cut_mid_flight_lets_the_failsafe_act_then_fly_resumes(
 
 @pytest.mark.slow
 def test_an_autopilot_that_dies_mid_flight_is_reported_as_closing_the_link(
-        start_sitl: StartSitl, tmp_path: Path) -> None:
+    start_sitl: StartSitl, tmp_path: Path
+) -> None:
     sitl = start_sitl(*HOME)
     plan = plan_pond(tmp_path, HOME, 60, 40, "--flavour", "ardupilot")
 
     async def run() -> FlightResult:
         async with MavlinkLink(sitl.endpoint, time_scale=SPEEDUP) as link:
+
             def on_status(st: Any) -> None:
                 if st.phase == "track" and st.waypoints_done >= 2:
                     sitl.kill()  # the process dies: its TCP port closes
 
-            (r,) = await fly_fleet(link, load_fly_plans(plan), FlySettings(),
-                                   on_status=on_status)
+            (r,) = await fly_fleet(link, load_fly_plans(plan), FlySettings(), on_status=on_status)
             return r
 
     r = asyncio.run(asyncio.wait_for(run(), WALL_LIMIT_S))

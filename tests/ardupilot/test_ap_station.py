@@ -34,9 +34,21 @@ def _farm(tmp_path: Path) -> Path:
     m_lon = 1 / (111_000 * math.cos(math.radians(HOME[0])))
     rings = [ring(HOME[0] + 0.0003, HOME[1] + (10 + 50 * i) * m_lon, 40, 30) for i in range(3)]
     path = tmp_path / "farm.geojson"
-    path.write_text(json.dumps({"type": "FeatureCollection", "features": [
-        {"type": "Feature", "properties": {"name": f"P{i + 1}"},
-         "geometry": {"type": "Polygon", "coordinates": [r]}} for i, r in enumerate(rings)]}))
+    path.write_text(
+        json.dumps(
+            {
+                "type": "FeatureCollection",
+                "features": [
+                    {
+                        "type": "Feature",
+                        "properties": {"name": f"P{i + 1}"},
+                        "geometry": {"type": "Polygon", "coordinates": [r]},
+                    }
+                    for i, r in enumerate(rings)
+                ],
+            }
+        )
+    )
     return path
 
 
@@ -46,15 +58,17 @@ def _homes() -> list[tuple[float, float]]:
 
 
 def _config(tmp_path: Path, port: int) -> Path:
-    aups = "".join(f"[[aup]]\nsysid = {i + 1}\nhome = [{h[0]!r}, {h[1]!r}]\n"
-                   for i, h in enumerate(_homes()))
+    aups = "".join(
+        f"[[aup]]\nsysid = {i + 1}\nhome = [{h[0]!r}, {h[1]!r}]\n" for i, h in enumerate(_homes())
+    )
     cfg = tmp_path / "station.toml"
     cfg.write_text(
         f'farm = "{_farm(tmp_path)}"\nconnect = "udpin:127.0.0.1:{port}"\nstate_dir = "state"\n'
-        f"time_scale = {SPEEDUP}\n[plan]\nflavour = \"ardupilot\"\nswath_m = 10.0\n"
+        f'time_scale = {SPEEDUP}\n[plan]\nflavour = "ardupilot"\nswath_m = 10.0\n'
         "speed_m_s = 5.0\nalt_m = 7.0\n[wind]\nlimit_m_s = 12.0\nresume_m_s = 8.0\n"
         "[fleet]\nlost_after_s = 10.0\nposition_rate_hz = 10.0\nstatus_interval_s = 10.0\n"
-        f"discovery_timeout_s = 30.0\n{aups}")
+        f"discovery_timeout_s = 30.0\n{aups}"
+    )
     return cfg
 
 
@@ -67,7 +81,8 @@ def _events(cfg: Path) -> list[dict[str, Any]]:
 
 @pytest.mark.slow
 def test_three_arducopters_finish_the_farm_with_one_killed_mid_round(
-        start_sitl: StartSitl, tmp_path: Path) -> None:
+    start_sitl: StartSitl, tmp_path: Path
+) -> None:
     port = _free_udp_port()
     sitls = [start_sitl(*h, sysid=i + 1, udp_port=port) for i, h in enumerate(_homes())]
     cfg = _config(tmp_path, port)

@@ -29,34 +29,86 @@ def _upload(plan: Path, sitl_endpoint: str, capsys: pytest.CaptureFixture[str]) 
     return out.out
 
 
-def _download_matches(plan: Path, sitl_endpoint: str, tmp_path: Path,
-                      capsys: pytest.CaptureFixture[str]) -> None:
+def _download_matches(
+    plan: Path, sitl_endpoint: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     """`haucs download` writes what the vehicle holds; it is the plan, as ArduPilot stores it."""
     wp = tmp_path / f"{plan.parent.name}.waypoints"
-    assert main(["download", "--connect", sitl_endpoint, "--sysid", "1", "--out", str(wp),
-                 "--speedup", f"{SPEEDUP:g}"]) == 0, capsys.readouterr().err
+    assert (
+        main(
+            [
+                "download",
+                "--connect",
+                sitl_endpoint,
+                "--sysid",
+                "1",
+                "--out",
+                str(wp),
+                "--speedup",
+                f"{SPEEDUP:g}",
+            ]
+        )
+        == 0
+    ), capsys.readouterr().err
     capsys.readouterr()
     rows = [line.split("\t") for line in wp.read_text().splitlines()[1:]]
-    got = [MissionItem(int(r[0]), int(r[2]), int(r[3]), int(r[1]), int(r[11]), float(r[4]),
-                       float(r[5]), float(r[6]), float(r[7]), round(float(r[8]) * 1e7),
-                       round(float(r[9]) * 1e7), float(r[10])) for r in rows]
+    got = [
+        MissionItem(
+            int(r[0]),
+            int(r[2]),
+            int(r[3]),
+            int(r[1]),
+            int(r[11]),
+            float(r[4]),
+            float(r[5]),
+            float(r[6]),
+            float(r[7]),
+            round(float(r[8]) * 1e7),
+            round(float(r[9]) * 1e7),
+            float(r[10]),
+        )
+        for r in rows
+    ]
     (job,) = load_plan(plan)
     assert compare_items(job.items, got, flavour="ardupilot") == []
 
 
 def test_every_kind_of_plan_uploads_verifies_and_downloads(
-        start_sitl: StartSitl, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    start_sitl: StartSitl, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     sitl = start_sitl(*HOME)
     holes = tmp_path / "holes"
-    assert main(["plan", str(MISSIONS / "tx_pond_with_island_and_aerator_holes.geojson"),
-                 "--flavour", "ardupilot", "--out", str(holes)]) == 0
+    assert (
+        main(
+            [
+                "plan",
+                str(MISSIONS / "tx_pond_with_island_and_aerator_holes.geojson"),
+                "--flavour",
+                "ardupilot",
+                "--out",
+                str(holes),
+            ]
+        )
+        == 0
+    )
     plans = {
         "coverage": plan_pond(tmp_path, HOME, 60, 40, "--flavour", "ardupilot"),
         "holes": holes / "plan.json",
-        "hover": plan_pond(tmp_path / "h", HOME, 60, 40, "--flavour", "ardupilot",
-                           "--mode", "sampling"),
-        "land": plan_pond(tmp_path / "l", HOME, 60, 40, "--flavour", "ardupilot",
-                          "--mode", "sampling", "--sample", "land"),
+        "hover": plan_pond(
+            tmp_path / "h", HOME, 60, 40, "--flavour", "ardupilot", "--mode", "sampling"
+        ),
+        "land": plan_pond(
+            tmp_path / "l",
+            HOME,
+            60,
+            40,
+            "--flavour",
+            "ardupilot",
+            "--mode",
+            "sampling",
+            "--sample",
+            "land",
+        ),
     }
     capsys.readouterr()
     counts = {}
@@ -78,11 +130,13 @@ def test_the_vehicle_still_stores_items_as_recorded(start_sitl: StartSitl) -> No
 
 
 def _job(n: int) -> VehicleJob:
-    home = MissionItem(0, 0, 16, 1, 1, 0.0, 0.0, 0.0, 0.0, 275_350_000, -803_520_000, 0.0,
-                       kind="home")
+    home = MissionItem(
+        0, 0, 16, 1, 1, 0.0, 0.0, 0.0, 0.0, 275_350_000, -803_520_000, 0.0, kind="home"
+    )
     items = [home] + [
         MissionItem(i, 3, 16, 0, 1, 0.0, 0.0, 0.0, 0.0, 275_350_000 + 10 * i, -803_520_000, 7.0)
-        for i in range(1, n)]
+        for i in range(1, n)
+    ]
     return VehicleJob(1, "aup-1", "ardupilot", tuple(items))
 
 

@@ -49,11 +49,29 @@ RATE_HZ = 25.0
 SPEEDUP = 5.0
 _VELOCITY_ONLY_MASK = 0x7 | 0x1C0 | 0x400 | 0x800  # as gcs/flight/fly.py
 _GUIDED = 4
-PARAMS_READ = ("WPNAV_ACCEL", "WPNAV_SPEED", "WPNAV_JERK", "PSC_JERK_XY", "PSC_JERK_NE",
-               "ANGLE_MAX", "PSC_ANGLE_MAX", "PSC_POSXY_P", "PSC_NE_POS_P", "PSC_VELXY_P",
-               "PSC_NE_VEL_P", "PSC_VELXY_I", "PSC_NE_VEL_I", "PSC_VELXY_D", "PSC_NE_VEL_D",
-               "ATC_INPUT_TC", "GUID_OPTIONS", "GUID_TIMEOUT", "LOIT_ACC_MAX", "SIM_WIND_T",
-               "SIM_WIND_T_ALT")
+PARAMS_READ = (
+    "WPNAV_ACCEL",
+    "WPNAV_SPEED",
+    "WPNAV_JERK",
+    "PSC_JERK_XY",
+    "PSC_JERK_NE",
+    "ANGLE_MAX",
+    "PSC_ANGLE_MAX",
+    "PSC_POSXY_P",
+    "PSC_NE_POS_P",
+    "PSC_VELXY_P",
+    "PSC_NE_VEL_P",
+    "PSC_VELXY_I",
+    "PSC_NE_VEL_I",
+    "PSC_VELXY_D",
+    "PSC_NE_VEL_D",
+    "ATC_INPUT_TC",
+    "GUID_OPTIONS",
+    "GUID_TIMEOUT",
+    "LOIT_ACC_MAX",
+    "SIM_WIND_T",
+    "SIM_WIND_T_ALT",
+)
 # SITL's default SIM_WIND_T 0 fades the wind linearly to nothing below SIM_WIND_T_ALT (60 m):
 # at the experiments' 10 m, SIM_WIND_SPD 8 would be only about 1.3 m/s. SIM_WIND_T 1 gives the
 # full SIM_WIND_SPD at every height, so the wind the fit replays is the wind that blew (read
@@ -103,31 +121,62 @@ STILL = (
     Experiment("step5_225", "step", _step(5.0, 225.0)),
     Experiment("step8_000", "step", _step(8.0, 0.0, 12.0)),
     Experiment("step8_180", "step", _step(8.0, 180.0, 12.0)),
-    Experiment("reversal5_090", "reversal", ((3.0, 0.0, 0.0, False), (10.0, 5.0, 90.0, False),
-                                             (10.0, 5.0, 270.0, False), (10.0, 0.0, 0.0, False))),
-    Experiment("ramp8_045", "ramp", ((3.0, 0.0, 0.0, False), (8.0, 8.0, 45.0, True),
-                                     (4.0, 8.0, 45.0, False), (8.0, 0.0, 0.0, True),
-                                     (6.0, 0.0, 0.0, False))),
-    Experiment("ramp3_270", "ramp", ((3.0, 0.0, 0.0, False), (3.0, 3.0, 270.0, True),
-                                     (5.0, 3.0, 270.0, False), (3.0, 0.0, 0.0, True),
-                                     (6.0, 0.0, 0.0, False))),
+    Experiment(
+        "reversal5_090",
+        "reversal",
+        (
+            (3.0, 0.0, 0.0, False),
+            (10.0, 5.0, 90.0, False),
+            (10.0, 5.0, 270.0, False),
+            (10.0, 0.0, 0.0, False),
+        ),
+    ),
+    Experiment(
+        "ramp8_045",
+        "ramp",
+        (
+            (3.0, 0.0, 0.0, False),
+            (8.0, 8.0, 45.0, True),
+            (4.0, 8.0, 45.0, False),
+            (8.0, 0.0, 0.0, True),
+            (6.0, 0.0, 0.0, False),
+        ),
+    ),
+    Experiment(
+        "ramp3_270",
+        "ramp",
+        (
+            (3.0, 0.0, 0.0, False),
+            (3.0, 3.0, 270.0, True),
+            (5.0, 3.0, 270.0, False),
+            (3.0, 0.0, 0.0, True),
+            (6.0, 0.0, 0.0, False),
+        ),
+    ),
 )
 # SIM_WIND_DIR is where the wind comes from: 0 blows towards the south.
 WIND = (
-    Experiment("windstep8_hover", "wind_step", ((30.0, 0.0, 0.0, False),),
-               ((3.0, "SIM_WIND_DIR", 0.0), (3.0, "SIM_WIND_SPD", 8.0))),
+    Experiment(
+        "windstep8_hover",
+        "wind_step",
+        ((30.0, 0.0, 0.0, False),),
+        ((3.0, "SIM_WIND_DIR", 0.0), (3.0, "SIM_WIND_SPD", 8.0)),
+    ),
     Experiment("wind8_into5", "lean", _step(5.0, 0.0, 12.0)),
     Experiment("wind8_down5", "step", _step(5.0, 180.0)),
     Experiment("wind8_cross5", "step", _step(5.0, 90.0)),
     Experiment("wind8_at45_5", "lean", _step(5.0, 315.0, 12.0)),
     Experiment("wind8_into8", "lean", _step(8.0, 0.0, 12.0)),
-    Experiment("windoff_hover", "wind_step", ((25.0, 0.0, 0.0, False),),
-               ((3.0, "SIM_WIND_SPD", 0.0),)),
-    Experiment("windstep8_fly3", "wind_step", ((3.0, 0.0, 0.0, False), (25.0, 3.0, 0.0, False),
-                                               (8.0, 0.0, 0.0, False)),
-               ((3.0, "SIM_WIND_DIR", 270.0), (10.0, "SIM_WIND_SPD", 8.0))),
-    Experiment("gust_hover", "gust", ((25.0, 0.0, 0.0, False),),
-               ((0.0, "SIM_WIND_TURB", 2.0),)),
+    Experiment(
+        "windoff_hover", "wind_step", ((25.0, 0.0, 0.0, False),), ((3.0, "SIM_WIND_SPD", 0.0),)
+    ),
+    Experiment(
+        "windstep8_fly3",
+        "wind_step",
+        ((3.0, 0.0, 0.0, False), (25.0, 3.0, 0.0, False), (8.0, 0.0, 0.0, False)),
+        ((3.0, "SIM_WIND_DIR", 270.0), (10.0, "SIM_WIND_SPD", 8.0)),
+    ),
+    Experiment("gust_hover", "gust", ((25.0, 0.0, 0.0, False),), ((0.0, "SIM_WIND_TURB", 2.0),)),
     Experiment("gust_fly5", "gust", _step(5.0, 45.0, 12.0)),
 )
 GROUPS = {"still": STILL, "wind": WIND}
@@ -161,8 +210,9 @@ class Vehicle:
         return msg
 
     def param(self, name: str) -> float | None:
-        self.m.mav.param_request_read_send(self.m.target_system, self.m.target_component,
-                                           name.encode(), -1)
+        self.m.mav.param_request_read_send(
+            self.m.target_system, self.m.target_component, name.encode(), -1
+        )
         t_end = self.t_s + 3.0
         while self.t_s < t_end:
             msg = self.recv()
@@ -171,14 +221,34 @@ class Vehicle:
         return None
 
     def set_param(self, name: str, value: float) -> None:
-        self.m.mav.param_set_send(self.m.target_system, self.m.target_component, name.encode(),
-                                  value, M.MAV_PARAM_TYPE_REAL32)
+        self.m.mav.param_set_send(
+            self.m.target_system,
+            self.m.target_component,
+            name.encode(),
+            value,
+            M.MAV_PARAM_TYPE_REAL32,
+        )
 
     def send_velocity(self, vn: float, ve: float, alt_m: float) -> None:
         vz = min(max(-(ALT_M - alt_m), -1.0), 1.0)  # gcs/flight/fly.py: gain 1/s, max 1 m/s
         self.m.mav.set_position_target_local_ned_send(
-            int(self.t_s * 1000) & 0xFFFFFFFF, self.m.target_system, self.m.target_component,
-            M.MAV_FRAME_LOCAL_NED, _VELOCITY_ONLY_MASK, 0, 0, 0, vn, ve, vz, 0, 0, 0, 0, 0)
+            int(self.t_s * 1000) & 0xFFFFFFFF,
+            self.m.target_system,
+            self.m.target_component,
+            M.MAV_FRAME_LOCAL_NED,
+            _VELOCITY_ONLY_MASK,
+            0,
+            0,
+            0,
+            vn,
+            ve,
+            vz,
+            0,
+            0,
+            0,
+            0,
+            0,
+        )
 
     def wait_until(self, pred: Callable[[Any], bool], limit_s: float, what: str) -> None:
         t_end = self.t_s + limit_s
@@ -207,8 +277,9 @@ def _take_off(v: Vehicle) -> None:
         if v.t_s > 120:
             raise TimeoutError(f"not armable by 120 s: {v.texts[-5:]}")
     v.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, ALT_M)
-    v.wait_until(lambda m: m.get_type() == "LOCAL_POSITION_NED" and -m.z > ALT_M - 0.3, 60,
-                 "take-off")
+    v.wait_until(
+        lambda m: m.get_type() == "LOCAL_POSITION_NED" and -m.z > ALT_M - 0.3, 60, "take-off"
+    )
 
 
 def _fly(v: Vehicle, exp: Experiment) -> dict[str, Any]:
@@ -236,9 +307,13 @@ def _fly(v: Vehicle, exp: Experiment) -> dict[str, Any]:
         cn, ce = exp.command(t)
         v.send_velocity(cn, ce, -msg.z)
         rows.append([round(t, 3), cn, ce, msg.vx, msg.vy, msg.x, msg.y, -msg.z, round(lean, 2)])
-    return {"name": exp.name, "kind": exp.kind, "wind": [list(e) for e in exp.wind],
-            "columns": ["t_s", "cmd_n", "cmd_e", "vn", "ve", "n", "e", "alt", "lean_deg"],
-            "rows": rows}
+    return {
+        "name": exp.name,
+        "kind": exp.kind,
+        "wind": [list(e) for e in exp.wind],
+        "columns": ["t_s", "cmd_n", "cmd_e", "vn", "ve", "n", "e", "alt", "lean_deg"],
+        "rows": rows,
+    }
 
 
 def record_group(name: str, sitl: Sitl, out: dict[str, Any]) -> None:
@@ -252,8 +327,7 @@ def record_group(name: str, sitl: Sitl, out: dict[str, Any]) -> None:
     for e in GROUPS[name]:
         flown.append(_fly(v, e))
         print(f"{name}: {e.name} done at {v.t_s:.1f} s", file=sys.stderr, flush=True)
-    out[name] = {"params": {k: x for k, x in params.items() if x is not None},
-                 "experiments": flown}
+    out[name] = {"params": {k: x for k, x in params.items() if x is not None}, "experiments": flown}
 
 
 def record(run_root: Path) -> dict[str, Any]:
@@ -270,10 +344,19 @@ def record(run_root: Path) -> dict[str, Any]:
 
     try:
         for _ in GROUPS:
-            sitls.append(launch(HOME_LAT_DEG, HOME_LON_DEG, run_root, speedup=SPEEDUP,
-                                params=SITL_PARAMS, taken={s.index for s in sitls}))
-        threads = [threading.Thread(target=run, args=(g, s)) for g, s in zip(GROUPS, sitls,
-                                                                             strict=True)]
+            sitls.append(
+                launch(
+                    HOME_LAT_DEG,
+                    HOME_LON_DEG,
+                    run_root,
+                    speedup=SPEEDUP,
+                    params=SITL_PARAMS,
+                    taken={s.index for s in sitls},
+                )
+            )
+        threads = [
+            threading.Thread(target=run, args=(g, s)) for g, s in zip(GROUPS, sitls, strict=True)
+        ]
         for t in threads:
             t.start()
         for t in threads:
@@ -285,11 +368,21 @@ def record(run_root: Path) -> dict[str, Any]:
         raise errors[0]
     return out
 
+
 # ---------------------------------------------------------------------------- the fit
 DT_S = 0.02  # the simulator's physics step (50 Hz)
 FIT_KINDS = ("step", "reversal", "ramp", "wind_step", "lean")  # gusts: unknown realisation
-_FITTED = ("accel_max_m_s2", "jerk_max_m_s3", "pos_p_1_s", "pos_error_max_m", "vel_p_1_s",
-           "vel_i_1_s2", "att_tau_s", "drag_1_s", "drag_quad_1_m")
+_FITTED = (
+    "accel_max_m_s2",
+    "jerk_max_m_s3",
+    "pos_p_1_s",
+    "pos_error_max_m",
+    "vel_p_1_s",
+    "vel_i_1_s2",
+    "att_tau_s",
+    "drag_1_s",
+    "drag_quad_1_m",
+)
 # The lean limit is not fitted but is the autopilot's ANGLE_MAX as read back (the recording's
 # lean-limited runs hold exactly that tilt): left free, the velocity RMS is flat along a valley
 # from about 18 to 33 deg (the model's isotropic limit and its shaped target, which runs on
@@ -345,8 +438,11 @@ def traces(rec: dict[str, Any]) -> list[Trace]:
                 w[i] = _wind_vector(wind["SIM_WIND_SPD"], wind["SIM_WIND_DIR"])
             for _, name, value in events:
                 wind[name] = value
-            out.append(Trace(x["name"], x["kind"], t, rows[k, 1:3], w, rows[:, 3:5],
-                             rows[:, 5:7], rows[:, 8]))
+            out.append(
+                Trace(
+                    x["name"], x["kind"], t, rows[k, 1:3], w, rows[:, 3:5], rows[:, 5:7], rows[:, 8]
+                )
+            )
     return out
 
 
@@ -357,17 +453,19 @@ def _complex(v: np.ndarray) -> np.ndarray:
 def simulate(params: ResponseParams, runs: Sequence[Trace]) -> list[np.ndarray]:
     """Every run's ground velocity at its sample times, all runs in one batch."""
     steps = max(len(r.cmd) for r in runs)
-    cmd = _complex(np.stack([np.pad(r.cmd, ((0, steps - len(r.cmd)), (0, 0)), mode="edge")
-                             for r in runs]))
-    wind = _complex(np.stack([np.pad(r.wind, ((0, steps - len(r.wind)), (0, 0)), mode="edge")
-                              for r in runs]))
-    state = ResponseState(params, DT_S, vel_m_s=_complex(np.stack([r.vel[0] for r in runs])),
-                          wind_m_s=wind[:, 0])
+    cmd = _complex(
+        np.stack([np.pad(r.cmd, ((0, steps - len(r.cmd)), (0, 0)), mode="edge") for r in runs])
+    )
+    wind = _complex(
+        np.stack([np.pad(r.wind, ((0, steps - len(r.wind)), (0, 0)), mode="edge") for r in runs])
+    )
+    state = ResponseState(
+        params, DT_S, vel_m_s=_complex(np.stack([r.vel[0] for r in runs])), wind_m_s=wind[:, 0]
+    )
     v = np.empty_like(cmd)
     for i in range(steps):
         v[:, i] = state.step(DT_S, cmd[:, i], wind[:, i])
-    return [np.stack([v[j, r.index].real, v[j, r.index].imag], axis=-1)
-            for j, r in enumerate(runs)]
+    return [np.stack([v[j, r.index].real, v[j, r.index].imag], axis=-1) for j, r in enumerate(runs)]
 
 
 def rms_m_s(sim: np.ndarray, real: np.ndarray) -> float:
@@ -375,13 +473,15 @@ def rms_m_s(sim: np.ndarray, real: np.ndarray) -> float:
 
 
 def _overall(params: ResponseParams, runs: Sequence[Trace]) -> float:
-    errs = [np.sum((s - r.vel) ** 2, axis=1) for s, r in zip(simulate(params, runs), runs,
-                                                             strict=True)]
+    errs = [
+        np.sum((s - r.vel) ** 2, axis=1) for s, r in zip(simulate(params, runs), runs, strict=True)
+    ]
     return float(np.sqrt(np.mean(np.concatenate(errs))))
 
 
-def nelder_mead(f: Callable[[np.ndarray], float], x0: np.ndarray, step: float, iters: int
-                ) -> tuple[np.ndarray, float]:
+def nelder_mead(
+    f: Callable[[np.ndarray], float], x0: np.ndarray, step: float, iters: int
+) -> tuple[np.ndarray, float]:
     """Minimise f from x0 (standard reflection/expansion/contraction/shrink)."""
     simplex = [x0] + [x0 + step * e for e in np.eye(len(x0))]
     values = [f(x) for x in simplex]
@@ -419,8 +519,7 @@ def fit(runs: Sequence[Trace], iters: int, lean_max_deg: float) -> ResponseParam
 
     def params_of(x: np.ndarray, delay_s: float) -> ResponseParams:
         values = dict(zip(_FITTED, np.exp(x), strict=True))
-        return dataclasses.replace(_START, delay_s=delay_s, lean_max_deg=lean_max_deg,
-                                   **values)
+        return dataclasses.replace(_START, delay_s=delay_s, lean_max_deg=lean_max_deg, **values)
 
     def cost(delay_s: float) -> Callable[[np.ndarray], float]:
         return lambda x: _overall(params_of(x, delay_s), fitted)
@@ -467,10 +566,14 @@ def _leakage(run: Trace, sim: np.ndarray, t_step_s: float) -> dict[str, float]:
         k = int(np.argmax(speed))
         below = np.nonzero(speed[k:] < speed[k] / math.e)[0]
         out[f"{label}_peak_m_s_per_m_s"] = round(float(speed[k]) / dw, 4)
-        out[f"{label}_decay_s"] = round(float(run.t_s[after][k + below[0]] - run.t_s[after][k])
-                                        if len(below) else math.nan, 2)
-    pos = run.pos[after] - run.pos[after][0] - np.cumsum(
-        run.cmd[run.index][after] * np.gradient(run.t_s[after])[:, None], axis=0)
+        out[f"{label}_decay_s"] = round(
+            float(run.t_s[after][k + below[0]] - run.t_s[after][k]) if len(below) else math.nan, 2
+        )
+    pos = (
+        run.pos[after]
+        - run.pos[after][0]
+        - np.cumsum(run.cmd[run.index][after] * np.gradient(run.t_s[after])[:, None], axis=0)
+    )
     out["real_peak_pos_m_per_m_s"] = round(float(np.max(np.hypot(*pos.T))) / dw, 4)
     out["real_final_pos_m"] = round(float(np.hypot(*pos[-1])), 3)
     return out
@@ -497,27 +600,44 @@ def findings(runs: Sequence[Trace], sims: Sequence[np.ndarray]) -> dict[str, Any
     c45 = at45.cmd[at45.index][cruise45].mean(axis=0)
     return {
         "final_position_minus_integral_of_command_m": {
-            n: final_vs_integral(n) for n in ("step5_225", "step8_000", "reversal5_090",
-                                              "ramp8_045", "wind8_into8", "windstep8_hover")},
+            n: final_vs_integral(n)
+            for n in (
+                "step5_225",
+                "step8_000",
+                "reversal5_090",
+                "ramp8_045",
+                "wind8_into8",
+                "windstep8_hover",
+            )
+        },
         "wind_step_8_m_s_hover": _leakage(*by["windstep8_hover"], 3.0),
         "wind_off_8_m_s_hover": _leakage(*by["windoff_hover"], 3.0),
         "wind_step_8_m_s_crosswind_at_3_m_s": _leakage(*by["windstep8_fly3"], 10.0),
         "gust_turb2_hover": {
-            "speed_rms_m_s": round(float(np.sqrt(np.mean(np.sum(gust_h.vel ** 2, axis=1)))), 3),
-            "pos_rms_m": round(float(np.sqrt(np.mean(np.sum(
-                (gust_h.pos - gust_h.pos.mean(axis=0)) ** 2, axis=1)))), 3)},
-        "gust_turb2_5_m_s": {"vel_error_rms_m_s": rms_m_s(
-            gust_f.vel[hold], gust_f.cmd[gust_f.index][hold])},
+            "speed_rms_m_s": round(float(np.sqrt(np.mean(np.sum(gust_h.vel**2, axis=1)))), 3),
+            "pos_rms_m": round(
+                float(
+                    np.sqrt(np.mean(np.sum((gust_h.pos - gust_h.pos.mean(axis=0)) ** 2, axis=1)))
+                ),
+                3,
+            ),
+        },
+        "gust_turb2_5_m_s": {
+            "vel_error_rms_m_s": rms_m_s(gust_f.vel[hold], gust_f.cmd[gust_f.index][hold])
+        },
         "lean_into_8_m_s_wind": {
             "cmd_m_s": 8.0,
             "ground_speed_m_s": round(float(np.hypot(*into8.vel[cruise].mean(axis=0))), 2),
             "max_lean_deg": round(float(into8.lean_deg.max()), 1),
-            "model_ground_speed_m_s": round(float(np.hypot(
-                *by["wind8_into8"][1][cruise].mean(axis=0))), 2)},
+            "model_ground_speed_m_s": round(
+                float(np.hypot(*by["wind8_into8"][1][cruise].mean(axis=0))), 2
+            ),
+        },
         "lean_5_m_s_at_45_deg_to_8_m_s_wind": {
             "ground_velocity_m_s": [round(float(x), 2) for x in v45],
             "cmd_m_s": [round(float(x), 2) for x in c45],
-            "max_lean_deg": round(float(at45.lean_deg.max()), 1)},
+            "max_lean_deg": round(float(at45.lean_deg.max()), 1),
+        },
     }
 
 
@@ -540,8 +660,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"recording: {out / 'recording.json'}", file=sys.stderr)
     runs = traces(rec)
     angle_max_cdeg = [g["params"].get("ANGLE_MAX") for g in rec.values()]
-    lean_max_deg = (angle_max_cdeg[0] / 100.0 if angle_max_cdeg[0] is not None
-                    else _START.lean_max_deg)
+    lean_max_deg = (
+        angle_max_cdeg[0] / 100.0 if angle_max_cdeg[0] is not None else _START.lean_max_deg
+    )
     params = fit(runs, a.iterations, lean_max_deg)
     sims = simulate(params, runs)
     rms = {r.name: round(rms_m_s(s, r.vel), 3) for r, s in zip(runs, sims, strict=True)}
@@ -551,22 +672,36 @@ def main(argv: Sequence[str] | None = None) -> int:
     result = {
         "autopilot_params": {g: rec[g]["params"] for g in rec},
         "fitted": model,
-        "fit_rms_m_s": {"overall": round(_overall(params, fitted), 3),
-                        "by_kind": _by_kind(rms, runs), "by_experiment": rms},
-        "sim_vs_real_rms_m_s": {"overall": round(math.sqrt(np.mean(
-                                    [sim_rms[r.name] ** 2 for r in fitted])), 3),
-                                "by_kind": _by_kind(sim_rms, runs), "by_experiment": sim_rms},
+        "fit_rms_m_s": {
+            "overall": round(_overall(params, fitted), 3),
+            "by_kind": _by_kind(rms, runs),
+            "by_experiment": rms,
+        },
+        "sim_vs_real_rms_m_s": {
+            "overall": round(math.sqrt(np.mean([sim_rms[r.name] ** 2 for r in fitted])), 3),
+            "by_kind": _by_kind(sim_rms, runs),
+            "by_experiment": sim_rms,
+        },
         "findings": findings(runs, sims),
     }
     if a.write_model is not None:
         leak = result["findings"]["wind_step_8_m_s_hover"]
-        a.write_model.write_text(json.dumps({
-            "source": "tests/bench/ardupilot_sysid.py (docs/plant.md)",
-            "fit_rms_m_s": result["fit_rms_m_s"]["overall"],
-            "sim_vs_real_rms_m_s": result["sim_vs_real_rms_m_s"]["overall"],
-            "wind_step_leakage": {"peak_m_s_per_m_s": leak["model_peak_m_s_per_m_s"],
-                                  "decay_s": leak["model_decay_s"]},
-            "params": model}, indent=1) + "\n")
+        a.write_model.write_text(
+            json.dumps(
+                {
+                    "source": "tests/bench/ardupilot_sysid.py (docs/plant.md)",
+                    "fit_rms_m_s": result["fit_rms_m_s"]["overall"],
+                    "sim_vs_real_rms_m_s": result["sim_vs_real_rms_m_s"]["overall"],
+                    "wind_step_leakage": {
+                        "peak_m_s_per_m_s": leak["model_peak_m_s_per_m_s"],
+                        "decay_s": leak["model_decay_s"],
+                    },
+                    "params": model,
+                },
+                indent=1,
+            )
+            + "\n"
+        )
     print(json.dumps(result, indent=1))
     return 0
 

@@ -81,8 +81,12 @@ class Case:
         if self.from_rel_deg is None:
             return []
         towards = math.radians(lines_azimuth_deg + self.from_rel_deg + 180.0)
-        args = ["--wind-n-m-s", f"{WIND_M_S * math.cos(towards):.3f}",
-                "--wind-e-m-s", f"{WIND_M_S * math.sin(towards):.3f}"]
+        args = [
+            "--wind-n-m-s",
+            f"{WIND_M_S * math.cos(towards):.3f}",
+            "--wind-e-m-s",
+            f"{WIND_M_S * math.sin(towards):.3f}",
+        ]
         if self.turbulence:
             args += ["--turbulence-m-s", f"{self.turbulence:g}"]
         if self.gust_m_s:
@@ -94,14 +98,24 @@ class Case:
             return {}
         # SIM_WIND_T 1: the full wind at every height (the default, 0, fades it linearly below
         # SIM_WIND_T_ALT, 60 m, to 1/6 of it at our 10 m).
-        return {"SIM_WIND_SPD": WIND_M_S, "SIM_WIND_T": 1.0,
-                "SIM_WIND_DIR": (lines_azimuth_deg + self.from_rel_deg) % 360.0,
-                "SIM_WIND_TURB": self.turbulence}
+        return {
+            "SIM_WIND_SPD": WIND_M_S,
+            "SIM_WIND_T": 1.0,
+            "SIM_WIND_DIR": (lines_azimuth_deg + self.from_rel_deg) % 360.0,
+            "SIM_WIND_TURB": self.turbulence,
+        }
 
 
-CASES = {c.name: c for c in (Case("still", None), Case("cross", 90.0),
-                             Case("oblique_turb", 45.0, 2.0), Case("along", 0.0),
-                             Case("gusts", 180.0, gust_m_s=2.0))}
+CASES = {
+    c.name: c
+    for c in (
+        Case("still", None),
+        Case("cross", 90.0),
+        Case("oblique_turb", 45.0, 2.0),
+        Case("along", 0.0),
+        Case("gusts", 180.0, gust_m_s=2.0),
+    )
+}
 SIM_ONLY = ("gusts",)
 
 
@@ -162,17 +176,28 @@ async def _fly(url: str, plan: Path, settings: FlySettings, speedup: float) -> F
 def _lines_azimuth_deg(plan: Path) -> float:
     (fp,) = load_fly_plans(plan)
     pts = [p for p, k in zip(fp.waypoints_n_e_m, fp.kinds, strict=True) if k == "main"]
-    a, b = max(itertools.pairwise(pts),
-               key=lambda ab: math.hypot(ab[1][0] - ab[0][0], ab[1][1] - ab[0][1]))
+    a, b = max(
+        itertools.pairwise(pts), key=lambda ab: math.hypot(ab[1][0] - ab[0][0], ab[1][1] - ab[0][1])
+    )
     return math.degrees(math.atan2(b[1] - a[1], b[0] - a[0])) % 180.0
 
 
-async def run_case(case: Case, work: Path, speedup: float, smc: FlySettings,
-                   on: str, seed: int = 7) -> dict[str, Any]:
+async def run_case(
+    case: Case, work: Path, speedup: float, smc: FlySettings, on: str, seed: int = 7
+) -> dict[str, Any]:
     with contextlib.redirect_stdout(sys.stderr):  # `haucs plan`'s summary is not the JSON
-        plan = plan_farm(work, "pond",
-                         [rotated_ring(*POND_CENTRE, LENGTH_M, WIDTH_M, AZIMUTH_DEG)], HOME,
-                         "--swath-m", "10", "--alt-m", "10", "--flavour", "ardupilot")
+        plan = plan_farm(
+            work,
+            "pond",
+            [rotated_ring(*POND_CENTRE, LENGTH_M, WIDTH_M, AZIMUTH_DEG)],
+            HOME,
+            "--swath-m",
+            "10",
+            "--alt-m",
+            "10",
+            "--flavour",
+            "ardupilot",
+        )
     azimuth = _lines_azimuth_deg(plan)
     wind: dict[str, Any] | list[str]
     with contextlib.ExitStack() as stack:
@@ -181,8 +206,13 @@ async def run_case(case: Case, work: Path, speedup: float, smc: FlySettings,
             urls = []
             sitls: list[Sitl] = []
             for _ in range(2):
-                sitl = launch(*HOME, work / "sitl", params=wind, speedup=speedup,
-                              taken={s.index for s in sitls})
+                sitl = launch(
+                    *HOME,
+                    work / "sitl",
+                    params=wind,
+                    speedup=speedup,
+                    taken={s.index for s in sitls},
+                )
                 stack.callback(sitl.stop)
                 sitls.append(sitl)
                 urls.append(sitl.endpoint)
@@ -191,18 +221,37 @@ async def run_case(case: Case, work: Path, speedup: float, smc: FlySettings,
             urls = []  # udpin: the simulator sends to us
             for _ in range(2):
                 port = free_udp_port()
-                sim = SimProcess("--home", f"{HOME[0]},{HOME[1]}", "--flavour", "ardupilot",
-                                 "--gcs", f"udpout:127.0.0.1:{port}", "--speedup",
-                                 f"{speedup:g}", "--listen-base", "0", "--seed", str(seed), *wind,
-                                 cwd=work)
+                sim = SimProcess(
+                    "--home",
+                    f"{HOME[0]},{HOME[1]}",
+                    "--flavour",
+                    "ardupilot",
+                    "--gcs",
+                    f"udpout:127.0.0.1:{port}",
+                    "--speedup",
+                    f"{speedup:g}",
+                    "--listen-base",
+                    "0",
+                    "--seed",
+                    str(seed),
+                    *wind,
+                    cwd=work,
+                )
                 stack.callback(sim.stop)
                 urls.append(f"udpin:127.0.0.1:{port}")
-        smc_r, auto_r = await asyncio.wait_for(asyncio.gather(
-            _fly(urls[0], plan, smc, speedup),
-            _fly(urls[1], plan, FlySettings(controller="auto"), speedup)),
-            WALL_LIMIT_S)
-    out: dict[str, Any] = {"wind": wind, "lines_azimuth_deg": round(azimuth, 1),
-                           "smc": _summary(smc_r), "auto": _summary(auto_r)}
+        smc_r, auto_r = await asyncio.wait_for(
+            asyncio.gather(
+                _fly(urls[0], plan, smc, speedup),
+                _fly(urls[1], plan, FlySettings(controller="auto"), speedup),
+            ),
+            WALL_LIMIT_S,
+        )
+    out: dict[str, Any] = {
+        "wind": wind,
+        "lines_azimuth_deg": round(azimuth, 1),
+        "smc": _summary(smc_r),
+        "auto": _summary(auto_r),
+    }
     a, s = out["auto"], out["smc"]
     if a["straight_rms_m"] and s["straight_rms_m"] is not None:
         out["rms_smc_minus_auto_m"] = round(s["straight_rms_m"] - a["straight_rms_m"], 3)
@@ -213,36 +262,66 @@ async def run_case(case: Case, work: Path, speedup: float, smc: FlySettings,
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--cases", default=None,
-                    help=f"comma-separated, of {', '.join(CASES)} (default: all that the "
-                    "chosen vehicle can fly)")
-    ap.add_argument("--on", choices=("ardupilot", "sim"), default="ardupilot",
-                    help="ArduCopter SITL, or our simulator with its identified plant")
+    ap.add_argument(
+        "--cases",
+        default=None,
+        help=f"comma-separated, of {', '.join(CASES)} (default: all that the "
+        "chosen vehicle can fly)",
+    )
+    ap.add_argument(
+        "--on",
+        choices=("ardupilot", "sim"),
+        default="ardupilot",
+        help="ArduCopter SITL, or our simulator with its identified plant",
+    )
     ap.add_argument("--speedup", type=float, default=4.0)
-    ap.add_argument("--seed", type=int, default=7,
-                    help="our simulator's seed (gusts), the same for both vehicles")
-    ap.add_argument("--lean-margin-deg", type=float, default=LeanSettings().margin_deg,
-                    help="the lean governor's margin below the tilt limit")
+    ap.add_argument(
+        "--seed",
+        type=int,
+        default=7,
+        help="our simulator's seed (gusts), the same for both vehicles",
+    )
+    ap.add_argument(
+        "--lean-margin-deg",
+        type=float,
+        default=LeanSettings().margin_deg,
+        help="the lean governor's margin below the tilt limit",
+    )
     a = ap.parse_args(argv)
     smc = FlySettings(controller="smc", lean=LeanSettings(margin_deg=a.lean_margin_deg))
-    names = ([n for n in a.cases.split(",") if n] if a.cases is not None
-             else [n for n in CASES if a.on == "sim" or n not in SIM_ONLY])
+    names = (
+        [n for n in a.cases.split(",") if n]
+        if a.cases is not None
+        else [n for n in CASES if a.on == "sim" or n not in SIM_ONLY]
+    )
     unknown = [n for n in names if n not in CASES]
     if unknown:
-        print(f"ardupilot_track_bench: --cases {','.join(unknown)} unknown; choose from "
-              f"{', '.join(CASES)}", file=sys.stderr)
+        print(
+            f"ardupilot_track_bench: --cases {','.join(unknown)} unknown; choose from "
+            f"{', '.join(CASES)}",
+            file=sys.stderr,
+        )
         return 2
     sim_only = [n for n in names if n in SIM_ONLY and a.on != "sim"]
     if sim_only:
-        print(f"ardupilot_track_bench: --cases {','.join(sim_only)} needs --on sim (ArduCopter "
-              "SITL has no correlated gusts)", file=sys.stderr)
+        print(
+            f"ardupilot_track_bench: --cases {','.join(sim_only)} needs --on sim (ArduCopter "
+            "SITL has no correlated gusts)",
+            file=sys.stderr,
+        )
         return 2
-    result: dict[str, Any] = {"on": a.on, "speedup": a.speedup, "seed": a.seed,
-                              "lean_margin_deg": a.lean_margin_deg, "cases": {}}
+    result: dict[str, Any] = {
+        "on": a.on,
+        "speedup": a.speedup,
+        "seed": a.seed,
+        "lean_margin_deg": a.lean_margin_deg,
+        "cases": {},
+    }
     with tempfile.TemporaryDirectory(prefix="haucs-track-bench-") as tmp:
         for n in names:
-            result["cases"][n] = asyncio.run(run_case(CASES[n], Path(tmp) / n, a.speedup, smc,
-                                                        a.on, a.seed))
+            result["cases"][n] = asyncio.run(
+                run_case(CASES[n], Path(tmp) / n, a.speedup, smc, a.on, a.seed)
+            )
             print(json.dumps({n: result["cases"][n]}), file=sys.stderr)
     print(json.dumps(result, indent=1))
     return 0

@@ -90,8 +90,12 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=20_000)
     ap.add_argument("--variant", choices=(*VARIANTS, "all"), default="all")
-    ap.add_argument("--share", type=float, default=0.25,
-                    help="CPU share assumed for control steps (the rest: I/O and codecs)")
+    ap.add_argument(
+        "--share",
+        type=float,
+        default=0.25,
+        help="CPU share assumed for control steps (the rest: I/O and codecs)",
+    )
     args = ap.parse_args(argv)
     variants: tuple[Variant, ...] = VARIANTS if args.variant == "all" else (args.variant,)
     result = {

@@ -70,8 +70,11 @@ def _free_port() -> int:
 def _udp_rcvbuf_errors() -> int | None:
     """UDP datagrams the kernel dropped for full receive buffers, host-wide (Linux), or None."""
     try:
-        lines = [ln.split() for ln in Path("/proc/net/snmp").read_text().splitlines()
-                 if ln.startswith("Udp:")]
+        lines = [
+            ln.split()
+            for ln in Path("/proc/net/snmp").read_text().splitlines()
+            if ln.startswith("Udp:")
+        ]
         return int(lines[1][lines[0].index("RcvbufErrors")])
     except (OSError, IndexError, ValueError):
         return None
@@ -82,15 +85,45 @@ def small_plan(folder: Path, width_e_m: float = 30.0, height_n_m: float = 10.0) 
     lat0, lon0 = HOME[0] + 0.00004, HOME[1] + 0.00004
     dlat = height_n_m / 111_000
     dlon = width_e_m / (111_000 * math.cos(math.radians(lat0)))
-    ring = [[lon0, lat0], [lon0 + dlon, lat0], [lon0 + dlon, lat0 + dlat],
-            [lon0, lat0 + dlat], [lon0, lat0]]
+    ring = [
+        [lon0, lat0],
+        [lon0 + dlon, lat0],
+        [lon0 + dlon, lat0 + dlat],
+        [lon0, lat0 + dlat],
+        [lon0, lat0],
+    ]
     farm = folder / "farm.geojson"
-    farm.write_text(json.dumps({"type": "FeatureCollection", "features": [{
-        "type": "Feature", "properties": {"name": "P1"},
-        "geometry": {"type": "Polygon", "coordinates": [ring]}}]}))
+    farm.write_text(
+        json.dumps(
+            {
+                "type": "FeatureCollection",
+                "features": [
+                    {
+                        "type": "Feature",
+                        "properties": {"name": "P1"},
+                        "geometry": {"type": "Polygon", "coordinates": [ring]},
+                    }
+                ],
+            }
+        )
+    )
     with contextlib.redirect_stdout(sys.stderr):  # stdout carries only the JSON result
-        code = haucs(["plan", str(farm), "--swath-m", "10", "--speed-m-s", "5", "--alt-m", "7",
-                      "--home", f"{HOME[0]},{HOME[1]}", "--out", str(folder / "plan")])
+        code = haucs(
+            [
+                "plan",
+                str(farm),
+                "--swath-m",
+                "10",
+                "--speed-m-s",
+                "5",
+                "--alt-m",
+                "7",
+                "--home",
+                f"{HOME[0]},{HOME[1]}",
+                "--out",
+                str(folder / "plan"),
+            ]
+        )
     if code != 0:
         raise RuntimeError(f"haucs plan exited {code}")
     return load_fly_plans(folder / "plan" / "plan.json")[0]
@@ -100,13 +133,30 @@ def fleet_run(n: int, plan: FlyPlan, track_timeout_s: float, cwd: Path) -> dict[
     """Fly N copies of `plan` at once against a fresh simulator; the figures for N."""
     port = _free_port()
     sim = SimulatorProcess(
-        ["--vehicles", str(n), "--home", f"{HOME[0]},{HOME[1]}", "--home-spacing-m", "0",
-         "--listen-base", "0", "--gcs", f"udpout:127.0.0.1:{port}", "--speedup", "1",
-         "--gcs-loss-action", "none", "--seed", "7"],
-        stderr_path=cwd / f"sim-{n}.err")
+        [
+            "--vehicles",
+            str(n),
+            "--home",
+            f"{HOME[0]},{HOME[1]}",
+            "--home-spacing-m",
+            "0",
+            "--listen-base",
+            "0",
+            "--gcs",
+            f"udpout:127.0.0.1:{port}",
+            "--speedup",
+            "1",
+            "--gcs-loss-action",
+            "none",
+            "--seed",
+            "7",
+        ],
+        stderr_path=cwd / f"sim-{n}.err",
+    )
     try:
-        settings = FlySettings(position_rate_hz=RATE_HZ, flight_timeout_s=track_timeout_s,
-                               discovery_timeout_s=20.0)
+        settings = FlySettings(
+            position_rate_hz=RATE_HZ, flight_timeout_s=track_timeout_s, discovery_timeout_s=20.0
+        )
         plans = [plan.with_sysid(i + 1) for i in range(n)]
 
         async def go() -> tuple[FlightResult, ...]:
@@ -139,12 +189,13 @@ def fleet_run(n: int, plan: FlyPlan, track_timeout_s: float, cwd: Path) -> dict[
         "max_setpoint_gap_s": round(max(r.max_setpoint_gap_s for r in results), 3),
         "wall_s": round(wall_s, 1),
         "gcs_cpu_s_per_wall_s": round(cpu_s / wall_s, 3),
-        "sim_cpu_s_per_wall_s": (round((sim_cpu1 - sim_cpu0) / wall_s, 3)
-                                 if sim_cpu0 is not None and sim_cpu1 is not None else None),
-        "udp_rcvbuf_errors_host": (udp1 - udp0 if udp0 is not None and udp1 is not None
-                                   else None),
-        "failures": [f"sysid {r.sysid}: {r.outcome}: {r.message}"
-                     for r in results if not r.ok][:3],
+        "sim_cpu_s_per_wall_s": (
+            round((sim_cpu1 - sim_cpu0) / wall_s, 3)
+            if sim_cpu0 is not None and sim_cpu1 is not None
+            else None
+        ),
+        "udp_rcvbuf_errors_host": (udp1 - udp0 if udp0 is not None and udp1 is not None else None),
+        "failures": [f"sysid {r.sysid}: {r.outcome}: {r.message}" for r in results if not r.ok][:3],
     }
 
 
@@ -155,11 +206,18 @@ def _terminate(signum: int, _frame: FrameType | None) -> None:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="N = 5 only")
-    p.add_argument("--counts", default="5,10,20",
-                   help="N values, in order (30 is added when the last one passes)")
+    p.add_argument(
+        "--counts",
+        default="5,10,20",
+        help="N values, in order (30 is added when the last one passes)",
+    )
     p.add_argument("--steps", type=int, default=20_000, help="controller steps to time")
-    p.add_argument("--track-timeout-s", type=float, default=60.0,
-                   help="cap on each flight's tracking phase (vehicle seconds)")
+    p.add_argument(
+        "--track-timeout-s",
+        type=float,
+        default=60.0,
+        help="cap on each flight's tracking phase (vehicle seconds)",
+    )
     a = p.parse_args(argv)
     signal.signal(signal.SIGTERM, _terminate)
     counts = [5] if a.quick else [int(c) for c in a.counts.split(",")]
@@ -183,13 +241,22 @@ def main(argv: list[str] | None = None) -> int:
         "python": platform.python_version(),
         "machine": platform.machine(),
         "cpus": os.cpu_count(),
-        "step": {"variant": "smc", "steps": step["steps"],
-                 "step_median_us": step["step_median_us"], "step_p99_us": step["step_p99_us"]},
+        "step": {
+            "variant": "smc",
+            "steps": step["steps"],
+            "step_median_us": step["step_median_us"],
+            "step_p99_us": step["step_p99_us"],
+        },
         "fleet": {
             "position_rate_hz": RATE_HZ,
             "speedup": 1.0,
-            "plan": {"pond_m": [30, 10], "swath_m": 10, "speed_m_s": 5, "alt_m": 7,
-                     "waypoints": len(plan.waypoints_n_e_m)},
+            "plan": {
+                "pond_m": [30, 10],
+                "swath_m": 10,
+                "speed_m_s": 5,
+                "alt_m": 7,
+                "waypoints": len(plan.waypoints_n_e_m),
+            },
             "late_limit": LATE_LIMIT,
             "runs": runs,
             "largest_n_passing": max(passing) if passing else None,

@@ -42,20 +42,44 @@ def _free_port() -> int:
 
 def _raw_items(n: int) -> list[dict[str, Any]]:
     return [
-        {"seq": i, "frame": 6, "command": 22 if i == 0 else 16, "current": int(i == 0),
-         "autocontinue": 1, "param1": 0.0, "param2": 2.0, "param3": 0.0,
-         "param4": math.nan if i % 2 else 90.0,
-         "x": round((HOME[0] + 1e-5 * (i % 1000)) * 1e7),
-         "y": round((HOME[1] - 7e-6 * (i // 1000 + i % 1000)) * 1e7),
-         "z": 7.0 + 0.25 * (i % 11), "mission_type": 0}
+        {
+            "seq": i,
+            "frame": 6,
+            "command": 22 if i == 0 else 16,
+            "current": int(i == 0),
+            "autocontinue": 1,
+            "param1": 0.0,
+            "param2": 2.0,
+            "param3": 0.0,
+            "param4": math.nan if i % 2 else 90.0,
+            "x": round((HOME[0] + 1e-5 * (i % 1000)) * 1e7),
+            "y": round((HOME[1] - 7e-6 * (i // 1000 + i % 1000)) * 1e7),
+            "z": 7.0 + 0.25 * (i % 11),
+            "mission_type": 0,
+        }
         for i in range(n)
     ]
 
 
 def _sim_args(port: int, loss: float, speedup: float, seed: int) -> list[str]:
-    return ["--home", f"{HOME[0]},{HOME[1]}", "--listen-base", "0", "--gcs",
-            f"udpout:127.0.0.1:{port}", "--loss", str(loss), "--speedup", str(speedup),
-            "--seed", str(seed), "--gcs-loss-action", "none", "--gcs-loss-timeout-s", "600"]
+    return [
+        "--home",
+        f"{HOME[0]},{HOME[1]}",
+        "--listen-base",
+        "0",
+        "--gcs",
+        f"udpout:127.0.0.1:{port}",
+        "--loss",
+        str(loss),
+        "--speedup",
+        str(speedup),
+        "--seed",
+        str(seed),
+        "--gcs-loss-action",
+        "none",
+        "--gcs-loss-timeout-s",
+        "600",
+    ]
 
 
 def bench_ours(n: int, loss: float, speedup: float, seed: int, cwd: Path) -> dict[str, Any]:
@@ -72,16 +96,22 @@ def bench_ours(n: int, loss: float, speedup: float, seed: int, cwd: Path) -> dic
         stderr_path=cwd / f"sim-{time.monotonic_ns()}.err",
     )
     try:
+
         async def run() -> dict[str, Any]:
             async with MavlinkLink(f"udpin:127.0.0.1:{port}") as link:
                 if await link.wait_vehicle(1, 10.0) is None:
                     raise RuntimeError("no heartbeat from the simulator")
                 t0 = time.monotonic()
-                report = await upload_and_verify(link, VehicleJob(1, "bench", "px4", items),
-                                                 timeout_s=600.0)
+                report = await upload_and_verify(
+                    link, VehicleJob(1, "bench", "px4", items), timeout_s=600.0
+                )
                 wall_s = time.monotonic() - t0
-                return {"ok": report.ok, "seconds": round(wall_s, 3),
-                        "retries": report.retries, "error": report.error}
+                return {
+                    "ok": report.ok,
+                    "seconds": round(wall_s, 3),
+                    "retries": report.retries,
+                    "error": report.error,
+                }
 
         return aio.run(run())
     finally:
@@ -115,7 +145,8 @@ def bench_mavsdk(n: int, loss: float, speedup: float, seed: int, cwd: Path) -> d
         wall_s = time.monotonic() - t0
         same = len(back) == n and all(
             (a.seq, a.command, a.x, a.y) == (b.seq, b.command, b.x, b.y)
-            for a, b in zip(items, back, strict=True))
+            for a, b in zip(items, back, strict=True)
+        )
         return {"ok": same, "seconds": round(wall_s, 3), "error": None if same else "mismatch"}
     finally:
         m.destroy()
@@ -130,8 +161,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--speedup", type=float, default=2.0)
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--no-mavsdk", action="store_true")
-    p.add_argument("--full", action="store_true",
-                   help="also run MAVSDK on 2000 items at 5%% loss (~150 s on its own)")
+    p.add_argument(
+        "--full",
+        action="store_true",
+        help="also run MAVSDK on 2000 items at 5%% loss (~150 s on its own)",
+    )
     a = p.parse_args(args_in)
     sizes = [int(s) for s in a.sizes.split(",")]
     losses = [float(x) for x in a.losses.split(",")]
@@ -145,24 +179,34 @@ def main(argv: list[str] | None = None) -> int:
                 ours["items_per_s"] = round(n / ours["seconds"], 1) if ours["ok"] else None
                 row: dict[str, Any] = {"loss": loss, "items": n, "ours": ours}
                 if not a.no_mavsdk and loss > 0 and n > 500 and not a.full:
-                    row["mavsdk"] = {"ok": None, "skipped": "lossy runs over 500 items take "
-                                     "MAVSDK ~150 s (0.5 s per lost message); --full runs it"}
+                    row["mavsdk"] = {
+                        "ok": None,
+                        "skipped": "lossy runs over 500 items take "
+                        "MAVSDK ~150 s (0.5 s per lost message); --full runs it",
+                    }
                 elif not a.no_mavsdk:
                     theirs = bench_mavsdk(n, loss, a.speedup, a.seed, cwd)
-                    theirs["items_per_s"] = (round(n / theirs["seconds"], 1) if theirs["ok"]
-                                             else None)
+                    theirs["items_per_s"] = (
+                        round(n / theirs["seconds"], 1) if theirs["ok"] else None
+                    )
                     row["mavsdk"] = theirs
                     if ours["ok"] and theirs["ok"]:
                         row["ratio_ours_over_mavsdk"] = round(
-                            ours["items_per_s"] / theirs["items_per_s"], 2)
+                            ours["items_per_s"] / theirs["items_per_s"], 2
+                        )
                 rows.append(row)
                 print(json.dumps(row), file=sys.stderr, flush=True)
     from gcs.core.aio import LOOP
 
-    doc = {"benchmark": "upload+read-back", "event_loop": LOOP, "speedup": a.speedup,
-           "seed": a.seed,
-           "loss_each_way": losses, "wall_s": round(time.monotonic() - t_start, 1),
-           "results": rows}
+    doc = {
+        "benchmark": "upload+read-back",
+        "event_loop": LOOP,
+        "speedup": a.speedup,
+        "seed": a.seed,
+        "loss_each_way": losses,
+        "wall_s": round(time.monotonic() - t_start, 1),
+        "results": rows,
+    }
     print(json.dumps(doc, indent=1))
     return 0
 

@@ -52,27 +52,52 @@ def make_items(n: int, seed: int = 0, mission_type: int = 0) -> list[StoredItem]
     for seq in range(n):
         if mission_type == 0 and seq % 7 == 3:
             # DO_CHANGE_SPEED in MAV_FRAME_MISSION, with NaN in unused params
-            items.append(StoredItem(seq, mavlink2.MAV_FRAME_MISSION,
-                                    mavlink2.MAV_CMD_DO_CHANGE_SPEED, 0, 1, 1.0,
-                                    rng.randint(1, 12) * 0.5, -1.0, math.nan, 0, 0, 0.0,
-                                    mission_type))
+            items.append(
+                StoredItem(
+                    seq,
+                    mavlink2.MAV_FRAME_MISSION,
+                    mavlink2.MAV_CMD_DO_CHANGE_SPEED,
+                    0,
+                    1,
+                    1.0,
+                    rng.randint(1, 12) * 0.5,
+                    -1.0,
+                    math.nan,
+                    0,
+                    0,
+                    0.0,
+                    mission_type,
+                )
+            )
             continue
         command = {0: mavlink2.MAV_CMD_NAV_WAYPOINT, 1: 5003, 2: 5100}[mission_type]
-        items.append(StoredItem(
-            seq, mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, command, int(seq == 0), 1,
-            rng.randint(0, 8) * 0.25, rng.randint(0, 20) * 0.5, 0.0,
-            math.nan if rng.random() < 0.3 else rng.randint(0, 359) * 1.0,
-            round((27.5 + rng.uniform(-0.01, 0.01)) * 1e7),
-            round((-80.3 + rng.uniform(-0.01, 0.01)) * 1e7),
-            rng.randint(10, 120) * 0.25, mission_type,
-        ))
+        items.append(
+            StoredItem(
+                seq,
+                mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                command,
+                int(seq == 0),
+                1,
+                rng.randint(0, 8) * 0.25,
+                rng.randint(0, 20) * 0.5,
+                0.0,
+                math.nan if rng.random() < 0.3 else rng.randint(0, 359) * 1.0,
+                round((27.5 + rng.uniform(-0.01, 0.01)) * 1e7),
+                round((-80.3 + rng.uniform(-0.01, 0.01)) * 1e7),
+                rng.randint(10, 120) * 0.25,
+                mission_type,
+            )
+        )
     return items
 
 
 def key(item: Any) -> tuple[Any, ...]:
     """All MISSION_ITEM_INT fields of a StoredItem or message, NaN made comparable."""
-    fields = (astuple(item) if isinstance(item, StoredItem) else
-              tuple(getattr(item, f) for f in StoredItem.__slots__))
+    fields = (
+        astuple(item)
+        if isinstance(item, StoredItem)
+        else tuple(getattr(item, f) for f in StoredItem.__slots__)
+    )
     return tuple("nan" if isinstance(v, float) and math.isnan(v) else v for v in fields)
 
 
@@ -82,13 +107,42 @@ def keys(items: Sequence[Any]) -> list[tuple[Any, ...]]:
 
 def item_msg(it: StoredItem, target: tuple[int, int] = VEHICLE) -> Any:
     return mavlink2.MAVLink_mission_item_int_message(
-        target[0], target[1], it.seq, it.frame, it.command, it.current, it.autocontinue,
-        it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z, it.mission_type)
+        target[0],
+        target[1],
+        it.seq,
+        it.frame,
+        it.command,
+        it.current,
+        it.autocontinue,
+        it.param1,
+        it.param2,
+        it.param3,
+        it.param4,
+        it.x,
+        it.y,
+        it.z,
+        it.mission_type,
+    )
 
 
 def home_item() -> tuple[Any, ...]:
-    return key(StoredItem(0, mavlink2.MAV_FRAME_GLOBAL, mavlink2.MAV_CMD_NAV_WAYPOINT, 0, 1,
-                          0.0, 0.0, 0.0, 0.0, HOME[0], HOME[1], HOME[2], 0))
+    return key(
+        StoredItem(
+            0,
+            mavlink2.MAV_FRAME_GLOBAL,
+            mavlink2.MAV_CMD_NAV_WAYPOINT,
+            0,
+            1,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            HOME[0],
+            HOME[1],
+            HOME[2],
+            0,
+        )
+    )
 
 
 def flown(store: MissionStore, mission_type: int = 0) -> list[tuple[Any, ...]]:
@@ -142,8 +196,7 @@ class ScriptGcs:
         self.items = list(items)
         self.requested: set[int] = set()
         self.last_sent: Any = None
-        self._count_msg = mavlink2.MAVLink_mission_count_message(*VEHICLE, len(items),
-                                                                 mission_type)
+        self._count_msg = mavlink2.MAVLink_mission_count_message(*VEHICLE, len(items), mission_type)
         self.send(self._count_msg)
         self._arm()
 
@@ -154,8 +207,11 @@ class ScriptGcs:
         self._arm()
 
     def _request(self, seq: int) -> None:
-        cls = (mavlink2.MAVLink_mission_request_message if self.legacy
-               else mavlink2.MAVLink_mission_request_int_message)
+        cls = (
+            mavlink2.MAVLink_mission_request_message
+            if self.legacy
+            else mavlink2.MAVLink_mission_request_int_message
+        )
         self.send(cls(*VEHICLE, seq, self.mission_type))
 
     def _finish(self, result: str) -> None:
@@ -185,8 +241,9 @@ class ScriptGcs:
         elif self.mode == "down" and kind == "MISSION_COUNT" and self.count < 0:
             self.count = msg.count
             if self.count == 0:
-                self.send(mavlink2.MAVLink_mission_ack_message(*VEHICLE, ACCEPTED,
-                                                               self.mission_type))
+                self.send(
+                    mavlink2.MAVLink_mission_ack_message(*VEHICLE, ACCEPTED, self.mission_type)
+                )
                 self._finish("ok")
             else:
                 self._request(0)
@@ -196,8 +253,9 @@ class ScriptGcs:
                 self.downloaded.append(msg)
                 self._arm()
                 if len(self.downloaded) == self.count:
-                    self.send(mavlink2.MAVLink_mission_ack_message(*VEHICLE, ACCEPTED,
-                                                                   self.mission_type))
+                    self.send(
+                        mavlink2.MAVLink_mission_ack_message(*VEHICLE, ACCEPTED, self.mission_type)
+                    )
                     self._finish("ok")
                 else:
                     self._request(len(self.downloaded))
@@ -224,9 +282,15 @@ class ScriptGcs:
 
 
 class Rig:
-    def __init__(self, flavour: str, seed: int = 0, up: Faults = CLEAN,
-                 down: Faults = CLEAN, gcs_ids: Sequence[tuple[int, int]] = (GCS_A,),
-                 **config: Any) -> None:
+    def __init__(
+        self,
+        flavour: str,
+        seed: int = 0,
+        up: Faults = CLEAN,
+        down: Faults = CLEAN,
+        gcs_ids: Sequence[tuple[int, int]] = (GCS_A,),
+        **config: Any,
+    ) -> None:
         self.clock = FakeClock()
         self.rng = random.Random(seed)
         self.down = Pipe(*VEHICLE, self.rng, down)
@@ -236,10 +300,14 @@ class Rig:
         # The protocol tests start at once; the boot-time NO_SPACE has a test of its own.
         config.setdefault("ready_after_s", 0.0)
         self.store = MissionStore(
-            MissionStoreConfig.for_flavour(flavour, **config), sysid=VEHICLE[0],
-            compid=VEHICLE[1], send=lambda m: self.down.put(m, self.clock.now_s),
-            home=lambda: HOME, on_set_current=self._on_set_current,
-            on_mission_changed=self.changed.append)
+            MissionStoreConfig.for_flavour(flavour, **config),
+            sysid=VEHICLE[0],
+            compid=VEHICLE[1],
+            send=lambda m: self.down.put(m, self.clock.now_s),
+            home=lambda: HOME,
+            on_set_current=self._on_set_current,
+            on_mission_changed=self.changed.append,
+        )
         self.gcs = [ScriptGcs(pipe, self.clock) for pipe in self.ups]
         self.a = self.gcs[0]
 
@@ -275,8 +343,9 @@ class Rig:
     def preload(self, items: Sequence[StoredItem]) -> None:
         """Install a mission over a clean direct path (from another GCS id)."""
         mission_type = items[0].mission_type if items else 0
-        self.feed(mavlink2.MAVLink_mission_count_message(*VEHICLE, len(items), mission_type),
-                  PRELOADER)
+        self.feed(
+            mavlink2.MAVLink_mission_count_message(*VEHICLE, len(items), mission_type), PRELOADER
+        )
         for it in items:
             self.feed(item_msg(it), PRELOADER)
         assert not self.store.busy
@@ -295,8 +364,9 @@ class Rig:
         self.run(lambda: self.a.result is not None, max_s)
         return self.a.result
 
-    def download(self, mission_type: int = 0, legacy: bool = False,
-                 max_s: float = 60.0) -> str | None:
+    def download(
+        self, mission_type: int = 0, legacy: bool = False, max_s: float = 60.0
+    ) -> str | None:
         self.a.download(mission_type, legacy)
         self.run(lambda: self.a.result is not None, max_s)
         self.run(lambda: not self.store.busy, 0.1)  # let the GCS's final ACK arrive
@@ -314,8 +384,13 @@ def test_flavour_defaults_and_bounds() -> None:
     assert MissionStoreConfig.for_flavour("px4").ready_after_s == 0.0
     # "well under 0.5 s" (docs/architecture.md)
     assert MissionStoreConfig().rerequest_interval_s < 0.5
-    for bad in ({"flavour": "inav"}, {"capacity_items": 0}, {"capacity_items": 70000},
-                {"rerequest_interval_s": 0.0}, {"rerequest_interval_s": 6.0}):
+    for bad in (
+        {"flavour": "inav"},
+        {"capacity_items": 0},
+        {"capacity_items": 70000},
+        {"rerequest_interval_s": 0.0},
+        {"rerequest_interval_s": 6.0},
+    ):
         with pytest.raises(ValueError):
             MissionStoreConfig(**bad)
 
@@ -378,12 +453,40 @@ def test_legacy_mission_request_is_answered_with_mission_item_int(flavour: str) 
 def test_legacy_mission_item_is_converted_to_the_int_form() -> None:
     rig = Rig("px4")
     rig.feed(mavlink2.MAVLink_mission_count_message(*VEHICLE, 2, 0))
-    rig.feed(mavlink2.MAVLink_mission_item_message(
-        *VEHICLE, 0, mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT, 16, 1, 1, 0, 0, 0, 0,
-        27.12345678, -80.98765432, 30.0))
-    rig.feed(mavlink2.MAVLink_mission_item_message(
-        *VEHICLE, 1, mavlink2.MAV_FRAME_MISSION, mavlink2.MAV_CMD_DO_CHANGE_SPEED, 0, 1,
-        1, 3.5, -1, 0, 0, 0, 0))
+    rig.feed(
+        mavlink2.MAVLink_mission_item_message(
+            *VEHICLE,
+            0,
+            mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+            16,
+            1,
+            1,
+            0,
+            0,
+            0,
+            0,
+            27.12345678,
+            -80.98765432,
+            30.0,
+        )
+    )
+    rig.feed(
+        mavlink2.MAVLink_mission_item_message(
+            *VEHICLE,
+            1,
+            mavlink2.MAV_FRAME_MISSION,
+            mavlink2.MAV_CMD_DO_CHANGE_SPEED,
+            0,
+            1,
+            1,
+            3.5,
+            -1,
+            0,
+            0,
+            0,
+            0,
+        )
+    )
     assert rig.acks() == [ACCEPTED]
     first, second = rig.store.items()
     # legacy x/y are float32 degrees on the wire (~1e-6 deg resolution here): converted with
@@ -392,8 +495,7 @@ def test_legacy_mission_item_is_converted_to_the_int_form() -> None:
     assert (first.x, first.y) == (round(as_sent[0] * 1e7), round(as_sent[1] * 1e7))
     assert abs(first.x - 271_234_568) <= 10 and abs(first.y + 809_876_543) <= 20
     assert first.frame == mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT
-    assert (second.command, second.param2, second.x) == (mavlink2.MAV_CMD_DO_CHANGE_SPEED,
-                                                         3.5, 0)
+    assert (second.command, second.param2, second.x) == (mavlink2.MAV_CMD_DO_CHANGE_SPEED, 3.5, 0)
 
 
 # ---- items 2 and 8: loss, atomicity ---------------------------------------------------------
@@ -425,7 +527,8 @@ def partial(new: Sequence[StoredItem], old: Sequence[StoredItem], k: int) -> lis
 @pytest.mark.parametrize("flavour", FLAVOURS)
 @pytest.mark.parametrize("loss", [0.2, 0.3])
 def test_heavy_loss_gives_success_or_clean_timeout_never_a_mixed_mission(
-        flavour: str, loss: float) -> None:
+    flavour: str, loss: float
+) -> None:
     """Item 2 at 20-30 % loss, plus 3 s outages (0.2 Hz) so that some uploads really fail."""
     faults = Faults(loss=loss, duplicate=0.05, jitter_s=0.03, outage_rate_hz=0.2, outage_s=3.0)
     seen = set()
@@ -439,8 +542,13 @@ def test_heavy_loss_gives_success_or_clean_timeout_never_a_mixed_mission(
         # never a hang: the vehicle is idle within its own abort time after the GCS gave up
         assert rig.run(lambda r=rig: not r.store.busy, rig.store.config.abort_after_s + 1.0)
         got = flown(rig.store)
-        state = ("new" if got == expected_flown(rig.store, new)
-                 else "old" if got == expected_flown(rig.store, old) else "partial")
+        state = (
+            "new"
+            if got == expected_flown(rig.store, new)
+            else "old"
+            if got == expected_flown(rig.store, old)
+            else "partial"
+        )
         seen.add((result == "ok", state))
         if result == "ok":
             assert state == "new", f"seed {seed}"
@@ -462,8 +570,9 @@ def test_link_cut_at_item_k_of_n(flavour: str, k: int) -> None:
     rig.preload(old)
     rig.ups[0].drop_if = lambda m: m.get_type() == "MISSION_ITEM_INT" and m.seq >= k
     rig.a.upload(new)
-    rig.run(lambda: rig.store.state is State.RECEIVING and rig.store.counters["rerequests"] > 0,
-            2.0)
+    rig.run(
+        lambda: rig.store.state is State.RECEIVING and rig.store.counters["rerequests"] > 0, 2.0
+    )
     cut_s = rig.clock.now_s - rig.store.config.rerequest_interval_s  # last progress
     abort_s = rig.store.config.abort_after_s
     assert rig.run(lambda: not rig.store.busy, abort_s + 1.0)
@@ -737,10 +846,14 @@ def test_duplication_and_reordering_link_50_seeds(flavour: str) -> None:
 
 
 @settings(max_examples=200, deadline=None, derandomize=True, database=None)
-@given(n=st.integers(1, 6), arrivals=st.lists(st.integers(0, 5), max_size=30),
-       flavour=st.sampled_from(FLAVOURS))
+@given(
+    n=st.integers(1, 6),
+    arrivals=st.lists(st.integers(0, 5), max_size=30),
+    flavour=st.sampled_from(FLAVOURS),
+)
 def test_any_arrival_order_accepts_exactly_the_in_order_subsequence(
-        n: int, arrivals: list[int], flavour: str) -> None:
+    n: int, arrivals: list[int], flavour: str
+) -> None:
     """Model: the store completes iff 0..n-1 occurs in order within the arrivals (greedy)."""
     rig = Rig(flavour)
     old, new = make_items(4, seed=1), make_items(n, seed=2)
@@ -777,35 +890,58 @@ _types = st.sampled_from([0, 1, 2, 255, 7])
 _src = st.sampled_from([GCS_A, GCS_B])
 _any_item = st.builds(
     lambda seq, frame, x, y, z, mt: mavlink2.MAVLink_mission_item_int_message(
-        *VEHICLE, seq, frame, 16, 0, 1, 0.0, 0.0, 0.0, math.nan, x, y, z, mt),
-    st.integers(0, 6), st.sampled_from([0, 1, 2, 3, 5, 6, 10]),
-    st.integers(-(2**31), 2**31 - 1), st.integers(-(2**31), 2**31 - 1),
-    st.floats(-1e6, 1e6) | st.just(math.nan), st.sampled_from([0, 0, 0, 1, 9]))
+        *VEHICLE, seq, frame, 16, 0, 1, 0.0, 0.0, 0.0, math.nan, x, y, z, mt
+    ),
+    st.integers(0, 6),
+    st.sampled_from([0, 1, 2, 3, 5, 6, 10]),
+    st.integers(-(2**31), 2**31 - 1),
+    st.integers(-(2**31), 2**31 - 1),
+    st.floats(-1e6, 1e6) | st.just(math.nan),
+    st.sampled_from([0, 0, 0, 1, 9]),
+)
 _any_message = st.one_of(
-    st.builds(lambda n, mt: mavlink2.MAVLink_mission_count_message(*VEHICLE, n, mt),
-              st.integers(0, 6), _types),
+    st.builds(
+        lambda n, mt: mavlink2.MAVLink_mission_count_message(*VEHICLE, n, mt),
+        st.integers(0, 6),
+        _types,
+    ),
     _any_item,
-    st.builds(lambda seq, x: mavlink2.MAVLink_mission_item_message(
-        *VEHICLE, seq, 3, 16, 0, 1, 0, 0, 0, 0, x, 1.0, 5.0, 0),
-        st.integers(0, 6), st.floats(allow_nan=True, allow_infinity=True, width=32)),
+    st.builds(
+        lambda seq, x: mavlink2.MAVLink_mission_item_message(
+            *VEHICLE, seq, 3, 16, 0, 1, 0, 0, 0, 0, x, 1.0, 5.0, 0
+        ),
+        st.integers(0, 6),
+        st.floats(allow_nan=True, allow_infinity=True, width=32),
+    ),
     st.builds(lambda mt: mavlink2.MAVLink_mission_request_list_message(*VEHICLE, mt), _types),
-    st.builds(lambda seq, mt: mavlink2.MAVLink_mission_request_int_message(*VEHICLE, seq, mt),
-              st.integers(0, 6), _types),
-    st.builds(lambda seq: mavlink2.MAVLink_mission_request_message(*VEHICLE, seq, 0),
-              st.integers(0, 6)),
-    st.builds(lambda ty, mt: mavlink2.MAVLink_mission_ack_message(*VEHICLE, ty, mt),
-              st.integers(0, 15), _types),
+    st.builds(
+        lambda seq, mt: mavlink2.MAVLink_mission_request_int_message(*VEHICLE, seq, mt),
+        st.integers(0, 6),
+        _types,
+    ),
+    st.builds(
+        lambda seq: mavlink2.MAVLink_mission_request_message(*VEHICLE, seq, 0), st.integers(0, 6)
+    ),
+    st.builds(
+        lambda ty, mt: mavlink2.MAVLink_mission_ack_message(*VEHICLE, ty, mt),
+        st.integers(0, 15),
+        _types,
+    ),
     st.builds(lambda mt: mavlink2.MAVLink_mission_clear_all_message(*VEHICLE, mt), _types),
-    st.builds(lambda seq: mavlink2.MAVLink_mission_set_current_message(*VEHICLE, seq),
-              st.integers(0, 8)),
+    st.builds(
+        lambda seq: mavlink2.MAVLink_mission_set_current_message(*VEHICLE, seq), st.integers(0, 8)
+    ),
 )
 
 
 @settings(max_examples=300, deadline=None, derandomize=True, database=None)
-@given(script=st.lists(st.tuples(_any_message, _src, st.floats(0.0, 3.0)), max_size=40),
-       flavour=st.sampled_from(FLAVOURS))
+@given(
+    script=st.lists(st.tuples(_any_message, _src, st.floats(0.0, 3.0)), max_size=40),
+    flavour=st.sampled_from(FLAVOURS),
+)
 def test_arbitrary_message_streams_never_raise_nor_mix_missions(
-        script: list[tuple[Any, tuple[int, int], float]], flavour: str) -> None:
+    script: list[tuple[Any, tuple[int, int], float]], flavour: str
+) -> None:
     """Whatever arrives in whatever order: no exception, every message consumed, a px4 mission
     only ever changes into something the vehicle ACKed as ACCEPTED, and the store goes idle."""
     rig = Rig(flavour)
@@ -831,10 +967,16 @@ def test_arbitrary_message_streams_never_raise_nor_mix_missions(
 
 GOOD = make_items(2)[0]
 INVALID_ITEMS = [
-    ("local frame", replace(GOOD, frame=mavlink2.MAV_FRAME_LOCAL_NED),
-     mavlink2.MAV_MISSION_UNSUPPORTED_FRAME),
-    ("terrain frame", replace(GOOD, frame=mavlink2.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT),
-     mavlink2.MAV_MISSION_UNSUPPORTED_FRAME),
+    (
+        "local frame",
+        replace(GOOD, frame=mavlink2.MAV_FRAME_LOCAL_NED),
+        mavlink2.MAV_MISSION_UNSUPPORTED_FRAME,
+    ),
+    (
+        "terrain frame",
+        replace(GOOD, frame=mavlink2.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT),
+        mavlink2.MAV_MISSION_UNSUPPORTED_FRAME,
+    ),
     ("lat > 90", replace(GOOD, x=900_000_001), mavlink2.MAV_MISSION_INVALID_PARAM5_X),
     ("lat < -90", replace(GOOD, x=-950_000_000), mavlink2.MAV_MISSION_INVALID_PARAM5_X),
     ("lon > 180", replace(GOOD, y=1_800_000_001), mavlink2.MAV_MISSION_INVALID_PARAM6_Y),
@@ -846,8 +988,9 @@ INVALID_ITEMS = [
 
 @pytest.mark.parametrize("flavour", FLAVOURS)
 @pytest.mark.parametrize(("name", "bad", "code"), INVALID_ITEMS, ids=[c[0] for c in INVALID_ITEMS])
-def test_invalid_item_rejected_with_its_code(flavour: str, name: str, bad: StoredItem,
-                                             code: int) -> None:
+def test_invalid_item_rejected_with_its_code(
+    flavour: str, name: str, bad: StoredItem, code: int
+) -> None:
     rig = Rig(flavour)
     old = make_items(3, seed=1)
     rig.preload(old)
@@ -878,15 +1021,28 @@ def test_ardupilot_ignores_the_content_of_item_zero() -> None:
 def test_legacy_item_with_non_finite_coordinates_is_rejected() -> None:
     rig = Rig("px4")
     rig.feed(mavlink2.MAVLink_mission_count_message(*VEHICLE, 1, 0))
-    rig.feed(mavlink2.MAVLink_mission_item_message(
-        *VEHICLE, 0, mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT, 16, 1, 1, 0, 0, 0, 0,
-        math.inf, -80.0, 30.0))
+    rig.feed(
+        mavlink2.MAVLink_mission_item_message(
+            *VEHICLE,
+            0,
+            mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+            16,
+            1,
+            1,
+            0,
+            0,
+            0,
+            0,
+            math.inf,
+            -80.0,
+            30.0,
+        )
+    )
     assert rig.acks() == [mavlink2.MAV_MISSION_INVALID_PARAM5_X]
 
 
 @settings(max_examples=100, deadline=None, derandomize=True, database=None)
-@given(lat_deg=st.floats(-200, 200, allow_nan=False), lon_deg=st.floats(-400, 400,
-                                                                         allow_nan=False))
+@given(lat_deg=st.floats(-200, 200, allow_nan=False), lon_deg=st.floats(-400, 400, allow_nan=False))
 def test_coordinate_range_property(lat_deg: float, lon_deg: float) -> None:
     x, y = round(lat_deg * 1e7), round(lon_deg * 1e7)
     if not (-(2**31) <= x < 2**31 and -(2**31) <= y < 2**31):
@@ -1067,7 +1223,9 @@ def test_clear_all_per_type_and_all(flavour: str) -> None:
     assert rig.store.items(2) == ()
     assert keys(rig.store.items(0)) == ([home_item()] if flavour == "ardupilot" else [])
     assert [(m.type, m.mission_type) for m in rig.sent("MISSION_ACK")][-2:] == [
-        (ACCEPTED, 1), (ACCEPTED, mavlink2.MAV_MISSION_TYPE_ALL)]
+        (ACCEPTED, 1),
+        (ACCEPTED, mavlink2.MAV_MISSION_TYPE_ALL),
+    ]
     assert rig.store.counters["clears"] == 2
 
 
@@ -1110,8 +1268,13 @@ def test_mission_id_is_deterministic_and_content_sensitive() -> None:
 
 def test_ardupilot_home_slot_follows_home_but_id_does_not() -> None:
     home = [HOME]
-    store = MissionStore(MissionStoreConfig.for_flavour("ardupilot", ready_after_s=0.0),
-                         sysid=1, compid=1, send=lambda m: None, home=lambda: home[0])
+    store = MissionStore(
+        MissionStoreConfig.for_flavour("ardupilot", ready_after_s=0.0),
+        sysid=1,
+        compid=1,
+        send=lambda m: None,
+        home=lambda: home[0],
+    )
     store.handle(loopback(mavlink2.MAVLink_mission_count_message(1, 1, 3, 0)), 0.0)
     for it in make_items(3):
         store.handle(loopback(item_msg(it)), 0.0)

@@ -23,9 +23,13 @@ ARDUPILOT = PLANTS["ardupilot"]
 assert ARDUPILOT is not None
 
 
-def run(params: ResponseParams, seconds: float, cmd: tuple[float, float],
-        wind: tuple[float, float] = (0.0, 0.0), wind0: tuple[float, float] = (0.0, 0.0)
-        ) -> tuple[np.ndarray, np.ndarray]:
+def run(
+    params: ResponseParams,
+    seconds: float,
+    cmd: tuple[float, float],
+    wind: tuple[float, float] = (0.0, 0.0),
+    wind0: tuple[float, float] = (0.0, 0.0),
+) -> tuple[np.ndarray, np.ndarray]:
     """Ground velocity and shaped-target acceleration at every step, from a steady hover in
     wind0, the wind then ``wind``."""
     s = ResponseState(params, DT_S, wind_m_s=complex(*wind0))

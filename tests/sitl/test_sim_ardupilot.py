@@ -17,10 +17,17 @@ from tests.support.sim_fixtures import MemoryGcs, flying, make_sim
 M = mavlink2
 NAN_RECORD = json.loads((DATA / "ardupilot" / "nan_params.json").read_text())
 # Sensible params per command, as the recording used them.
-BASE = {511: [33, 200_000, 0, 0, 0, 0, 0], 510: [33, 0, 0, 0, 0, 0, 0],
-        512: [33, 0, 0, 0, 0, 0, 0], 400: [0, 0, 0, 0, 0, 0, 0], 176: [1, 5, 0, 0, 0, 0, 0],
-        22: [0, 0, 0, 0, 27.535, -80.352, 5], 21: [0, 0, 0, 0, 27.535, -80.352, 0],
-        300: [0, 0, 0, 0, 0, 0, 0], 192: [-1, 1, 0, 0, 27.535, -80.352, 5]}
+BASE = {
+    511: [33, 200_000, 0, 0, 0, 0, 0],
+    510: [33, 0, 0, 0, 0, 0, 0],
+    512: [33, 0, 0, 0, 0, 0, 0],
+    400: [0, 0, 0, 0, 0, 0, 0],
+    176: [1, 5, 0, 0, 0, 0, 0],
+    22: [0, 0, 0, 0, 27.535, -80.352, 5],
+    21: [0, 0, 0, 0, 27.535, -80.352, 0],
+    300: [0, 0, 0, 0, 0, 0, 0],
+    192: [-1, 1, 0, 0, 27.535, -80.352, 5],
+}
 
 
 def _with_nan(key: str) -> tuple[int, list[float]]:
@@ -59,8 +66,10 @@ def test_not_armable_until_the_estimator_has_settled() -> None:
     g.step()
     assert g.set_mode_ap(4) == M.MAV_RESULT_ACCEPTED  # GUIDED, as ArduCopter SITL took it
     assert g.arm() == M.MAV_RESULT_FAILED
-    texts = [bytes(m.text, "latin-1") if isinstance(m.text, str) else bytes(m.text)
-             for m in g.of_type("STATUSTEXT")]
+    texts = [
+        bytes(m.text, "latin-1") if isinstance(m.text, str) else bytes(m.text)
+        for m in g.of_type("STATUSTEXT")
+    ]
     assert any(t.startswith(b"Arm: Need Position Estimate") for t in texts), texts
     assert not g.ap.armed
     g.advance(40.0)
@@ -72,8 +81,12 @@ def test_flavour_defaults_are_the_real_autopilots() -> None:
     px4 = SimSettings(flavour="px4").autopilot_settings(0)
     assert (ap.mission_capacity_items, ap.ekf_settle_s, ap.mission_ready_s) == (650, 40.0, 2.0)
     assert (px4.mission_capacity_items, px4.ekf_settle_s, px4.mission_ready_s) == (1000, 0, 0)
-    assert SimSettings(flavour="ardupilot", mission_capacity_items=7).autopilot_settings(
-        0).mission_capacity_items == 7
+    assert (
+        SimSettings(flavour="ardupilot", mission_capacity_items=7)
+        .autopilot_settings(0)
+        .mission_capacity_items
+        == 7
+    )
 
 
 def test_an_undetected_landing_needs_a_forced_disarm() -> None:
@@ -92,8 +105,9 @@ def _param(g: MemoryGcs, name: str) -> list[float]:
     g.clear()
     g.send(M.MAVLink_param_request_read_message(g.target, 1, name.encode(), -1))
     g.advance(0.5)
-    return [float(m.param_value) for m in g.of_type("PARAM_VALUE")
-            if m.param_id.rstrip("\0") == name]
+    return [
+        float(m.param_value) for m in g.of_type("PARAM_VALUE") if m.param_id.rstrip("\0") == name
+    ]
 
 
 def test_the_tilt_limit_is_answered_and_an_unknown_name_is_not() -> None:

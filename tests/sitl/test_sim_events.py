@@ -19,11 +19,13 @@ def test_hovering_vehicle_drifts_with_the_new_wind_exactly_from_the_step() -> No
     """Zero offboard velocity is ``p_dot = 0 + W`` (no compensation), so the kinematic wind part
     of every step's displacement is the wind: the old mean before T, the new one from T on."""
     step_s = 15.0
-    g = flying(wind=WindSettings(w0_n_m_s=2.0, w0_e_m_s=1.0),
-               wind_steps=(WindStep(step_s, -1.0, 3.0),))
+    g = flying(
+        wind=WindSettings(w0_n_m_s=2.0, w0_e_m_s=1.0), wind_steps=(WindStep(step_s, -1.0, 3.0),)
+    )
 
     def hover() -> None:
         g.velocity_sp(0.0, 0.0, 0.0)
+
     g.advance(1.2, each_step=hover)
     assert g.set_mode_px4(6) == M.MAV_RESULT_ACCEPTED
     g.advance(2.0, each_step=hover)  # the hold's wind compensation decays away
@@ -42,8 +44,7 @@ def test_hovering_vehicle_drifts_with_the_new_wind_exactly_from_the_step() -> No
         drift = ((k.north_m - n0) / dt - k.vn_m_s, (k.east_m - e0) / dt - k.ve_m_s)
         assert drift == pytest.approx(expected, abs=1e-9), g.sim.now_s
     # 5 s at the new wind: 5 m south, 15 m east; the GCS sees the new ground velocity (cm/s).
-    assert (k.north_m - at_step[0], k.east_m - at_step[1]) == pytest.approx((-5.0, 15.0),
-                                                                            abs=0.1)
+    assert (k.north_m - at_step[0], k.east_m - at_step[1]) == pytest.approx((-5.0, 15.0), abs=0.1)
     gpi = g.last("GLOBAL_POSITION_INT")
     assert (gpi.vx, gpi.vy) == pytest.approx((-100, 300), abs=5)
     assert g.ap.mode.value == "offboard"
@@ -53,8 +54,12 @@ def test_gusts_carry_on_on_top_of_the_steps_for_every_vehicle() -> None:
     """Same seed with and without steps: the winds differ by exactly the change of mean wind."""
     wind = WindSettings(w0_n_m_s=1.0, gust_sigma_m_s=1.5, gust_tau_s=2.0)
     plain = make_sim(vehicles=2, wind=wind, seed=3)
-    scripted = make_sim(vehicles=2, wind=wind, seed=3,
-                        wind_steps=(WindStep(1.0, 4.0, -2.0), WindStep(2.5, 0.0, 0.0)))
+    scripted = make_sim(
+        vehicles=2,
+        wind=wind,
+        seed=3,
+        wind_steps=(WindStep(1.0, 4.0, -2.0), WindStep(2.5, 0.0, 0.0)),
+    )
     first, second = round(1.0 / plain.dt_s), round(2.5 / plain.dt_s)
     for _ in range(second + 50):
         plain.step()
@@ -119,27 +124,51 @@ def test_a_radio_outage_silences_the_vehicle_both_ways_while_it_flies_on() -> No
 
 
 def test_cli_options_reach_the_settings() -> None:
-    settings, _ = parse_settings(["--home", "27,-80", "--vehicles", "3", "--wind-step", "10:1,2",
-                                  "--wind-step", "20.5:-3,0.5", "--fail", "2:30",
-                                  "--fail", "0:0", "--radio-out", "1:60:90.5"])
+    settings, _ = parse_settings(
+        [
+            "--home",
+            "27,-80",
+            "--vehicles",
+            "3",
+            "--wind-step",
+            "10:1,2",
+            "--wind-step",
+            "20.5:-3,0.5",
+            "--fail",
+            "2:30",
+            "--fail",
+            "0:0",
+            "--radio-out",
+            "1:60:90.5",
+        ]
+    )
     assert settings.wind_steps == (WindStep(10.0, 1.0, 2.0), WindStep(20.5, -3.0, 0.5))
     assert settings.failures == (VehicleFailure(2, 30.0), VehicleFailure(0, 0.0))
     assert settings.radio_outages == (RadioOutage(1, 60.0, 90.5),)
 
 
-@pytest.mark.parametrize("make,needle", [
-    (lambda: WindStep(-1.0, 0.0, 0.0), "t_s=-1.0 must be >= 0"),
-    (lambda: WindStep(1.0, float("nan"), 0.0), "w0_n_m_s=nan must be a finite"),
-    (lambda: VehicleFailure(-1, 1.0), "index=-1 must be >= 0"),
-    (lambda: VehicleFailure(0, float("inf")), "t_s=inf must be a finite"),
-    (lambda: SimSettings(wind_steps=(WindStep(5.0, 0, 0), WindStep(5.0, 1, 0))),
-     "increasing time order"),
-    (lambda: SimSettings(vehicles=2, failures=(VehicleFailure(2, 1.0),)),
-     "index=2 must be < vehicles=2"),
-    (lambda: RadioOutage(0, 5.0, 5.0), "0 <= start_s < end_s"),
-    (lambda: SimSettings(radio_outages=(RadioOutage(1, 1.0, 2.0),)),
-     "radio_outages: index=1 must be < vehicles=1"),
-])
+@pytest.mark.parametrize(
+    "make,needle",
+    [
+        (lambda: WindStep(-1.0, 0.0, 0.0), "t_s=-1.0 must be >= 0"),
+        (lambda: WindStep(1.0, float("nan"), 0.0), "w0_n_m_s=nan must be a finite"),
+        (lambda: VehicleFailure(-1, 1.0), "index=-1 must be >= 0"),
+        (lambda: VehicleFailure(0, float("inf")), "t_s=inf must be a finite"),
+        (
+            lambda: SimSettings(wind_steps=(WindStep(5.0, 0, 0), WindStep(5.0, 1, 0))),
+            "increasing time order",
+        ),
+        (
+            lambda: SimSettings(vehicles=2, failures=(VehicleFailure(2, 1.0),)),
+            "index=2 must be < vehicles=2",
+        ),
+        (lambda: RadioOutage(0, 5.0, 5.0), "0 <= start_s < end_s"),
+        (
+            lambda: SimSettings(radio_outages=(RadioOutage(1, 1.0, 2.0),)),
+            "radio_outages: index=1 must be < vehicles=1",
+        ),
+    ],
+)
 def test_settings_refuse_bad_events(make: Any, needle: str) -> None:
     with pytest.raises(ValueError, match=needle):
         make()
@@ -159,7 +188,11 @@ def test_battery_drains_over_the_endurance_and_is_swapped_on_the_ground() -> Non
     g.clear()
     g.advance(2.5)  # 3.6 s on the ground disarmed, of the 5 s a swap takes
     assert all(m.battery_remaining == low for m in g.of_type("SYS_STATUS"))  # not yet
-    assert g.advance_until(lambda: any(
-        b"Battery swapped" in bytes(m.text, "latin-1") for m in g.of_type("STATUSTEXT")), 3.0)
+    assert g.advance_until(
+        lambda: any(
+            b"Battery swapped" in bytes(m.text, "latin-1") for m in g.of_type("STATUSTEXT")
+        ),
+        3.0,
+    )
     g.advance(1.1)
     assert g.last("SYS_STATUS").battery_remaining == 100

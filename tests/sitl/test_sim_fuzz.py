@@ -20,8 +20,18 @@ FUZZ_SYSID, FUZZ_COMPID = 250, 190
 
 
 def _frame(msgid: int, payload: bytes, seq: int, crc_extra: int | None) -> bytes:
-    header = struct.pack("<BBBBBBBHB", 0xFD, len(payload), 0, 0, seq & 0xFF, FUZZ_SYSID,
-                         FUZZ_COMPID, msgid & 0xFFFF, msgid >> 16)
+    header = struct.pack(
+        "<BBBBBBBHB",
+        0xFD,
+        len(payload),
+        0,
+        0,
+        seq & 0xFF,
+        FUZZ_SYSID,
+        FUZZ_COMPID,
+        msgid & 0xFFFF,
+        msgid >> 16,
+    )
     crc = x25crc(header[1:] + payload)
     if crc_extra is not None:
         crc.accumulate(bytes([crc_extra]))
@@ -33,21 +43,27 @@ def _templates(rng: random.Random) -> list[bytes]:
     mav = M.MAVLink(None, FUZZ_SYSID, FUZZ_COMPID)
     msgs = [
         M.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3),
-        M.MAVLink_command_long_message(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0,
-                                       0, 0),
+        M.MAVLink_command_long_message(
+            1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0
+        ),
         M.MAVLink_command_long_message(1, 1, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, 10),
         M.MAVLink_command_long_message(1, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0),
-        M.MAVLink_command_long_message(1, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 33, 1e5, 0, 0,
-                                       0, 0, 0),
-        M.MAVLink_command_int_message(1, 1, 6, M.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, 0,
-                                      275350000, -803520000, 20),
-        M.MAVLink_set_position_target_local_ned_message(0, 1, 1, 1, 0xDC7, 0, 0, 0, 1, 2, 0, 0,
-                                                        0, 0, 0, 0),
-        M.MAVLink_set_position_target_global_int_message(0, 1, 1, 6, 0xDF8, 275350000,
-                                                         -803520000, 10, 0, 0, 0, 0, 0, 0, 0, 0),
+        M.MAVLink_command_long_message(
+            1, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 33, 1e5, 0, 0, 0, 0, 0
+        ),
+        M.MAVLink_command_int_message(
+            1, 1, 6, M.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, 0, 275350000, -803520000, 20
+        ),
+        M.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, 1, 0xDC7, 0, 0, 0, 1, 2, 0, 0, 0, 0, 0, 0
+        ),
+        M.MAVLink_set_position_target_global_int_message(
+            0, 1, 1, 6, 0xDF8, 275350000, -803520000, 10, 0, 0, 0, 0, 0, 0, 0, 0
+        ),
         M.MAVLink_mission_count_message(1, 1, 3, 0),
-        M.MAVLink_mission_item_int_message(1, 1, 0, 6, 16, 1, 1, 0, 0, 0, 0, 275350000,
-                                           -803520000, 10, 0),
+        M.MAVLink_mission_item_int_message(
+            1, 1, 0, 6, 16, 1, 1, 0, 0, 0, 0, 275350000, -803520000, 10, 0
+        ),
         M.MAVLink_mission_item_message(1, 1, 1, 6, 16, 0, 1, 0, 0, 0, 0, 27.5, -80.3, 10, 0),
         M.MAVLink_mission_request_list_message(1, 1, 0),
         M.MAVLink_mission_request_int_message(1, 1, 0, 0),
@@ -112,8 +128,9 @@ def assert_still_serving(g: MemoryGcs) -> None:
     items = [waypoint(i, plane, 5.0 * i, 0, 10) for i in range(20)]
     assert g.upload(items) == M.MAV_MISSION_ACCEPTED
     back = g.download()
-    assert back is not None and [(m.seq, m.x, m.y) for m in back] == \
-        [(m.seq, m.x, m.y) for m in items]
+    assert back is not None and [(m.seq, m.x, m.y) for m in back] == [
+        (m.seq, m.x, m.y) for m in items
+    ]
 
 
 @pytest.mark.slow
@@ -162,8 +179,9 @@ def test_udp_fuzz_then_heartbeat_and_upload(caplog: pytest.LogCaptureFixture) ->
     async def scenario() -> None:
         stop = asyncio.Event()
         ready: asyncio.Future[list[VehicleAddress]] = asyncio.get_running_loop().create_future()
-        task = asyncio.create_task(serve(sim, listen_base=0, gcs=None, speedup=20.0, stop=stop,
-                                         on_ready=ready.set_result))
+        task = asyncio.create_task(
+            serve(sim, listen_base=0, gcs=None, speedup=20.0, stop=stop, on_ready=ready.set_result)
+        )
         addrs = await asyncio.wait_for(ready, 5)
         target = addrs[0].listen
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

@@ -45,9 +45,19 @@ def mavsdk_gcs(tmp_path: Path) -> Iterator[tuple[Any, SimProcess]]:
     port = free_udp_port()
     # MAVSDK's heartbeat is 1 Hz of *wall* time, i.e. 1/SPEEDUP Hz of sim time: the vehicle's
     # GCS-loss failsafe is set well above that gap so it does not fire mid-test.
-    sim = SimProcess("--home", f"{HOME[0]},{HOME[1]}", "--listen-base", "0", "--gcs",
-                     f"udpout:127.0.0.1:{port}", "--speedup", str(SPEEDUP),
-                     "--gcs-loss-timeout-s", "30", cwd=tmp_path)
+    sim = SimProcess(
+        "--home",
+        f"{HOME[0]},{HOME[1]}",
+        "--listen-base",
+        "0",
+        "--gcs",
+        f"udpout:127.0.0.1:{port}",
+        "--speedup",
+        str(SPEEDUP),
+        "--gcs-loss-timeout-s",
+        "30",
+        cwd=tmp_path,
+    )
     cfg = mavsdk.Configuration.create_with_component_type(mavsdk.ComponentType.GROUND_STATION)
     m = mavsdk.Mavsdk(cfg)
     try:
@@ -63,13 +73,23 @@ def mavsdk_gcs(tmp_path: Path) -> Iterator[tuple[Any, SimProcess]]:
 def mission_items(n: int) -> list[Any]:
     items = []
     for i in range(n):
-        items.append(MissionItem(
-            seq=i, frame=M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-            command=M.MAV_CMD_NAV_TAKEOFF if i == 0 else M.MAV_CMD_NAV_WAYPOINT,
-            current=1 if i == 0 else 0, autocontinue=1, param1=float(i % 3), param2=2.5,
-            param3=0.0, param4=float("nan") if i % 2 else 90.0,
-            x=round((HOME[0] + 1e-5 * i) * 1e7), y=round((HOME[1] - 7e-6 * i) * 1e7),
-            z=10.0 + 0.25 * (i % 11), mission_type=0))
+        items.append(
+            MissionItem(
+                seq=i,
+                frame=M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                command=M.MAV_CMD_NAV_TAKEOFF if i == 0 else M.MAV_CMD_NAV_WAYPOINT,
+                current=1 if i == 0 else 0,
+                autocontinue=1,
+                param1=float(i % 3),
+                param2=2.5,
+                param3=0.0,
+                param4=float("nan") if i % 2 else 90.0,
+                x=round((HOME[0] + 1e-5 * i) * 1e7),
+                y=round((HOME[1] - 7e-6 * i) * 1e7),
+                z=10.0 + 0.25 * (i % 11),
+                mission_type=0,
+            )
+        )
     return items
 
 
@@ -94,8 +114,7 @@ def test_mavsdk_mission_raw_and_flight(mavsdk_gcs: tuple[Any, SimProcess]) -> No
     back = mr.download_mission()
     assert len(back) == 500
     for a, b in zip(items, back, strict=True):
-        for f in ("seq", "frame", "command", "current", "autocontinue", "x", "y",
-                  "mission_type"):
+        for f in ("seq", "frame", "command", "current", "autocontinue", "x", "y", "mission_type"):
             assert getattr(a, f) == getattr(b, f), (a.seq, f)
         for f in ("param1", "param2", "param3", "param4"):
             assert _same(getattr(a, f), getattr(b, f)), (a.seq, f)
@@ -158,19 +177,46 @@ def test_mavproxy_wp_load(tmp_path: Path, flavour: str) -> None:
         (4, 0, 3, 21, 0, 0, 0, 0, HOME[0], HOME[1] + 0.0005, 0.0, 1),
     ]
     path = tmp_path / "mission.waypoints"
-    path.write_text("QGC WPL 110\n" + "".join(
-        "\t".join(f"{v:.7f}" if isinstance(v, float) else str(v) for v in w) + "\n"
-        for w in wps))
+    path.write_text(
+        "QGC WPL 110\n"
+        + "".join(
+            "\t".join(f"{v:.7f}" if isinstance(v, float) else str(v) for v in w) + "\n" for w in wps
+        )
+    )
     port = free_udp_port()
     # MAVProxy's wp load does not retry the NO_SPACE of a just-booted ArduCopter.
-    with SimProcess("--home", f"{HOME[0]},{HOME[1]}", "--listen-base", str(port), "--gcs",
-                    "none", "--flavour", flavour, "--mission-ready-s", "0", cwd=tmp_path) as sim:
+    with SimProcess(
+        "--home",
+        f"{HOME[0]},{HOME[1]}",
+        "--listen-base",
+        str(port),
+        "--gcs",
+        "none",
+        "--flavour",
+        flavour,
+        "--mission-ready-s",
+        "0",
+        cwd=tmp_path,
+    ) as sim:
         log = (tmp_path / "mavproxy.log").open("w")
         proxy = subprocess.Popen(
-            [exe, "--master", f"udpout:127.0.0.1:{port}", "--target-system", "1",
-             "--non-interactive", "--state-basedir", str(tmp_path), "--cmd",
-             f"wp load {path}"], cwd=tmp_path, stdout=log, stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL)
+            [
+                exe,
+                "--master",
+                f"udpout:127.0.0.1:{port}",
+                "--target-system",
+                "1",
+                "--non-interactive",
+                "--state-basedir",
+                str(tmp_path),
+                "--cmd",
+                f"wp load {path}",
+            ],
+            cwd=tmp_path,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+        )
         try:
             deadline = time.monotonic() + 30
             text = ""
@@ -222,8 +268,11 @@ def _download(addr: tuple[str, int]) -> list[Any]:
                 data, _ = sock.recvfrom(65535)
             except TimeoutError:
                 nxt = len(items) if count is not None else None
-                msg = (M.MAVLink_mission_request_int_message(1, 1, nxt, 0) if nxt is not None
-                       else M.MAVLink_mission_request_list_message(1, 1, 0))
+                msg = (
+                    M.MAVLink_mission_request_int_message(1, 1, nxt, 0)
+                    if nxt is not None
+                    else M.MAVLink_mission_request_list_message(1, 1, 0)
+                )
                 sock.sendto(msg.pack(mav), addr)
                 continue
             for m in mav.parse_buffer(data) or []:
@@ -234,8 +283,9 @@ def _download(addr: tuple[str, int]) -> list[Any]:
                 else:
                     continue
                 if count is not None and len(items) < count:
-                    sock.sendto(M.MAVLink_mission_request_int_message(
-                        1, 1, len(items), 0).pack(mav), addr)
+                    sock.sendto(
+                        M.MAVLink_mission_request_int_message(1, 1, len(items), 0).pack(mav), addr
+                    )
             if count is not None and len(items) == count:
                 sock.sendto(M.MAVLink_mission_ack_message(1, 1, 0, 0).pack(mav), addr)
                 return [items[i] for i in range(count)]

@@ -20,8 +20,9 @@ from sitl_harness.physics import (
 from tests.support.sim_fixtures import MemoryGcs, make_sim, waypoint
 
 
-def airborne(wind: WindSettings, seed: int = 1, alt_m: float = 10.0,
-             limits: VehicleLimits | None = None) -> Kinematics:
+def airborne(
+    wind: WindSettings, seed: int = 1, alt_m: float = 10.0, limits: VehicleLimits | None = None
+) -> Kinematics:
     k = Kinematics(limits or VehicleLimits(), wind, random.Random(seed))
     k.on_ground = False
     k.down_m = -alt_m
@@ -61,8 +62,11 @@ def test_acceleration_limit_and_first_order_response() -> None:
 
 
 def test_takeoff_and_landing_on_water_at_alt_zero() -> None:
-    k = Kinematics(VehicleLimits(max_climb_m_s=2.0, max_descent_m_s=1.0), WindSettings(w0_n_m_s=5),
-                   random.Random(0))
+    k = Kinematics(
+        VehicleLimits(max_climb_m_s=2.0, max_descent_m_s=1.0),
+        WindSettings(w0_n_m_s=5),
+        random.Random(0),
+    )
     for _ in range(50):  # on the ground, motors off: nothing moves, not even by wind
         k.step(0.02, 3.0, 0.0, -1.0, motors_on=False)
     assert (k.north_m, k.alt_m, k.on_ground) == (0.0, 0.0, True)
@@ -101,8 +105,9 @@ def test_gust_process_statistics_match_configuration() -> None:
 
 
 def test_wind_mean_is_w0_plus_zero_mean_gusts() -> None:
-    k = airborne(WindSettings(w0_n_m_s=10.0, w0_e_m_s=0.0, gust_sigma_m_s=3.0, gust_tau_s=2.0),
-                 seed=7)
+    k = airborne(
+        WindSettings(w0_n_m_s=10.0, w0_e_m_s=0.0, gust_sigma_m_s=3.0, gust_tau_s=2.0), seed=7
+    )
     n = 100_000  # 2000 s
     sn = se = 0.0
     for _ in range(n):
@@ -176,8 +181,9 @@ def test_scripted_drift_happens_at_its_mission_item(flavour: str) -> None:
     assert max_east_after > 8.0  # the autopilot fights back at <= cruise speed meanwhile
     assert any("Drift 20 m at item 3" in m.text for m in g.of_type("STATUSTEXT"))
     # Pushed east (not north/west), then the autopilot flies back to the line.
-    assert g.advance_until(lambda: any(m.seq == base + 5
-                                       for m in g.of_type("MISSION_ITEM_REACHED")), 120)
+    assert g.advance_until(
+        lambda: any(m.seq == base + 5 for m in g.of_type("MISSION_ITEM_REACHED")), 120
+    )
     assert abs(k.east_m) < 2.0
 
 

@@ -30,8 +30,10 @@ def heartbeat_mode(g: MemoryGcs) -> int:
 
 
 # ---------------------------------------------------------------- identity, commands, streams
-@pytest.mark.parametrize("flavour,autopilot", [("px4", M.MAV_AUTOPILOT_PX4),
-                                               ("ardupilot", M.MAV_AUTOPILOT_ARDUPILOTMEGA)])
+@pytest.mark.parametrize(
+    "flavour,autopilot",
+    [("px4", M.MAV_AUTOPILOT_PX4), ("ardupilot", M.MAV_AUTOPILOT_ARDUPILOTMEGA)],
+)
 def test_heartbeat_1hz_from_compid_1_with_custom_mode(flavour: str, autopilot: int) -> None:
     g = MemoryGcs(make_sim(flavour=flavour, sysid_base=7))
     g.advance(10.0)
@@ -53,11 +55,15 @@ def test_autopilot_version_advertises_capabilities(how: str) -> None:
         assert g.command(M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1) == 0
     av = g.last("AUTOPILOT_VERSION")
     assert av is not None
-    for cap in (M.MAV_PROTOCOL_CAPABILITY_MISSION_INT, M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT,
-                M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED,
-                M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT,
-                M.MAV_PROTOCOL_CAPABILITY_MAVLINK2, M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE,
-                M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY):
+    for cap in (
+        M.MAV_PROTOCOL_CAPABILITY_MISSION_INT,
+        M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT,
+        M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED,
+        M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT,
+        M.MAV_PROTOCOL_CAPABILITY_MAVLINK2,
+        M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE,
+        M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY,
+    ):
         assert av.capabilities & cap, cap
 
 
@@ -84,8 +90,7 @@ def test_every_command_is_acked_and_unknown_ones_unsupported() -> None:
     ack = g.last("COMMAND_ACK")
     assert (ack.target_system, ack.target_component) == (255, 190)
     # COMMAND_INT works too, and so does MAV_CMD_MISSION_START's refusal without a mission.
-    assert g.command_int(M.MAV_CMD_MISSION_START, 0, (0, 0, 0, 0), 0, 0, 0) == \
-        M.MAV_RESULT_DENIED
+    assert g.command_int(M.MAV_CMD_MISSION_START, 0, (0, 0, 0, 0), 0, 0, 0) == M.MAV_RESULT_DENIED
     assert g.command_int(M.MAV_CMD_DO_CHANGE_SPEED, 2, (1, 4.0, -1, 0), 0, 0, 0) == 0
     assert g.ap.cruise_speed_m_s == 4.0
 
@@ -117,8 +122,10 @@ def test_arm_disarm_and_in_air_disarm_refused() -> None:
     assert g.ap.armed
     assert g.command(M.MAV_CMD_NAV_LAND) == M.MAV_RESULT_ACCEPTED
     assert g.advance_until(lambda: g.vehicle.kin.on_ground, 30)
-    assert g.last("EXTENDED_SYS_STATE").landed_state in (M.MAV_LANDED_STATE_LANDING,
-                                                          M.MAV_LANDED_STATE_ON_GROUND)
+    assert g.last("EXTENDED_SYS_STATE").landed_state in (
+        M.MAV_LANDED_STATE_LANDING,
+        M.MAV_LANDED_STATE_ON_GROUND,
+    )
     assert g.advance_until(lambda: not g.ap.armed, 3.0)  # PX4 COM_DISARM_LAND 2 s
     g.advance(1.1)
     assert g.last("EXTENDED_SYS_STATE").landed_state == M.MAV_LANDED_STATE_ON_GROUND
@@ -165,8 +172,15 @@ def test_telemetry_units() -> None:
     lp = g.last("LOCAL_POSITION_NED")
     assert lp.z == pytest.approx(-g.vehicle.kin.alt_m, abs=0.2)
     assert g.last("EXTENDED_SYS_STATE").landed_state == M.MAV_LANDED_STATE_IN_AIR
-    for name in ("SYS_STATUS", "ATTITUDE", "GPS_RAW_INT", "BATTERY_STATUS", "HOME_POSITION",
-                 "MISSION_CURRENT", "VFR_HUD"):
+    for name in (
+        "SYS_STATUS",
+        "ATTITUDE",
+        "GPS_RAW_INT",
+        "BATTERY_STATUS",
+        "HOME_POSITION",
+        "MISSION_CURRENT",
+        "VFR_HUD",
+    ):
         assert g.of_type(name), name
 
 
@@ -258,9 +272,27 @@ def test_offboard_global_int_position_setpoint() -> None:
     lat, lon = g.vehicle.plane.to_lat_lon(30.0, -20.0)
 
     def sp() -> None:
-        g.send(M.MAVLink_set_position_target_global_int_message(
-            0, 1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0b0000_1101_1111_1000,
-            round(lat * 1e7), round(lon * 1e7), 15.0, 0, 0, 0, 0, 0, 0, 0, 0))
+        g.send(
+            M.MAVLink_set_position_target_global_int_message(
+                0,
+                1,
+                1,
+                M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                0b0000_1101_1111_1000,
+                round(lat * 1e7),
+                round(lon * 1e7),
+                15.0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
+        )
+
     g.advance(1.2, each_step=sp)
     assert g.set_mode_px4(6) == 0
     g.advance(20.0, each_step=sp)
@@ -293,13 +325,17 @@ def test_ardupilot_ignores_setpoints_outside_guided() -> None:
 
 
 # ---------------------------------------------------------------- item 15: GCS loss failsafe
-@pytest.mark.parametrize("flavour,action,timeout_s,expected", [
-    ("px4", "rtl", 5.0, RTL_PX4),
-    ("px4", "hold", 10.0, LOITER),
-    ("ardupilot", "rtl", 5.0, 6),
-])
-def test_gcs_heartbeat_loss_failsafe_at_configured_time(flavour: str, action: str,
-                                                         timeout_s: float, expected: int) -> None:
+@pytest.mark.parametrize(
+    "flavour,action,timeout_s,expected",
+    [
+        ("px4", "rtl", 5.0, RTL_PX4),
+        ("px4", "hold", 10.0, LOITER),
+        ("ardupilot", "rtl", 5.0, 6),
+    ],
+)
+def test_gcs_heartbeat_loss_failsafe_at_configured_time(
+    flavour: str, action: str, timeout_s: float, expected: int
+) -> None:
     g = flying(flavour, gcs_loss_action=action, gcs_loss_timeout_s=timeout_s)
     if flavour == "px4":  # leave the default mode so the switch to hold is visible
         g.advance(1.2, each_step=lambda: g.velocity_sp(0, 0, 0))
@@ -330,8 +366,9 @@ def test_gcs_loss_action_none_keeps_flying() -> None:
 def _frame_with_valid_crc(msgid: int, payload: bytes, seq: int = 0) -> bytes:
     from pymavlink.generator.mavcrc import x25crc
 
-    header = struct.pack("<BBBBBBBHB", 0xFD, len(payload), 0, 0, seq, 255, 190,
-                         msgid & 0xFFFF, msgid >> 16)
+    header = struct.pack(
+        "<BBBBBBBHB", 0xFD, len(payload), 0, 0, seq, 255, 190, msgid & 0xFFFF, msgid >> 16
+    )
     crc = x25crc(header[1:] + payload)
     cls = M.mavlink_map.get(msgid)
     if cls is not None:
@@ -343,9 +380,11 @@ def test_malformed_input_is_counted_dropped_and_service_continues() -> None:
     g = MemoryGcs(make_sim())
     codec = g.vehicle.codec
     rng = random.Random(3)
-    good = g.pack(M.MAVLink_command_long_message(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
-                                                 M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
-                                                 0, 0, 0, 0, 0, 0))
+    good = g.pack(
+        M.MAVLink_command_long_message(
+            1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0
+        )
+    )
     g.send_raw(bytes(rng.randrange(256) for _ in range(200)))  # random bytes
     g.send_raw(good[:-5])  # truncated
     bad_crc = bytearray(good)
@@ -427,8 +466,7 @@ def test_signing_outgoing_frames_are_signed() -> None:
 def test_signing_rejects_unsigned_wrong_key_replayed_and_too_old() -> None:
     g = _signed_vehicle()
     v = g.vehicle.codec.verifier
-    arm = M.MAVLink_command_long_message(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0, 242, 0, 0, 0, 0,
-                                         0, 0)
+    arm = M.MAVLink_command_long_message(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0, 242, 0, 0, 0, 0, 0, 0)
     good = g.pack(arm)
     g.send_raw(good)
     assert g.of_type("COMMAND_ACK") and v.counters.accepted == 1
@@ -442,12 +480,14 @@ def test_signing_rejects_unsigned_wrong_key_replayed_and_too_old() -> None:
     wrong.send(arm)
     assert v.counters.bad_signature == 1 and not wrong.of_type("COMMAND_ACK")
     # A new stream (other compid) 2 minutes behind our clock is too old; 30 s behind is fine.
-    old = MemoryGcs(g.sim, compid=191, signing_key=KEY,
-                    signing_ts=unix_to_signing_ts(NOW_UNIX - 120))
+    old = MemoryGcs(
+        g.sim, compid=191, signing_key=KEY, signing_ts=unix_to_signing_ts(NOW_UNIX - 120)
+    )
     old.send(arm)
     assert v.counters.too_old == 1 and not old.of_type("COMMAND_ACK")
-    recent = MemoryGcs(g.sim, compid=192, signing_key=KEY,
-                       signing_ts=unix_to_signing_ts(NOW_UNIX - 30))
+    recent = MemoryGcs(
+        g.sim, compid=192, signing_key=KEY, signing_ts=unix_to_signing_ts(NOW_UNIX - 30)
+    )
     recent.send(arm)
     assert recent.of_type("COMMAND_ACK")
 
@@ -489,13 +529,15 @@ def test_signing_timestamp_never_goes_backwards_across_restart(tmp_path: object)
     first.close()
     from sitl_harness.sim import SimSettings, Simulation
 
-    second = Simulation(SimSettings(signing_key=KEY, signing_state_dir=d),
-                        wall_clock_s=lambda: NOW_UNIX - 3600)
+    second = Simulation(
+        SimSettings(signing_key=KEY, signing_state_dir=d), wall_clock_s=lambda: NOW_UNIX - 3600
+    )
     gb = MemoryGcs(second)
     gb.advance(0.1)
 
     def ts(f: bytes) -> int:
         return int(struct.unpack("<Q", f[-12:-6] + b"\0\0")[0])
+
     assert ts(gb.raw[0]) > max(ts(f) for f in ga.raw)
 
 
@@ -508,9 +550,25 @@ def test_auto_mission_flies_items_in_order_and_lands(flavour: str) -> None:
     base = 0 if flavour == "px4" else 1
     items = [waypoint(0, plane, 0, 0, 0)] if flavour == "ardupilot" else []
     items.append(waypoint(base, plane, 0, 0, 12, M.MAV_CMD_NAV_TAKEOFF))
-    items.append(M.MAVLink_mission_item_int_message(
-        0, 1, base + 1, M.MAV_FRAME_MISSION, M.MAV_CMD_DO_CHANGE_SPEED, 0, 1, 1, 3.0, -1, 0,
-        0, 0, 0, 0))
+    items.append(
+        M.MAVLink_mission_item_int_message(
+            0,
+            1,
+            base + 1,
+            M.MAV_FRAME_MISSION,
+            M.MAV_CMD_DO_CHANGE_SPEED,
+            0,
+            1,
+            1,
+            3.0,
+            -1,
+            0,
+            0,
+            0,
+            0,
+            0,
+        )
+    )
     items.append(waypoint(base + 2, plane, 50, 0, 12, p2=1.0))
     items.append(waypoint(base + 3, plane, 50, 40, 12, p1=2.0))  # hold 2 s
     items.append(waypoint(base + 4, plane, 0, 40, 0, M.MAV_CMD_NAV_LAND))
@@ -529,6 +587,7 @@ def test_auto_mission_flies_items_in_order_and_lands(flavour: str) -> None:
         cur = g.last("MISSION_CURRENT")
         if cur is not None and cur.seq == base + 2 and 10 < k.north_m < 40:
             speeds.append(float(abs(g.last("GLOBAL_POSITION_INT").vx)) / 100)
+
     assert g.advance_until(lambda: not g.ap.armed, 180, each_step=watch)
     reached = [m.seq for m in g.of_type("MISSION_ITEM_REACHED")]
     assert reached == sorted(set(reached)) and reached[-1] == base + 4

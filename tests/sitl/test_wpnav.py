@@ -34,8 +34,13 @@ def test_corner_speed_full_straight_on_zero_at_right_angles_and_at_the_end() -> 
 def test_braking_distance_is_what_a_jerk_limited_stop_covers() -> None:
     for v in (0.5, 2.0, 5.0, 10.0):
         # Integrate the same symmetric profile numerically: jerk up to the peak, back down.
-        dt, a, speed, dist, a_peak = 1e-4, 0.0, v, 0.0, min(WPNAV_ACCEL_M_S2,
-                                                           math.sqrt(v * WPNAV_JERK_M_S3))
+        dt, a, speed, dist, a_peak = (
+            1e-4,
+            0.0,
+            v,
+            0.0,
+            min(WPNAV_ACCEL_M_S2, math.sqrt(v * WPNAV_JERK_M_S3)),
+        )
         t_ramp = a_peak / WPNAV_JERK_M_S3
         t_flat = max(0.0, v / a_peak - t_ramp)
         t = 0.0
@@ -49,8 +54,9 @@ def test_braking_distance_is_what_a_jerk_limited_stop_covers() -> None:
             speed -= a * dt
             dist += max(speed, 0.0) * dt
             t += dt
-        assert braking_distance_m(v, 0.0, WPNAV_ACCEL_M_S2, WPNAV_JERK_M_S3) == \
-            pytest.approx(dist, rel=0.02), v
+        assert braking_distance_m(v, 0.0, WPNAV_ACCEL_M_S2, WPNAV_JERK_M_S3) == pytest.approx(
+            dist, rel=0.02
+        ), v
     assert braking_distance_m(3.0, 5.0, 2.5, 1.0) == 0.0
 
 
@@ -125,6 +131,7 @@ def test_auto_holds_the_line_in_a_cross_wind_and_flies_through_observation_point
         if abs(k.north_m - 60.0) < 2.0:
             gn, _, _ = k.ground_velocity()
             speed_at_mid.append(gn)
+
     assert g.advance_until(lambda: not g.ap.armed, 240, each_step=watch)
     reached = [m.seq for m in g.of_type("MISSION_ITEM_REACHED")]
     assert reached == sorted(set(reached)) and {2, 3, 4, 5, 6} <= set(reached)
@@ -135,8 +142,7 @@ def test_auto_holds_the_line_in_a_cross_wind_and_flies_through_observation_point
 def test_auto_comes_back_to_the_line_after_a_drift_not_straight_to_the_way_point() -> None:
     # 10 m east at the start of a 120 m line north: steering at the way-point would close the
     # 10 m over the whole leg (still 5 m off half-way); following the line, it is back in ~10 s.
-    g = MemoryGcs(make_sim(flavour="ardupilot",
-                           drift_events=(DriftEvent(3, 10.0, 90.0, 1.0),)))
+    g = MemoryGcs(make_sim(flavour="ardupilot", drift_events=(DriftEvent(3, 10.0, 90.0, 1.0),)))
     g.heartbeat_hz = 1.0
     assert g.upload(_mission(g, [(0.0, 0.0), (120.0, 0.0)])) == M.MAV_MISSION_ACCEPTED
     assert g.command(M.MAV_CMD_MISSION_START, 0, 0) == 0
@@ -147,6 +153,7 @@ def test_auto_comes_back_to_the_line_after_a_drift_not_straight_to_the_way_point
     def watch() -> None:
         if 50.0 < k.north_m < 110.0:
             off_after_50_m.append(abs(k.east_m))
+
     assert g.advance_until(lambda: not g.ap.armed, 240, each_step=watch)
     assert k.push_total_m == pytest.approx(10.0)
     assert off_after_50_m and max(off_after_50_m) < 0.5

@@ -101,9 +101,16 @@ class Operation(Protocol):
 class Sim:
     """A GCS and one vehicle joined by two `Pipe`s, advanced event by event in sim time."""
 
-    def __init__(self, seed: int = 0, *, loss: float = 0.0, duplicate: float = 0.0,
-                 latency_s: float = 0.01, jitter_s: float = 0.0,
-                 vehicle_tick_s: float = 0.05) -> None:
+    def __init__(
+        self,
+        seed: int = 0,
+        *,
+        loss: float = 0.0,
+        duplicate: float = 0.0,
+        latency_s: float = 0.01,
+        jitter_s: float = 0.0,
+        vehicle_tick_s: float = 0.05,
+    ) -> None:
         self.now_s = 0.0
         self.rng = random.Random(seed)
         self.up = Pipe(GCS, self.rng, loss, duplicate, latency_s, jitter_s)  # GCS -> vehicle
@@ -127,8 +134,9 @@ class Sim:
             assert self.now_s - start_s <= max_s, f"operation hung for {max_s} s of sim time"
         return self.now_s - start_s
 
-    def run_until(self, op: Operation, condition: Callable[[], bool], *,
-                  max_s: float = 120.0) -> None:
+    def run_until(
+        self, op: Operation, condition: Callable[[], bool], *, max_s: float = 120.0
+    ) -> None:
         """Start `op` and run until `condition()` holds (or `op` is done)."""
         start_s = self.now_s
         op.start(self.now_s)
@@ -147,8 +155,11 @@ class Sim:
             self._step(op)
 
     def _next_event_s(self, op: Operation | None) -> float:
-        events = [self._next_vehicle_tick_s if self.vehicle is not None else math.inf,
-                  self.up.next_due_s(), self.down.next_due_s()]
+        events = [
+            self._next_vehicle_tick_s if self.vehicle is not None else math.inf,
+            self.up.next_due_s(),
+            self.down.next_due_s(),
+        ]
         if op is not None and not op.done:
             events.append(op.deadline_s)
         return min(e for e in events if e is not None)
@@ -180,9 +191,16 @@ class FakeVehicle:
     True swallows a message (tests script their own replies with `send`).
     """
 
-    def __init__(self, send: Callable[[Any], None], *, flavour: str = "px4",
-                 rerequest_s: float = 0.25, abort_s: float = 5.0, capacity: int = 100_000,
-                 home: tuple[int, int, float] = (275_000_000, -803_000_000, 10.0)) -> None:
+    def __init__(
+        self,
+        send: Callable[[Any], None],
+        *,
+        flavour: str = "px4",
+        rerequest_s: float = 0.25,
+        abort_s: float = 5.0,
+        capacity: int = 100_000,
+        home: tuple[int, int, float] = (275_000_000, -803_000_000, 10.0),
+    ) -> None:
         self.send = send
         self.flavour = flavour
         self.rerequest_s = rerequest_s
@@ -210,8 +228,11 @@ class FakeVehicle:
         elif kind == "MISSION_ITEM_INT":
             self._on_item(msg, now_s)
         elif kind == "MISSION_REQUEST_LIST":
-            self._reply(mavlink2.MAVLink_mission_count_message(
-                *GCS, len(self.missions[mission_type]), mission_type))
+            self._reply(
+                mavlink2.MAVLink_mission_count_message(
+                    *GCS, len(self.missions[mission_type]), mission_type
+                )
+            )
         elif kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
             self._serve(msg.seq, mission_type)
         elif kind == "MISSION_ACK":
@@ -245,16 +266,33 @@ class FakeVehicle:
             self.receiving = None
             self._ack(ACCEPTED, mission_type)
             return
-        self.receiving = {"type": mission_type, "count": count, "items": [],
-                          "progress_s": now_s, "request_s": now_s}
+        self.receiving = {
+            "type": mission_type,
+            "count": count,
+            "items": [],
+            "progress_s": now_s,
+            "request_s": now_s,
+        }
         self.last_upload = None
         self._request(now_s)
 
     def _on_item(self, msg: Any, now_s: float) -> None:
         r = self.receiving
-        item = MissionItem(msg.seq, msg.frame, msg.command, msg.current, msg.autocontinue,
-                           msg.param1, msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z,
-                           msg.mission_type)
+        item = MissionItem(
+            msg.seq,
+            msg.frame,
+            msg.command,
+            msg.current,
+            msg.autocontinue,
+            msg.param1,
+            msg.param2,
+            msg.param3,
+            msg.param4,
+            msg.x,
+            msg.y,
+            msg.z,
+            msg.mission_type,
+        )
         if r is None:
             if self.last_upload is not None and _key(self.last_upload[1]) == _key(item):
                 self._ack(ACCEPTED, msg.mission_type)  # our final ACK was lost
@@ -280,8 +318,11 @@ class FakeVehicle:
         assert r is not None
         r["request_s"] = now_s
         self.counts["requests"] += 1
-        kind = (mavlink2.MAVLink_mission_request_message if self.flavour == "ardupilot"
-                else mavlink2.MAVLink_mission_request_int_message)
+        kind = (
+            mavlink2.MAVLink_mission_request_message
+            if self.flavour == "ardupilot"
+            else mavlink2.MAVLink_mission_request_int_message
+        )
         self._reply(kind(*GCS, len(r["items"]), r["type"]))
 
     def _serve(self, seq: int, mission_type: int) -> None:
@@ -291,9 +332,24 @@ class FakeVehicle:
             return
         it = items[seq]
         self.counts["items_served"] += 1
-        self._reply(mavlink2.MAVLink_mission_item_int_message(
-            *GCS, it.seq, it.frame, it.command, it.current, it.autocontinue, it.param1,
-            it.param2, it.param3, it.param4, it.x, it.y, it.z, it.mission_type))
+        self._reply(
+            mavlink2.MAVLink_mission_item_int_message(
+                *GCS,
+                it.seq,
+                it.frame,
+                it.command,
+                it.current,
+                it.autocontinue,
+                it.param1,
+                it.param2,
+                it.param3,
+                it.param4,
+                it.x,
+                it.y,
+                it.z,
+                it.mission_type,
+            )
+        )
 
     def reported(self, mission_type: int = 0) -> list[MissionItem]:
         """The mission as a download shows it (ArduPilot: home at 0, non-INT frames)."""

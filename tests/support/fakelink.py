@@ -58,8 +58,9 @@ class Pipe:
     def __post_init__(self) -> None:
         if self.faults.outage_rate_hz > 0.0:
             self._next_outage_s = self.rng.expovariate(self.faults.outage_rate_hz)
-        self._encoder = mavlink2.MAVLink(None, srcSystem=self.src_sysid,
-                                         srcComponent=self.src_compid)
+        self._encoder = mavlink2.MAVLink(
+            None, srcSystem=self.src_sysid, srcComponent=self.src_compid
+        )
         self._decoder = mavlink2.MAVLink(None)
 
     def put(self, msg: Any, now_s: float) -> None:
@@ -79,7 +80,8 @@ class Pipe:
         while now_s >= self._next_outage_s:
             self._outage_until_s = self._next_outage_s + self.faults.outage_s
             self._next_outage_s = self._outage_until_s + self.rng.expovariate(
-                self.faults.outage_rate_hz)
+                self.faults.outage_rate_hz
+            )
         return now_s < self._outage_until_s
 
     def poll(self, now_s: float) -> list[Any]:

@@ -64,8 +64,7 @@ class CuttableRadio:
         gcs_w.close()
         veh_w.close()
 
-    async def _pump(self, r: asyncio.StreamReader, w: asyncio.StreamWriter, *,
-                    watch: bool) -> None:
+    async def _pump(self, r: asyncio.StreamReader, w: asyncio.StreamWriter, *, watch: bool) -> None:
         while True:
             data = await r.read(65536)
             if not data:

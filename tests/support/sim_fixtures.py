@@ -28,8 +28,16 @@ class _Sink:
 class MemoryGcs:
     """A GCS (sysid 255, compid 190 by default) wired to vehicle ``index`` of ``sim``."""
 
-    def __init__(self, sim: Simulation, index: int = 0, *, sysid: int = 255, compid: int = 190,
-                 signing_key: bytes | None = None, signing_ts: int = 0) -> None:
+    def __init__(
+        self,
+        sim: Simulation,
+        index: int = 0,
+        *,
+        sysid: int = 255,
+        compid: int = 190,
+        signing_key: bytes | None = None,
+        signing_ts: int = 0,
+    ) -> None:
         self.sim = sim
         self.index = index
         self._sink = _Sink()
@@ -50,9 +58,18 @@ class MemoryGcs:
     def request_streams(self) -> None:
         """Ask for every stream at its default rate, as a GCS must ask ArduPilot (it streams
         only HEARTBEAT unasked); the ACKs are not kept."""
-        for name in ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "ATTITUDE", "SYS_STATUS",
-                     "EXTENDED_SYS_STATE", "GPS_RAW_INT", "BATTERY_STATUS", "MISSION_CURRENT",
-                     "HOME_POSITION", "VFR_HUD"):
+        for name in (
+            "GLOBAL_POSITION_INT",
+            "LOCAL_POSITION_NED",
+            "ATTITUDE",
+            "SYS_STATUS",
+            "EXTENDED_SYS_STATE",
+            "GPS_RAW_INT",
+            "BATTERY_STATUS",
+            "MISSION_CURRENT",
+            "HOME_POSITION",
+            "VFR_HUD",
+        ):
             msgid = getattr(mavlink2, f"MAVLINK_MSG_ID_{name}")
             self.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, float(msgid), 0.0)
         self.clear()
@@ -93,8 +110,11 @@ class MemoryGcs:
         for _ in range(n):
             if self.heartbeat_hz > 0 and self.sim.now_s + 1e-9 >= self._next_hb_s:
                 self._next_hb_s = self.sim.now_s + 1.0 / self.heartbeat_hz
-                self.send(mavlink2.MAVLink_heartbeat_message(
-                    mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
+                self.send(
+                    mavlink2.MAVLink_heartbeat_message(
+                        mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3
+                    )
+                )
             self.sim.step()
             self.collect()
 
@@ -105,8 +125,12 @@ class MemoryGcs:
                 each_step()
             self.step()
 
-    def advance_until(self, cond: Callable[[], bool], timeout_s: float,
-                      each_step: Callable[[], None] | None = None) -> bool:
+    def advance_until(
+        self,
+        cond: Callable[[], bool],
+        timeout_s: float,
+        each_step: Callable[[], None] | None = None,
+    ) -> bool:
         """Step until cond() holds (True) or timeout_s of sim time passed (False)."""
         for _ in range(round(timeout_s / self.sim.dt_s)):
             if cond():
@@ -132,26 +156,41 @@ class MemoryGcs:
         (-1 when no ACK came)."""
         p = [*params, *([0.0] * (7 - len(params)))]
         before = len(self.of_type("COMMAND_ACK"))
-        self.send(mavlink2.MAVLink_command_long_message(
-            self.target if target_system is None else target_system, 1, command, 0, *p))
+        self.send(
+            mavlink2.MAVLink_command_long_message(
+                self.target if target_system is None else target_system, 1, command, 0, *p
+            )
+        )
         acks = [a for a in self.of_type("COMMAND_ACK")[before:] if a.command == command]
         return int(acks[-1].result) if acks else -1
 
-    def command_int(self, command: int, frame: int, params: tuple[float, float, float, float],
-                    x: int, y: int, z: float) -> int:
+    def command_int(
+        self,
+        command: int,
+        frame: int,
+        params: tuple[float, float, float, float],
+        x: int,
+        y: int,
+        z: float,
+    ) -> int:
         before = len(self.of_type("COMMAND_ACK"))
-        self.send(mavlink2.MAVLink_command_int_message(
-            self.target, 1, frame, command, 0, 0, *params, x, y, z))
+        self.send(
+            mavlink2.MAVLink_command_int_message(
+                self.target, 1, frame, command, 0, 0, *params, x, y, z
+            )
+        )
         acks = [a for a in self.of_type("COMMAND_ACK")[before:] if a.command == command]
         return int(acks[-1].result) if acks else -1
 
     def set_mode_px4(self, main: int, sub: int = 0) -> int:
-        return self.command(mavlink2.MAV_CMD_DO_SET_MODE,
-                            mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub)
+        return self.command(
+            mavlink2.MAV_CMD_DO_SET_MODE, mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub
+        )
 
     def set_mode_ap(self, number: int) -> int:
-        return self.command(mavlink2.MAV_CMD_DO_SET_MODE,
-                            mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, number)
+        return self.command(
+            mavlink2.MAV_CMD_DO_SET_MODE, mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, number
+        )
 
     def arm(self) -> int:
         return self.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1, 0)
@@ -159,9 +198,26 @@ class MemoryGcs:
     def velocity_sp(self, vn: float, ve: float, vd: float) -> None:
         # Velocity only: ignore position, acceleration, yaw and yaw rate (MAVSDK's mask).
         mask = 0b0000_1101_1100_0111
-        self.send(mavlink2.MAVLink_set_position_target_local_ned_message(
-            int(self.sim.now_s * 1000), self.target, 1, mavlink2.MAV_FRAME_LOCAL_NED, mask,
-            0, 0, 0, vn, ve, vd, 0, 0, 0, 0, 0))
+        self.send(
+            mavlink2.MAVLink_set_position_target_local_ned_message(
+                int(self.sim.now_s * 1000),
+                self.target,
+                1,
+                mavlink2.MAV_FRAME_LOCAL_NED,
+                mask,
+                0,
+                0,
+                0,
+                vn,
+                ve,
+                vd,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
+        )
 
     def upload(self, items: list[Any], timeout_s: float = 30.0) -> int:
         """Upload MISSION_ITEM_INTs answering the vehicle's requests; returns the ACK type."""
@@ -193,13 +249,17 @@ class MemoryGcs:
                 if m.get_type() == "MISSION_COUNT" and count is None:
                     count = m.count
                     if count:
-                        self.send(mavlink2.MAVLink_mission_request_int_message(
-                            self.target, 1, 0, 0))
+                        self.send(
+                            mavlink2.MAVLink_mission_request_int_message(self.target, 1, 0, 0)
+                        )
                 elif m.get_type() == "MISSION_ITEM_INT" and count is not None:
                     got[m.seq] = m
                     if len(got) < count:
-                        self.send(mavlink2.MAVLink_mission_request_int_message(
-                            self.target, 1, len(got), 0))
+                        self.send(
+                            mavlink2.MAVLink_mission_request_int_message(
+                                self.target, 1, len(got), 0
+                            )
+                        )
             if count is not None and len(got) == count:
                 self.send(mavlink2.MAVLink_mission_ack_message(self.target, 1, 0, 0))
                 return [got[i] for i in range(count)]
@@ -232,14 +292,36 @@ def flying(flavour: str = "px4", **changes: Any) -> MemoryGcs:
     return g
 
 
-def waypoint(seq: int, plane: Any, north_m: float, east_m: float, alt_m: float,
-             command: int = mavlink2.MAV_CMD_NAV_WAYPOINT, *, p1: float = 0.0,
-             p2: float = 0.0) -> Any:
+def waypoint(
+    seq: int,
+    plane: Any,
+    north_m: float,
+    east_m: float,
+    alt_m: float,
+    command: int = mavlink2.MAV_CMD_NAV_WAYPOINT,
+    *,
+    p1: float = 0.0,
+    p2: float = 0.0,
+) -> Any:
     """A MISSION_ITEM_INT at local (north, east) of the vehicle's home, alt relative."""
     lat, lon = plane.to_lat_lon(north_m, east_m)
     return mavlink2.MAVLink_mission_item_int_message(
-        0, 1, seq, mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, command, 1 if seq == 0 else 0,
-        1, p1, p2, 0, NAN, round(lat * 1e7), round(lon * 1e7), alt_m, 0)
+        0,
+        1,
+        seq,
+        mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        command,
+        1 if seq == 0 else 0,
+        1,
+        p1,
+        p2,
+        0,
+        NAN,
+        round(lat * 1e7),
+        round(lon * 1e7),
+        alt_m,
+        0,
+    )
 
 
 def horizontal_distance(a: tuple[float, float], b: tuple[float, float]) -> float:

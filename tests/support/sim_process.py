@@ -20,5 +20,6 @@ class SimProcess(SimulatorProcess):
     sysid -> (host, port) it listens on."""
 
     def __init__(self, *args: str, cwd: Path, timeout_s: float = 10.0) -> None:
-        super().__init__(args, stderr_path=cwd / f"sim-{time.monotonic_ns()}.err", cwd=cwd,
-                         timeout_s=timeout_s)
+        super().__init__(
+            args, stderr_path=cwd / f"sim-{time.monotonic_ns()}.err", cwd=cwd, timeout_s=timeout_s
+        )

@@ -84,19 +84,34 @@ class Sitl:
     def stop(self) -> None:
         if not self.stopped:
             self.stopped = True
-            subprocess.run([str(SITL), "stop", str(self.index)], env=self.env,
-                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=30,
-                           check=False)
+            subprocess.run(
+                [str(SITL), "stop", str(self.index)],
+                env=self.env,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+                timeout=30,
+                check=False,
+            )
 
 
-def launch(lat_deg: float, lon_deg: float, run_root: Path, *, sysid: int = 1,
-           udp_port: int | None = None, params: dict[str, float] | None = None,
-           speedup: float = 10.0, taken: Collection[int] = ()) -> Sitl:
+def launch(
+    lat_deg: float,
+    lon_deg: float,
+    run_root: Path,
+    *,
+    sysid: int = 1,
+    udp_port: int | None = None,
+    params: dict[str, float] | None = None,
+    speedup: float = 10.0,
+    taken: Collection[int] = (),
+) -> Sitl:
     """Start an instance at (lat_deg, lon_deg) on a free index not in ``taken`` (params:
     ArduPilot parameters for EXTRA_PARM); `SitlError` when none is free or it fails to start."""
     if not SITL.is_file():
-        raise SitlError(f"ArduCopter SITL not found at {SITL} (the shared/ardupilot folder "
-                        "beside the checkout, or $HAUCS_ARDUPILOT_SITL)")
+        raise SitlError(
+            f"ArduCopter SITL not found at {SITL} (the shared/ardupilot folder "
+            "beside the checkout, or $HAUCS_ARDUPILOT_SITL)"
+        )
     index = next((i for i in INSTANCES if i not in taken and _ports_free(i)), None)
     if index is None:
         raise SitlError("no free ArduCopter SITL instance (0-9): their TCP ports are taken")
@@ -113,9 +128,14 @@ def launch(lat_deg: float, lon_deg: float, run_root: Path, *, sysid: int = 1,
     sitl = Sitl(index, sysid, run_root, env)
     # A file, not a pipe, for its output: the SITL it leaves running would hold a pipe open.
     with tempfile.TemporaryFile("w+") as out:
-        done = subprocess.run([str(SITL), "start", f"{lat_deg:.7f}", f"{lon_deg:.7f}",
-                               str(index)], env=env, stdout=out, stderr=subprocess.STDOUT,
-                              timeout=120, check=False)
+        done = subprocess.run(
+            [str(SITL), "start", f"{lat_deg:.7f}", f"{lon_deg:.7f}", str(index)],
+            env=env,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            timeout=120,
+            check=False,
+        )
         out.seek(0)
         text = out.read()
     if done.returncode != 0:
