@@ -81,6 +81,13 @@ from gcs.planning.planner import coverage_flight_s
 from gcs.planning.sampling import sortie_s
 from gcs.station.config import AupConfig, StationConfig
 from gcs.station.journal import Journal, Replay, replay
+from gcs.station.windguard import (
+    WindAction,
+    WindGuard,
+    WindReport,
+    WindView,
+    farm_wind,
+)
 from gcs.station.work import Segment, cut_at, length_m, remaining, share_out, sortie_m, split
 
 log = logging.getLogger(__name__)
@@ -205,11 +212,8 @@ class Station:
         self._water: Any = None
         self._journal: Journal | None = None
         self._cond: asyncio.Condition | None = None
-        self.protect = False
-        self.protect_since_s: float | None = None
-        self.probe: int | None = None
+        self.wind = WindGuard(config.wind)
         self.farm_wind: Vec2 | None = None
-        self._above_since_s: float | None = None
         self._last_wind_log_s = -math.inf
         self.round = 0
         self.next_round_wall_s: float | None = None
@@ -371,7 +375,7 @@ class Station:
                     aup.state = AupState.DONE
                 await self._changed()
                 return
-            await self._wait_for(lambda: not self.protect or self.probe == sysid)
+            await self._wait_for(lambda: not self.wind.protect or self.wind.probe == sysid)
             low = (
                 aup.battery_pct is not None
                 and aup.battery_pct < self.config.fleet.battery_reserve_pct
@@ -393,7 +397,7 @@ class Station:
             seg = aup.queue.pop(0)
             aup.segment, aup.state, aup.sorties = seg, AupState.FLYING, aup.sorties + 1
             aup.control = FlightControl()
-            if self.protect and self.probe == sysid:
+            if self.wind.protect and self.wind.probe == sysid:
                 self._log("probe", sysid=sysid)
             self._log(
                 "sortie",
@@ -620,23 +624,18 @@ class Station:
 
     # ---- wind ------------------------------------------------------------------------------
 
-    def _estimate(self, now: float) -> tuple[Vec2 | None, list[int]]:
-        w = self.config.wind
-        sources = [
-            a
+    def _wind_reports(self) -> list[WindReport]:
+        return [
+            WindReport(
+                a.config.sysid,
+                a.state == AupState.FLYING,
+                a.tracking_since_s,
+                a.status_clock_s,
+                a.status.w_hat_n_e_m_s,
+            )
             for a in self._aups.values()
-            if a.state == AupState.FLYING
-            and a.tracking_since_s is not None
-            and now - a.tracking_since_s >= w.converge_s
-            and a.status is not None
-            and now - a.status_clock_s < 3.0
-            and all(math.isfinite(v) for v in a.status.w_hat_n_e_m_s)
+            if a.status is not None
         ]
-        if not sources:
-            return None, []
-        n = sum(a.status.w_hat_n_e_m_s[0] for a in sources if a.status) / len(sources)
-        e = sum(a.status.w_hat_n_e_m_s[1] for a in sources if a.status) / len(sources)
-        return (n, e), [a.config.sysid for a in sources]
 
     def _divert_all(self) -> None:
         for a in self._aups.values():
@@ -647,53 +646,43 @@ class Station:
                 a.control.divert(protective_point(self._water, pos))
 
     async def _wind_loop(self) -> None:
+        """Once a second of the link's clock: the farm wind, and the guard's decision carried
+        out (`gcs.station.windguard`)."""
         assert self._link is not None
         w = self.config.wind
         while True:
             await asyncio.sleep(1.0 / self._link.time_scale)
             now = self._clock()
-            est, sources = self._estimate(now)
+            est, sources = farm_wind(now, self._wind_reports(), w.converge_s)
             self.farm_wind = est
-            speed = math.hypot(*est) if est is not None else None
             if est is not None and now - self._last_wind_log_s >= _WIND_LOG_S:
                 self._last_wind_log_s = now
                 self._log("wind", n_m_s=round(est[0], 2), e_m_s=round(est[1], 2), sources=sources)
-            if speed is not None and speed > w.limit_m_s:
-                if self._above_since_s is None:
-                    self._above_since_s = now
-            else:
-                self._above_since_s = None
-            high = self._above_since_s is not None and now - self._above_since_s >= w.hold_s
-            if not self.protect:
-                if high:
-                    assert speed is not None
-                    self.protect, self.protect_since_s, self.probe = True, now, None
-                    self._log("protect", wind_m_s=round(speed, 2), limit_m_s=w.limit_m_s)
-                    self._divert_all()
-                    await self._changed()
+            probe = self._aups.get(self.wind.probe) if self.wind.probe is not None else None
+            decision = self.wind.step(
+                WindView(
+                    now,
+                    est,
+                    sources,
+                    flying=any(a.state == AupState.FLYING for a in self._aups.values()),
+                    ready=[
+                        a.config.sysid
+                        for a in self._aups.values()
+                        if a.queue and a.state != AupState.LOST
+                    ],
+                    probe_busy=probe is not None
+                    and (probe.state == AupState.FLYING or bool(probe.queue)),
+                )
+            )
+            if decision is None:
                 continue
-            if self.probe is None:
-                flying = any(a.state == AupState.FLYING for a in self._aups.values())
-                assert self.protect_since_s is not None
-                if not flying and now - self.protect_since_s >= w.wait_s:
-                    ready = [a for a in self._aups.values() if a.queue and a.state != AupState.LOST]
-                    if ready:
-                        self.probe = min(ready, key=lambda a: a.config.sysid).config.sysid
-                        await self._changed()
-            elif high:
-                assert speed is not None
-                self._log("protect", wind_m_s=round(speed, 2), limit_m_s=w.limit_m_s)
-                self.protect_since_s, self.probe = now, None
+            speed = None if decision.wind_m_s is None else round(decision.wind_m_s, 2)
+            if decision.action is WindAction.PROTECT:
+                self._log("protect", wind_m_s=speed, limit_m_s=w.limit_m_s)
                 self._divert_all()
-                await self._changed()
-            elif speed is not None and speed < w.resume_m_s and self.probe in sources:
-                self._log("resume", wind_m_s=round(speed, 2), resume_m_s=w.resume_m_s)
-                self.protect, self.protect_since_s, self.probe = False, None, None
-                await self._changed()
-            elif (probe := self._aups[self.probe]).state != AupState.FLYING and not probe.queue:
-                self.probe = None  # it finished or was lost before it could tell: pick another
-                self.protect_since_s = now - w.wait_s
-                await self._changed()
+            elif decision.action is WindAction.RESUME:
+                self._log("resume", wind_m_s=speed, resume_m_s=w.resume_m_s)
+            await self._changed()
 
     # ---- status ----------------------------------------------------------------------------
 
@@ -739,8 +728,8 @@ class Station:
             ),  # the link's clock, when time_scale makes it differ from wall time
             "resolved": done,
             "total": total,
-            "protect": self.protect,
-            "probe": self.probe,
+            "protect": self.wind.protect,
+            "probe": self.wind.probe,
             "farm_wind_n_m_s": _round(wind[0]) if wind else None,
             "farm_wind_e_m_s": _round(wind[1]) if wind else None,
             "aups": aups,
