@@ -65,6 +65,7 @@ from typing import IO, Any, Protocol, cast
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs.core.errors import InputError, OperationError
+from gcs.link.simclock import FollowClock
 from gcs.mavlink.protocol import Expected, TransferResult, decode_frame, encode_frame, frame_matcher
 from gcs.mavlink.tlog import FrameRecorder
 
@@ -520,6 +521,9 @@ class LinkCore:
         self._last_kick_s: float | None = None
         self._withholding = False
         self.recorder: FrameRecorder | None = None  # gcs.mavlink.tlog: every frame in and out
+        # Shown each message's vehicle time (time_boot_ms, s; None: a vehicle's HEARTBEAT)
+        # before the listeners see it (`gcs.link.simclock.FollowClock.observe`).
+        self.stamp_observer: Callable[[int, int, float | None], None] | None = None
 
     # ---- listeners ---------------------------------------------------------------------------
 
@@ -768,6 +772,12 @@ class LinkCore:
             return False
         c.frames_ok += 1
         sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
+        if self.stamp_observer is not None:
+            stamp_ms = getattr(msg, "time_boot_ms", None)
+            if isinstance(stamp_ms, int):
+                self.stamp_observer(sysid, compid, stamp_ms / 1e3)
+            elif kind == "HEARTBEAT" and int(msg.autopilot) != MAV_AUTOPILOT_INVALID:
+                self.stamp_observer(sysid, compid, None)
         if addr is not None and (sysid, compid) != self._own_ids:
             self._by_sysid_addr[sysid] = addr
         if kind == "HEARTBEAT":
@@ -994,9 +1004,11 @@ class MavlinkLink:
     """One asyncio MAVLink endpoint serving any number of vehicles (see the module docstring).
 
     Use ``async with MavlinkLink(url) as link:`` or `open` / `close`. `clock` gives the time
-    every timer runs on (default: monotonic seconds times `time_scale`); `time_scale` is clock
-    seconds per wall second, so against a simulator run with ``--speedup K`` all protocol and
-    heartbeat timing happens in the vehicle's (sim) time.
+    every timer runs on (default: monotonic seconds, or with `time_scale` K != 1 a
+    `gcs.link.simclock.FollowClock`: K times wall time, held back to the vehicles' own time
+    when the simulator or this process falls behind); `time_scale` is clock seconds per wall
+    second, so against a simulator run with ``--speedup K`` all protocol and heartbeat timing
+    happens in the vehicle's (sim) time.
     """
 
     def __init__(
@@ -1013,15 +1025,19 @@ class MavlinkLink:
         self.url = parse_url(url) if isinstance(url, str) else url
         self.settings = settings if settings is not None else LinkSettings()
         self.time_scale = time_scale
-        self.clock: Clock = (
-            clock
-            if clock is not None
-            else (time.monotonic if time_scale == 1.0 else lambda: time.monotonic() * time_scale)
-        )
         self.auto_kick = auto_kick
         self.core = LinkCore(
             self.settings, self._send_bytes, stream=self.url.kind in ("tcp", "serial")
         )
+        self.clock: Clock
+        if clock is not None:
+            self.clock = clock
+        elif time_scale == 1.0:
+            self.clock = time.monotonic
+        else:
+            follow = FollowClock(time_scale)
+            self.clock = follow
+            self.core.stamp_observer = follow.observe
         self._transport: _Transport | None = None
         self._tasks: list[asyncio.Task[None]] = []
         self._changed = asyncio.Event()
