@@ -16,7 +16,9 @@ received datagrams to a callback.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
+import socket
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -24,6 +26,9 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink2
 
 from sitl_harness.signing import SigningVerifier, TimestampStore
+
+#: Receive buffer asked for on each vehicle's socket (the OS caps it at net.core.rmem_max).
+RCVBUF_BYTES = 4 << 20
 
 __all__ = ["MavlinkCodec", "SeqTracker", "UdpEndpoint"]
 
@@ -219,6 +224,11 @@ class UdpEndpoint:
         )
         self._transport = transport
         self._protocol = protocol
+        # The default (~200 KB) holds a fraction of a second of a ground station's setpoints
+        # at a high speed-up: a simulator starved of CPU for that long dropped commands.
+        raw = transport.get_extra_info("socket")
+        with contextlib.suppress(OSError):
+            raw.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
         sock = transport.get_extra_info("sockname")
         self.listen = (str(sock[0]), int(sock[1]))
         return self.listen
