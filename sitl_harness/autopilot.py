@@ -358,6 +358,7 @@ class Autopilot:
         self._sp = _Setpoint()
         self._sp_last_s: float | None = None
         self._sp_stream_start_s: float | None = None
+        self._gcs_sp_s: float | None = None  # the last setpoint a ground station sent
         # GCS link.
         self._gcs_last_s: float | None = None
         self._gcs_lost = False
@@ -752,6 +753,19 @@ class Autopilot:
         M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: _cmd_request_capabilities,
     }
 
+    def gcs_hold_s(self) -> float | None:
+        """Lock-step (`sitl_harness.sim.serve`): the sim time this vehicle may run to before it
+        must hear from a ground station again. Flying on setpoints: half its setpoint timeout
+        past the last one; otherwise half its GCS-loss timeout past the last GCS heartbeat;
+        None before any ground station was heard."""
+        s = self.settings
+        if self.mode == Mode.OFFBOARD and self.armed and self._gcs_sp_s is not None:
+            timeout_s = s.offboard_loss_timeout_s if self._px4 else s.guided_timeout_s
+            return self._gcs_sp_s + timeout_s / 2
+        if self._gcs_last_s is not None:
+            return self._gcs_last_s + s.gcs_loss_timeout_s / 2
+        return None
+
     # ------------------------------------------------------------------ offboard setpoints
     def _accept_setpoint(self, sp: _Setpoint) -> None:
         if not self._px4 and self.mode != Mode.OFFBOARD:
@@ -763,7 +777,7 @@ class Autopilot:
             or self.now_s - self._sp_last_s > self.settings.offboard_loss_timeout_s
         ):
             self._sp_stream_start_s = self.now_s
-        self._sp_last_s = self.now_s
+        self._sp_last_s = self._gcs_sp_s = self.now_s
         self._sp = sp
 
     def _on_sp_local(self, msg: Any) -> None:

@@ -288,6 +288,12 @@ def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
     p.add_argument("--reorder", default="0", help="packet reordering probability")
     p.add_argument("--delay-ms", default="0", help="one-way link delay (sim ms)")
     p.add_argument("--speedup", default="1", help="sim time runs K times faster than wall time")
+    p.add_argument(
+        "--lockstep-wall-s",
+        default="0",
+        help="lock-step with the ground station: wait up to this long (wall s) for it before a "
+        "vehicle's timeouts could fire for want of it (0: off; for tests of a ground station)",
+    )
     p.add_argument("--seed", default="0", help="seed of wind, noise and link faults")
     p.add_argument("--signing-key", default=None, help="MAVLink 2 signing key, 64 hex digits")
     p.add_argument(
@@ -463,6 +469,7 @@ def parse_settings(argv: Sequence[str], prog: str = PROG) -> tuple[SimSettings, 
         "listen_base": listen_base,
         "gcs": _parse_address(a.gcs),
         "speedup": _float("--speedup", a.speedup, lo=0.0, lo_open=True, hi=1e6),
+        "lockstep_wall_s": _float("--lockstep-wall-s", a.lockstep_wall_s, lo=0.0, hi=60.0),
         "verbose": int(a.verbose),
     }
     return settings, shell
@@ -494,6 +501,7 @@ async def _run(settings: SimSettings, shell: dict[str, object]) -> None:
         gcs=gcs if isinstance(gcs, tuple) else None,
         speedup=float(str(shell["speedup"])),
         stop=stop,
+        lockstep_wall_s=float(str(shell["lockstep_wall_s"])),
         on_ready=lambda addrs: _print_ready(addrs, settings.flavour),
     )
 

@@ -19,11 +19,22 @@ radio both ways for a while; the vehicle flies on meanwhile (its GCS-loss failsa
 ``serve()`` is the thin shell: one UDP endpoint per vehicle, a single asyncio loop that keeps sim
 time at ``speedup`` times wall time (falling behind rather than skipping physics when the CPU
 cannot keep up), flushing outgoing datagrams after every step and every received datagram.
+
+Lock-step (``lockstep_wall_s`` > 0, ``--lockstep-wall-s``; for tests of our own ground station):
+a vehicle that has heard a ground station does not run past the point where its own timeouts
+could fire for want of it (`SimVehicle.gcs_hold_s`: half the setpoint timeout past the last
+setpoint while it flies on them, half the GCS-loss timeout past the last GCS heartbeat
+otherwise): there the simulation waits for a datagram, up to ``lockstep_wall_s`` of wall time,
+and the time waited is not caught up. So a ground station starved of CPU for a moment (a busy
+machine, at 30x 33 ms of wall time is a second of the vehicle's) is not a ground station gone;
+one that stays silent longer is let go and the vehicle's failsafes act as without lock-step.
+Real autopilots do not wait: keep it off to measure what a vehicle does.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import itertools
 import logging
 import math
@@ -293,6 +304,14 @@ class SimVehicle:
                     )
                     return
 
+    def gcs_hold_s(self) -> float | None:
+        """Lock-step: how far this vehicle may run before it must hear from the ground station
+        (`Autopilot.gcs_hold_s`); None when it waits for nothing (failed, radio out, or input
+        still in its fault injector, which only steps deliver)."""
+        if self.failed or self.radio_out or len(self.fault_in):
+            return None
+        return self.autopilot.gcs_hold_s()
+
     def deliver(self, data: bytes) -> None:
         """A datagram arrived now (sim time); a failed vehicle, or one whose radio is out,
         ignores it."""
@@ -404,6 +423,8 @@ class ServeStats:
     wall_s: float = 0.0
     sim_s: float = 0.0
     max_lag_s: float = 0.0
+    held_wall_s: float = 0.0  # lock-step: wall time spent waiting for the ground station
+    released: int = 0  # lock-step: waits given up after lockstep_wall_s
 
     @property
     def achieved_speedup(self) -> float:
@@ -421,8 +442,11 @@ async def serve(
     stop: asyncio.Event,
     on_ready: Callable[[list[VehicleAddress]], None] | None = None,
     max_steps_per_wakeup: int = 25,
+    lockstep_wall_s: float = 0.0,
 ) -> ServeStats:
-    """Run the simulation over UDP until ``stop`` is set. ``listen_base`` 0: free ports."""
+    """Run the simulation over UDP until ``stop`` is set. ``listen_base`` 0: free ports.
+    ``lockstep_wall_s`` > 0: lock-step with the ground station (module doc), waiting for it
+    up to that long each time."""
     if not speedup > 0:
         raise ValueError(f"speedup={speedup} must be > 0")
     endpoints: list[UdpEndpoint] = []
@@ -436,10 +460,29 @@ async def serve(
         def on_datagram(data: bytes, addr: Address) -> None:
             sim.deliver(i, data)
             flush(i)
+            arrived.set()
 
         return on_datagram
 
     stats = ServeStats()
+    arrived = asyncio.Event()  # a datagram came in (lock-step waits on it)
+    released: dict[int, float] = {}  # vehicle -> the hold it was let run past
+    held_at: float | None = None  # the hold being waited at, since when (wall)
+    held_since = 0.0
+
+    def hold_s() -> tuple[float, list[int]]:
+        """The earliest hold of a vehicle not let past it, and the vehicles holding there."""
+        hold, at = math.inf, []
+        for i, v in enumerate(sim.vehicles):
+            h = v.gcs_hold_s()
+            if h is None or released.get(i) == h:
+                continue
+            if h < hold:
+                hold, at = h, [i]
+            elif h == hold:
+                at.append(i)
+        return hold, at
+
     try:
         for i in range(len(sim.vehicles)):
             port = listen_base + i if listen_base else 0
@@ -459,6 +502,27 @@ async def serve(
         n_vehicles = len(sim.vehicles)
         while not stop.is_set():
             target = sim0 + (loop.time() - t0) * speedup
+            if lockstep_wall_s > 0:
+                hold, at = hold_s()
+                if sim.now_s + sim.dt_s > hold + _TIME_EPS_S:  # it must hear from the GCS first
+                    now_w = loop.time()
+                    if held_at != hold:
+                        held_at, held_since = hold, now_w
+                    if now_w - held_since >= lockstep_wall_s:  # it is gone: run on without it
+                        released.update(dict.fromkeys(at, hold))
+                        stats.released += 1
+                        held_at = None
+                    else:
+                        arrived.clear()
+                        with contextlib.suppress(asyncio.TimeoutError):
+                            await asyncio.wait_for(
+                                arrived.wait(), lockstep_wall_s - (now_w - held_since)
+                            )
+                        stats.held_wall_s += loop.time() - now_w
+                    t0, sim0 = loop.time(), sim.now_s  # time held is not caught up
+                    continue
+                held_at = None
+                target = min(target, hold)
             n = 0
             while sim.now_s + sim.dt_s <= target + _TIME_EPS_S and n < max_steps_per_wakeup:
                 sim.step()
