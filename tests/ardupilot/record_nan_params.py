@@ -8,7 +8,7 @@ instance gets the command with that one param NaN (the others sensible); the ins
 watched for 1.5 s and restarted after a crash ("Floating point exception" in its log). SITL
 traps floating-point exceptions, so a NaN converted to an integer aborts it; a real board may
 do anything. The simulator's ArduPilot flavour crashes on exactly this set
-(`tests/test_ardupilot_storage.py`).
+(`tests/protocol/test_ardupilot_storage.py`).
 """
 
 from __future__ import annotations

@@ -91,7 +91,7 @@ def test_sampling_summary_says_the_rounds_the_verdict_and_the_fleet_needed(
         f"{total - 3} battery swaps (40 min battery, 25 % reserve, 5 min swaps); revisit every "
         f"60 min: met; 3 AUP(s) needed (round ~{round_min:.1f} min)"
     )
-    # Not met with as many AUPs as ponds (the 50-AUP limit: tests/test_sampling.py).
+    # Not met with as many AUPs as ponds (the 50-AUP limit: tests/unit/test_sampling.py).
     one_pond = str(MISSIONS / "fl_fort_pierce_single_pond.geojson")
     assert main(["plan", one_pond, "--mode", "sampling", "--revisit-s", "30", "--out",
                  str(tmp_path)]) == 0  # fmt: skip

@@ -14,8 +14,8 @@ import pytest
 from gcs.cli.main import main
 from gcs.planfile.export import item_dict
 from tests.conftest import ROOT
+from tests.sim.test_upload_sitl import HOME, SPEEDUP, mission, start_sim
 from tests.support.sim_process import free_udp_port
-from tests.test_upload_sitl import HOME, SPEEDUP, mission, start_sim
 
 
 def plan_doc(flavour: str = "px4", sysids: tuple[int, ...] = (1,), n: int = 30) -> dict[str, Any]:

@@ -16,8 +16,8 @@ from gcs.flight.upload import UploadReport, upload_and_verify
 from gcs.link.endpoint import MavlinkLink
 from gcs.mavlink.items import MissionItem
 from gcs.planfile.read import VehicleJob
+from tests.sim.test_upload_sitl import mission
 from tests.support.sim_process import free_udp_port
-from tests.test_upload_sitl import mission
 
 mavsdk = pytest.importorskip("mavsdk")
 from mavsdk.plugins.mission_raw_server.mission_raw_server import (  # noqa: E402

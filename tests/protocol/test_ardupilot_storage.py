@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import replace
-from pathlib import Path
 from typing import Any
 
 import pytest
@@ -21,8 +20,9 @@ from gcs.mavlink.items import MissionItem
 from gcs.mavlink.protocol import compare_items
 from sitl_harness import ap_storage
 from sitl_harness.mission_store import StoredItem
+from tests.conftest import DATA
 
-RECORD = json.loads((Path(__file__).parent / "data/ardupilot/readback.json").read_text())
+RECORD = json.loads((DATA / "ardupilot" / "readback.json").read_text())
 ROWS = RECORD["items"]
 
 

@@ -6,7 +6,6 @@ import dataclasses
 import json
 import math
 import random
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,10 +14,11 @@ from sitl_harness.cli import UsageError, parse_settings
 from sitl_harness.physics import Kinematics, VehicleLimits, WindSettings
 from sitl_harness.plant import FLAVOUR_PLANT, PLANTS, ResponseParams, ResponseState
 from sitl_harness.sim import SimSettings
+from tests.conftest import DATA
 from tests.support.sim_fixtures import flying
 
 DT_S = 0.02
-MODEL = Path(__file__).resolve().parents[1] / "data" / "ardupilot" / "velocity_response.json"
+MODEL = DATA / "ardupilot" / "velocity_response.json"
 ARDUPILOT = PLANTS["ardupilot"]
 assert ARDUPILOT is not None
 

@@ -38,7 +38,7 @@ from gcs.station.journal import Journal, replay
 from gcs.station.station import Station, protective_point
 from gcs.station.work import Segment, length_m, remaining, share_out, sortie_m, split
 from sitl_harness.process import SimulatorProcess
-from tests.conftest import read_tlog
+from tests.conftest import MISSIONS, read_tlog
 from tests.support.sim_process import free_udp_port
 
 SPEEDUP = 30.0
@@ -357,13 +357,13 @@ def test_a_restarted_station_resumes_without_reflying_finished_lines(fleet: Any)
 
 
 def test_the_shipped_example_configuration_is_valid() -> None:
-    cfg = load_config(Path(__file__).parent.parent / "missions" / "station_paper_farm.toml")
+    cfg = load_config(MISSIONS / "station_paper_farm.toml")
     assert cfg.farm.is_file() and len(cfg.aups) == 3
     assert cfg.plan.homes_lat_lon_deg == tuple(a.home_lat_lon_deg for a in cfg.aups)
 
 
 def test_the_sampling_example_has_the_aups_its_plan_says_hourly_sampling_needs() -> None:
-    cfg = load_config(Path(__file__).parent.parent / "missions" / "station_lh_farm_sampling.toml")
+    cfg = load_config(MISSIONS / "station_lh_farm_sampling.toml")
     p = cfg.plan
     assert (p.endurance_s, p.reserve_pct, p.swap_s) == (1500.0, 25.0, 300.0)  # HAUCS-class
     plan = plan_farm(load_farm(cfg.farm), p)

@@ -10,7 +10,8 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parent.parent
+from tests.conftest import ROOT
+
 LAYERS = ("core", "planning", "mavlink", "planfile", "link", "flight", "station", "cli")
 
 
