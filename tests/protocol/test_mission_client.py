@@ -353,7 +353,7 @@ def test_heavy_loss_succeeds_or_times_out_cleanly(vehicle: str, loss: float) -> 
     for seed in range(8):
         sim = new_sim(vehicle, seed)
         assert round_trip(sim, old)[0].ok  # the previous mission, over a clean link
-        sim.up.loss = sim.down.loss = loss
+        sim.up.faults = sim.down.faults = replace(sim.up.faults, loss=loss)
         new = make_items(60, seed=seed)
         up, down = round_trip(sim, new, max_s=300.0)
         outcomes.add(up.outcome)

@@ -1,4 +1,5 @@
-"""Test doubles for the GCS mission client: a seeded lossy in-memory link and a small vehicle.
+"""Test doubles for the GCS mission client: a small vehicle, and `Sim`, which joins it to the
+client by a seeded lossy in-memory link (two `fakelink.Pipe`s) on sim time.
 
 Nothing here imports `gcs.mavlink.protocol`: the vehicle is written from the devguide, so a shared
 bug would not cancel out. Messages are really packed (MAVLink 2, with the sender's sysid/compid) and
@@ -7,17 +8,17 @@ parsed again, so receivers see float32 params and `get_srcSystem()` as from a so
 
 from __future__ import annotations
 
-import heapq
 import math
 import random
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs.mavlink.items import MissionItem
 from sitl_harness import ap_storage
+from tests.support.fakelink import Faults, Pipe, loopback
 
 VEHICLE = (1, 1)
 GCS = (255, 190)
@@ -26,56 +27,7 @@ ACCEPTED = mavlink2.MAV_MISSION_ACCEPTED
 
 def wire(msg: Any, src: tuple[int, int] = VEHICLE) -> Any:
     """`msg` packed as sent by `src` (sysid, compid) and parsed again."""
-    encoder = mavlink2.MAVLink(None, srcSystem=src[0], srcComponent=src[1])
-    return mavlink2.MAVLink(None).decode(bytearray(msg.pack(encoder)))
-
-
-@dataclass
-class Pipe:
-    """One direction of the link: `put` at the sender, `poll` at the receiver.
-
-    loss/duplicate: probabilities per message; latency_s plus a uniform jitter in
-    [0, jitter_s) (jitter reorders); `drop_if(msg)` scripts a fault; `cut` drops everything.
-    """
-
-    src: tuple[int, int]
-    rng: random.Random
-    loss: float = 0.0
-    duplicate: float = 0.0
-    latency_s: float = 0.01
-    jitter_s: float = 0.0
-    cut: bool = False
-    drop_if: Callable[[Any], bool] | None = None
-    sent: list[Any] = field(default_factory=list)
-    _queue: list[tuple[float, int, bytes]] = field(default_factory=list)
-    _order: int = 0
-
-    def __post_init__(self) -> None:
-        self._encoder = mavlink2.MAVLink(None, srcSystem=self.src[0], srcComponent=self.src[1])
-        self._decoder = mavlink2.MAVLink(None)
-
-    def put(self, msg: Any, now_s: float) -> None:
-        self.sent.append(msg)
-        if self.cut or (self.drop_if is not None and self.drop_if(msg)):
-            return
-        frame = bytes(msg.pack(self._encoder))
-        copies = 2 if self.duplicate and self.rng.random() < self.duplicate else 1
-        for _ in range(copies):
-            if self.loss and self.rng.random() < self.loss:
-                continue
-            delay_s = self.latency_s + (self.rng.random() * self.jitter_s if self.jitter_s else 0)
-            self._order += 1
-            heapq.heappush(self._queue, (now_s + delay_s, self._order, frame))
-
-    def next_due_s(self) -> float | None:
-        return self._queue[0][0] if self._queue else None
-
-    def poll(self, now_s: float) -> list[Any]:
-        out = []
-        while self._queue and self._queue[0][0] <= now_s:
-            _, _, frame = heapq.heappop(self._queue)
-            out.append(self._decoder.decode(bytearray(frame)))
-        return out
+    return loopback(msg, *src)
 
 
 class Vehicle(Protocol):
@@ -113,8 +65,9 @@ class Sim:
     ) -> None:
         self.now_s = 0.0
         self.rng = random.Random(seed)
-        self.up = Pipe(GCS, self.rng, loss, duplicate, latency_s, jitter_s)  # GCS -> vehicle
-        self.down = Pipe(VEHICLE, self.rng, loss, duplicate, latency_s, jitter_s)
+        faults = Faults(loss=loss, duplicate=duplicate, latency_s=latency_s, jitter_s=jitter_s)
+        self.up = Pipe(*GCS, self.rng, faults)  # GCS -> vehicle
+        self.down = Pipe(*VEHICLE, self.rng, faults)
         self.vehicle: Any = None  # a Vehicle: FakeVehicle, MissionStore, ...
         self.vehicle_tick_s = vehicle_tick_s
         self._next_vehicle_tick_s = 0.0

@@ -3,6 +3,7 @@
 Messages are really packed (MAVLink 2, with the sender's sysid/compid) and parsed again, so the
 receiver sees what it would see from a socket: float32 rounding, `get_srcSystem()` and
 `get_srcComponent()`. Faults are drawn from the `random.Random` passed in; nothing reads a clock.
+`Pipe` is the only such link in the tests (`fake_vehicle.Sim` joins its GCS and vehicle with two).
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ from __future__ import annotations
 import heapq
 import math
 import random
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -41,14 +43,22 @@ class Faults:
 
 @dataclass
 class Pipe:
-    """One direction of a link: `put` at the sender, `poll` at the receiver."""
+    """One direction of a link: `put` at the sender, `poll` at the receiver (the one in-memory
+    link of the protocol tests: `fake_vehicle.Sim` and the mission store's rig use it).
+
+    Every message put is kept in `sent` and packed with the sender's ids, so it takes a MAVLink
+    sequence number even when it is then lost, as on a radio. `cut` drops everything (a link
+    cut), `drop_if(msg)` scripts a fault; otherwise `faults` decide. Draws from `rng` are made
+    only for a fault that is on, in this order: the outage schedule, then per message duplicate,
+    then per copy loss and, for a copy not lost, jitter (jitter reorders).
+    """
 
     src_sysid: int
     src_compid: int
     rng: random.Random
     faults: Faults = field(default_factory=Faults)
-    cut: bool = False  # drop everything (a link cut)
-    drop_if: Any = None  # optional predicate(msg) -> bool: drop this message (scripted faults)
+    cut: bool = False
+    drop_if: Callable[[Any], bool] | None = None
     sent: list[Any] = field(default_factory=list)  # every message put, for assertions
     _queue: list[tuple[float, int, bytes]] = field(default_factory=list)
     _order: int = 0
@@ -68,11 +78,12 @@ class Pipe:
         frame = bytes(msg.pack(self._encoder))
         if self.cut or (self.drop_if is not None and self.drop_if(msg)) or self._in_outage(now_s):
             return
-        copies = 2 if self.rng.random() < self.faults.duplicate else 1
+        f = self.faults
+        copies = 2 if f.duplicate and self.rng.random() < f.duplicate else 1
         for _ in range(copies):
-            if self.rng.random() < self.faults.loss:
+            if f.loss and self.rng.random() < f.loss:
                 continue
-            delay_s = self.faults.latency_s + self.rng.random() * self.faults.jitter_s
+            delay_s = f.latency_s + (self.rng.random() * f.jitter_s if f.jitter_s else 0.0)
             self._order += 1
             heapq.heappush(self._queue, (now_s + delay_s, self._order, frame))
 
@@ -84,6 +95,10 @@ class Pipe:
             )
         return now_s < self._outage_until_s
 
+    def next_due_s(self) -> float | None:
+        """When the next message arrives (None: nothing in flight)."""
+        return self._queue[0][0] if self._queue else None
+
     def poll(self, now_s: float) -> list[Any]:
         """Messages due by now_s, in arrival order."""
         out = []
@@ -91,9 +106,6 @@ class Pipe:
             _, _, frame = heapq.heappop(self._queue)
             out.append(self._decoder.decode(bytearray(frame)))
         return out
-
-    def clear(self) -> None:
-        self._queue.clear()
 
 
 def loopback(msg: Any, src_sysid: int = 255, src_compid: int = 190) -> Any:
