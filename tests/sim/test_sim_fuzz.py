@@ -7,7 +7,8 @@ import logging
 import random
 import socket
 import struct
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from typing import Any
 
 import pytest
 from pymavlink.dialects.v20 import common as M
@@ -17,6 +18,7 @@ from sitl_harness.sim import Simulation, VehicleAddress, serve
 from tests.support.sim_fixtures import MemoryGcs, make_sim, waypoint
 
 FUZZ_SYSID, FUZZ_COMPID = 250, 190
+WALL_GUARD_S = 60.0  # a hang guard only: the waits of the UDP test end on the simulator
 
 
 def _frame(msgid: int, payload: bytes, seq: int, crc_extra: int | None) -> bytes:
@@ -172,9 +174,18 @@ def test_fuzz_ardupilot_flavour_short(caplog: pytest.LogCaptureFixture) -> None:
 
 
 def test_udp_fuzz_then_heartbeat_and_upload(caplog: pytest.LogCaptureFixture) -> None:
-    """A smaller fuzz over a real socket on 127.0.0.1 into the running simulator."""
+    """A smaller fuzz over a real socket on 127.0.0.1 into the running simulator (served on this
+    event loop). Every wait ends on the simulator's own clock or state, read from `sim`."""
     caplog.set_level(logging.ERROR)
     sim = Simulation(make_sim().settings)
+    vehicle = sim.vehicles[0]
+
+    async def until(cond: Callable[[], bool], what: str) -> None:
+        """Poll `cond` while the simulator runs; the wall deadline only guards against a hang."""
+        deadline = asyncio.get_running_loop().time() + WALL_GUARD_S
+        while not cond():
+            assert asyncio.get_running_loop().time() < deadline, f"hung waiting for {what}"
+            await asyncio.sleep(0.001)
 
     async def scenario() -> None:
         stop = asyncio.Event()
@@ -187,51 +198,63 @@ def test_udp_fuzz_then_heartbeat_and_upload(caplog: pytest.LogCaptureFixture) ->
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.bind(("127.0.0.1", 0))
         sock.setblocking(False)
-        loop = asyncio.get_running_loop()
-        try:
-            for i, data in enumerate(fuzz_datagrams(5000, seed=99)):
-                sock.sendto(data, target)
-                if i % 100 == 0:
-                    await asyncio.sleep(0.001)
-            await asyncio.sleep(0.5)  # 10 s of sim time at 20x: any fuzz transfer cancels
-            while True:  # drain what the vehicle sent the fuzzer
+        mav = M.MAVLink(None, 255, 190)
+        mav.robust_parsing = True
+
+        def received() -> list[Any]:
+            """Everything the vehicle has sent us so far, parsed."""
+            msgs: list[Any] = []
+            while True:
                 try:
-                    sock.recvfrom(65535)
+                    data, _ = sock.recvfrom(65535)
                 except BlockingIOError:
-                    break
-            mav = M.MAVLink(None, 255, 190)
-            mav.robust_parsing = True
+                    return msgs
+                msgs += mav.parse_buffer(data) or []
+
+        try:
+            # At most 100 datagrams in flight (well inside the socket's buffer): the next 100
+            # go once the vehicle has parsed all sent so far (or is down, which fails below).
+            parsed = vehicle.codec.counters
+            for sent, data in enumerate(fuzz_datagrams(5000, seed=99), start=1):
+                sock.sendto(data, target)
+                if sent % 100 == 0:  # 5000 too
+                    await until(
+                        lambda n=sent: parsed["datagrams"] >= n or vehicle.failed, "the fuzz parsed"
+                    )
+            assert not vehicle.failed and parsed["datagrams"] == 5000  # every one reached it
+            # 10 s of sim time: any transfer a fuzz frame started cancels (PX4: 5 s).
+            fuzzed_s = sim.now_s
+            await until(lambda: sim.now_s >= fuzzed_s + 10.0, "10 s of sim time")
+            received()  # what the vehicle sent the fuzzer
             hb = M.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(mav)
             sock.sendto(hb, target)
             got: list[str] = []
-            deadline = loop.time() + 5.0
-            while loop.time() < deadline and "HEARTBEAT" not in got:
-                try:
-                    data, _ = sock.recvfrom(65535)
-                except BlockingIOError:
-                    await asyncio.sleep(0.005)
-                    continue
-                got += [m.get_type() for m in mav.parse_buffer(data) or []]
+            asked_s = sim.now_s
+
+            def heartbeat_or_5_s() -> bool:  # 1 Hz heartbeats: 5 of them due in 5 s
+                got.extend(m.get_type() for m in received())
+                return "HEARTBEAT" in got or sim.now_s >= asked_s + 5.0
+
+            await until(heartbeat_or_5_s, "a heartbeat or 5 s of sim time")
             assert "HEARTBEAT" in got
-            # Upload 5 items over the socket, answering the vehicle's requests.
-            plane = sim.vehicles[0].plane
+            # Upload 5 items over the socket, answering the vehicle's requests; the vehicle
+            # ends the transfer with an ACK either way (it cancels one that stalls).
+            plane = vehicle.plane
             items = [waypoint(i, plane, 5.0 * i, 0, 10) for i in range(5)]
             sock.sendto(M.MAVLink_mission_count_message(1, 1, 5, 0).pack(mav), target)
-            result = None
-            deadline = loop.time() + 10.0
-            while loop.time() < deadline and result is None:
-                try:
-                    data, _ = sock.recvfrom(65535)
-                except BlockingIOError:
-                    await asyncio.sleep(0.002)
-                    continue
-                for m in mav.parse_buffer(data) or []:
+            acks: list[int] = []
+
+            def answered() -> bool:
+                for m in received():
                     if m.get_type() == "MISSION_REQUEST_INT" and m.target_system == 255:
                         sock.sendto(items[m.seq].pack(mav), target)
                     elif m.get_type() == "MISSION_ACK" and m.target_system == 255:
-                        result = m.type
-            assert result == M.MAV_MISSION_ACCEPTED
-            assert len(sim.vehicles[0].autopilot.store.items(0)) == 5
+                        acks.append(m.type)
+                return bool(acks)
+
+            await until(answered, "the vehicle's MISSION_ACK")
+            assert acks[0] == M.MAV_MISSION_ACCEPTED
+            assert len(vehicle.autopilot.store.items(0)) == 5
         finally:
             sock.close()
             stop.set()

@@ -29,15 +29,42 @@ from mavsdk.plugins.telemetry.telemetry import Telemetry  # noqa: E402
 
 SPEEDUP = 4.0
 HOME = (27.535, -80.352)
+WALL_GUARD_S = 60.0  # a hang guard only: what the vehicle must do is timed on its own clock
 
 
-def wait_for(cond: Callable[[], bool], timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
+def vehicle_s(tel: Any) -> float:
+    """The vehicle's clock: the `time_boot_ms` of its latest ATTITUDE (5 Hz of its time), as
+    MAVSDK's telemetry reports it."""
+    return float(tel.attitude_euler().timestamp_us) / 1e6
+
+
+def wait_for(
+    cond: Callable[[], bool], what: str, tel: Any = None, within_s: float | None = None
+) -> None:
+    """Poll until `cond()`; with `tel`, fail if `within_s` seconds of the vehicle's time pass
+    first. The wall deadline only guards against a hang."""
+    start_s = vehicle_s(tel) if tel is not None else 0.0
+    deadline = time.monotonic() + WALL_GUARD_S
+    while not cond():
+        if tel is not None and within_s is not None and vehicle_s(tel) - start_s > within_s:
+            assert cond(), f"no {what} within {within_s} s of the vehicle's time"
             return
-        time.sleep(0.02)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        assert time.monotonic() < deadline, f"hung for {WALL_GUARD_S} s waiting for {what}"
+        time.sleep(0.02)  # poll interval
+
+
+def wait_vehicle_s(
+    tel: Any, duration_s: float, *, stream: Callable[[], None] | None = None
+) -> None:
+    """Let `duration_s` of the vehicle's time pass (calling `stream` meanwhile, 20 times a
+    second of wall time)."""
+    until_s = vehicle_s(tel) + duration_s
+    deadline = time.monotonic() + WALL_GUARD_S
+    while vehicle_s(tel) < until_s:
+        if stream is not None:
+            stream()
+        assert time.monotonic() < deadline, f"hung for {WALL_GUARD_S} s: the vehicle's clock"
+        time.sleep(0.05)  # poll interval (and the stream's)
 
 
 @pytest.fixture
@@ -102,10 +129,14 @@ def test_mavsdk_mission_raw_and_flight(mavsdk_gcs: tuple[Any, SimProcess]) -> No
     system, _sim = mavsdk_gcs
     tel, act, mr, off = Telemetry(system), Action(system), MissionRaw(system), Offboard(system)
 
-    # Telemetry: position (GLOBAL_POSITION_INT), home, flight mode from the heartbeat.
-    wait_for(lambda: abs(tel.position().latitude_deg - HOME[0]) < 1e-6, 5, "position")
+    # Telemetry: position (GLOBAL_POSITION_INT), the vehicle's clock (ATTITUDE), home (every
+    # 5 s), flight mode from the heartbeat (1 Hz). Bounds below are in the vehicle's seconds:
+    # its stream periods and its own limits (climb 3 m/s, descent 1.5 m/s, disarm 2 s after
+    # landing), with room to spare.
+    wait_for(lambda: abs(tel.position().latitude_deg - HOME[0]) < 1e-6, "position")
     assert tel.position().longitude_deg == pytest.approx(HOME[1], abs=1e-6)
-    wait_for(lambda: abs(tel.home().latitude_deg - HOME[0]) < 1e-6, 10, "home position")
+    wait_for(lambda: vehicle_s(tel) > 0.0, "ATTITUDE")
+    wait_for(lambda: abs(tel.home().latitude_deg - HOME[0]) < 1e-6, "home position", tel, 11.0)
     assert not tel.armed() and not tel.in_air()
 
     # 500 items up and back, every field compared (floats survive as float32).
@@ -124,22 +155,22 @@ def test_mavsdk_mission_raw_and_flight(mavsdk_gcs: tuple[Any, SimProcess]) -> No
 
     # Arm, take off (NaN altitude: the default 10 m).
     act.arm()
-    wait_for(tel.armed, 3, "armed")
+    wait_for(tel.armed, "armed", tel, 3.0)
     act.takeoff()
-    wait_for(lambda: tel.position().relative_altitude_m > 9.0, 20, "take-off")
-    wait_for(tel.in_air, 5, "in air")
+    wait_for(lambda: tel.position().relative_altitude_m > 9.0, "take-off", tel, 20.0)
+    wait_for(tel.in_air, "in air", tel, 3.0)
 
-    # Offboard needs > 1 s of setpoints before the switch: stream first, then start.
-    t_end = time.monotonic() + 2.0 / SPEEDUP
-    while time.monotonic() < t_end:
+    # Offboard needs > 1 s of setpoints before the switch: stream 2 s first, then start.
+    def hover() -> None:
         off.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
-        time.sleep(0.05)
+
+    wait_vehicle_s(tel, 2.0, stream=hover)
     off.start()
     p0 = tel.position()
     off.set_velocity_ned(VelocityNedYaw(2.0, 0.0, 0.0, 0.0))  # 2 m/s north ...
-    time.sleep(5.0 / SPEEDUP)  # ... for 5 s of sim time
+    wait_vehicle_s(tel, 5.0)  # ... for 5 s of the vehicle's time (its clock: 0.2 s steps)
     off.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
-    time.sleep(1.5 / SPEEDUP)
+    wait_vehicle_s(tel, 1.5)
     p1 = tel.position()
     dn = (p1.latitude_deg - p0.latitude_deg) * 110_800
     de = (p1.longitude_deg - p0.longitude_deg) * 110_800 * math.cos(math.radians(HOME[0]))
@@ -149,13 +180,13 @@ def test_mavsdk_mission_raw_and_flight(mavsdk_gcs: tuple[Any, SimProcess]) -> No
 
     # Land; the vehicle disarms by itself on the ground (PX4 COM_DISARM_LAND).
     act.land()
-    wait_for(lambda: not tel.in_air(), 30, "landed")
-    wait_for(lambda: not tel.armed(), 10, "auto-disarm")
+    wait_for(lambda: not tel.in_air(), "landed", tel, 20.0)
+    wait_for(lambda: not tel.armed(), "auto-disarm", tel, 5.0)
     # An explicit disarm on the ground is accepted too.
     act.arm()
-    wait_for(tel.armed, 3, "re-armed")
+    wait_for(tel.armed, "re-armed", tel, 3.0)
     act.disarm()
-    wait_for(lambda: not tel.armed(), 3, "disarmed")
+    wait_for(lambda: not tel.armed(), "disarmed", tel, 3.0)
 
 
 def _mavproxy() -> str | None:
