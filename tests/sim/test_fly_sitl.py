@@ -3,7 +3,8 @@
 Sim time runs SPEEDUP times faster than wall time; the loop runs on the vehicle's timestamps and
 the link's timers on the same scale, so the flight is the one a real vehicle would fly. Every run
 is bounded by WALL_LIMIT_S; nothing sleeps to wait for a state (one test stalls the event loop
-on purpose: that is the fault it injects).
+on purpose, for a span of the vehicle's time read on a socket of its own: that is the fault it
+injects).
 
 Gusts: the simulator's gusts are an unbounded Gauss-Markov process; sigma 2 m/s with 5 s
 correlation exceeds what any law holds to 2 m (the issue's bound assumes |dw| < K2). These tests
@@ -16,6 +17,7 @@ import asyncio
 import itertools
 import json
 import math
+import socket
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -99,6 +101,33 @@ async def _fly(
 ) -> tuple[FlightResult, ...]:
     async with MavlinkLink(f"udpin:127.0.0.1:{port}", time_scale=speedup) as link:
         return await fly_fleet(link, plans, settings, on_status=on_status)
+
+
+def _block_until_vehicle_s(sim: SimProcess, sysid: int, until_s: float) -> None:
+    """Block the whole process (its event loop with it) until vehicle `sysid`'s clock reads
+    `until_s`: the `time_boot_ms` of what the vehicle streams to a socket of our own, made one
+    of its peers by a heartbeat that is not a GCS's (so it changes nothing the vehicle does)."""
+    mav = mavlink2.MAVLink(None, srcSystem=191, srcComponent=mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER)
+    mav.robust_parsing = True
+    hello = mavlink2.MAVLink_heartbeat_message(
+        mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3
+    ).pack(mav)
+    deadline = time.monotonic() + WALL_LIMIT_S
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        sock.settimeout(0.05)
+        sock.sendto(hello, sim.vehicles[sysid])
+        while True:
+            assert time.monotonic() < deadline, f"vehicle time {until_s} s not reached"
+            try:
+                data = sock.recv(65535)
+            except TimeoutError:
+                sock.sendto(hello, sim.vehicles[sysid])
+                continue
+            for m in mav.parse_buffer(data) or []:
+                boot_ms = getattr(m, "time_boot_ms", None)
+                if m.get_srcSystem() == sysid and boot_ms is not None and boot_ms >= until_s * 1e3:
+                    return
 
 
 def _radio_outage(link: MavlinkLink) -> list[float]:
@@ -367,14 +396,14 @@ def test_stalled_loop_trips_the_vehicle_failsafe_and_is_reported(
     tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]], resume: bool
 ) -> None:
     plan = load_fly_plans(_pond(tmp_path, 60, 40))[0]
-    _, port = sim_factory("--wind-e-m-s", "3")
+    sim, port = sim_factory("--wind-e-m-s", "3")
     stalled: list[float] = []
 
     def on_status(st: FlyStatus) -> None:
         # The whole process pauses (the event loop blocks) for 2 s of vehicle time.
         if st.phase == "track" and st.t_s > 15.0 and not stalled:
             stalled.append(st.t_s)
-            time.sleep(2.0 / SPEEDUP)
+            _block_until_vehicle_s(sim, plan.sysid, st.t_s + 2.0)
 
     settings = FlySettings(position_rate_hz=RATE_HZ, resume=resume)
     (r,) = _run(_fly(port, [plan], [settings], on_status))
