@@ -63,6 +63,12 @@ _log = logging.getLogger(__name__)
 
 M = mavlink2
 _NAN = float("nan")
+#: Lock-step: how far a vehicle may run past the newest of its TIMESYNC requests that the
+#: ground station has answered (it has read everything sent before it), seconds.
+_TIMESYNC_LEAD_S = 0.5
+#: Lock-step: a vehicle that has heard no ground station yet waits here (after heartbeats at 0
+#: and 1 s, for it to find the vehicle), seconds.
+_FIRST_GCS_HOLD_S = 1.5
 
 
 class Mode(enum.Enum):
@@ -195,6 +201,7 @@ class MissionStoreLike(Protocol):
     def mission_id(self, mission_type: int = 0) -> int: ...
     @property
     def busy(self) -> bool: ...
+    def waits_until_s(self) -> float | None: ...
 
 
 StoreFactory = Callable[
@@ -231,6 +238,8 @@ class AutopilotSettings:
     drift_events: tuple[DriftEvent, ...] = ()
     mission_capacity_items: int = 1000  # per mission type; a larger MISSION_COUNT gets NO_SPACE
     mission_ready_s: float = 0.0  # a MISSION_COUNT before this sim time gets NO_SPACE
+    # Lock-step (sitl_harness.sim): ask the ground station TIMESYNC this often (0: never).
+    timesync_period_s: float = 0.0
     # Not armable (arming FAILED with a pre-arm STATUSTEXT; GUIDED is accepted) until the estimator
     # has a position this long after boot (ArduCopter 4.7 SITL: about 40 s).
     ekf_settle_s: float = 0.0
@@ -359,6 +368,8 @@ class Autopilot:
         self._sp_last_s: float | None = None
         self._sp_stream_start_s: float | None = None
         self._gcs_sp_s: float | None = None  # the last setpoint a ground station sent
+        self._gcs_echo_s: float | None = None  # newest TIMESYNC request it answered (lock-step)
+        self._timesync_due_s = 0.0
         # GCS link.
         self._gcs_last_s: float | None = None
         self._gcs_lost = False
@@ -753,18 +764,36 @@ class Autopilot:
         M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: _cmd_request_capabilities,
     }
 
+    def beacon(self) -> None:
+        """Lock-step, waiting for a ground station to connect: a HEARTBEAT, no time passing."""
+        self._send_heartbeat()
+
+    @property
+    def heard_gcs(self) -> bool:
+        """A ground station's heartbeat has been heard."""
+        return self._gcs_last_s is not None
+
     def gcs_hold_s(self) -> float | None:
         """Lock-step (`sitl_harness.sim.serve`): the sim time this vehicle may run to before it
-        must hear from a ground station again. Flying on setpoints: half its setpoint timeout
-        past the last one; otherwise half its GCS-loss timeout past the last GCS heartbeat;
-        None before any ground station was heard."""
+        must hear from a ground station again. With ``timesync_period_s`` the vehicle asks
+        TIMESYNC; once the ground station answers, `_TIMESYNC_LEAD_S` past the newest request
+        it answered (so it is never further behind in reading what the vehicle sent). Also:
+        receiving a mission, before it would re-request an item (`MissionStore.waits_until_s`);
+        flying on setpoints, half its setpoint timeout past the last one; half its GCS-loss
+        timeout past the last GCS heartbeat. Before any ground station was heard, with
+        ``timesync_period_s``, `_FIRST_GCS_HOLD_S` (its time starts when one connects); else
+        None."""
         s = self.settings
+        if self._gcs_last_s is None:
+            return _FIRST_GCS_HOLD_S if s.timesync_period_s > 0 else None
+        hold = self._gcs_last_s + s.gcs_loss_timeout_s / 2
+        if self._gcs_echo_s is not None:
+            hold = min(hold, self._gcs_echo_s + _TIMESYNC_LEAD_S)
         if self.mode == Mode.OFFBOARD and self.armed and self._gcs_sp_s is not None:
             timeout_s = s.offboard_loss_timeout_s if self._px4 else s.guided_timeout_s
-            return self._gcs_sp_s + timeout_s / 2
-        if self._gcs_last_s is not None:
-            return self._gcs_last_s + s.gcs_loss_timeout_s / 2
-        return None
+            hold = min(hold, self._gcs_sp_s + timeout_s / 2)
+        item_s = self.store.waits_until_s()
+        return hold if item_s is None else min(hold, item_s)
 
     # ------------------------------------------------------------------ offboard setpoints
     def _accept_setpoint(self, sp: _Setpoint) -> None:
@@ -854,6 +883,10 @@ class Autopilot:
         if msg.tc1 == 0:
             now_ns = int((self._boot_unix_s + self.now_s) * 1e9)
             self._send(M.MAVLink_timesync_message(now_ns, msg.ts1))
+        elif self.settings.timesync_period_s > 0 and 0 <= msg.ts1 <= self.now_s * 1e9 + 1:
+            # The answer to one of our requests (ts1: our sim time then, ns).
+            echo_s = msg.ts1 / 1e9
+            self._gcs_echo_s = echo_s if self._gcs_echo_s is None else max(self._gcs_echo_s, echo_s)
 
     _handlers: ClassVar[dict[str, Callable[[Autopilot, Any], None]]] = {
         "HEARTBEAT": _on_heartbeat,
@@ -1271,6 +1304,10 @@ class Autopilot:
             self._last_landed_state = landed
             self._emit(M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE)
         self._emit_due(now_s)
+        period_s = self.settings.timesync_period_s
+        if period_s > 0 and self._gcs_last_s is not None and now_s >= self._timesync_due_s:
+            self._timesync_due_s = now_s + period_s
+            self._send(M.MAVLink_timesync_message(0, int(now_s * 1e9)))
 
     def _auto_disarm(self) -> None:
         if not (self.armed and self.kin.on_ground and self._land_since_s is not None):

@@ -39,6 +39,8 @@ from sitl_harness.transport import Address
 __all__ = ["main"]
 
 PROG = "sitl_harness"
+#: Lock-step: each vehicle asks the ground station TIMESYNC this often, sim seconds.
+_LOCKSTEP_TIMESYNC_S = 0.1
 
 
 class UsageError(ValueError):
@@ -420,6 +422,7 @@ def parse_settings(argv: Sequence[str], prog: str = PROG) -> tuple[SimSettings, 
         seed = int(a.seed)
     except ValueError:
         raise UsageError(f"--seed={a.seed!r} is not an integer") from None
+    lockstep_wall_s = _float("--lockstep-wall-s", a.lockstep_wall_s, lo=0.0, hi=60.0)
     settings = SimSettings(
         vehicles=vehicles,
         home_lat_deg=lat,
@@ -441,6 +444,7 @@ def parse_settings(argv: Sequence[str], prog: str = PROG) -> tuple[SimSettings, 
             "--gcs-loss-timeout-s", a.gcs_loss_timeout_s, lo=0.0, lo_open=True
         ),
         drift_events=tuple(_parse_drift(d) for d in a.drift),
+        timesync_period_s=_LOCKSTEP_TIMESYNC_S if lockstep_wall_s > 0 else 0.0,
         stream_overrides_s=overrides,
         mission_capacity_items=(
             None
@@ -469,7 +473,7 @@ def parse_settings(argv: Sequence[str], prog: str = PROG) -> tuple[SimSettings, 
         "listen_base": listen_base,
         "gcs": _parse_address(a.gcs),
         "speedup": _float("--speedup", a.speedup, lo=0.0, lo_open=True, hi=1e6),
-        "lockstep_wall_s": _float("--lockstep-wall-s", a.lockstep_wall_s, lo=0.0, hi=60.0),
+        "lockstep_wall_s": lockstep_wall_s,
         "verbose": int(a.verbose),
     }
     return settings, shell

@@ -28,6 +28,9 @@ otherwise): there the simulation waits for a datagram, up to ``lockstep_wall_s``
 and the time waited is not caught up. So a ground station starved of CPU for a moment (a busy
 machine, at 30x 33 ms of wall time is a second of the vehicle's) is not a ground station gone;
 one that stays silent longer is let go and the vehicle's failsafes act as without lock-step.
+Each vehicle asks the ground station TIMESYNC at 10 Hz (``timesync_period_s``) and runs at most
+0.5 s past the newest request answered, so a ground station working through a backlog is
+waited for too. Sim time starts when a ground station connects (it waits up to 30 s for one).
 Real autopilots do not wait: keep it off to measure what a vehicle does.
 """
 
@@ -74,6 +77,10 @@ _log = logging.getLogger(__name__)
 
 # Sim times are sums of float steps: an event or a wake-up this close to a step counts as due.
 _TIME_EPS_S = 1e-9
+#: Lock-step: how long the simulation waits for a ground station to connect, wall seconds.
+_FIRST_GCS_WALL_S = 30.0
+#: ... sending each vehicle's heartbeat this often meanwhile, wall seconds.
+_BEACON_WALL_S = 0.2
 
 
 @dataclass(frozen=True, slots=True)
@@ -136,6 +143,7 @@ class SimSettings:
     signing_state_dir: Path | None = None  # None: keep the signing timestamp in memory only
     gcs_loss_action: str = "rtl"
     gcs_loss_timeout_s: float = 5.0
+    timesync_period_s: float = 0.0  # lock-step: TIMESYNC requests to the ground station
     drift_events: tuple[DriftEvent, ...] = ()
     stream_overrides_s: tuple[tuple[int, float | None], ...] = ()
     mission_capacity_items: int | None = None  # None: the flavour's (FLAVOUR_DEFAULTS)
@@ -208,6 +216,7 @@ class SimSettings:
             endurance_s=self.endurance_s,
             battery_swap_s=self.battery_swap_s,
             charge_s=self.charge_s,
+            timesync_period_s=self.timesync_period_s,
         )
 
 
@@ -467,6 +476,8 @@ async def serve(
     stats = ServeStats()
     arrived = asyncio.Event()  # a datagram came in (lock-step waits on it)
     released: dict[int, float] = {}  # vehicle -> the hold it was let run past
+    # Before a ground station connects, the simulation waits for it (its time starts then).
+    first_wall_s = max(lockstep_wall_s, _FIRST_GCS_WALL_S)
     held_at: float | None = None  # the hold being waited at, since when (wall)
     held_since = 0.0
 
@@ -508,16 +519,24 @@ async def serve(
                     now_w = loop.time()
                     if held_at != hold:
                         held_at, held_since = hold, now_w
-                    if now_w - held_since >= lockstep_wall_s:  # it is gone: run on without it
+                    heard = any(v.autopilot.heard_gcs for v in sim.vehicles)
+                    wait_s = lockstep_wall_s if heard else first_wall_s
+                    if now_w - held_since >= wait_s:  # it is gone: run on without it
                         released.update(dict.fromkeys(at, hold))
                         stats.released += 1
                         held_at = None
                     else:
                         arrived.clear()
+                        left_s = wait_s - (now_w - held_since)
                         with contextlib.suppress(asyncio.TimeoutError):
                             await asyncio.wait_for(
-                                arrived.wait(), lockstep_wall_s - (now_w - held_since)
+                                arrived.wait(), left_s if heard else min(left_s, _BEACON_WALL_S)
                             )
+                        if not heard:  # so that a ground station starting now finds them
+                            for i, v in enumerate(sim.vehicles):
+                                if not v.failed:
+                                    v.autopilot.beacon()
+                                    flush(i)
                         stats.held_wall_s += loop.time() - now_w
                     t0, sim0 = loop.time(), sim.now_s  # time held is not caught up
                     continue

@@ -123,6 +123,9 @@ def run_demo(
                 f"udpout:127.0.0.1:{port}",
                 "--speedup",
                 f"{settings.speedup:g}",
+                # Lock-step: a busy machine slows the demo down instead of failing it.
+                "--lockstep-wall-s",
+                "0.5",
                 "--wind-n-m-s",
                 f"{settings.wind_n_m_s:g}",
                 "--wind-e-m-s",

@@ -17,7 +17,8 @@ our GCS HEARTBEAT (MAV_TYPE_GCS, default sysid 255 / compid 190 like QGroundCont
 the last `kick` is `deadman_s` (2 s, docs/reliability.md item 15) or more ago, so a vehicle sees a
 stalled ground station as lost instead of a ghost that still beats. `poll` also declares a vehicle
 lost after `loss_timeout_s` (3 s, as MAVSDK) without its heartbeat; its next heartbeat recovers
-it. Both raise `LinkEvent`s. `send(msg, sysid)` packs a message (MAVLink 2; signed with the key
+it. Both raise `LinkEvent`s. A TIMESYNC request (tc1 0) is answered at once with our clock in
+ns and its ts1. `send(msg, sysid)` packs a message (MAVLink 2; signed with the key
 when signing is on) and hands it to the transport addressed to that vehicle.
 
 Early replies: `expect(sysid, compid, expected)` arms a transfer's `gcs.mavlink.protocol.Expected`
@@ -782,6 +783,10 @@ class LinkCore:
             self._by_sysid_addr[sysid] = addr
         if kind == "HEARTBEAT":
             self._on_heartbeat(msg, sysid, compid, addr, now_s)
+        elif kind == "TIMESYNC" and int(msg.tc1) == 0 and (sysid, compid) != self._own_ids:
+            # A time-sync request (PX4 asks its ground station; a lock-step simulator learns
+            # from the answers how far we have read): our time, and its own stamp back.
+            self.send(mavlink2.MAVLink_timesync_message(int(now_s * 1e9), int(msg.ts1)), sysid)
         elif kind == "HOME_POSITION":
             self._homes[sysid] = (int(msg.latitude), int(msg.longitude))
         return True

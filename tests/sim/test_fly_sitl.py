@@ -35,7 +35,7 @@ from gcs.planfile.read import FlyPlan, load_fly_plans
 from tests.conftest import read_tlog
 from tests.support.ponds import plan_farm, plan_pond
 from tests.support.ponds import ring as _ring
-from tests.support.sim_process import SimProcess, free_udp_port
+from tests.support.sim_process import LOCKSTEP, SimProcess, free_udp_port
 
 SPEEDUP = 20.0
 HOME = (27.535, -80.352)
@@ -74,6 +74,7 @@ def sim_factory(tmp_path: Path) -> Iterator[Callable[..., tuple[SimProcess, int]
                 str(RATE_HZ),
                 "--seed",
                 "7",
+                *LOCKSTEP,
                 *args,
                 cwd=tmp_path,
             )

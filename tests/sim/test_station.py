@@ -39,7 +39,7 @@ from gcs.station.station import Station, protective_point
 from gcs.station.work import Segment, length_m, remaining, share_out, sortie_m, split
 from sitl_harness.process import SimulatorProcess
 from tests.conftest import MISSIONS, read_tlog
-from tests.support.sim_process import free_udp_port
+from tests.support.sim_process import LOCKSTEP, free_udp_port
 
 SPEEDUP = 30.0
 WALL_LIMIT_S = 150.0
@@ -190,7 +190,7 @@ def fleet(tmp_path: Path) -> Iterator[Any]:
                 [
                     "--vehicles", "3", "--home", f"{home[0]!r},{home[1]!r}",
                     "--home-spacing-m", "20", "--listen-base", "0",
-                    "--gcs", f"udpout:127.0.0.1:{port}", "--speedup", f"{SPEEDUP:g}",
+                    "--gcs", f"udpout:127.0.0.1:{port}", "--speedup", f"{SPEEDUP:g}", *LOCKSTEP,
                     "--position-rate-hz", "10", "--wind-e-m-s", "3", "--gust-m-s", "0.5",
                     "--seed", "3", *sim_args,
                 ],
@@ -469,7 +469,7 @@ def _simulator(
     return SimulatorProcess(
         ["--vehicles", str(vehicles), "--home", f"{home[0]},{home[1]}", "--home-spacing-m", "20",
          "--listen-base", "0", "--gcs", f"udpout:127.0.0.1:{port}", "--speedup", f"{SPEEDUP:g}",
-         "--position-rate-hz", "10", "--seed", "5", *extra],
+         *LOCKSTEP, "--position-rate-hz", "10", "--seed", "5", *extra],
         stderr_path=folder / "simulator.log",
     )  # fmt: skip
 

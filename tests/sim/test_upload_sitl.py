@@ -24,7 +24,7 @@ from gcs.mavlink.ardupilot import stored_item
 from gcs.mavlink.items import MissionItem
 from gcs.mavlink.protocol import compare_items
 from gcs.planfile.read import VehicleJob
-from tests.support.sim_process import SimProcess, free_udp_port
+from tests.support.sim_process import LOCKSTEP, SimProcess, free_udp_port
 
 SPEEDUP = 10.0
 HOME = (27.535, -80.352)
@@ -78,6 +78,7 @@ def start_sim(tmp_path: Path, *args: str, gcs_port: int | None) -> SimProcess:
         str(SPEEDUP),
         "--gcs-loss-action",
         "none",
+        *LOCKSTEP,
         *args,
         cwd=tmp_path,
     )

@@ -8,6 +8,10 @@ from pathlib import Path
 
 from sitl_harness.process import SimulatorProcess
 
+#: Our ground station against the simulator: lock-step, so a busy machine (a ground station
+#: starved of CPU for a moment) does not trip the vehicle's timeouts (`sitl_harness.sim`).
+LOCKSTEP = ("--lockstep-wall-s", "0.5")
+
 
 def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
