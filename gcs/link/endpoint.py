@@ -522,9 +522,9 @@ class LinkCore:
         self._last_kick_s: float | None = None
         self._withholding = False
         self.recorder: FrameRecorder | None = None  # gcs.mavlink.tlog: every frame in and out
-        # Shown each message's vehicle time (time_boot_ms, s; None: a vehicle's HEARTBEAT)
+        # Shown each message's vehicle time (time_boot_ms, or a TIMESYNC request's ts1; s)
         # before the listeners see it (`gcs.link.simclock.FollowClock.observe`).
-        self.stamp_observer: Callable[[int, int, float | None], None] | None = None
+        self.stamp_observer: Callable[[int, int, float], None] | None = None
 
     # ---- listeners ---------------------------------------------------------------------------
 
@@ -777,8 +777,8 @@ class LinkCore:
             stamp_ms = getattr(msg, "time_boot_ms", None)
             if isinstance(stamp_ms, int):
                 self.stamp_observer(sysid, compid, stamp_ms / 1e3)
-            elif kind == "HEARTBEAT" and int(msg.autopilot) != MAV_AUTOPILOT_INVALID:
-                self.stamp_observer(sysid, compid, None)
+            elif kind == "TIMESYNC" and int(msg.tc1) == 0:  # a request: its ts1 is its time
+                self.stamp_observer(sysid, compid, int(msg.ts1) / 1e9)
         if addr is not None and (sysid, compid) != self._own_ids:
             self._by_sysid_addr[sysid] = addr
         if kind == "HEARTBEAT":

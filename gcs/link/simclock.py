@@ -10,13 +10,12 @@ before take-off, a command refused for want of an answer it had not had the time
 
 `FollowClock` runs at K times wall time from the newest vehicle time it has been shown, but
 never more than ``lead_s`` past it (`observe`, each message's ``time_boot_ms``, per vehicle and
-component; each vehicle's time is anchored where it was first seen, and again after a reboot
-sets it back). A vehicle that sends nothing stamped yet (ArduPilot sends only HEARTBEATs until
-its streams are asked for) is timed by its 1 Hz heartbeats, ``beat_lead_s`` ahead at most.
-When no vehicle time comes for ``silent_wall_s`` of wall time (every vehicle
-gone quiet, or sending nothing stamped), the cap is lifted, so a dead simulator is still found
-dead. It never goes backwards. At K = 1 (real vehicles) the link uses plain monotonic time.
-Unit tests on virtual time: tests/test_simclock.py.
+component; a TIMESYNC request's ts1 too, which a simulator in lock-step sends from the start,
+before any stream is asked for; each vehicle's time is anchored where it was first seen, and
+again after a reboot sets it back). When no vehicle time comes for ``silent_wall_s`` of wall
+time (every vehicle gone quiet, or sending nothing stamped), it runs free at K times wall time,
+so a dead simulator is still found dead. It never goes backwards. At K = 1 (real vehicles) the
+link uses plain monotonic time. Unit tests on virtual time: tests/unit/test_simclock.py.
 """
 
 from __future__ import annotations
@@ -29,8 +28,6 @@ __all__ = ["FollowClock"]
 
 #: A vehicle time this far below the last one from the same source was a reboot, seconds.
 _REBOOT_S = 1.0
-#: A vehicle's heartbeat period (MAVLink's 1 Hz), seconds of its time.
-_BEAT_S = 1.0
 
 
 class FollowClock:
@@ -42,47 +39,33 @@ class FollowClock:
         *,
         wall: Callable[[], float] = time.monotonic,
         lead_s: float = 0.5,
-        beat_lead_s: float = 1.5,
         silent_wall_s: float = 1.0,
     ) -> None:
         self.time_scale = time_scale
         self.lead_s = lead_s
-        self.beat_lead_s = beat_lead_s
         self.silent_wall_s = silent_wall_s
         self._wall = wall
         w = wall()
         self._value = w * time_scale  # the clock's last reading, and its wall time
         self._value_wall = w
-        # The newest vehicle time seen (in this clock's seconds), when it came, and how far the
-        # clock may run past it.
+        # The newest vehicle time seen (in this clock's seconds), and when it came.
         self._base = -math.inf
         self._base_wall = -math.inf
-        self._lead = 0.0
         self._stamps: dict[tuple[int, int], tuple[float, float]] = {}  # -> (stamp, offset)
-        self._beats: dict[tuple[int, int], tuple[int, float]] = {}  # -> (count, first at)
 
     def __call__(self) -> float:
         w = self._wall()
         if w - self._base_wall <= self.silent_wall_s:  # from the newest vehicle time
-            value = self._base + min((w - self._base_wall) * self.time_scale, self._lead)
+            value = self._base + min((w - self._base_wall) * self.time_scale, self.lead_s)
         else:  # no vehicle time lately: free-running
             value = self._value + (w - self._value_wall) * self.time_scale
         self._value = max(self._value, value)
         self._value_wall = w
         return self._value
 
-    def observe(self, sysid: int, compid: int, stamp_s: float | None) -> None:
-        """A message of (`sysid`, `compid`) arrived stamped ``stamp_s`` of its own time
-        (``time_boot_ms``); None: a HEARTBEAT, which counts as one second of the vehicle's
-        time (1 Hz) from a source that sends no stamps (before its streams were asked for)."""
+    def observe(self, sysid: int, compid: int, stamp_s: float) -> None:
+        """A message of (`sysid`, `compid`) arrived stamped ``stamp_s`` of its own time."""
         key = (sysid, compid)
-        if stamp_s is None:
-            if key in self._stamps:
-                return
-            count, first_s = self._beats[key] if key in self._beats else (0, self())
-            self._beats[key] = (count + 1, first_s)
-            self._raise(first_s + count * _BEAT_S, self.beat_lead_s)
-            return
         seen = self._stamps.get(key)
         if seen is None or stamp_s < seen[0] - _REBOOT_S:
             offset = self() - stamp_s
@@ -90,8 +73,5 @@ class FollowClock:
             offset = seen[1]
             stamp_s = max(stamp_s, seen[0])  # reordered: keep the newest
         self._stamps[key] = (stamp_s, offset)
-        self._raise(stamp_s + offset, self.lead_s)
-
-    def _raise(self, base_s: float, lead_s: float) -> None:
-        if base_s + lead_s >= self._base + self._lead:
-            self._base, self._lead, self._base_wall = base_s, lead_s, self._wall()
+        if stamp_s + offset >= self._base:
+            self._base, self._base_wall = stamp_s + offset, self._wall()

@@ -19,7 +19,7 @@ class Wall:
 
 def make() -> tuple[FollowClock, Wall]:
     wall = Wall()
-    return FollowClock(K, wall=wall, lead_s=0.5, beat_lead_s=1.5, silent_wall_s=1.0), wall
+    return FollowClock(K, wall=wall, lead_s=0.5, silent_wall_s=1.0), wall
 
 
 def test_without_vehicle_time_it_runs_at_k_times_wall_time() -> None:
@@ -90,20 +90,3 @@ def test_it_never_goes_backwards_and_a_reordered_stamp_changes_nothing() -> None
         wall.t_s += 0.01
         readings.append(clock())
     assert readings == sorted(readings)
-
-
-def test_heartbeats_time_a_vehicle_that_sends_no_stamps_and_give_way_to_stamps() -> None:
-    clock, wall = make()
-    start = clock()
-    clock.observe(1, 1, None)
-    wall.t_s += 0.9  # 27 s at K, but no other heartbeat came: at most beat_lead_s on
-    assert clock() == pytest.approx(start + 1.5)
-    clock.observe(1, 1, None)
-    assert clock() == pytest.approx(start + 1.5)  # the next beat: 1 s on, 1.5 s of lead
-    wall.t_s += 0.9
-    assert clock() == pytest.approx(start + 2.5)
-    clock.observe(1, 1, 100.0)  # stamps from now on: heartbeats of this vehicle no longer count
-    for _ in range(10):
-        clock.observe(1, 1, None)
-    wall.t_s += 0.5
-    assert clock() == pytest.approx(start + 2.5 + 0.5)  # anchored where the clock stood
