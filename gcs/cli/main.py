@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from gcs.core.errors import GcsError, InputError, ParamError, plural
+from gcs.core.frames import LatLon
 from gcs.core.helpformat import RealDefaultsHelpFormatter as _HelpFormatter
 from gcs.planning.farm import DEFAULT_MAX_EXTENT_M
 from gcs.planning.plan import MODES, SAMPLE_KINDS, PlanParams
@@ -51,7 +52,7 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
-def _lat_lon(text: str) -> tuple[float, float]:
+def _lat_lon(text: str) -> LatLon:
     parts = text.split(",")
     try:
         lat, lon = (float(p) for p in parts)
@@ -64,7 +65,7 @@ def _lat_lon(text: str) -> tuple[float, float]:
             f"{text!r} is out of range: latitude within +-90, longitude within +-180 "
             "(LAT,LON order)"
         )
-    return lat, lon
+    return LatLon(lat, lon)
 
 
 def _positive(text: str) -> float:

@@ -15,6 +15,8 @@ import numpy as np
 from numpy.typing import NDArray
 from pyproj import Geod, Transformer
 
+from gcs.core.frames import EastNorth, LatLon, LonLat
+
 WGS84_GEOD = Geod(ellps="WGS84")
 ORIGIN_OFFSET_DEG = 9.1e-7
 
@@ -49,7 +51,7 @@ class GeoReference:
         object.__setattr__(self, "_to_geo", Transformer.from_crs(proj, "EPSG:4326", always_xy=True))
 
     @classmethod
-    def centred_on(cls, lonlat_deg: Iterable[tuple[float, float]]) -> GeoReference:
+    def centred_on(cls, lonlat_deg: Iterable[LonLat]) -> GeoReference:
         """The frame centred on the bounding box of the given (lon, lat) points."""
         pts = np.asarray(list(lonlat_deg), dtype=float)
         if pts.size == 0:
@@ -75,25 +77,23 @@ class GeoReference:
         lon_arr = (np.asarray(lon, float) + 180.0) % 360.0 - 180.0
         return lon_arr, np.asarray(lat, float)
 
-    def points_to_lat_lon(
-        self, points_m: Sequence[tuple[float, float]]
-    ) -> list[tuple[float, float]]:
-        """Local (east_m, north_m) points -> [(lat_deg, lon_deg)] in one projection call."""
+    def points_to_lat_lon(self, points_m: Sequence[EastNorth]) -> list[LatLon]:
+        """Local points -> their latitudes and longitudes, in one projection call."""
         if not points_m:
             return []
         arr = np.asarray(points_m, dtype=float)
         lon, lat = self.to_geo(arr[:, 0], arr[:, 1])
-        return list(zip(lat.tolist(), lon.tolist(), strict=True))
+        return [LatLon(a, o) for a, o in zip(lat.tolist(), lon.tolist(), strict=True)]
 
-    def point_to_local(self, lon_deg: float, lat_deg: float) -> tuple[float, float]:
-        """One lon/lat point -> (east_m, north_m)."""
+    def point_to_local(self, lon_deg: float, lat_deg: float) -> EastNorth:
+        """One lon/lat point -> its point of the local plane."""
         e, n = self.to_local(np.array([lon_deg]), np.array([lat_deg]))
-        return float(e[0]), float(n[0])
+        return EastNorth(float(e[0]), float(n[0]))
 
-    def point_to_geo(self, east_m: float, north_m: float) -> tuple[float, float]:
-        """One (east_m, north_m) point -> (lon_deg, lat_deg)."""
+    def point_to_geo(self, east_m: float, north_m: float) -> LonLat:
+        """One point of the local plane -> its longitude and latitude."""
         lon, lat = self.to_geo(np.array([east_m]), np.array([north_m]))
-        return float(lon[0]), float(lat[0])
+        return LonLat(float(lon[0]), float(lat[0]))
 
 
 def geodesic_distance_m(

@@ -14,12 +14,12 @@ from pathlib import Path
 from typing import Any
 
 from gcs import __version__
+from gcs.core.frames import EastNorth, LatLon
 from gcs.core.geo import GeoReference
 from gcs.mavlink.items import MAV_CMD_NAV_WAYPOINT, MAV_FRAME_GLOBAL, MissionItem
 from gcs.planfile.missions import mission_items
 from gcs.planfile.read import PLAN_FORMAT
-from gcs.planning.coverage import XY
-from gcs.planning.plan import AupPlan, FarmPlan, LatLon, PlanParams
+from gcs.planning.plan import AupPlan, FarmPlan, PlanParams
 from gcs.planning.sampling import SAMPLE_TOLERANCE_M
 from gcs.planning.sorties import Sortie
 
@@ -33,13 +33,14 @@ def _num(value: float) -> float | None:
     return None if math.isnan(value) else value
 
 
-def _lat_lon(georef: GeoReference, p: XY) -> tuple[float, float]:
+def _lat_lon(georef: GeoReference, p: EastNorth) -> LatLon:
     ((lat, lon),) = georef.points_to_lat_lon([p])
-    return round(lat, 9), round(lon, 9)
+    return LatLon(round(lat, 9), round(lon, 9))
 
 
-def _lon_lat_list(georef: GeoReference, points: list[XY]) -> list[list[float]]:
-    return [[round(lon, 9), round(lat, 9)] for lat, lon in georef.points_to_lat_lon(points)]
+def _lon_lat_list(georef: GeoReference, points: list[EastNorth]) -> list[list[float]]:
+    """GeoJSON positions [lon, lat] of local points, to a nanodegree."""
+    return [[round(v, 9) for v in ll.lonlat()] for ll in georef.points_to_lat_lon(points)]
 
 
 def item_dict(item: MissionItem) -> dict[str, Any]:
@@ -207,7 +208,7 @@ def _shared(points: tuple[LatLon, ...]) -> list[float] | None:
 
 
 def _waypoint_list(
-    georef: GeoReference, waypoints: tuple[tuple[XY, str], ...], alt_m: float
+    georef: GeoReference, waypoints: tuple[tuple[EastNorth, str], ...], alt_m: float
 ) -> list[dict[str, Any]]:
     coords = _lon_lat_list(georef, [xy for xy, _ in waypoints])
     return [

@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from gcs.core.frames import EastNorth
 from gcs.core.geo import GeoReference
 from gcs.mavlink.items import (
     MAV_CMD_DO_CHANGE_SPEED,
@@ -42,7 +43,6 @@ from gcs.mavlink.items import (
     MissionItem,
     to_e7,
 )
-from gcs.planning.coverage import XY
 from gcs.planning.plan import AupPlan, PlanParams
 
 
@@ -51,7 +51,7 @@ class _Step:
     frame: int
     command: int
     params: tuple[float, float, float, float]
-    point_m: XY | None  # local position, None for items without one
+    point_m: EastNorth | None  # local position, None for items without one
     z: float
     kind: str
 
@@ -111,7 +111,7 @@ def mission_items(
 
 
 def _sample_steps(
-    point_m: XY,
+    point_m: EastNorth,
     alt_m: float,
     params: PlanParams,
     frame: int,

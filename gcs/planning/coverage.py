@@ -25,8 +25,10 @@ from numpy.typing import NDArray
 from shapely.geometry import LineString, Polygon
 
 from gcs.core.errors import ParamError, PlanError
+from gcs.core.frames import EastNorth
 
-XY = tuple[float, float]
+#: Points and lines are in the farm's local plane (`EastNorth`); hulls and other arrays are
+#: (n, 2) of (east, north) too.
 Array = NDArray[np.float64]
 
 #: Directions whose line count ties with the best are compared by flight length (Algorithm 1);
@@ -160,7 +162,7 @@ class Sweep:
     azimuth_deg: float
     width_m: float
     spacing_m: float
-    lines: tuple[tuple[XY, XY], ...]  # each line (start, end), all pointing the same way
+    lines: tuple[tuple[EastNorth, EastNorth], ...]  # each line (start, end), all one way
 
 
 def line_count(usable_width_m: float, swath_m: float) -> int:
@@ -196,7 +198,7 @@ def sweep_lines(area_m: Polygon, hull_m: Array, edge: EdgeWidth, swath_m: float)
     for t, s0, s1 in zip(t_mid, s_lo, s_hi, strict=True):
         p0 = a + s0 * u + t * nrm
         p1 = a + s1 * u + t * nrm
-        lines.append(((float(p0[0]), float(p0[1])), (float(p1[0]), float(p1[1]))))
+        lines.append((EastNorth(float(p0[0]), float(p0[1])), EastNorth(float(p1[0]), float(p1[1]))))
     return Sweep(edge.azimuth_deg, edge.width_m, spacing, tuple(lines))
 
 
@@ -221,9 +223,9 @@ def _band_extents(st_poly: Polygon, t_lo: Array, t_hi: Array) -> tuple[Array, Ar
 class AreaRoute:
     """One way to fly an area: main way-points in order (entry first, exit last) and its lines."""
 
-    waypoints: tuple[XY, ...]
+    waypoints: tuple[EastNorth, ...]
     length_m: float
-    lines: tuple[tuple[XY, XY], ...]  # the coverage lines, as flown
+    lines: tuple[tuple[EastNorth, EastNorth], ...]  # the coverage lines, as flown
     azimuth_deg: float  # line direction, clockwise from north, folded to [0, 180)
     spacing_m: float
     cells: int = 1  # sweep cells the area was split into
@@ -232,8 +234,8 @@ class AreaRoute:
     @classmethod
     def of(
         cls,
-        waypoints: Sequence[XY],
-        lines: Sequence[tuple[XY, XY]],
+        waypoints: Sequence[EastNorth],
+        lines: Sequence[tuple[EastNorth, EastNorth]],
         azimuth_deg: float,
         spacing_m: float,
         cells: int = 1,
@@ -250,17 +252,17 @@ class AreaRoute:
         )
 
     @property
-    def entry(self) -> XY:
+    def entry(self) -> EastNorth:
         """The first main way-point."""
         return self.waypoints[0]
 
     @property
-    def exit(self) -> XY:
+    def exit(self) -> EastNorth:
         """The last main way-point."""
         return self.waypoints[-1]
 
     @property
-    def legs(self) -> tuple[tuple[XY, XY], ...]:
+    def legs(self) -> tuple[tuple[EastNorth, EastNorth], ...]:
         """Every straight leg of the route, lines, turns and detours alike."""
         return tuple(itertools.pairwise(self.waypoints))
 
@@ -277,14 +279,15 @@ class AreaRoute:
         )
 
 
-def polyline_length_m(points: Sequence[XY]) -> float:
-    """Length of a polyline, metres."""
+def polyline_length_m(points: Sequence[tuple[float, float]]) -> float:
+    """Length of a polyline, metres (of points in either axis order)."""
     arr = np.asarray(points, dtype=float)
     return float(np.hypot(*np.diff(arr, axis=0).T).sum()) if len(arr) > 1 else 0.0
 
 
-def turning_rad(points: Sequence[XY]) -> float:
-    """Sum of the heading changes along a polyline, radians (a U-turn is pi)."""
+def turning_rad(points: Sequence[tuple[float, float]]) -> float:
+    """Sum of the heading changes along a polyline, radians (a U-turn is pi); of points in either
+    axis order (the station measures its (north, east) sorties with it)."""
     arr = np.asarray(points, dtype=float)
     if len(arr) < 3:
         return 0.0
@@ -296,24 +299,26 @@ def turning_rad(points: Sequence[XY]) -> float:
     return float(np.abs(np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], (a * b).sum(1))).sum())
 
 
-Connector = Callable[[XY, XY], Sequence[XY]]
+Connector = Callable[[EastNorth, EastNorth], Sequence[EastNorth]]
 
 
-def _direct(a: XY, b: XY) -> Sequence[XY]:
+def _direct(a: EastNorth, b: EastNorth) -> Sequence[EastNorth]:
     return ()
 
 
 def boustrophedon(
-    rows: Sequence[Sequence[tuple[XY, XY]]], flip_first: bool, connect: Connector = _direct
-) -> tuple[list[XY], list[tuple[XY, XY]]]:
+    rows: Sequence[Sequence[tuple[EastNorth, EastNorth]]],
+    flip_first: bool,
+    connect: Connector = _direct,
+) -> tuple[list[EastNorth], list[tuple[EastNorth, EastNorth]]]:
     """Way-points and flown lines of a back-and-forth pass over ``rows`` in the given order.
 
     A row is one coverage line: its pieces in order along it, all pointing the same way (a line
     cut by a hole has several). ``connect(a, b)`` gives the via points from one piece's end to
     the next piece's start.
     """
-    pts: list[XY] = []
-    flown: list[tuple[XY, XY]] = []
+    pts: list[EastNorth] = []
+    flown: list[tuple[EastNorth, EastNorth]] = []
     for k, row in enumerate(rows):
         forward = (k % 2 == 0) != flip_first
         for p0, p1 in row if forward else [(q, p) for p, q in reversed(row)]:
@@ -334,8 +339,8 @@ def route_options(sweep: Sweep) -> tuple[AreaRoute, ...]:
     return tuple(options)
 
 
-def distance_m(a: XY, b: XY) -> float:
-    """Straight-line distance between two local points, metres."""
+def distance_m(a: tuple[float, float], b: tuple[float, float]) -> float:
+    """Straight-line distance between two local points (both in one axis order), metres."""
     return math.hypot(a[0] - b[0], a[1] - b[1])
 
 
@@ -383,22 +388,27 @@ def plan_area(pond_m: Polygon, swath_m: float, margin_m: float) -> AreaCoverage:
     return AreaCoverage(hull, flight_area, narrowest, pond_width.width_m, candidates)
 
 
-def observation_points(waypoints: Sequence[XY], per_leg: int) -> tuple[tuple[XY, str], ...]:
+def observation_points(
+    waypoints: Sequence[EastNorth], per_leg: int
+) -> tuple[tuple[EastNorth, str], ...]:
     """Main way-points with ``per_leg`` evenly spaced observation points between each two."""
     if per_leg < 0:
         raise PlanError(f"observation points per leg = {per_leg} must be >= 0")
-    out: list[tuple[XY, str]] = []
+    out: list[tuple[EastNorth, str]] = []
     for k, p in enumerate(waypoints):
         if k > 0:
             q = waypoints[k - 1]
             for i in range(1, per_leg + 1):
                 f = i / (per_leg + 1)
-                out.append(((q[0] + f * (p[0] - q[0]), q[1] + f * (p[1] - q[1])), "observation"))
+                point = EastNorth(q[0] + f * (p[0] - q[0]), q[1] + f * (p[1] - q[1]))
+                out.append((point, "observation"))
         out.append((p, "main"))
     return tuple(out)
 
 
-def coverage_ratio(pond_m: Polygon, lines: Sequence[tuple[XY, XY]], swath_m: float) -> float:
+def coverage_ratio(
+    pond_m: Polygon, lines: Sequence[tuple[EastNorth, EastNorth]], swath_m: float
+) -> float:
     """Share of the pond inside the union of the lines' strips (``swath_m`` wide, flat ends)."""
     strips = [LineString(line).buffer(swath_m / 2.0, cap_style="flat") for line in lines]
     # Snap to a micrometre grid: GEOS's union of strips that abut to within rounding can drop
@@ -418,7 +428,7 @@ def allowed_area(pond_m: Polygon, swath_m: float) -> Polygon:
     return outer.difference(shapely.union_all(holes)) if holes else outer
 
 
-def outside_length_m(pond_m: Polygon, waypoints: Sequence[XY], swath_m: float) -> float:
+def outside_length_m(pond_m: Polygon, waypoints: Sequence[EastNorth], swath_m: float) -> float:
     """Length of the path outside ``allowed_area``: more than half a swath off the pond, or over
     a hole."""
     if len(waypoints) < 2:

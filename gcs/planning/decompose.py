@@ -24,8 +24,8 @@ from shapely.geometry import LineString, Point, Polygon
 from shapely.geometry.base import BaseGeometry
 
 from gcs.core.errors import ParamError
+from gcs.core.frames import EastNorth
 from gcs.planning.coverage import (
-    XY,
     AreaRoute,
     allowed_area,
     boustrophedon,
@@ -37,7 +37,7 @@ from gcs.planning.coverage import (
 from gcs.planning.routing import best_routes, visit_order
 from gcs.planning.visibility import SafePaths
 
-Line = tuple[XY, XY]
+Line = tuple[EastNorth, EastNorth]
 #: At most this many sweep directions are tried per pond.
 MAX_DIRECTIONS = 10
 #: A plan covering less than this share of the pond is taken only if none covers more.
@@ -60,8 +60,8 @@ class _Frame:
         m = np.array([self.u, self.n]).T
         return shapely.transform(geom, lambda xy: xy @ m)
 
-    def to_xy(self, s: float, t: float) -> XY:
-        return (s * self.u[0] + t * self.n[0], s * self.u[1] + t * self.n[1])
+    def to_xy(self, s: float, t: float) -> EastNorth:
+        return EastNorth(s * self.u[0] + t * self.n[0], s * self.u[1] + t * self.n[1])
 
 
 def _intervals(geom: object) -> list[tuple[float, float]]:
@@ -274,14 +274,14 @@ def _own_direction_options(
     return _options(rows, own, own_spacing, safe)
 
 
-def _nearest_inside(area: Polygon, p: XY) -> XY:
+def _nearest_inside(area: Polygon, p: tuple[float, float]) -> EastNorth:
     q = shapely.ops.nearest_points(area, Point(p))[0]
-    return (float(q.x), float(q.y))
+    return EastNorth(float(q.x), float(q.y))
 
 
-def _centre(cell: Sequence[Line]) -> XY:
+def _centre(cell: Sequence[Line]) -> EastNorth:
     pts = np.asarray([p for line in cell for p in line])
-    return (float(pts[:, 0].mean()), float(pts[:, 1].mean()))
+    return EastNorth(float(pts[:, 0].mean()), float(pts[:, 1].mean()))
 
 
 def _options(rows: list[list[Line]], az: float, spacing: float, safe: SafePaths) -> list[AreaRoute]:
@@ -297,7 +297,7 @@ def _options(rows: list[list[Line]], az: float, spacing: float, safe: SafePaths)
 
 
 def _join(parts: Sequence[AreaRoute], safe: SafePaths, az: float, spacing: float) -> AreaRoute:
-    pts: list[XY] = []
+    pts: list[EastNorth] = []
     lines: list[Line] = []
     for r in parts:
         if pts:

@@ -21,6 +21,7 @@ import shapely
 from shapely.geometry import Polygon
 
 from gcs.core.errors import FarmError
+from gcs.core.frames import LonLat
 from gcs.core.geo import WGS84_GEOD, GeoReference, geodesic_ring_area_m2
 
 #: Default limit on the farm's extent (bounding-box diagonal). HAUCS-class drones cover a few km
@@ -36,7 +37,6 @@ MAX_OVERLAP_M2 = 0.5
 #: a farm; the rare real one (northern Norway's sea farms reach 71 N) passes ``allow_polar``.
 POLAR_LAT_DEG = 70.0
 
-LonLat = tuple[float, float]
 Ring = tuple[LonLat, ...]
 
 
@@ -323,7 +323,7 @@ def _position(pos: Any, where: str) -> LonLat:
             )
         if not math.isfinite(value):
             raise FarmError(f"{where}: {axis} {value} is not finite; fix: give the real coordinate")
-    return float(lon), float(lat)
+    return LonLat(float(lon), float(lat))
 
 
 # --- coordinates, rings, extent -----------------------------------------------------------------

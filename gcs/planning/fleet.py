@@ -23,12 +23,12 @@ import shapely
 from shapely.geometry import MultiPolygon, Polygon
 from shapely.geometry.base import BaseGeometry
 
+from gcs.core.frames import EastNorth
 from gcs.planning.coverage import convex_hull, distance_m, min_width
 from gcs.planning.routing import visit_order
 from gcs.planning.sorties import Battery
 
-XY = tuple[float, float]
-Base = tuple[XY, XY]  # an AUP's take-off and landing points
+Base = tuple[EastNorth, EastNorth]  # an AUP's take-off and landing points
 
 
 def split_polygon(
@@ -127,7 +127,7 @@ def base_order(bases: Sequence[Base]) -> list[int]:
     through the bases (each the midpoint of take-off and landing), opened at its longest gap.
     AUPs that share one base keep their numbering."""
     k = len(bases)
-    mids = [((h[0] + d[0]) / 2, (h[1] + d[1]) / 2) for h, d in bases]
+    mids = [EastNorth((h[0] + d[0]) / 2, (h[1] + d[1]) / 2) for h, d in bases]
     cycle = [0] + [m + 1 for m in visit_order(mids[1:], mids[0], mids[0])]
     gaps = [distance_m(mids[cycle[i]], mids[cycle[(i + 1) % k]]) for i in range(k)]
     # On a tie (e.g. one shared base) the closing gap wins, which keeps the order as it is.
@@ -136,7 +136,7 @@ def base_order(bases: Sequence[Base]) -> list[int]:
 
 
 def split_tour(
-    points: Sequence[XY],
+    points: Sequence[EastNorth],
     work_s: Sequence[Sequence[float]],
     bases: Sequence[Base],
     speed_m_s: float,
@@ -160,7 +160,7 @@ def split_tour(
     prefix_h = list(itertools.accumulate(hop))
     fixed = [0.0] * len(bases) if fixed_s is None else fixed_s
 
-    def flight_s(a: int, launch: XY, i: int, j: int) -> float:
+    def flight_s(a: int, launch: EastNorth, i: int, j: int) -> float:
         """AUP ``a`` from ``launch`` over tour points i..j-1 to its landing point."""
         transit = distance_m(launch, pts[i]) + prefix_h[j - 1] - prefix_h[i]
         transit += distance_m(pts[j - 1], bases[a][1])
@@ -214,7 +214,7 @@ def imbalance(durations_s: Sequence[float]) -> float:
     return (longest - min(durations_s)) / longest if longest > 0 else 0.0
 
 
-def min_separation_m(paths: Sequence[Sequence[XY]]) -> float:
+def min_separation_m(paths: Sequence[Sequence[EastNorth]]) -> float:
     """The smallest horizontal distance between any two AUPs' paths (0 where they cross)."""
     lines = [shapely.linestrings(list(p)) for p in paths if len(p) > 1]
     best = math.inf

@@ -13,9 +13,9 @@ import shapely
 from shapely.geometry import Polygon
 
 from gcs.core.errors import ParamError, PlanError, plural
+from gcs.core.frames import EastNorth, LatLon
 from gcs.core.geo import WGS84_GEOD
 from gcs.planning.coverage import (
-    XY,
     AreaCoverage,
     AreaRoute,
 )
@@ -32,7 +32,6 @@ from gcs.planning.sorties import (
     Sortie,
 )
 
-LatLon = tuple[float, float]
 MODES = ("coverage", "sampling")
 SAMPLE_KINDS = ("hover", "land")
 #: Flight altitude ceiling above ground, m: the small-drone limit (EU open category 120 m,
@@ -219,11 +218,12 @@ class PlanParams:
             raise PlanError(
                 f"{name}_lat_lon_deg and {name}s_lat_lon_deg are both given; fix: give one"
             )
-        points = (one,) if one is not None else tuple(many)
+        # A plain pair (from a caller, a test) is read as LAT,LON, as the field's name says.
+        points = tuple(LatLon(*ll) for ll in ((one,) if one is not None else many))
         for ll in points:
-            if not (abs(ll[0]) <= 90 and abs(ll[1]) <= 180):
+            if not (abs(ll.lat_deg) <= 90 and abs(ll.lon_deg) <= 180):
                 raise PlanError(
-                    f"{name}={ll[0]:g},{ll[1]:g} is not LAT,LON in degrees; "
+                    f"{name}={ll.lat_deg:g},{ll.lon_deg:g} is not LAT,LON in degrees; "
                     f"fix: give --{name} LAT,LON with latitude first"
                 )
         if len(points) not in (0, 1, self.aups):
@@ -281,7 +281,7 @@ class AreaPlan:
     name: str
     coverage: AreaCoverage
     route: AreaRoute
-    waypoints: tuple[tuple[XY, str], ...]  # main and observation points, in flight order
+    waypoints: tuple[tuple[EastNorth, str], ...]  # main and observation points, in flight order
     coverage_ratio: float
     outside_length_m: float
     method: str  # convex | hull | cells
@@ -295,7 +295,7 @@ class SampleVisit:
 
     area_id: str
     pond: Pond
-    point_m: XY
+    point_m: EastNorth
     clearance_m: float  # to the nearest edge, the outline's or a hole's
 
 
@@ -305,8 +305,8 @@ class AupPlan:
 
     name: str
     sysid: int
-    home_m: XY
-    land_m: XY
+    home_m: EastNorth
+    land_m: EastNorth
     areas: tuple[AreaPlan, ...]
     path_length_m: float
     duration_s: float
@@ -315,14 +315,14 @@ class AupPlan:
     sorties: tuple[Sortie, ...] = ()  # battery-sized flights over its way-points, in order
 
     @property
-    def waypoints(self) -> tuple[tuple[XY, str], ...]:
+    def waypoints(self) -> tuple[tuple[EastNorth, str], ...]:
         """Every way-point between take-off and landing, with its kind, in flight order."""
         if self.visits:
             return tuple((v.point_m, "sample") for v in self.visits)
         return tuple(w for a in self.areas for w in a.waypoints)
 
     @property
-    def path_m(self) -> list[XY]:
+    def path_m(self) -> list[EastNorth]:
         """The horizontal path: take-off, the main way-points (or sample points), landing."""
         inner = [v.point_m for v in self.visits]
         inner += [p for a in self.areas for p in a.route.waypoints]
@@ -365,7 +365,7 @@ def aup_bases(farm: Farm, params: PlanParams, aups: int) -> list[Base]:
     homes = [_near_farm(farm, "home", ll) for ll in params.homes_lat_lon_deg]
     lands = [_near_farm(farm, "land", ll) for ll in params.lands_lat_lon_deg]
     if not homes:
-        homes = [(float(corner[0]), float(corner[1]))]
+        homes = [EastNorth(float(corner[0]), float(corner[1]))]
     bases = []
     for i in range(aups):
         home_m = homes[i % len(homes)]
@@ -374,7 +374,7 @@ def aup_bases(farm: Farm, params: PlanParams, aups: int) -> list[Base]:
 
 
 def fleet_altitudes_m(
-    params: PlanParams, paths: Sequence[Sequence[XY]]
+    params: PlanParams, paths: Sequence[Sequence[EastNorth]]
 ) -> tuple[list[float], float]:
     """Each AUP's flight altitude, and the smallest horizontal distance between two AUPs' paths.
     AUPs whose paths come within two swaths of each other (always so when they share a take-off
@@ -392,7 +392,7 @@ NEAR_FARM_M = 5_000.0
 def _gap_m(farm: Farm, lat_lon: LatLon) -> float:
     """Distance from a point to the farm's bounding box in its local frame, m."""
     x0, y0, x1, y1 = shapely.total_bounds([p.polygon_m for p in farm.ponds])
-    x, y = farm.georef.point_to_local(lat_lon[1], lat_lon[0])
+    x, y = farm.georef.point_to_local(lat_lon.lon_deg, lat_lon.lat_deg)
     return math.hypot(max(x0 - x, 0, x - x1), max(y0 - y, 0, y - y1))
 
 
@@ -401,18 +401,18 @@ def _swapped_farm_gap_m(farm: Farm, lat_lon: LatLon) -> float:
     [lat, lon] (each read the other way round), m; infinite when that would put it beyond
     `POLAR_LAT_DEG` (no likelier than the farm as it is)."""
     lon_lat = [p for pond in farm.ponds for p in pond.exterior_lonlat]
-    lons = [p[0] for p in lon_lat]
-    lats = [p[1] for p in lon_lat]
+    lons = [p.lon_deg for p in lon_lat]
+    lats = [p.lat_deg for p in lon_lat]
     if max(abs(v) for v in lons) > POLAR_LAT_DEG:
         return math.inf
     # swapped: the longitudes become latitudes and the other way round
-    lat = min(max(lat_lon[0], min(lons)), max(lons))
-    lon = min(max(lat_lon[1], min(lats)), max(lats))
-    _, _, dist_m = WGS84_GEOD.inv(lat_lon[1], lat_lon[0], lon, lat)
+    lat = min(max(lat_lon.lat_deg, min(lons)), max(lons))
+    lon = min(max(lat_lon.lon_deg, min(lats)), max(lats))
+    _, _, dist_m = WGS84_GEOD.inv(lat_lon.lon_deg, lat_lon.lat_deg, lon, lat)
     return float(dist_m)
 
 
-def _near_farm(farm: Farm, what: str, lat_lon: LatLon) -> XY:
+def _near_farm(farm: Farm, what: str, lat_lon: LatLon) -> EastNorth:
     """The point in the farm's frame; `PlanError` when it is more than `NEAR_FARM_M` from the
     farm, naming a latitude/longitude swap (the point's, the farm file's, or either) when undoing
     it would put the point at the farm."""
@@ -425,7 +425,8 @@ def _near_farm(farm: Farm, what: str, lat_lon: LatLon) -> XY:
         )
         # Swapping the point's numbers or the farm's undoes the same mismatch; a swap that
         # would put the point or the farm beyond POLAR_LAT_DEG is not considered.
-        point_swapped = abs(lon) <= POLAR_LAT_DEG and _gap_m(farm, (lon, lat)) <= NEAR_FARM_M
+        as_lon_lat = LatLon(lat_deg=lon, lon_deg=lat)  # the numbers given, read as LON,LAT
+        point_swapped = abs(lon) <= POLAR_LAT_DEG and _gap_m(farm, as_lon_lat) <= NEAR_FARM_M
         farm_swapped = _swapped_farm_gap_m(farm, lat_lon) <= NEAR_FARM_M
         if farm_swapped and point_swapped:
             raise PlanError(

@@ -23,8 +23,8 @@ import shapely
 from shapely.geometry import Polygon
 
 from gcs.core.errors import ParamError, PlanError
+from gcs.core.frames import EastNorth
 from gcs.planning.coverage import (
-    XY,
     AreaCoverage,
     AreaRoute,
     coverage_ratio,
@@ -338,9 +338,9 @@ def _split(
     return az, best
 
 
-def _centre(c: AreaCoverage) -> XY:
+def _centre(c: AreaCoverage) -> EastNorth:
     p = c.flight_area_m.centroid
-    return (float(p.x), float(p.y))
+    return EastNorth(float(p.x), float(p.y))
 
 
 def estimated_time_s(route: AreaRoute, params: PlanParams) -> float:

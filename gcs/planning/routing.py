@@ -11,12 +11,13 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from gcs.planning.coverage import XY, AreaRoute, distance_m
+from gcs.core.frames import EastNorth
+from gcs.planning.coverage import AreaRoute, distance_m
 
-Distance = Callable[[XY, XY], float]
+Distance = Callable[[EastNorth, EastNorth], float]
 
 
-def visit_order(centres: Sequence[XY], start: XY, end: XY) -> list[int]:
+def visit_order(centres: Sequence[EastNorth], start: EastNorth, end: EastNorth) -> list[int]:
     """A short order of visiting points from ``start`` to ``end``: nearest neighbour, then 2-opt."""
     n = len(centres)
     if n <= 1:
@@ -43,7 +44,10 @@ def visit_order(centres: Sequence[XY], start: XY, end: XY) -> list[int]:
 
 
 def best_routes(
-    options: Sequence[Sequence[AreaRoute]], start: XY, end: XY, dist: Distance = distance_m
+    options: Sequence[Sequence[AreaRoute]],
+    start: EastNorth,
+    end: EastNorth,
+    dist: Distance = distance_m,
 ) -> list[AreaRoute]:
     """For areas visited in this order, the option of each that minimises the total length.
 

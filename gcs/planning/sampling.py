@@ -34,7 +34,8 @@ import shapely
 from shapely.geometry import Polygon
 
 from gcs.core.errors import PlanError
-from gcs.planning.coverage import XY, distance_m
+from gcs.core.frames import EastNorth
+from gcs.planning.coverage import distance_m
 from gcs.planning.farm import Farm
 from gcs.planning.fleet import Base, imbalance, split_tour
 from gcs.planning.plan import (
@@ -55,12 +56,12 @@ SAMPLE_TOLERANCE_M = 0.05
 MAX_AUPS = 50
 
 
-def sample_point(pond_m: Polygon) -> tuple[XY, float]:
+def sample_point(pond_m: Polygon) -> tuple[EastNorth, float]:
     """The pond's pole of inaccessibility and its clearance (distance to the nearest edge of the
     outline or of a hole), metres; the clearance is within ``SAMPLE_TOLERANCE_M`` of the best."""
     radius = shapely.maximum_inscribed_circle(pond_m, SAMPLE_TOLERANCE_M)
     x, y = shapely.get_coordinates(radius)[0]
-    point = (float(x), float(y))
+    point = EastNorth(float(x), float(y))
     return point, float(pond_m.boundary.distance(shapely.Point(point)))
 
 
@@ -82,7 +83,12 @@ def sortie_s(length_m: float, ponds: int, params: PlanParams, alt_m: float) -> f
 
 
 def sampling_sorties(
-    names: list[str], points: list[XY], home: XY, land: XY, params: PlanParams, alt_m: float
+    names: list[str],
+    points: list[EastNorth],
+    home: EastNorth,
+    land: EastNorth,
+    params: PlanParams,
+    alt_m: float,
 ) -> tuple[Sortie, ...]:
     """An AUP's sample points (in visiting order; ``names`` of their ponds) cut into
     battery-sized sorties."""
@@ -137,7 +143,7 @@ def plan_sampling(farm: Farm, params: PlanParams) -> FarmPlan:
 
 
 def _fleet_plan(
-    farm: Farm, params: PlanParams, points: list[tuple[XY, float]], aups: int
+    farm: Farm, params: PlanParams, points: list[tuple[EastNorth, float]], aups: int
 ) -> FarmPlan:
     """The sampling plan with ``aups`` AUPs (AUP i from the i-th given base, in turn)."""
     bases = aup_bases(farm, params, aups)
@@ -183,7 +189,7 @@ def _fleet_plan(
 
 
 def _round_in_sorties_s(
-    points: list[XY], home: XY, land: XY, params: PlanParams, alt_m: float
+    points: list[EastNorth], home: EastNorth, land: EastNorth, params: PlanParams, alt_m: float
 ) -> float:
     """The round of an AUP visiting ``points`` in this order, sorties and swaps included, s;
     infinite when a point is beyond a full battery."""
@@ -195,10 +201,10 @@ def _round_in_sorties_s(
 
 def _routes(
     params: PlanParams,
-    points: list[tuple[XY, float]],
+    points: list[tuple[EastNorth, float]],
     bases: list[Base],
     alts_m: list[float],
-) -> tuple[list[list[int]], list[list[XY]]]:
+) -> tuple[list[list[int]], list[list[EastNorth]]]:
     """Each AUP's ponds in visiting order, and its path (take-off, sample points, landing), for
     AUPs flying at ``alts_m``."""
     shares = split_tour(

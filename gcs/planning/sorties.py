@@ -23,7 +23,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from gcs.core.errors import PlanError
-from gcs.planning.coverage import XY, turning_rad
+from gcs.core.frames import EastNorth
+from gcs.planning.coverage import turning_rad
 
 __all__ = ["Battery", "Sortie", "cut_sorties", "turn_rad"]
 
@@ -69,7 +70,7 @@ class Battery:
         return self.endurance_s * (1.0 - self.reserve_pct / 100.0)
 
 
-def turn_rad(a: XY, b: XY, c: XY) -> float:
+def turn_rad(a: EastNorth, b: EastNorth, c: EastNorth) -> float:
     """The heading change at ``b`` on the way a -> b -> c, radians."""
     return turning_rad((a, b, c))
 
@@ -77,7 +78,7 @@ def turn_rad(a: XY, b: XY, c: XY) -> float:
 class _Path:
     """Prefix sums over the way-points: length and heading changes between any two of them."""
 
-    def __init__(self, points: Sequence[XY], turns: bool) -> None:
+    def __init__(self, points: Sequence[EastNorth], turns: bool) -> None:
         hops = [math.dist(a, b) for a, b in itertools.pairwise(points)]
         self.length = list(itertools.accumulate(hops, initial=0.0))
         triples = zip(points, points[1:], points[2:], strict=False)
@@ -93,9 +94,9 @@ class _Path:
 
 
 def cut_sorties(
-    points: Sequence[XY],
-    home: XY,
-    land: XY,
+    points: Sequence[EastNorth],
+    home: EastNorth,
+    land: EastNorth,
     flight_s: Callable[[float, float, int], float],
     battery: Battery,
     *,

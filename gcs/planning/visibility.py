@@ -18,12 +18,11 @@ import shapely
 from shapely.geometry import Polygon
 
 from gcs.core.errors import PlanError
-
-XY = tuple[float, float]
+from gcs.core.frames import EastNorth
 
 
 class SafePaths:
-    """Shortest paths inside ``area_m`` (a Polygon with holes), in local metres."""
+    """Shortest paths inside ``area_m`` (a Polygon with holes), in the farm's local plane."""
 
     def __init__(self, area_m: Polygon, tolerance_m: float = 1e-6) -> None:
         self._area = area_m
@@ -31,11 +30,11 @@ class SafePaths:
         self._check = area_m.buffer(tolerance_m)
         shapely.prepare(self._check)
         self._nodes: np.ndarray | None = None
-        self._node_xy: list[XY] = []
+        self._node_xy: list[EastNorth] = []
         self._adj: list[list[tuple[int, float]]] = []
-        self._via: dict[tuple[XY, XY], tuple[XY, ...]] = {}
+        self._via: dict[tuple[EastNorth, EastNorth], tuple[EastNorth, ...]] = {}
 
-    def inside(self, a: XY, b: XY) -> bool:
+    def inside(self, a: EastNorth, b: EastNorth) -> bool:
         """True when the straight segment a-b stays in the area."""
         return bool(self._seen(np.asarray([a], dtype=float), np.asarray([b], dtype=float))[0])
 
@@ -44,14 +43,14 @@ class SafePaths:
         segs = shapely.linestrings(np.stack([a, b], axis=1))
         return np.asarray(shapely.covers(self._check, segs), dtype=bool)
 
-    def via(self, a: XY, b: XY) -> tuple[XY, ...]:
+    def via(self, a: EastNorth, b: EastNorth) -> tuple[EastNorth, ...]:
         """The inner vertices of the shortest path from a to b (empty when a-b is straight)."""
         if (a, b) not in self._via:
             path = () if self.inside(a, b) else tuple(self._dijkstra(a, b)[1:-1])
             self._via[(a, b)], self._via[(b, a)] = path, path[::-1]
         return self._via[(a, b)]
 
-    def length_m(self, a: XY, b: XY) -> float:
+    def length_m(self, a: EastNorth, b: EastNorth) -> float:
         """Length of the shortest path from a to b inside the area, metres."""
         pts = [a, *self.via(a, b), b]
         return float(sum(math.dist(p, q) for p, q in itertools.pairwise(pts)))
@@ -69,10 +68,10 @@ class SafePaths:
                 self._adj[u].append((v, d))
                 self._adj[v].append((u, d))
             self._nodes = nodes
-            self._node_xy = [(float(x), float(y)) for x, y in nodes]
+            self._node_xy = [EastNorth(float(x), float(y)) for x, y in nodes]
         return self._nodes
 
-    def _dijkstra(self, a: XY, b: XY) -> Sequence[XY]:
+    def _dijkstra(self, a: EastNorth, b: EastNorth) -> Sequence[EastNorth]:
         nodes = self._graph()
         n = len(nodes)
         src, dst = n, n + 1

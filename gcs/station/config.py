@@ -52,6 +52,7 @@ from typing import Any
 import tomllib
 
 from gcs.core.errors import InputError, PlanError
+from gcs.core.frames import LatLon
 from gcs.link.endpoint import parse_signing_key
 from gcs.planning.plan import PlanParams
 from gcs.planning.sorties import DEFAULT_RESERVE_PCT
@@ -85,7 +86,7 @@ class AupConfig:
 
     sysid: int
     name: str
-    home_lat_lon_deg: tuple[float, float]
+    home_lat_lon_deg: LatLon
 
 
 @dataclass(frozen=True, slots=True)
@@ -190,7 +191,7 @@ def _aup(r: _Reader, index: int, raw: Any) -> AupConfig:
     name = raw.get("name", f"aup-{index + 1}")
     if not isinstance(name, str) or not name:
         raise r.fail(where + "name", name, "must be a non-empty string")
-    return AupConfig(sysid, name, (float(home[0]), float(home[1])))
+    return AupConfig(sysid, name, LatLon(float(home[0]), float(home[1])))
 
 
 def load_config(path: Path) -> StationConfig:
