@@ -6,7 +6,9 @@ Horizontal only, local NED: every ``Vec2`` is ``(north, east)`` in metres or m/s
 MAVLink ``LOCAL_POSITION_NED`` and ``SET_POSITION_TARGET_LOCAL_NED``, so a command ``(0, +v)``
 flies east (docs/reliability.md item 13). Wind is the velocity of the air over ground: a wind
 *towards* the north-east is ``(+, +)`` (``sitl_harness.physics.WindSettings`` uses the same
-convention). The planner's (east, north) points must be swapped by the caller.
+convention). A flight plan's way-points come in this order (`gcs.planfile.read.FlyPlan` gives
+`gcs.core.frames.NorthEast` points); ``Vec2`` is a plain pair, as it holds velocities and wind
+too, and the law's arithmetic builds many.
 
 The law is written per axis of the current leg: ``along`` (unit tangent ``t``, towards the next
 way-point) and ``cross`` (``n = t`` turned 90 deg clockwise, i.e. positive to the *right* of the
@@ -94,7 +96,7 @@ __all__ = [
     "saturate_priority",
 ]
 
-Vec2 = tuple[float, float]
+Vec2 = tuple[float, float]  # (north, east): a position, m, or a velocity, m/s (module doc)
 Variant = Literal["smc", "smc-fixed", "p"]
 VARIANTS: tuple[Variant, ...] = ("smc", "smc-fixed", "p")
 
@@ -520,7 +522,7 @@ class PathController:
         ``pace_cap_m_s`` caps the reference's pace (`gcs.flight.lean`: the autopilot's tilt)."""
         pn, pe = position_n_e_m
         if not (math.isfinite(pn) and math.isfinite(pe) and math.isfinite(t_s)):
-            raise InputError(f"control step: t_s={t_s}, position={position_n_e_m} must be finite")
+            raise InputError(f"control step: t_s={t_s}, position={(pn, pe)} must be finite")
         g, ref, path = self.gains, self.reference, self.path
         n_pts = len(path.points_n_e_m)
 

@@ -1311,7 +1311,7 @@ class _Flight:
     def _build_controller(self, start: Vec2) -> None:
         s, plan = self.settings, self.plan
         acc = s.reference.acceptance_m
-        pts = list(plan.waypoints_n_e_m)
+        pts: list[Vec2] = list(plan.waypoints_n_e_m)
         # The reference stops at every sample point, as at a main way-point.
         kinds = ["main" if k == "sample" else k for k in plan.kinds]
         self.n_prefix = 0

@@ -29,7 +29,7 @@ from gcs.core.errors import InputError
 
 __all__ = ["LeanGovernor", "LeanSettings", "tilt_rad"]
 
-Vec2 = tuple[float, float]
+Vec2 = tuple[float, float]  # (north, east) components, the controller's order (gcs.flight.control)
 
 
 @dataclass(frozen=True, slots=True)

@@ -21,13 +21,13 @@ from pathlib import Path
 from typing import Any
 
 from gcs.core.errors import InputError
+from gcs.core.frames import LatLon, NorthEast
 from gcs.core.geo import GeoReference
 from gcs.mavlink.items import MissionItem
 from gcs.mavlink.protocol import FLAVOURS, MISSION
 from gcs.planning.plan import SAMPLE_KINDS, PlanParams
 
 PLAN_FORMAT = "haucs-plan/1"
-Vec2 = tuple[float, float]  # (north, east) m in the plan's frame
 _PLAN_DEFAULTS: dict[str, Any] = {f.name: f.default for f in fields(PlanParams)}
 
 _ITEM_INT_FIELDS = ("seq", "frame", "command", "current", "autocontinue", "x", "y")
@@ -165,27 +165,26 @@ class FlyPlan:
     flavour: str | None
     georef: GeoReference
     items: tuple[MissionItem, ...]
-    waypoints_n_e_m: tuple[Vec2, ...]  # main + observation (or sample) way-points, in order
+    waypoints_n_e_m: tuple[NorthEast, ...]  # main + observation (or sample) way-points, in order
     kinds: tuple[str, ...]  # "main" | "observation" | "sample", one per way-point
     seqs: tuple[int, ...]  # mission seq of each way-point
     alt_m: float  # above home
     speed_m_s: float
-    land_n_e_m: Vec2
+    land_n_e_m: NorthEast
     # Sampling (used at way-points of kind "sample"); the defaults are the planner's.
     sample: str = _PLAN_DEFAULTS["sample"]  # "hover" at sample_alt_m, or "land" on the water
     sample_alt_m: float = _PLAN_DEFAULTS["sample_alt_m"]  # above home; 0 when landing
     dwell_s: float = _PLAN_DEFAULTS["dwell_s"]  # vehicle time at the sample altitude / on the water
     climb_m_s: float = _PLAN_DEFAULTS["climb_m_s"]  # vertical speed down to the sample and back
 
-    def to_local(self, lat_deg: float, lon_deg: float) -> Vec2:
-        """A latitude/longitude -> (north, east) metres in the plan's frame."""
-        e, n = self.georef.point_to_local(lon_deg, lat_deg)
-        return (n, e)
+    def to_local(self, lat_deg: float, lon_deg: float) -> NorthEast:
+        """A latitude/longitude -> the point of the plan's frame, in the flight's order."""
+        return self.georef.point_to_local(lon_deg, lat_deg).ne()
 
-    def to_geo_deg(self, point_n_e_m: Vec2) -> tuple[float, float]:
-        """(north, east) metres in the plan's frame -> (latitude, longitude) degrees."""
-        lon, lat = self.georef.point_to_geo(point_n_e_m[1], point_n_e_m[0])
-        return lat, lon
+    def to_geo_deg(self, point_n_e_m: tuple[float, float]) -> LatLon:
+        """A (north, east) point of the plan's frame (a `NorthEast`, or the flight's own pair,
+        which is in that order) -> its latitude and longitude."""
+        return self.georef.point_to_geo(*NorthEast(*point_n_e_m).en()).latlon()
 
     def with_sysid(self, sysid: int) -> FlyPlan:
         """The same plan for another vehicle."""
@@ -272,21 +271,20 @@ def _fly_plan(
         alt_m = _num(f"{path}: {job.name}: alt_m", aup["alt_m"], lo=0.5, hi=1000.0)
     # A coverage plan flies its main + observation way-points, a sampling plan its sample points.
     flown = ("sample",) if sampling is not None else ("main", "observation")
-    pts: list[Vec2] = []
+    pts: list[NorthEast] = []
     kinds: list[str] = []
     seqs: list[int] = []
-    land: Vec2 | None = None
-    for item in job.items:
+    land: NorthEast | None = None
+    for item in job.items:  # a mission item's x is its latitude, y its longitude (1e7 deg)
         if item.kind in flown:
-            e, n = georef.point_to_local(item.y / 1e7, item.x / 1e7)
-            if pts and math.hypot(n - pts[-1][0], e - pts[-1][1]) < 1e-3:
+            p = georef.point_to_local(item.y / 1e7, item.x / 1e7).ne()
+            if pts and math.dist(p, pts[-1]) < 1e-3:
                 continue  # a repeated way-point adds no leg
-            pts.append((n, e))
+            pts.append(p)
             kinds.append(item.kind)
             seqs.append(item.seq)
         elif item.kind == "land" and (item.x or item.y):
-            e, n = georef.point_to_local(item.y / 1e7, item.x / 1e7)
-            land = (n, e)
+            land = georef.point_to_local(item.y / 1e7, item.x / 1e7).ne()
     # Coverage needs a line; sampling one pond (the path runs take-off, point, landing).
     need = 1 if sampling is not None else 2
     if len(pts) < need:
@@ -298,8 +296,7 @@ def _fly_plan(
     if land is None and isinstance(land_doc, dict):
         lat = _num(f"{path}: {job.name}: land.lat_deg", land_doc.get("lat_deg"), lo=-90, hi=90)
         lon = _num(f"{path}: {job.name}: land.lon_deg", land_doc.get("lon_deg"), lo=-180, hi=180)
-        e, n = georef.point_to_local(lon, lat)
-        land = (n, e)
+        land = georef.point_to_local(lon, lat).ne()
     if land is None:
         land = pts[-1]
     plan = FlyPlan(

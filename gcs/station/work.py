@@ -7,7 +7,8 @@ gave up on it). What is left of a plan are the runs of unresolved way-points; fo
 is begun one way-point early (at the last resolved one) so that the leg into the run, e.g. a line
 that was interrupted half way, is flown whole; resolved legs are not flown again. Sampling
 way-points are places, not legs: their runs begin at the first unresolved one (a sortie of one
-way-point is ``start == end``). All pure functions.
+way-point is ``start == end``). Way-points are the plan's, `NorthEast` points as
+`gcs.planfile.read.FlyPlan` gives them. All pure functions.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import math
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 
-Vec2 = tuple[float, float]
+from gcs.core.frames import NorthEast
 
 __all__ = ["Segment", "cut_at", "length_m", "remaining", "share_out", "sortie_m", "split"]
 
@@ -83,7 +84,7 @@ def cut_at(
     return out
 
 
-def length_m(segment: Segment, points_n_e_m: Sequence[Vec2]) -> float:
+def length_m(segment: Segment, points_n_e_m: Sequence[NorthEast]) -> float:
     """Path length of a segment along its plan's way-points."""
     return sum(
         math.dist(points_n_e_m[k], points_n_e_m[k + 1]) for k in range(segment.start, segment.end)
@@ -91,7 +92,7 @@ def length_m(segment: Segment, points_n_e_m: Sequence[Vec2]) -> float:
 
 
 def split(
-    segment: Segment, parts: int, points_n_e_m: Sequence[Vec2], kinds: Sequence[str]
+    segment: Segment, parts: int, points_n_e_m: Sequence[NorthEast], kinds: Sequence[str]
 ) -> list[Segment]:
     """Cut a segment into up to ``parts`` consecutive pieces of about equal length: coverage at
     main way-points (no line cut in the middle), a piece ending where the next begins; sampling
@@ -122,7 +123,7 @@ def split(
     return [Segment(segment.plan, a, b) for a, b in itertools.pairwise(bounds) if b > a]
 
 
-def sortie_m(segment: Segment, points_n_e_m: Sequence[Vec2], home_n_e_m: Vec2) -> float:
+def sortie_m(segment: Segment, points_n_e_m: Sequence[NorthEast], home_n_e_m: NorthEast) -> float:
     """Flight of a sortie that flies `segment` from and back to ``home_n_e_m``, metres."""
     first, last = points_n_e_m[segment.start], points_n_e_m[segment.end]
     return (
