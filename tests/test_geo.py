@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from gcs.core.frames import EastNorth, LatLon, LonLat, NorthEast, pairs_array
 from gcs.core.geo import WGS84_GEOD, GeoReference, geodesic_distance_m, wrap_lon_deg
 
 
@@ -54,3 +55,26 @@ def test_centre_of_a_farm_across_the_antimeridian() -> None:
     assert abs(georef.lat_deg + 16.005) < 1e-12
     e, _ = georef.to_local(np.array([179.999, -179.999]), np.array([-16.0, -16.0]))
     assert abs(e[1] - e[0] - geodesic_distance_m(179.999, -16.0, -179.999, -16.0)) < 1e-3
+
+
+def test_the_point_functions_say_their_frame_and_the_swaps_go_both_ways() -> None:
+    georef = GeoReference(lat_deg=27.53, lon_deg=-80.35)
+    en = georef.point_to_local(-80.349, 27.531)
+    assert isinstance(en, EastNorth) and en.east_m > 90.0 and en.north_m > 100.0
+    ll = georef.point_to_geo(en.east_m, en.north_m)
+    assert isinstance(ll, LonLat) and ll == pytest.approx((-80.349, 27.531), abs=1e-12)
+    (lat_lon,) = georef.points_to_lat_lon([en])
+    assert isinstance(lat_lon, LatLon) and lat_lon == pytest.approx(ll.latlon(), abs=1e-12)
+    assert lat_lon.lonlat() == pytest.approx(ll, abs=1e-12)
+    ne = en.ne()
+    assert isinstance(ne, NorthEast) and ne == (en.north_m, en.east_m) and ne.en() == en
+
+
+def test_pairs_array_is_asarray_of_plain_and_tagged_pairs() -> None:
+    pts = [(1.5, -2.0), (3.0, 4.25), (0.1, 0.2)]
+    want = np.asarray(pts, dtype=float)
+    for given_pts in (pts, [EastNorth(*p) for p in pts], [NorthEast(*p) for p in pts]):
+        got = pairs_array(given_pts)
+        assert got.shape == (3, 2) and got.dtype == np.float64
+        assert np.array_equal(got, want)
+    assert pairs_array([]).shape == (0, 2)

@@ -19,9 +19,14 @@ through `GeoReference`, so each swap is written once.
 
 from __future__ import annotations
 
+import itertools
+from collections.abc import Sequence
 from typing import NamedTuple
 
-__all__ = ["EastNorth", "LatLon", "LonLat", "NorthEast"]
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["EastNorth", "LatLon", "LonLat", "NorthEast", "pairs_array"]
 
 
 class EastNorth(NamedTuple):
@@ -66,3 +71,11 @@ class LatLon(NamedTuple):
     def lonlat(self) -> LonLat:
         """The same position in GeoJSON's (longitude, latitude) order."""
         return LonLat(self.lon_deg, self.lat_deg)
+
+
+def pairs_array(points: Sequence[tuple[float, float]]) -> NDArray[np.float64]:
+    """The pairs as an (n, 2) float array, as ``np.asarray(points, dtype=float)`` gives it but
+    quicker: numpy reads a tuple subclass (any of the pairs above) through a slower path, two to
+    three times slower than plain tuples, which planning's inner loops would feel."""
+    flat = np.fromiter(itertools.chain.from_iterable(points), float, 2 * len(points))
+    return flat.reshape(-1, 2)

@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pyproj import Geod, Transformer
 
-from gcs.core.frames import EastNorth, LatLon, LonLat
+from gcs.core.frames import EastNorth, LatLon, LonLat, pairs_array
 
 WGS84_GEOD = Geod(ellps="WGS84")
 ORIGIN_OFFSET_DEG = 9.1e-7
@@ -81,7 +81,7 @@ class GeoReference:
         """Local points -> their latitudes and longitudes, in one projection call."""
         if not points_m:
             return []
-        arr = np.asarray(points_m, dtype=float)
+        arr = pairs_array(points_m)
         lon, lat = self.to_geo(arr[:, 0], arr[:, 1])
         return [LatLon(a, o) for a, o in zip(lat.tolist(), lon.tolist(), strict=True)]
 

@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 from shapely.geometry import LineString, Polygon
 
 from gcs.core.errors import ParamError, PlanError
-from gcs.core.frames import EastNorth
+from gcs.core.frames import EastNorth, pairs_array
 
 #: Points and lines are in the farm's local plane (`EastNorth`); hulls and other arrays are
 #: (n, 2) of (east, north) too.
@@ -281,14 +281,14 @@ class AreaRoute:
 
 def polyline_length_m(points: Sequence[tuple[float, float]]) -> float:
     """Length of a polyline, metres (of points in either axis order)."""
-    arr = np.asarray(points, dtype=float)
+    arr = pairs_array(points)
     return float(np.hypot(*np.diff(arr, axis=0).T).sum()) if len(arr) > 1 else 0.0
 
 
 def turning_rad(points: Sequence[tuple[float, float]]) -> float:
     """Sum of the heading changes along a polyline, radians (a U-turn is pi); of points in either
     axis order (the station measures its (north, east) sorties with it)."""
-    arr = np.asarray(points, dtype=float)
+    arr = pairs_array(points)
     if len(arr) < 3:
         return 0.0
     d = np.diff(arr, axis=0)

@@ -11,7 +11,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from gcs.core.frames import EastNorth
+from gcs.core.frames import EastNorth, pairs_array
 from gcs.planning.coverage import AreaRoute, distance_m
 
 Distance = Callable[[EastNorth, EastNorth], float]
@@ -22,7 +22,7 @@ def visit_order(centres: Sequence[EastNorth], start: EastNorth, end: EastNorth) 
     n = len(centres)
     if n <= 1:
         return list(range(n))
-    pts = np.asarray([start, *centres, end], dtype=float)
+    pts = pairs_array([start, *centres, end])
     dist = np.hypot(*(pts[:, None, :] - pts[None, :, :]).transpose(2, 0, 1))
     tour = [0]
     left = set(range(1, n + 1))
