@@ -91,6 +91,7 @@ from typing import Any, Literal
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs.core.errors import InputError
+from gcs.core.frames import NorthEast
 from gcs.flight.control import (
     POSITION_GAINS,
     ControlState,
@@ -125,7 +126,7 @@ __all__ = [
     "fly_fleet",
 ]
 
-Vec2 = tuple[float, float]
+Vec2 = tuple[float, float]  # (north, east): velocities, wind, the law's vectors
 #: Where a flight is: idle -> prestream -> track <-> sample -> land -> stopped (offboard), or
 #: idle -> auto -> land -> stopped; suspended while the vehicle's failsafe has it.
 Phase = Literal["idle", "prestream", "track", "sample", "suspended", "auto", "land", "stopped"]
@@ -331,7 +332,7 @@ class FlyStatus:
     waypoints_total: int
     cross_track_m: float
     w_hat_n_e_m_s: Vec2
-    position_n_e_m: Vec2 | None = None  # last position in the plan's frame
+    position_n_e_m: NorthEast | None = None  # last position in the plan's frame
     alt_m: float = math.nan  # above home
     note: str = ""  # the last notice (what the vehicle said or the loop noticed)
 
@@ -340,10 +341,10 @@ class FlightControl:
     """Requests from the owner of a running `fly` (e.g. the ground station) to the flight."""
 
     def __init__(self) -> None:
-        self.divert_n_e_m: Vec2 | None = None
+        self.divert_n_e_m: NorthEast | None = None
         self._wake: Callable[[], None] | None = None
 
-    def divert(self, point_n_e_m: Vec2) -> None:
+    def divert(self, point_n_e_m: NorthEast) -> None:
         """Leave the path for ``point_n_e_m`` (plan frame) as soon as the loop is tracking (a
         sample under way is finished first), then land there and disarm; the flight ends as
         ``diverted``."""
@@ -362,7 +363,7 @@ class FlightResult:
     flavour: str | None
     outcome: Outcome
     message: str
-    waypoints_n_e_m: tuple[Vec2, ...]
+    waypoints_n_e_m: tuple[NorthEast, ...]
     kinds: tuple[str, ...]
     samples: tuple[FlightSample, ...]
     events: tuple[WaypointEvent, ...]  # the plan's way-points (index into waypoints_n_e_m)
@@ -398,7 +399,7 @@ class _Visit:
     setpoint and gathers its dwell."""
 
     index: int
-    point_n_e_m: Vec2
+    point_n_e_m: NorthEast
     lat_e7: int
     lon_e7: int
     start_t_s: float
@@ -433,7 +434,7 @@ class _Flight:
     lean: LeanGovernor | None = None  # position setpoints with a known tilt limit
     param_values: dict[str, float] = field(default_factory=dict)  # PARAM_VALUEs asked for
     t_s: float | None = None  # vehicle time of the last position
-    pos_n_e_m: Vec2 | None = None
+    pos_n_e_m: NorthEast | None = None
     alt_m: float = 0.0
     amsl_m: float = 0.0
     phase: Phase = "idle"
@@ -605,7 +606,13 @@ class _Flight:
             return
         if self.phase in ("track", "sample") and not self.in_commanded_mode():
             s = self.settings
-            cause, how = self.gaps.why_left(self.link.clock(), self.heartbeat_gap_s, self.lost)
+            # Positions waiting for an answer (read after a stall of ours, before the law ran).
+            last = self.last_send_clock_s
+            waiting = self.pending_track is not None and last is not None
+            open_gap_s = self.link.raw_clock() - last if waiting and last is not None else 0.0
+            cause, how = self.gaps.why_left(
+                self.link.clock(), self.heartbeat_gap_s, self.lost, open_gap_s
+            )
             if cause is Cause.OPERATOR:
                 self._halt(
                     "operator",
@@ -748,12 +755,12 @@ class _Flight:
 
     def _new_visit(self, index: int, goal_alt_m: float, *, observed: bool = False) -> _Visit:
         """A visit of sample way-point ``index`` starting now, from the current altitude."""
-        n, e = self.plan.waypoints_n_e_m[index]
-        lat, lon = self.plan.to_geo_deg((n, e))
+        point = self.plan.waypoints_n_e_m[index]
+        lat, lon = self.plan.to_geo_deg(point)
         t = self.t_s if self.t_s is not None else math.nan
         return _Visit(
             index,
-            (n, e),
+            point,
             round(lat * 1e7),
             round(lon * 1e7),
             t,
@@ -857,7 +864,7 @@ class _Flight:
     def _send_position(self, t: float, ref_n_e: Vec2, v_n_e: Vec2) -> None:
         """The reference point at the plan's altitude as a position target, the law's command
         as velocity feed-forward (position setpoints, see `FLAVOUR_SETPOINTS`)."""
-        lat, lon = self.plan.to_geo_deg(ref_n_e)
+        lat, lon = self.plan.to_geo_deg(NorthEast(*ref_n_e))
         self._send_global_target(
             t,
             _POSITION_VELOCITY_MASK,
@@ -940,13 +947,15 @@ class _Flight:
         clock = self.link.clock()
         self.link.send(msg, self.plan.sysid)
         self.sent += 1
+        # On our own clock: our pauses in full (gcs.link.simclock holds the link clock back).
+        own = self.link.raw_clock()
         if self.last_send_clock_s is not None:
-            gap = clock - self.last_send_clock_s
+            gap = own - self.last_send_clock_s
             self.max_gap_s = max(self.max_gap_s, gap)
             paused = self.gaps.sent(gap, clock, self.position_step_s)
             if paused is not None:
                 self.note(paused)
-        self.last_send_clock_s = clock
+        self.last_send_clock_s = own
         # Delay from the vehicle's stamp to our send; its minimum is the transport latency.
         delay = clock - t
         self.min_delay_s = min(self.min_delay_s, delay)
@@ -1227,7 +1236,7 @@ class _Flight:
 
     def here_deg(self) -> tuple[float, float]:
         """(latitude, longitude) of the last position, degrees (the frame origin before one)."""
-        return self.plan.to_geo_deg(self.pos_n_e_m if self.pos_n_e_m is not None else (0.0, 0.0))
+        return self.plan.to_geo_deg(self.pos_n_e_m or NorthEast(0.0, 0.0))
 
     def airborne(self) -> bool:
         return (

@@ -59,10 +59,15 @@ class GapWatch:
         """Our own setpoint stall ended within the last ``recent_s``."""
         return self.stall_gap_s > self.stall_s and now_s - self.stall_at_s < self.recent_s
 
-    def why_left(self, now_s: float, heartbeat_gap_s: float, lost: bool) -> tuple[Cause, str]:
+    def why_left(
+        self, now_s: float, heartbeat_gap_s: float, lost: bool, open_gap_s: float = 0.0
+    ) -> tuple[Cause, str]:
         """The cause of a mode change seen at `now_s`, and how it came about (for the note):
-        our stall first (it explains a failsafe by itself), then a link outage, else the
-        operator."""
+        our stall first (it explains a failsafe by itself; ``open_gap_s``: one still going on,
+        positions waiting unanswered since our last setpoint that long), then a link outage,
+        else the operator."""
+        if open_gap_s > self.stall_s:
+            return Cause.FAILSAFE, f"a {open_gap_s:.2f} s setpoint gap (> {self.stall_s:g} s)"
         if self.stalled(now_s):
             return Cause.FAILSAFE, f"a {self.stall_gap_s:.2f} s setpoint gap (> {self.stall_s:g} s)"
         recent_outage_s = self.outage_gap_s if now_s - self.outage_at_s < self.recent_s else 0.0

@@ -1035,13 +1035,16 @@ class MavlinkLink:
             self.settings, self._send_bytes, stream=self.url.kind in ("tcp", "serial")
         )
         self.clock: Clock
+        # Our own time, K times wall time, not held back to the vehicles': the clock our own
+        # pauses show in (e.g. a gap between two of our setpoints).
+        self.raw_clock: Clock
         if clock is not None:
-            self.clock = clock
+            self.clock = self.raw_clock = clock
         elif time_scale == 1.0:
-            self.clock = time.monotonic
+            self.clock = self.raw_clock = time.monotonic
         else:
             follow = FollowClock(time_scale)
-            self.clock = follow
+            self.clock, self.raw_clock = follow, lambda: time.monotonic() * time_scale
             self.core.stamp_observer = follow.observe
         self._transport: _Transport | None = None
         self._tasks: list[asyncio.Task[None]] = []

@@ -181,10 +181,9 @@ class FlyPlan:
         """A latitude/longitude -> the point of the plan's frame, in the flight's order."""
         return self.georef.point_to_local(lon_deg, lat_deg).ne()
 
-    def to_geo_deg(self, point_n_e_m: tuple[float, float]) -> LatLon:
-        """A (north, east) point of the plan's frame (a `NorthEast`, or the flight's own pair,
-        which is in that order) -> its latitude and longitude."""
-        return self.georef.point_to_geo(*NorthEast(*point_n_e_m).en()).latlon()
+    def to_geo_deg(self, point_n_e_m: NorthEast) -> LatLon:
+        """A point of the plan's frame -> its latitude and longitude."""
+        return self.georef.point_to_geo(*point_n_e_m.en()).latlon()
 
     def with_sysid(self, sysid: int) -> FlyPlan:
         """The same plan for another vehicle."""

@@ -71,6 +71,7 @@ from shapely.geometry import Point
 from shapely.ops import nearest_points, unary_union
 
 from gcs.core.errors import InputError, OperationError, plural
+from gcs.core.frames import EastNorth, NorthEast
 from gcs.flight.fly import FlightControl, FlightResult, FlySettings, FlyStatus, Outcome, fly
 from gcs.flight.upload import upload_and_verify
 from gcs.link.endpoint import LinkSettings, MavlinkLink
@@ -94,21 +95,21 @@ log = logging.getLogger(__name__)
 
 __all__ = ["PROTECT_MARGIN_M", "Station", "StationSummary", "protective_point"]
 
-Vec2 = tuple[float, float]
+Vec2 = tuple[float, float]  # (north, east) m/s: the farm wind
 PROTECT_MARGIN_M = 5.0  # a protective way-point is this far inside the pond's edge (landing drift)
 _WIND_LOG_S = 10.0  # journal the farm wind this often
 # Flight outcomes after which a lost AUP may come back: its own failsafe acted (not a pilot).
 _REJOIN_AFTER: tuple[Outcome, ...] = ("link-lost", "failsafe")
 
 
-def protective_point(water_m: Any, position_n_e_m: Vec2) -> Vec2:
+def protective_point(water_m: Any, position_n_e_m: NorthEast) -> NorthEast:
     """The nearest point of `water_m` (a shapely geometry in local east/north metres, already
     shrunk by the margin) to a (north, east) position; the position itself when over water."""
-    p = Point(position_n_e_m[1], position_n_e_m[0])
+    p = Point(*position_n_e_m.en())
     if water_m.contains(p):
         return position_n_e_m
     q = nearest_points(water_m, p)[0]
-    return (float(q.y), float(q.x))
+    return EastNorth(float(q.x), float(q.y)).ne()
 
 
 class AupState(str, enum.Enum):

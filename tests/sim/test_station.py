@@ -30,6 +30,7 @@ from shapely.ops import unary_union
 from gcs.cli.demo import bundled_farm
 from gcs.cli.main import main
 from gcs.core.errors import InputError
+from gcs.core.frames import NorthEast
 from gcs.planfile.read import load_fly_plans
 from gcs.planning.farm import load_farm
 from gcs.planning.planner import plan_farm
@@ -86,8 +87,8 @@ def test_split_cuts_at_main_waypoints_into_pieces_of_about_equal_length() -> Non
 
 def test_protective_point_is_inside_the_water() -> None:
     water = Polygon([(0, 0), (100, 0), (100, 50), (0, 50)]).buffer(-3.0)
-    assert protective_point(water, (20.0, 30.0)) == (20.0, 30.0)  # over water: stay
-    n, e = protective_point(water, (80.0, 120.0))  # north-east of the pond, over land
+    assert protective_point(water, NorthEast(20.0, 30.0)) == (20.0, 30.0)  # over water: stay
+    n, e = protective_point(water, NorthEast(80.0, 120.0))  # north-east of it, over land
     assert math.isclose(n, 47.0, abs_tol=1e-6) and math.isclose(e, 97.0, abs_tol=1e-6)
 
 

@@ -71,3 +71,12 @@ def test_a_stall_explains_the_change_before_an_outage_does() -> None:
     w = watch()
     w.sent(1.4, 50.0, STEP_S)
     assert w.why_left(50.2, heartbeat_gap_s=3.0, lost=True)[0] is Cause.FAILSAFE
+
+
+def test_a_stall_still_going_on_is_ours_though_no_setpoint_has_ended_it_yet() -> None:
+    """After a stall of ours, one read can bring the positions and the heartbeat of the mode
+    the failsafe chose; the heartbeat is judged before any setpoint closed the gap."""
+    w = watch()
+    assert w.why_left(30.0, 1.0, False, open_gap_s=1.0) == (Cause.OPERATOR, "")
+    cause, how = w.why_left(30.0, heartbeat_gap_s=1.0, lost=False, open_gap_s=2.4)
+    assert cause is Cause.FAILSAFE and how == "a 2.40 s setpoint gap (> 1 s)"
