@@ -201,7 +201,6 @@ class MissionStoreLike(Protocol):
     def mission_id(self, mission_type: int = 0) -> int: ...
     @property
     def busy(self) -> bool: ...
-    def waits_until_s(self) -> float | None: ...
 
 
 StoreFactory = Callable[
@@ -778,7 +777,6 @@ class Autopilot:
         must hear from a ground station again. With ``timesync_period_s`` the vehicle asks
         TIMESYNC; once the ground station answers, `_TIMESYNC_LEAD_S` past the newest request
         it answered (so it is never further behind in reading what the vehicle sent). Also:
-        receiving a mission, before it would re-request an item (`MissionStore.waits_until_s`);
         flying on setpoints, half its setpoint timeout past the last one; half its GCS-loss
         timeout past the last GCS heartbeat. Before any ground station was heard, with
         ``timesync_period_s``, `_FIRST_GCS_HOLD_S` (its time starts when one connects); else
@@ -792,8 +790,7 @@ class Autopilot:
         if self.mode == Mode.OFFBOARD and self.armed and self._gcs_sp_s is not None:
             timeout_s = s.offboard_loss_timeout_s if self._px4 else s.guided_timeout_s
             hold = min(hold, self._gcs_sp_s + timeout_s / 2)
-        item_s = self.store.waits_until_s()
-        return hold if item_s is None else min(hold, item_s)
+        return hold
 
     # ------------------------------------------------------------------ offboard setpoints
     def _accept_setpoint(self, sp: _Setpoint) -> None:

@@ -282,14 +282,6 @@ class MissionStore:
         """True while an upload or download is in progress."""
         return self._transfer is not None
 
-    def waits_until_s(self) -> float | None:
-        """Lock-step (`sitl_harness.sim`): receiving an upload, the time by which the partner's
-        item should be here, half a re-request interval after the request (None otherwise)."""
-        t = self._transfer
-        if t is None or t.state is not State.RECEIVING:
-            return None
-        return t.last_request_s + self.config.rerequest_interval_s / 2
-
     def items(self, mission_type: int = MISSION) -> tuple[StoredItem, ...]:
         """The active mission of that type as the executor should fly it.
 

@@ -14,7 +14,9 @@ component; a TIMESYNC request's ts1 too, which a simulator in lock-step sends fr
 before any stream is asked for; each vehicle's time is anchored where it was first seen, and
 again after a reboot sets it back). When no vehicle time comes for ``silent_wall_s`` of wall
 time (every vehicle gone quiet, or sending nothing stamped), it runs free at K times wall time,
-so a dead simulator is still found dead. It never goes backwards. At K = 1 (real vehicles) the
+so a dead simulator is still found dead. That is as long as a simulator in lock-step waits for
+a silent ground station (`sitl_harness.sim`, 0.5 s in our tests): in a radio outage both
+clocks stop as long, then both run on at K. It never goes backwards. At K = 1 (real vehicles) the
 link uses plain monotonic time. Unit tests on virtual time: tests/unit/test_simclock.py.
 """
 
@@ -39,7 +41,7 @@ class FollowClock:
         *,
         wall: Callable[[], float] = time.monotonic,
         lead_s: float = 0.5,
-        silent_wall_s: float = 1.0,
+        silent_wall_s: float = 0.5,
     ) -> None:
         self.time_scale = time_scale
         self.lead_s = lead_s

@@ -98,6 +98,7 @@ __all__ = ["PROTECT_MARGIN_M", "Station", "StationSummary", "protective_point"]
 Vec2 = tuple[float, float]  # (north, east) m/s: the farm wind
 PROTECT_MARGIN_M = 5.0  # a protective way-point is this far inside the pond's edge (landing drift)
 _WIND_LOG_S = 10.0  # journal the farm wind this often
+_BATTERY_WAIT_S = 5.0  # before a launch, wait this long (link s) for a battery reading
 # Flight outcomes after which a lost AUP may come back: its own failsafe acted (not a pilot).
 _REJOIN_AFTER: tuple[Outcome, ...] = ("link-lost", "failsafe")
 
@@ -387,6 +388,8 @@ class Station:
                 await self._changed()
                 if not aup.queue:
                     continue
+            if aup.battery_pct is None:
+                await self._await_battery(aup)
             if not self._can_fly(aup, aup.queue[0]):  # the next sortie needs a fresh battery
                 if not await self._charge(aup):
                     self._strand(aup)
@@ -447,6 +450,17 @@ class Station:
                 self._reassign(sysid, rest + aup.queue)
                 aup.queue = []
             await self._changed()
+
+    async def _await_battery(self, aup: _Aup) -> None:
+        """Before a launch, up to `_BATTERY_WAIT_S` of link time for the AUP's first SYS_STATUS
+        (the fly loop asks for it at 1 Hz; a vehicle that sends none flies on the plan's model
+        alone, said in the journal)."""
+        assert self._link is not None
+        deadline_s = self._clock() + _BATTERY_WAIT_S
+        while aup.battery_pct is None and self._clock() < deadline_s:
+            await asyncio.sleep(0.1 / self._link.time_scale)
+        if aup.battery_pct is None:
+            self._log("battery_unknown", sysid=aup.config.sysid, waited_s=_BATTERY_WAIT_S)
 
     def _need_pct(self, aup: _Aup, seg: Segment) -> float:
         """The share of a full battery `aup` would use flying `seg` from and back to its home,
@@ -993,6 +1007,16 @@ class Station:
         async def one(aup: _Aup) -> None:
             sysid = aup.config.sysid
             info = await link.wait_vehicle(sysid, cfg.fleet.discovery_timeout_s)
+            if info is not None:
+                # Its battery, before the first launch (ArduPilot streams nothing unasked); each
+                # flight asks again, with retries.
+                link.send(
+                    M.MAVLink_command_long_message(
+                        sysid, info.compid, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                        float(M.MAVLINK_MSG_ID_SYS_STATUS), 1e6, 0, 0, 0, 0, 0,
+                    ),
+                    sysid,
+                )  # fmt: skip
             if info is None:
                 why = f"no heartbeat within {cfg.fleet.discovery_timeout_s:g} s"
             elif sysid in past.uploaded:
