@@ -106,6 +106,14 @@ from gcs.flight.control import (
 from gcs.flight.lean import LeanGovernor, LeanSettings
 from gcs.flight.modechange import Cause, GapWatch
 from gcs.flight.upload import upload_and_verify
+from gcs.flight.vehicle import (
+    AP_GUIDED,
+    AP_LOITER,
+    PX4_HOLD,
+    PX4_OFFBOARD,
+    STILL_M_S,
+    VehicleState,
+)
 from gcs.link.clockcheck import ClockCheck
 from gcs.link.endpoint import LinkEvent, MavlinkLink
 from gcs.mavlink.commands import CommandRetry, command_params
@@ -146,16 +154,6 @@ _TILT_LIMIT_PARAM = {"ardupilot": ("ANGLE_MAX", 0.01), "px4": ("MPC_TILTMAX_AIR"
 
 M = mavlink2
 _CUSTOM = float(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
-# PX4 (main, sub) custom modes; ArduCopter mode numbers (docs/architecture.md, the simulator's
-# contract).
-_PX4_OFFBOARD = (6, 0)
-_PX4_HOLD = (4, 3)
-_PX4_MISSION = (4, 4)
-_PX4_LAND = (4, 6)
-_AP_GUIDED = 4
-_AP_LOITER = 5
-_AP_AUTO = 3
-_AP_LAND = 9
 # Velocity only: ignore position (bits 0-2), acceleration (6-8), yaw and yaw rate (10-11).
 _VELOCITY_ONLY_MASK = 0x7 | 0x1C0 | 0x400 | 0x800
 # Position with velocity feed-forward: ignore acceleration, yaw and yaw rate.
@@ -164,13 +162,6 @@ _POSITION_ONLY_MASK = _POSITION_VELOCITY_MASK | 0x38  # and ignore velocity (bit
 # Landing to sample, LAND takes over this high above the water (below, our position hold):
 # LAND holds position less tightly in gusts, for a shorter time from here.
 _LAND_FROM_M = 1.0
-_ARMED = int(M.MAV_MODE_FLAG_SAFETY_ARMED)
-_ON_GROUND = int(M.MAV_LANDED_STATE_ON_GROUND)
-# STATUSTEXT of a vehicle that will not arm yet (ArduPilot "PreArm: ..." / "Arm: ...", PX4
-# "Preflight Fail: ...").
-_PREARM_PREFIXES = ("PreArm:", "Arm:", "Preflight Fail", "Preflight fail")
-# Ground speed under this (and altitude under ground_alt_m) counts as sitting still, m/s.
-_STILL_M_S = 0.3
 _ACCEPTED = int(M.MAV_RESULT_ACCEPTED)
 _UNSUPPORTED = int(M.MAV_RESULT_UNSUPPORTED)
 _FORCE = 21196.0  # COMPONENT_ARM_DISARM param2: force (common.xml)
@@ -425,18 +416,9 @@ class _Flight:
     settings: FlySettings
     on_status: Callable[[FlyStatus], None] | None
     control: FlightControl | None = None
-    compid: int = 1
-    flavour: str = "px4"
-    custom_mode: int | None = None
-    armed: bool = False
-    landed_state: int | None = None
+    vs: VehicleState = field(default_factory=VehicleState)  # what the vehicle says it is
     setpoints: str = "velocity"  # what the loop sends (FlySettings.setpoints, resolved)
     lean: LeanGovernor | None = None  # position setpoints with a known tilt limit
-    param_values: dict[str, float] = field(default_factory=dict)  # PARAM_VALUEs asked for
-    t_s: float | None = None  # vehicle time of the last position
-    pos_n_e_m: NorthEast | None = None
-    alt_m: float = 0.0
-    amsl_m: float = 0.0
     phase: Phase = "idle"
     lost: bool = False
     lost_clock_s: float = math.inf  # link time the link declared the vehicle lost
@@ -444,11 +426,7 @@ class _Flight:
     suspended: _Abort | None = None  # the failsafe that interrupted tracking (to resume)
     visit: _Visit | None = None  # the sample under way, or interrupted and to be done again
     pond_samples: list[PondSample] = field(default_factory=list)
-    heartbeats: int = 0
     heartbeats_at_suspend: int = 0
-    last_heartbeat_clock_s: float | None = None
-    heartbeat_gap_s: float = 0.0
-    position_step_s: float = 0.0  # vehicle time between the last two positions
     pending_track: tuple[float, Vec2, float] | None = None  # the freshest, not yet answered
     gaps: GapWatch = field(init=False)  # setpoint gaps: who took the vehicle out of its mode
     resumes: int = 0
@@ -462,11 +440,7 @@ class _Flight:
     prestream_start_s: float | None = None
     samples: list[FlightSample] = field(default_factory=list)
     notices: list[Notice] = field(default_factory=list)
-    arm_refusals: list[str] = field(default_factory=list)  # the vehicle's pre-arm reasons
     arm_refusals_noted: bool = False
-    still_since_t_s: float | None = None  # vehicle time since it sits low and still
-    mission_seq: int | None = None  # MISSION_CURRENT.seq, once the vehicle sends it
-    ground_speed_m_s: float = 0.0  # horizontal, from the last position message
     auto_events: list[WaypointEvent] = field(default_factory=list)
     acks: dict[int, asyncio.Future[int]] = field(default_factory=dict)
     waiter: asyncio.Future[None] | None = None
@@ -490,37 +464,13 @@ class _Flight:
 
     # ---- mode helpers ----
 
-    def _mode_is(self, px4: tuple[int, int], ap: int) -> bool:
-        m = self.custom_mode
-        if m is None:
-            return False
-        if self.flavour == "ardupilot":
-            return m == ap
-        return ((m >> 16) & 0xFF, (m >> 24) & 0xFF) == px4 or (
-            px4[1] == 0 and (m >> 16) & 0xFF == px4[0]
-        )
-
-    def in_offboard(self) -> bool:
-        return self._mode_is(_PX4_OFFBOARD, _AP_GUIDED)
-
-    def in_mission(self) -> bool:
-        return self._mode_is(_PX4_MISSION, _AP_AUTO)
-
     def in_commanded_mode(self) -> bool:
         """OFFBOARD / GUIDED, or LAND while we land it on the water for a sample."""
         landing = self.visit is not None and self.visit.landing
-        return self.in_offboard() or (landing and self._mode_is(_PX4_LAND, _AP_LAND))
-
-    def mode_name(self) -> str:
-        m = self.custom_mode
-        if m is None:
-            return "unknown"
-        if self.flavour == "ardupilot":
-            return f"ArduPilot mode {m}"
-        return f"PX4 mode {(m >> 16) & 0xFF}.{(m >> 24) & 0xFF} ({m})"
+        return self.vs.in_offboard() or (landing and self.vs.in_land())
 
     def note(self, text: str) -> None:
-        t = self.t_s if self.t_s is not None else math.nan
+        t = self.vs.t_s if self.vs.t_s is not None else math.nan
         self.notices.append(Notice(t, text))
         log.info("%s (sysid %d) t=%.2f s: %s", self.plan.name, self.plan.sysid, t, text)
 
@@ -531,15 +481,9 @@ class _Flight:
         if kind == "GLOBAL_POSITION_INT":
             self._on_position(msg, now_s)
         elif kind == "HEARTBEAT":
-            if msg.get_srcComponent() != self.compid:
+            if msg.get_srcComponent() != self.vs.compid:
                 return
-            clock = self.link.clock()
-            if self.last_heartbeat_clock_s is not None:
-                self.heartbeat_gap_s = clock - self.last_heartbeat_clock_s
-            self.last_heartbeat_clock_s = clock
-            self.heartbeats += 1
-            self.custom_mode = int(msg.custom_mode)
-            self.armed = bool(int(msg.base_mode) & _ARMED)
+            self.vs.on_heartbeat(msg, self.link.clock())
             self._check_mode()
             self._wake()
         elif kind == "COMMAND_ACK":
@@ -547,35 +491,29 @@ class _Flight:
             if fut is not None and not fut.done():
                 fut.set_result(int(msg.result))
         elif kind == "EXTENDED_SYS_STATE":
-            self.landed_state = int(msg.landed_state)
+            self.vs.landed_state = int(msg.landed_state)
             self._wake()
         elif kind == "ATTITUDE":
             if self.lean is not None:
                 self.lean.observe(int(msg.time_boot_ms) / 1000.0, msg.roll, msg.pitch)
         elif kind == "PARAM_VALUE":
-            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
-            self.param_values[name.rstrip("\0")] = float(msg.param_value)
+            self.vs.on_param_value(msg)
             self._wake()
         elif kind == "STATUSTEXT":
-            raw = bytes(msg.text, "latin-1") if isinstance(msg.text, str) else bytes(msg.text)
-            text = raw.rstrip(b"\0").decode("utf-8", "replace")
-            if text.startswith(_PREARM_PREFIXES):
-                if text not in self.arm_refusals:  # a refusal repeats every few seconds
-                    self.arm_refusals.append(text)
-                    self.note("vehicle: " + text)
-            else:
+            text = self.vs.on_statustext(msg)
+            if text is not None:
                 self.note("vehicle: " + text)
         elif kind == "MISSION_CURRENT":
-            self.mission_seq = int(msg.seq)
+            self.vs.mission_seq = int(msg.seq)
             if self.phase == "auto":
-                self._observe_samples(self.mission_seq)
+                self._observe_samples(self.vs.mission_seq)
         elif kind == "MISSION_ITEM_REACHED" and self.phase == "auto":
             seq = int(msg.seq)
             if seq in self.plan.seqs:
                 idx = self.plan.seqs.index(seq)
                 if not any(e.index == idx for e in self.auto_events):
                     self.auto_events.append(
-                        WaypointEvent(idx, self.plan.kinds[idx], self.t_s or 0.0, True)
+                        WaypointEvent(idx, self.plan.kinds[idx], self.vs.t_s or 0.0, True)
                     )
                     self._wake()
 
@@ -611,30 +549,34 @@ class _Flight:
             waiting = self.pending_track is not None and last is not None
             open_gap_s = self.link.raw_clock() - last if waiting and last is not None else 0.0
             cause, how = self.gaps.why_left(
-                self.link.clock(), self.heartbeat_gap_s, self.lost, open_gap_s
+                self.link.clock(), self.vs.heartbeat_gap_s, self.lost, open_gap_s
             )
             if cause is Cause.OPERATOR:
                 self._halt(
                     "operator",
-                    f"the vehicle switched to {self.mode_name()}: the operator has taken over; "
+                    f"the vehicle switched to {self.vs.mode_name()}: the operator has taken over; "
                     "no longer commanding",
                 )
                 return
             outcome: Outcome = "failsafe" if cause is Cause.FAILSAFE else "link-lost"
-            what = (
-                f"the vehicle left offboard for {self.mode_name()} after {how}: its failsafe acted"
-            )
+            mode = self.vs.mode_name()
+            what = f"the vehicle left offboard for {mode} after {how}: its failsafe acted"
             if not s.resume:
                 self._halt(outcome, f"{what}; no longer commanding")
                 return
             self.suspended = _Abort(outcome, what)
-            self.heartbeats_at_suspend = self.heartbeats
+            self.heartbeats_at_suspend = self.vs.heartbeats
             self.phase = "suspended"
             self.note(f"{what}; not commanding until the link is back, then resuming")
-        elif self.phase == "auto" and not self.in_mission() and not self.done and self.alt_m > 1:
+        elif (
+            self.phase == "auto"
+            and not self.vs.in_mission()
+            and not self.done
+            and self.vs.alt_m > 1
+        ):
+            mode = self.vs.mode_name()
             self._halt(
-                "operator",
-                f"the vehicle left its mission for {self.mode_name()}: the operator has taken over",
+                "operator", f"the vehicle left its mission for {mode}: the operator has taken over"
             )
 
     def _halt(self, outcome: Outcome, message: str) -> None:
@@ -644,25 +586,13 @@ class _Flight:
         self.note(message)
 
     def _on_position(self, msg: Any, now_s: float) -> None:
-        t = int(msg.time_boot_ms) / 1000.0
-        if self.t_s is not None and t <= self.t_s:
+        if not self.vs.on_position(msg, self.plan.to_local, self.settings.ground_alt_m):
             return  # duplicate or reordered
-        self.position_step_s = t - self.t_s if self.t_s is not None else 0.0
-        self.t_s = t
+        t, pos = self.vs.t_s, self.vs.pos_n_e_m
+        assert t is not None and pos is not None
         problem = self.clock_check.add(t, self.link.clock(), self.link.time_scale)
         if problem is not None and self.stop is None:  # --speedup is wrong (gcs.link.clockcheck)
             self._halt("failed", problem)
-        pos = self.plan.to_local(msg.lat / 1e7, msg.lon / 1e7)
-        self.pos_n_e_m = pos
-        self.alt_m = msg.relative_alt / 1000.0
-        self.amsl_m = msg.alt / 1000.0
-        self.ground_speed_m_s = math.hypot(msg.vx, msg.vy) / 100.0
-        speed_m_s = math.hypot(self.ground_speed_m_s, msg.vz / 100.0)
-        still = self.alt_m < self.settings.ground_alt_m and speed_m_s < _STILL_M_S
-        if not still:
-            self.still_since_t_s = None
-        elif self.still_since_t_s is None:
-            self.still_since_t_s = t
         if self.phase == "prestream" and not self.lost:
             self._send_velocity(t, (0.0, 0.0), now_s)
         elif self.phase == "track" and not self.lost:
@@ -681,7 +611,7 @@ class _Flight:
                     t,
                     pos[0],
                     pos[1],
-                    self.alt_m,
+                    self.vs.alt_m,
                     self.phase,
                     math.nan,
                     math.nan,
@@ -720,7 +650,7 @@ class _Flight:
                 t,
                 pos[0],
                 pos[1],
-                self.alt_m,
+                self.vs.alt_m,
                 "track",
                 d.cross_track_m,
                 d.w_hat_n_e_m_s[0],
@@ -744,12 +674,12 @@ class _Flight:
     def _begin_sample(self, index: int) -> None:
         """Stop tracking for the sample at way-point ``index``, from where the vehicle is."""
         n, e = self.plan.waypoints_n_e_m[index]
-        pos = self.pos_n_e_m
+        pos = self.vs.pos_n_e_m
         assert pos is not None
         # Over the point (as the controller left it, or resumed mid-sample): keep this height;
         # from farther (resumed elsewhere), approach no lower than the plan's altitude.
         near = math.hypot(pos[0] - n, pos[1] - e) <= self.settings.reference.acceptance_m
-        goal_m = self.alt_m if near else max(self.alt_m, self.plan.alt_m)
+        goal_m = self.vs.alt_m if near else max(self.vs.alt_m, self.plan.alt_m)
         self.visit = self._new_visit(index, goal_m)
         self.phase = "sample"
 
@@ -757,14 +687,14 @@ class _Flight:
         """A visit of sample way-point ``index`` starting now, from the current altitude."""
         point = self.plan.waypoints_n_e_m[index]
         lat, lon = self.plan.to_geo_deg(point)
-        t = self.t_s if self.t_s is not None else math.nan
+        t = self.vs.t_s if self.vs.t_s is not None else math.nan
         return _Visit(
             index,
             point,
             round(lat * 1e7),
             round(lon * 1e7),
             t,
-            self.alt_m,
+            self.vs.alt_m,
             goal_alt_m,
             streaming=not observed,
             observed=observed,
@@ -797,24 +727,24 @@ class _Flight:
             v.dwelling, v.dwell_start_t_s = True, t
         if v.dwelling:
             v.errors_m.append(err)
-            v.alts_m.append(self.alt_m)
+            v.alts_m.append(self.vs.alt_m)
             if self._in_place(err):
                 # A longer step than stall_s was a gap in the positions, not time seen there.
-                v.held_s += min(self.position_step_s, self.settings.stall_s)
+                v.held_s += min(self.vs.position_step_s, self.settings.stall_s)
         cmd = self._send_hold(t, pos) if v.streaming and not self.lost else (0.0, 0.0)
         w = self.state.w_hat_n_e_m_s if self.state is not None else (math.nan, math.nan)
         self.samples.append(
-            FlightSample(t, pos[0], pos[1], self.alt_m, "sample", math.nan, w[0], w[1], *cmd)
+            FlightSample(t, pos[0], pos[1], self.vs.alt_m, "sample", math.nan, w[0], w[1], *cmd)
         )
 
     def _in_place(self, error_m: float) -> bool:
         """Where the sample is taken: on the water (land), or within the sample tolerance of the
         point and its altitude (hover)."""
         if self.plan.sample == "land":
-            return self.landed_state == _ON_GROUND
+            return self.vs.landed()
         s = self.settings
         return error_m <= s.sample_tolerance_m and (
-            abs(self.alt_m - self.plan.sample_alt_m) <= s.sample_alt_tolerance_m
+            abs(self.vs.alt_m - self.plan.sample_alt_m) <= s.sample_alt_tolerance_m
         )
 
     def _divert(self, pos: Vec2, point: Vec2) -> None:
@@ -837,14 +767,14 @@ class _Flight:
 
     def _send_velocity(self, t: float, v_n_e: Vec2, now_s: float) -> None:
         s = self.settings
-        vz = -s.alt_gain_1_s * (self.plan.alt_m - self.alt_m)
+        vz = -s.alt_gain_1_s * (self.plan.alt_m - self.vs.alt_m)
         vz = min(max(vz, -s.max_vz_m_s), s.max_vz_m_s)
         self._send_setpoint(
             t,
             M.MAVLink_set_position_target_local_ned_message(
                 int(t * 1000) & 0xFFFFFFFF,
                 self.plan.sysid,
-                self.compid,
+                self.vs.compid,
                 M.MAV_FRAME_LOCAL_NED,
                 _VELOCITY_ONLY_MASK,
                 0.0,
@@ -892,7 +822,7 @@ class _Flight:
             M.MAVLink_set_position_target_global_int_message(
                 int(t * 1000) & 0xFFFFFFFF,
                 self.plan.sysid,
-                self.compid,
+                self.vs.compid,
                 M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                 mask,
                 lat_e7,
@@ -921,7 +851,7 @@ class _Flight:
         v = self.visit
         assert v is not None and self.controller is not None
         s, plan = self.settings, self.plan
-        room_m = plan.climb_m_s * min(self.position_step_s, s.gains.max_dt_s)
+        room_m = plan.climb_m_s * min(self.vs.position_step_s, s.gains.max_dt_s)
         to_go_m = v.goal_alt_m - v.alt_sp_m
         v.alt_sp_m += min(max(to_go_m, -room_m), room_m)
         vz = 0.0 if abs(to_go_m) <= room_m else -math.copysign(plan.climb_m_s, to_go_m)
@@ -933,7 +863,7 @@ class _Flight:
         k = min(1.0, max(s.gains.k2_m_s) / max(math.hypot(*fb), 1e-9))
         ff = (fb[0] * k, fb[1] * k)
         mask = _POSITION_VELOCITY_MASK
-        if self.flavour == "ardupilot":
+        if self.vs.flavour == "ardupilot":
             # ArduCopter's own position controller holds the point (AUTO: 0.02 m); with this
             # feed-forward on top the hold went into a +-5 m, 8.5 s limit cycle on its SITL.
             ff, vz, mask = (0.0, 0.0), 0.0, _POSITION_ONLY_MASK
@@ -952,7 +882,7 @@ class _Flight:
         if self.last_send_clock_s is not None:
             gap = own - self.last_send_clock_s
             self.max_gap_s = max(self.max_gap_s, gap)
-            paused = self.gaps.sent(gap, clock, self.position_step_s)
+            paused = self.gaps.sent(gap, clock, self.vs.position_step_s)
             if paused is not None:
                 self.note(paused)
         self.last_send_clock_s = own
@@ -963,22 +893,22 @@ class _Flight:
             self.late += 1
 
     def _status(self) -> None:
-        if self.on_status is None or self.t_s is None or self.t_s - self.last_status_s < 0.2:
+        if self.on_status is None or self.vs.t_s is None or self.vs.t_s - self.last_status_s < 0.2:
             return
-        self.last_status_s = self.t_s
+        self.last_status_s = self.vs.t_s
         last = self.samples[-1] if self.samples else None
         self.on_status(
             FlyStatus(
                 self.plan.sysid,
                 self.plan.name,
                 self.phase,
-                self.t_s,
+                self.vs.t_s,
                 len(self.events()) - (1 if self.visit is not None else 0),
                 len(self.plan.waypoints_n_e_m),
                 last.cross_track_m if last is not None else math.nan,
                 (last.w_hat_n_m_s, last.w_hat_e_m_s) if last is not None else (math.nan, math.nan),
-                self.pos_n_e_m,
-                self.alt_m,
+                self.vs.pos_n_e_m,
+                self.vs.alt_m,
                 self.notices[-1].text if self.notices else "",
             )
         )
@@ -1067,19 +997,19 @@ class _Flight:
         # our clock under load still gets its time to answer (gcs.mavlink.commands).
         retry = CommandRetry(s.command_timeout_s, attempts or s.command_attempts, accept)
         tick_s = s.command_timeout_s / 8 / self.link.time_scale
-        while retry.poll(self.t_s, self.link.clock()) != "done" and not self.lost:
+        while retry.poll(self.vs.t_s, self.link.clock()) != "done" and not self.lost:
             fut: asyncio.Future[int] = loop.create_future()
             self.acks[command] = fut
-            confirmation = retry.send(self.t_s, self.link.clock())
+            confirmation = retry.send(self.vs.t_s, self.link.clock())
             self.link.send(
                 M.MAVLink_command_long_message(
-                    self.plan.sysid, self.compid, command, confirmation, *p
+                    self.plan.sysid, self.vs.compid, command, confirmation, *p
                 ),
                 self.plan.sysid,
             )
             try:
                 while not fut.done() and not self.lost:
-                    if retry.poll(self.t_s, self.link.clock()) != "wait":
+                    if retry.poll(self.vs.t_s, self.link.clock()) != "wait":
                         break
                     await asyncio.wait((fut,), timeout=tick_s)
             finally:
@@ -1090,7 +1020,7 @@ class _Flight:
             retry.on_ack(fut.result(), self.link.clock())
             # "Not now" (e.g. OFFBOARD before the vehicle saw a fresh setpoint stream): wait a
             # quarter of a command timeout before asking again.
-            while retry.poll(self.t_s, self.link.clock()) == "wait":
+            while retry.poll(self.vs.t_s, self.link.clock()) == "wait":
                 await asyncio.sleep(tick_s)
         if retry.accepted():
             assert retry.result is not None
@@ -1100,8 +1030,8 @@ class _Flight:
             raise self.stop
         if result == -1:
             silent_s = (
-                self.link.clock() - self.last_heartbeat_clock_s
-                if self.last_heartbeat_clock_s is not None
+                self.link.clock() - self.vs.last_heartbeat_clock_s
+                if self.vs.last_heartbeat_clock_s is not None
                 else math.inf
             )
             if self.lost or silent_s > 2 * s.command_timeout_s:
@@ -1123,7 +1053,7 @@ class _Flight:
     ) -> int:
         """DO_SET_MODE; returns the MAV_RESULT (a refusal raises unless `accept_refusal`)."""
         accept = (_ACCEPTED, *_REFUSED) if accept_refusal else (_ACCEPTED,)
-        if self.flavour == "ardupilot":
+        if self.vs.flavour == "ardupilot":
             return await self.command(
                 M.MAV_CMD_DO_SET_MODE, (_CUSTOM, float(ap)), what, accept=accept
             )
@@ -1145,8 +1075,8 @@ class _Flight:
                     "and its sysid (--sysid)"
                 ),
             )
-        self.compid = info.compid
-        self.flavour = info.flavour or self.plan.flavour or "px4"
+        self.vs.compid = info.compid
+        self.vs.flavour = info.flavour or self.plan.flavour or "px4"
         if self.plan.flavour is not None and info.flavour not in (None, self.plan.flavour):
             raise _Abort(
                 "failed",
@@ -1174,11 +1104,13 @@ class _Flight:
             if result != _ACCEPTED:
                 self.note(f"{what} stream refused ({result}): going on without it")
         await self.wait(
-            lambda: self.pos_n_e_m is not None and self.custom_mode is not None,
+            lambda: self.vs.pos_n_e_m is not None and self.vs.custom_mode is not None,
             5.0,
             "first position and heartbeat",
         )
-        if not self.airborne():  # before arming: is --speedup right? (gcs.link.clockcheck)
+        if not self.vs.airborne(
+            self.settings.alt_tolerance_m
+        ):  # before arming: is --speedup right? (gcs.link.clockcheck)
             await self.wait(
                 lambda: self.clock_check.settled or self.lost,
                 self.clock_check.wait_s(self.link.time_scale),
@@ -1204,28 +1136,28 @@ class _Flight:
     async def _read_tilt_limit_deg(self) -> float | None:
         """The vehicle's tilt limit (ANGLE_MAX / MPC_TILTMAX_AIR), degrees; None, with a note,
         when it does not answer (an unknown name gets no answer at all)."""
-        name, unit_deg = _TILT_LIMIT_PARAM.get(self.flavour, _TILT_LIMIT_PARAM["px4"])
+        name, unit_deg = _TILT_LIMIT_PARAM.get(self.vs.flavour, _TILT_LIMIT_PARAM["px4"])
         s = self.settings
         for _ in range(s.command_attempts):
             self.link.send(
                 M.MAVLink_param_request_read_message(
-                    self.plan.sysid, self.compid, name.encode(), -1
+                    self.plan.sysid, self.vs.compid, name.encode(), -1
                 ),
                 self.plan.sysid,
             )
             try:
                 await self.wait(
-                    lambda: name in self.param_values, s.command_timeout_s, f"parameter {name}"
+                    lambda: name in self.vs.param_values, s.command_timeout_s, f"parameter {name}"
                 )
             except _Abort:
                 if self.stop is not None:
                     raise
                 continue
-            value = self.param_values[name] * unit_deg
+            value = self.vs.param_values[name] * unit_deg
             if 5.0 <= value < 90.0:
                 return value
             self.note(
-                f"{name}={self.param_values[name]:g} is no tilt limit: the pace is not "
+                f"{name}={self.vs.param_values[name]:g} is no tilt limit: the pace is not "
                 "governed by the tilt (set --tilt-limit-deg)"
             )
             return None
@@ -1236,24 +1168,19 @@ class _Flight:
 
     def here_deg(self) -> tuple[float, float]:
         """(latitude, longitude) of the last position, degrees (the frame origin before one)."""
-        return self.plan.to_geo_deg(self.pos_n_e_m or NorthEast(0.0, 0.0))
-
-    def airborne(self) -> bool:
-        return (
-            self.armed
-            and self.alt_m > self.settings.alt_tolerance_m
-            and (self.landed_state != _ON_GROUND)
-        )
+        return self.plan.to_geo_deg(self.vs.pos_n_e_m or NorthEast(0.0, 0.0))
 
     async def _takeoff(self) -> None:
-        if self.airborne():
-            self.takeoff_t_s = self.t_s
-            self.note(f"already in the air at {self.alt_m:.1f} m ({self.mode_name()}): taking over")
+        if self.vs.airborne(self.settings.alt_tolerance_m):
+            self.takeoff_t_s = self.vs.t_s
+            self.note(
+                f"already in the air at {self.vs.alt_m:.1f} m ({self.vs.mode_name()}): taking over"
+            )
             return
-        if not self.armed:
+        if not self.vs.armed:
             await self.arm()
         # Flight time starts here, not while a vehicle that booted a moment ago was not armable.
-        self.takeoff_t_s = self.t_s
+        self.takeoff_t_s = self.vs.t_s
         await self._climb_out(suspendable=False)
 
     async def arm(self) -> None:
@@ -1263,25 +1190,25 @@ class _Flight:
         start_s = self.link.clock()
         while True:
             try:
-                if self.flavour == "ardupilot" and not self.in_offboard():
+                if self.vs.flavour == "ardupilot" and not self.vs.in_offboard():
                     mode = await self.set_mode(
-                        (0, 0), _AP_GUIDED, "GUIDED mode", accept_refusal=True
+                        (0, 0), AP_GUIDED, "GUIDED mode", accept_refusal=True
                     )
                     if mode == _ACCEPTED:
-                        await self.wait(self.in_offboard, 5.0, "vehicle reports GUIDED")
-                if self.flavour != "ardupilot" or self.in_offboard():
+                        await self.wait(self.vs.in_offboard, 5.0, "vehicle reports GUIDED")
+                if self.vs.flavour != "ardupilot" or self.vs.in_offboard():
                     result = await self.command(
                         M.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), "arm", accept=(_ACCEPTED, *_REFUSED)
                     )
                     if result == _ACCEPTED:
-                        await self.wait(lambda: self.armed, 5.0, "armed")
+                        await self.wait(lambda: self.vs.armed, 5.0, "armed")
                         return
             except _Abort:
-                if self.lost or self.heartbeats == 0:
+                if self.lost or self.vs.heartbeats == 0:
                     raise
             waited_s = self.link.clock() - start_s
             if waited_s + s.arm_retry_s > s.arm_timeout_s:
-                reasons = "; ".join(self.arm_refusals[-4:]) or "no reason given"
+                reasons = "; ".join(self.vs.arm_refusals[-4:]) or "no reason given"
                 raise _Abort(
                     "failed",
                     f"vehicle {self.plan.sysid} not armable within --arm-timeout-s "
@@ -1297,13 +1224,13 @@ class _Flight:
         """Arm if disarmed, MAV_CMD_NAV_TAKEOFF to the plan's altitude (ArduPilot: already in
         GUIDED) and wait until there."""
         s = self.settings
-        if not self.armed:
+        if not self.vs.armed:
             await self.arm()
         # PX4 takes param7 as AMSL: home AMSL + the plan's height above home.
         alt = (
             self.plan.alt_m
-            if self.flavour == "ardupilot"
-            else self.amsl_m - self.alt_m + self.plan.alt_m
+            if self.vs.flavour == "ardupilot"
+            else self.vs.amsl_m - self.vs.alt_m + self.plan.alt_m
         )
         lat, lon = self.here_deg()
         await self.command(
@@ -1311,7 +1238,7 @@ class _Flight:
         )
         self.note(f"taking off to {self.plan.alt_m:g} m")
         await self.wait(
-            lambda: self.alt_m >= self.plan.alt_m - s.alt_tolerance_m,
+            lambda: self.vs.alt_m >= self.plan.alt_m - s.alt_tolerance_m,
             s.takeoff_timeout_s,
             "take-off altitude",
             suspendable=suspendable,
@@ -1347,18 +1274,18 @@ class _Flight:
         """Stream zero velocity for > 1 s of vehicle time, then switch to OFFBOARD / GUIDED."""
         s = self.settings
         self.phase = "prestream"
-        start = self.t_s
+        start = self.vs.t_s
         assert start is not None
         await self.wait(
-            lambda: self.t_s is not None and self.t_s - start >= s.prestream_s,
+            lambda: self.vs.t_s is not None and self.vs.t_s - start >= s.prestream_s,
             s.prestream_s + 5.0,
             "setpoint pre-stream",
         )
-        if not self.in_offboard():  # ArduPilot is in GUIDED from the take-off
-            await self.set_mode(_PX4_OFFBOARD, _AP_GUIDED, "OFFBOARD mode")
-        await self.wait(self.in_offboard, 5.0, "vehicle reports OFFBOARD")
+        if not self.vs.in_offboard():  # ArduPilot is in GUIDED from the take-off
+            await self.set_mode(PX4_OFFBOARD, AP_GUIDED, "OFFBOARD mode")
+        await self.wait(self.vs.in_offboard, 5.0, "vehicle reports OFFBOARD")
         if self.tracking_t_s is None:
-            self.tracking_t_s = self.t_s
+            self.tracking_t_s = self.vs.t_s
         self.phase = "track"
 
     def _gone(self) -> bool:
@@ -1373,7 +1300,7 @@ class _Flight:
         assert why is not None
         try:
             await self.wait(
-                lambda: not self.lost and self.heartbeats > self.heartbeats_at_suspend,
+                lambda: not self.lost and self.vs.heartbeats > self.heartbeats_at_suspend,
                 s.resume_timeout_s,
                 "link back",
             )
@@ -1383,18 +1310,18 @@ class _Flight:
             raise _Abort(
                 why.outcome, f"{why.message}; the link stayed away for {s.resume_timeout_s:g} s"
             ) from None
-        if not self.airborne():
+        if not self.vs.airborne(self.settings.alt_tolerance_m):
             raise _Abort(
                 why.outcome,
-                f"{why.message}; it is on the ground ({self.mode_name()}): not resuming",
+                f"{why.message}; it is on the ground ({self.vs.mode_name()}): not resuming",
             )
         self.suspended = None
         self.resumes += 1
-        self.note(f"link back, vehicle in {self.mode_name()} at {self.alt_m:.1f} m: resuming")
+        self.note(f"link back, vehicle in {self.vs.mode_name()} at {self.vs.alt_m:.1f} m: resuming")
 
     async def _fly_offboard(self) -> None:
         s = self.settings
-        self.setpoints = s.setpoints or FLAVOUR_SETPOINTS.get(self.flavour, "velocity")
+        self.setpoints = s.setpoints or FLAVOUR_SETPOINTS.get(self.vs.flavour, "velocity")
         how = f"{self.setpoints} setpoints"
         if self.setpoints == "position" and s.lean is not None:
             limit = s.tilt_limit_deg
@@ -1404,8 +1331,8 @@ class _Flight:
                 self.lean = LeanGovernor(limit, self.plan.speed_m_s, s.lean)
                 how += f", pace kept {s.lean.margin_deg:g} deg below the {limit:.3g} deg tilt limit"
         await self._takeoff()
-        assert self.pos_n_e_m is not None
-        self._build_controller(self.pos_n_e_m)
+        assert self.vs.pos_n_e_m is not None
+        self._build_controller(self.vs.pos_n_e_m)
         self.note(f"tracking with {s.controller} ({how})")
         while True:
             await self._engage()
@@ -1415,7 +1342,7 @@ class _Flight:
             except _Suspended:
                 await self._await_resume()
         self.phase = "land"
-        assert self.pos_n_e_m is not None
+        assert self.vs.pos_n_e_m is not None
         self.note("diverted point reached: landing" if self.diverted else "path done: landing")
         await self.command(
             M.MAV_CMD_NAV_LAND, (0.0, 0.0, 0.0, math.nan, *self.here_deg(), 0.0), "land"
@@ -1465,11 +1392,11 @@ class _Flight:
     def _settled(self, v: _Visit) -> bool:
         """Within the sample tolerance of the point and (nearly) at rest over it."""
         return self._off_point_m(v) <= self.settings.sample_tolerance_m and (
-            self.ground_speed_m_s <= _STILL_M_S
+            self.vs.ground_speed_m_s <= STILL_M_S
         )
 
     def _off_point_m(self, v: _Visit) -> float:
-        p = self.pos_n_e_m
+        p = self.vs.pos_n_e_m
         assert p is not None
         return math.hypot(p[0] - v.point_n_e_m[0], p[1] - v.point_n_e_m[1])
 
@@ -1479,8 +1406,8 @@ class _Flight:
         s = self.settings
         v.goal_alt_m = alt_m
         await self.wait(
-            lambda: abs(self.alt_m - alt_m) <= s.sample_alt_tolerance_m,
-            abs(self.alt_m - alt_m) / self.plan.climb_m_s + s.sample_timeout_s,
+            lambda: abs(self.vs.alt_m - alt_m) <= s.sample_alt_tolerance_m,
+            abs(self.vs.alt_m - alt_m) / self.plan.climb_m_s + s.sample_timeout_s,
             what,
             suspendable=True,
         )
@@ -1510,13 +1437,13 @@ class _Flight:
             "land to sample",
         )
         await self.wait(
-            lambda: self.landed_state == _ON_GROUND,
+            lambda: self.vs.landed(),
             s.land_timeout_s,
             "landing on the water",
             suspendable=True,
         )
         await self._dwell(v)
-        await self.set_mode(_PX4_OFFBOARD, _AP_GUIDED, "GUIDED mode")
+        await self.set_mode(PX4_OFFBOARD, AP_GUIDED, "GUIDED mode")
         v.landing = False  # acknowledged: from here on LAND would be someone else's
         await self._climb_out(suspendable=True)
 
@@ -1524,13 +1451,13 @@ class _Flight:
         """Until ``dwell_s`` was counted in place (`_in_place`), or ``sample_timeout_s`` more
         passed; it ends only with the link up (the next step needs it)."""
         s, dwell_s = self.settings, self.plan.dwell_s
-        start = self.t_s
+        start = self.vs.t_s
         assert start is not None
         v.dwell_start_t_s, v.dwelling = start, True
         limit_s = dwell_s + s.sample_timeout_s
         await self.wait(
             lambda: (
-                (v.held_s >= dwell_s or (self.t_s or start) - start >= limit_s) and not self.lost
+                (v.held_s >= dwell_s or (self.vs.t_s or start) - start >= limit_s) and not self.lost
             ),
             limit_s + s.sample_timeout_s,
             "sample dwell",
@@ -1544,15 +1471,15 @@ class _Flight:
             )
 
     def _record(self, v: _Visit) -> None:
-        assert self.t_s is not None
+        assert self.vs.t_s is not None
         if v.dwell_start_t_s is None:  # watched in AUTO, never in place
-            v.dwell_start_t_s = self.t_s
+            v.dwell_start_t_s = self.vs.t_s
         errs, alts = v.errors_m or [math.nan], v.alts_m or [math.nan]
         done = PondSample(
             v.index,
             v.start_t_s,
             v.dwell_start_t_s,
-            self.t_s,
+            self.vs.t_s,
             v.held_s,
             v.held_s >= self.plan.dwell_s,
             sum(alts) / len(alts),
@@ -1566,21 +1493,14 @@ class _Flight:
             f"{done.rms_error_m:.2f} m RMS ({done.max_error_m:.2f} m max) from the point"
         )
 
-    def on_ground(self) -> bool:
-        """Landed: the vehicle says so, or it has sat low and still for ``ground_still_s``."""
-        if self.landed_state == _ON_GROUND or (self.alt_m < 0.2 and not self.armed):
-            return True
-        still = self.still_since_t_s
-        return still is not None and (self.t_s or still) - still >= self.settings.ground_still_s
-
     async def _wait_landed(self) -> None:
         """Until on the ground, then disarmed: by itself, or by us when it does not."""
         s = self.settings
-        await self.wait(self.on_ground, s.land_timeout_s, "landing")
-        self.landed_t_s = self.t_s
+        await self.wait(lambda: self.vs.on_ground(s.ground_still_s), s.land_timeout_s, "landing")
+        self.landed_t_s = self.vs.t_s
         # The vehicle's own auto-disarm gets a moment (ArduCopter: about 1-2 s after touch-down).
-        await self.pause(s.ground_still_s, "auto-disarm", until=lambda: not self.armed)
-        if self.armed:
+        await self.pause(s.ground_still_s, "auto-disarm", until=lambda: not self.vs.armed)
+        if self.vs.armed:
             # ArduCopter refuses a plain disarm while it believes it flies; it sits on the
             # ground by the rule above, so the spec's force value (21196) is safe here.
             result = await self.command(
@@ -1590,7 +1510,7 @@ class _Flight:
             if result != _ACCEPTED:
                 await self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, _FORCE), "force disarm")
                 how = "it refused a disarm (not sure it had landed): force-disarmed by us"
-            await self.wait(lambda: not self.armed, 10.0, "disarmed")
+            await self.wait(lambda: not self.vs.armed, 10.0, "disarmed")
             self.note(f"landed; the vehicle did not disarm by itself: {how}")
         else:
             self.note("landed and disarmed (by the vehicle itself)")
@@ -1599,9 +1519,9 @@ class _Flight:
         s = self.settings
         self.phase = "auto"
         await self.arm()
-        self.takeoff_t_s = self.t_s
+        self.takeoff_t_s = self.vs.t_s
         await self.command(M.MAV_CMD_MISSION_START, (0.0, 0.0), "mission start")
-        self.tracking_t_s = self.t_s
+        self.tracking_t_s = self.vs.t_s
         self.note("flying the mission in AUTO")
         n = len(self.plan.waypoints_n_e_m)
         final_s = self.plan.items[-1].seq if self.plan.items else 0
@@ -1609,26 +1529,26 @@ class _Flight:
         def on_final_leg() -> bool:
             # Way-points reached is not enough: a vehicle standing on the water for a sample
             # has reached them too. The mission must be at its last item (the landing).
-            return self.mission_seq is None or self.mission_seq >= final_s
+            return self.vs.mission_seq is None or self.vs.mission_seq >= final_s
 
         await self.wait(
             lambda: (
                 (len(self.auto_events) >= n and self.visit is None and on_final_leg())
-                or (self.alt_m < 0.2 and not self.armed)
+                or (self.vs.alt_m < 0.2 and not self.vs.armed)
             ),
             s.flight_timeout_s,
             "AUTO mission",
         )
         if (
-            not self.armed
-            and self.mission_seq is not None
-            and self.mission_seq < final_s
+            not self.vs.armed
+            and self.vs.mission_seq is not None
+            and self.vs.mission_seq < final_s
             and (len(self.auto_events) < n or self.visit is not None)
         ):
             raise _Abort(
                 "failed",
                 f"vehicle {self.plan.sysid} disarmed on the ground at mission item "
-                f"{self.mission_seq} of {final_s} (a mission landing disarms ArduCopter unless "
+                f"{self.vs.mission_seq} of {final_s} (a mission landing disarms ArduCopter unless "
                 "MIS_OPTIONS has ContinueAfterLand and a NAV_TAKEOFF follows)",
             )
         if self.visit is not None:  # it landed for good during a sample
@@ -1641,15 +1561,15 @@ class _Flight:
     async def hold_and_land(self) -> None:
         """Ctrl-C: stop setpoints, hold, then land where it is (bounded, best effort)."""
         self.phase = "stopped"
-        if not self.armed or self.alt_m < 0.2:
+        if not self.vs.armed or self.vs.alt_m < 0.2:
             return
         self.note("cancelled: holding, then landing")
         for cmd in (
             (
                 M.MAV_CMD_DO_SET_MODE,
-                (_CUSTOM, float(_AP_LOITER))
-                if self.flavour == "ardupilot"
-                else (_CUSTOM, float(_PX4_HOLD[0]), float(_PX4_HOLD[1])),
+                (_CUSTOM, float(AP_LOITER))
+                if self.vs.flavour == "ardupilot"
+                else (_CUSTOM, float(PX4_HOLD[0]), float(PX4_HOLD[1])),
             ),
             (M.MAV_CMD_NAV_LAND, (0.0, 0.0, 0.0, math.nan, *self.here_deg(), 0.0)),
         ):
@@ -1663,7 +1583,7 @@ class _Flight:
             self.plan.sysid,
             self.plan.name,
             self.settings.controller,
-            self.flavour,
+            self.vs.flavour,
             outcome,
             message,
             self.plan.waypoints_n_e_m,
