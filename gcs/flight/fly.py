@@ -105,6 +105,7 @@ from gcs.flight.control import (
 )
 from gcs.flight.lean import LeanGovernor, LeanSettings
 from gcs.flight.modechange import Cause, GapWatch
+from gcs.flight.sample import PondSample, SampleVisit
 from gcs.flight.upload import upload_and_verify
 from gcs.flight.vehicle import (
     AP_GUIDED,
@@ -288,22 +289,6 @@ class FlightSample:
 
 
 @dataclass(frozen=True, slots=True)
-class PondSample:
-    """One sample taken at a sample way-point (vehicle seconds; errors to the point, metres)."""
-
-    index: int  # into FlyPlan.waypoints_n_e_m
-    start_t_s: float  # the controller reached the point: tracking stopped
-    dwell_start_t_s: float  # hover: within tolerance of the sample altitude; land: on the water
-    end_t_s: float  # back at the plan's altitude
-    held_s: float  # dwell counted: within the sample tolerance (hover) / on the water (land)
-    complete: bool  # held_s reached the plan's dwell_s
-    alt_m: float  # mean altitude during the dwell (above home)
-    max_alt_error_m: float  # largest |altitude - sample altitude| during the dwell
-    rms_error_m: float  # horizontal distance to the point during the dwell
-    max_error_m: float
-
-
-@dataclass(frozen=True, slots=True)
 class Notice:
     """Something the vehicle said (STATUSTEXT) or the loop noticed, at vehicle time t_s."""
 
@@ -384,28 +369,6 @@ class _Suspended(Exception):
     """A failsafe interrupted tracking or a sample (`_Flight.suspended` says which)."""
 
 
-@dataclass(slots=True)
-class _Visit:
-    """The sample being taken at way-point ``index``; the position handler moves its altitude
-    setpoint and gathers its dwell."""
-
-    index: int
-    point_n_e_m: NorthEast
-    lat_e7: int
-    lon_e7: int
-    start_t_s: float
-    alt_sp_m: float  # altitude setpoint, moved towards goal_alt_m at the plan's climb_m_s
-    goal_alt_m: float
-    streaming: bool = True  # position setpoints at the point (not while landing or on water)
-    observed: bool = False  # AUTO: the vehicle's own sample, watched (its dwell: once in place)
-    landing: bool = False  # LAND is our command (landing to sample), not an operator's
-    dwell_start_t_s: float | None = None
-    dwelling: bool = False
-    held_s: float = 0.0
-    errors_m: list[float] = field(default_factory=list)  # during the dwell
-    alts_m: list[float] = field(default_factory=list)
-
-
 # ---- one flight ------------------------------------------------------------------------------
 
 
@@ -424,7 +387,7 @@ class _Flight:
     lost_clock_s: float = math.inf  # link time the link declared the vehicle lost
     stop: _Abort | None = None
     suspended: _Abort | None = None  # the failsafe that interrupted tracking (to resume)
-    visit: _Visit | None = None  # the sample under way, or interrupted and to be done again
+    visit: SampleVisit | None = None  # the sample under way, or interrupted and to be done again
     pond_samples: list[PondSample] = field(default_factory=list)
     heartbeats_at_suspend: int = 0
     pending_track: tuple[float, Vec2, float] | None = None  # the freshest, not yet answered
@@ -683,12 +646,12 @@ class _Flight:
         self.visit = self._new_visit(index, goal_m)
         self.phase = "sample"
 
-    def _new_visit(self, index: int, goal_alt_m: float, *, observed: bool = False) -> _Visit:
+    def _new_visit(self, index: int, goal_alt_m: float, *, observed: bool = False) -> SampleVisit:
         """A visit of sample way-point ``index`` starting now, from the current altitude."""
         point = self.plan.waypoints_n_e_m[index]
         lat, lon = self.plan.to_geo_deg(point)
         t = self.vs.t_s if self.vs.t_s is not None else math.nan
-        return _Visit(
+        return SampleVisit(
             index,
             point,
             round(lat * 1e7),
@@ -719,18 +682,12 @@ class _Flight:
         ):
             self.visit = self._new_visit(index, plan.sample_alt_m, observed=True)
 
-    def _on_sample_position(self, t: float, pos: Vec2) -> None:
+    def _on_sample_position(self, t: float, pos: NorthEast) -> None:
         v = self.visit
         assert v is not None
-        err = math.hypot(pos[0] - v.point_n_e_m[0], pos[1] - v.point_n_e_m[1])
-        if v.observed and not v.dwelling and self._in_place(err):
-            v.dwelling, v.dwell_start_t_s = True, t
-        if v.dwelling:
-            v.errors_m.append(err)
-            v.alts_m.append(self.vs.alt_m)
-            if self._in_place(err):
-                # A longer step than stall_s was a gap in the positions, not time seen there.
-                v.held_s += min(self.vs.position_step_s, self.settings.stall_s)
+        v.observe(
+            t, pos, self.vs.alt_m, self._in_place, self.vs.position_step_s, self.settings.stall_s
+        )
         cmd = self._send_hold(t, pos) if v.streaming and not self.lost else (0.0, 0.0)
         w = self.state.w_hat_n_e_m_s if self.state is not None else (math.nan, math.nan)
         self.samples.append(
@@ -851,10 +808,7 @@ class _Flight:
         v = self.visit
         assert v is not None and self.controller is not None
         s, plan = self.settings, self.plan
-        room_m = plan.climb_m_s * min(self.vs.position_step_s, s.gains.max_dt_s)
-        to_go_m = v.goal_alt_m - v.alt_sp_m
-        v.alt_sp_m += min(max(to_go_m, -room_m), room_m)
-        vz = 0.0 if abs(to_go_m) <= room_m else -math.copysign(plan.climb_m_s, to_go_m)
+        vz = v.step_altitude(plan.climb_m_s, min(self.vs.position_step_s, s.gains.max_dt_s))
         fb = feedback_law(
             (pos[0] - v.point_n_e_m[0], pos[1] - v.point_n_e_m[1]),
             s.gains,
@@ -1389,18 +1343,18 @@ class _Flight:
         self.visit = None
         self.phase = "track"
 
-    def _settled(self, v: _Visit) -> bool:
+    def _settled(self, v: SampleVisit) -> bool:
         """Within the sample tolerance of the point and (nearly) at rest over it."""
         return self._off_point_m(v) <= self.settings.sample_tolerance_m and (
             self.vs.ground_speed_m_s <= STILL_M_S
         )
 
-    def _off_point_m(self, v: _Visit) -> float:
+    def _off_point_m(self, v: SampleVisit) -> float:
         p = self.vs.pos_n_e_m
         assert p is not None
         return math.hypot(p[0] - v.point_n_e_m[0], p[1] - v.point_n_e_m[1])
 
-    async def _to_altitude(self, v: _Visit, alt_m: float, what: str) -> None:
+    async def _to_altitude(self, v: SampleVisit, alt_m: float, what: str) -> None:
         """Move the sample's altitude setpoint to ``alt_m`` and wait until within
         ``sample_alt_tolerance_m`` of it."""
         s = self.settings
@@ -1412,12 +1366,12 @@ class _Flight:
             suspendable=True,
         )
 
-    async def _hover_sample(self, v: _Visit) -> None:
+    async def _hover_sample(self, v: SampleVisit) -> None:
         await self._to_altitude(v, self.plan.sample_alt_m, "descent to the sample altitude")
         await self._dwell(v)
         await self._to_altitude(v, self.plan.alt_m, "climb after the sample")
 
-    async def _land_sample(self, v: _Visit) -> None:
+    async def _land_sample(self, v: SampleVisit) -> None:
         """ArduPilot: down to _LAND_FROM_M under our hold, LAND, the dwell on the water, GUIDED
         and take-off."""
         s = self.settings
@@ -1447,7 +1401,7 @@ class _Flight:
         v.landing = False  # acknowledged: from here on LAND would be someone else's
         await self._climb_out(suspendable=True)
 
-    async def _dwell(self, v: _Visit) -> None:
+    async def _dwell(self, v: SampleVisit) -> None:
         """Until ``dwell_s`` was counted in place (`_in_place`), or ``sample_timeout_s`` more
         passed; it ends only with the link up (the next step needs it)."""
         s, dwell_s = self.settings, self.plan.dwell_s
@@ -1470,23 +1424,9 @@ class _Flight:
                 f"place within {limit_s:g} s; going on"
             )
 
-    def _record(self, v: _Visit) -> None:
+    def _record(self, v: SampleVisit) -> None:
         assert self.vs.t_s is not None
-        if v.dwell_start_t_s is None:  # watched in AUTO, never in place
-            v.dwell_start_t_s = self.vs.t_s
-        errs, alts = v.errors_m or [math.nan], v.alts_m or [math.nan]
-        done = PondSample(
-            v.index,
-            v.start_t_s,
-            v.dwell_start_t_s,
-            self.vs.t_s,
-            v.held_s,
-            v.held_s >= self.plan.dwell_s,
-            sum(alts) / len(alts),
-            max(abs(a - self.plan.sample_alt_m) for a in alts),
-            math.sqrt(sum(e * e for e in errs) / len(errs)),
-            max(errs),
-        )
+        done = v.record(self.vs.t_s, self.plan.dwell_s, self.plan.sample_alt_m)
         self.pond_samples.append(done)
         self.note(
             f"sample at way-point {v.index + 1} done: {done.held_s:.1f} s at {done.alt_m:.2f} m, "
