@@ -106,6 +106,7 @@ from gcs.flight.control import (
 from gcs.flight.lean import LeanGovernor, LeanSettings
 from gcs.flight.modechange import Cause, GapWatch
 from gcs.flight.sample import PondSample, SampleVisit
+from gcs.flight.setpoints import POSITION_ONLY, POSITION_VELOCITY, SetpointStream
 from gcs.flight.upload import upload_and_verify
 from gcs.flight.vehicle import (
     AP_GUIDED,
@@ -155,11 +156,6 @@ _TILT_LIMIT_PARAM = {"ardupilot": ("ANGLE_MAX", 0.01), "px4": ("MPC_TILTMAX_AIR"
 
 M = mavlink2
 _CUSTOM = float(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
-# Velocity only: ignore position (bits 0-2), acceleration (6-8), yaw and yaw rate (10-11).
-_VELOCITY_ONLY_MASK = 0x7 | 0x1C0 | 0x400 | 0x800
-# Position with velocity feed-forward: ignore acceleration, yaw and yaw rate.
-_POSITION_VELOCITY_MASK = 0x1C0 | 0x400 | 0x800
-_POSITION_ONLY_MASK = _POSITION_VELOCITY_MASK | 0x38  # and ignore velocity (bits 3-5)
 # Landing to sample, LAND takes over this high above the water (below, our position hold):
 # LAND holds position less tightly in gusts, for a shorter time from here.
 _LAND_FROM_M = 1.0
@@ -391,7 +387,7 @@ class _Flight:
     pond_samples: list[PondSample] = field(default_factory=list)
     heartbeats_at_suspend: int = 0
     pending_track: tuple[float, Vec2, float] | None = None  # the freshest, not yet answered
-    gaps: GapWatch = field(init=False)  # setpoint gaps: who took the vehicle out of its mode
+    stream: SetpointStream = field(init=False)  # the setpoints, their gaps and lateness
     resumes: int = 0
     diverted: bool = False
     plan_events: tuple[WaypointEvent, ...] | None = None  # frozen when diverted
@@ -407,11 +403,6 @@ class _Flight:
     auto_events: list[WaypointEvent] = field(default_factory=list)
     acks: dict[int, asyncio.Future[int]] = field(default_factory=dict)
     waiter: asyncio.Future[None] | None = None
-    sent: int = 0
-    late: int = 0
-    last_send_clock_s: float | None = None
-    max_gap_s: float = 0.0
-    min_delay_s: float = math.inf
     takeoff_t_s: float | None = None
     tracking_t_s: float | None = None
     landed_t_s: float | None = None
@@ -419,7 +410,9 @@ class _Flight:
     clock_check: ClockCheck = field(default_factory=ClockCheck)  # is --speedup right?
 
     def __post_init__(self) -> None:
-        self.gaps = GapWatch(self.settings.stall_s, self.settings.outage_s)
+        s = self.settings
+        gaps = GapWatch(s.stall_s, s.outage_s)
+        self.stream = SetpointStream(self.plan.sysid, 1, s.position_rate_hz, gaps)
 
     def _wake(self) -> None:
         if self.waiter is not None and not self.waiter.done():
@@ -508,10 +501,10 @@ class _Flight:
         if self.phase in ("track", "sample") and not self.in_commanded_mode():
             s = self.settings
             # Positions waiting for an answer (read after a stall of ours, before the law ran).
-            last = self.last_send_clock_s
+            last = self.stream.last_own_s
             waiting = self.pending_track is not None and last is not None
             open_gap_s = self.link.raw_clock() - last if waiting and last is not None else 0.0
-            cause, how = self.gaps.why_left(
+            cause, how = self.stream.gaps.why_left(
                 self.link.clock(), self.vs.heartbeat_gap_s, self.lost, open_gap_s
             )
             if cause is Cause.OPERATOR:
@@ -726,75 +719,16 @@ class _Flight:
         s = self.settings
         vz = -s.alt_gain_1_s * (self.plan.alt_m - self.vs.alt_m)
         vz = min(max(vz, -s.max_vz_m_s), s.max_vz_m_s)
-        self._send_setpoint(
-            t,
-            M.MAVLink_set_position_target_local_ned_message(
-                int(t * 1000) & 0xFFFFFFFF,
-                self.plan.sysid,
-                self.vs.compid,
-                M.MAV_FRAME_LOCAL_NED,
-                _VELOCITY_ONLY_MASK,
-                0.0,
-                0.0,
-                0.0,
-                v_n_e[0],
-                v_n_e[1],
-                vz,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-            ),
-        )
+        self._send_setpoint(t, self.stream.velocity(t, v_n_e, vz))
 
     def _send_position(self, t: float, ref_n_e: Vec2, v_n_e: Vec2) -> None:
         """The reference point at the plan's altitude as a position target, the law's command
         as velocity feed-forward (position setpoints, see `FLAVOUR_SETPOINTS`)."""
         lat, lon = self.plan.to_geo_deg(NorthEast(*ref_n_e))
-        self._send_global_target(
-            t,
-            _POSITION_VELOCITY_MASK,
-            round(lat * 1e7),
-            round(lon * 1e7),
-            self.plan.alt_m,
-            v_n_e,
-            0.0,
+        msg = self.stream.global_target(
+            t, POSITION_VELOCITY, round(lat * 1e7), round(lon * 1e7), self.plan.alt_m, v_n_e, 0.0
         )
-
-    def _send_global_target(
-        self,
-        t: float,
-        mask: int,
-        lat_e7: int,
-        lon_e7: int,
-        alt_m: float,
-        v_n_e: Vec2,
-        vz_m_s: float,
-    ) -> None:
-        """One SET_POSITION_TARGET_GLOBAL_INT (relative altitude) answering the position
-        stamped ``t``."""
-        self._send_setpoint(
-            t,
-            M.MAVLink_set_position_target_global_int_message(
-                int(t * 1000) & 0xFFFFFFFF,
-                self.plan.sysid,
-                self.vs.compid,
-                M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                mask,
-                lat_e7,
-                lon_e7,
-                alt_m,
-                v_n_e[0],
-                v_n_e[1],
-                vz_m_s,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-            ),
-        )
+        self._send_setpoint(t, msg)
 
     def _send_hold(self, t: float, pos: Vec2) -> Vec2:
         """A position setpoint at the sample point, its altitude one step (at the plan's
@@ -816,35 +750,23 @@ class _Flight:
         )
         k = min(1.0, max(s.gains.k2_m_s) / max(math.hypot(*fb), 1e-9))
         ff = (fb[0] * k, fb[1] * k)
-        mask = _POSITION_VELOCITY_MASK
+        mask = POSITION_VELOCITY
         if self.vs.flavour == "ardupilot":
             # ArduCopter's own position controller holds the point (AUTO: 0.02 m); with this
             # feed-forward on top the hold went into a +-5 m, 8.5 s limit cycle on its SITL.
-            ff, vz, mask = (0.0, 0.0), 0.0, _POSITION_ONLY_MASK
-        self._send_global_target(t, mask, v.lat_e7, v.lon_e7, v.alt_sp_m, ff, vz)
+            ff, vz, mask = (0.0, 0.0), 0.0, POSITION_ONLY
+        msg = self.stream.global_target(t, mask, v.lat_e7, v.lon_e7, v.alt_sp_m, ff, vz)
+        self._send_setpoint(t, msg)
         return ff
 
     def _send_setpoint(self, t: float, msg: Any) -> None:
-        """Send one setpoint answering the position stamped ``t``; keep the gap and lateness
-        statistics."""
-        s = self.settings
+        """Send one setpoint answering the position stamped ``t``, and account it."""
         clock = self.link.clock()
         self.link.send(msg, self.plan.sysid)
-        self.sent += 1
-        # On our own clock: our pauses in full (gcs.link.simclock holds the link clock back).
-        own = self.link.raw_clock()
-        if self.last_send_clock_s is not None:
-            gap = own - self.last_send_clock_s
-            self.max_gap_s = max(self.max_gap_s, gap)
-            paused = self.gaps.sent(gap, clock, self.vs.position_step_s)
-            if paused is not None:
-                self.note(paused)
-        self.last_send_clock_s = own
-        # Delay from the vehicle's stamp to our send; its minimum is the transport latency.
-        delay = clock - t
-        self.min_delay_s = min(self.min_delay_s, delay)
-        if delay - self.min_delay_s > 1.0 / s.position_rate_hz:
-            self.late += 1
+        # Gaps on our own clock: our pauses in full (gcs.link.simclock holds the link's back).
+        note = self.stream.sent(t, clock, self.link.raw_clock(), self.vs.position_step_s)
+        if note is not None:
+            self.note(note)
 
     def _status(self) -> None:
         if self.on_status is None or self.vs.t_s is None or self.vs.t_s - self.last_status_s < 0.2:
@@ -1029,7 +951,7 @@ class _Flight:
                     "and its sysid (--sysid)"
                 ),
             )
-        self.vs.compid = info.compid
+        self.vs.compid = self.stream.compid = info.compid
         self.vs.flavour = info.flavour or self.plan.flavour or "px4"
         if self.plan.flavour is not None and info.flavour not in (None, self.plan.flavour):
             raise _Abort(
@@ -1384,7 +1306,7 @@ class _Flight:
         )
         v.landing = True
         v.streaming = False
-        self.last_send_clock_s = None  # the setpoint stream pauses on purpose: not a stall
+        self.stream.pause()  # on purpose: not a stall
         await self.command(
             M.MAV_CMD_NAV_LAND,
             (0.0, 0.0, 0.0, math.nan, v.lat_e7 / 1e7, v.lon_e7 / 1e7, 0.0),
@@ -1534,9 +1456,9 @@ class _Flight:
             self.takeoff_t_s,
             self.tracking_t_s,
             self.landed_t_s,
-            self.sent,
-            self.late,
-            self.max_gap_s,
+            self.stream.count,
+            self.stream.late,
+            self.stream.max_gap_s,
             tuple(self.pond_samples),
         )
 
