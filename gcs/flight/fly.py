@@ -73,6 +73,14 @@ Failures, each ends commanding at once and is reported in `FlightResult.outcome`
 - ``cancelled``: the task was cancelled (Ctrl-C): setpoints stop, the vehicle is switched to
   hold (AUTO.LOITER / LOITER), then told to land where it is; the cancellation re-raises.
 
+Phases (`FlyStatus.phase`)::
+
+    idle --offboard--> prestream --OFFBOARD / GUIDED--> track <--> sample   (a sample way-point)
+                                                        track --end of path--> land --> stopped
+    track | sample --failsafe: link lost, stall--> suspended --link back, resume--> prestream
+    idle --auto--> auto --end of mission--> land --> stopped
+    any --operator, refused command, gone, cancelled--> stopped            (`Outcome` says why)
+
 Every wait has a deadline on the link's clock (sim time against a simulator run with
 ``--speedup``); nothing sleeps. Setpoint lateness: a setpoint counts as late when it leaves more
 than one position period after the message it answers (relative to the smallest such delay seen,

@@ -53,7 +53,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import datetime as dt
-import enum
 import hashlib
 import itertools
 import json
@@ -81,6 +80,7 @@ from gcs.planning.coverage import turning_rad
 from gcs.planning.planner import coverage_flight_s
 from gcs.planning.sampling import sortie_s
 from gcs.station.config import AupConfig, StationConfig
+from gcs.station.dispatch import AupState, Rest, after_sortie
 from gcs.station.journal import Journal, Replay, replay
 from gcs.station.windguard import (
     WindAction,
@@ -111,30 +111,6 @@ def protective_point(water_m: Any, position_n_e_m: NorthEast) -> NorthEast:
         return position_n_e_m
     q = nearest_points(water_m, p)[0]
     return EastNorth(float(q.x), float(q.y)).ne()
-
-
-class AupState(str, enum.Enum):
-    """What an AUP is doing (its value is what status.json and the summary say).
-
-    ::
-
-        WAITING -> FLYING -> HOME -> FLYING ...       a sortie, then the next
-                   FLYING -> ON_WATER -> FLYING       a protective landing, then on
-                   FLYING -> CHARGING -> FLYING       home on a low battery, charged
-                   CHARGING -> STRANDED               nothing charges it (out of the round)
-                   FLYING -> LOST -> HOME             its link back, disarmed (it rejoins)
-        HOME | WAITING -> DONE                        no work left
-        a new round: every AUP but a LOST one is WAITING again
-    """
-
-    WAITING = "waiting"  # for its first sortie of the round
-    FLYING = "flying"
-    ON_WATER = "on-water"  # landed on a pond, waiting out high wind
-    HOME = "home"  # landed at home between sorties
-    CHARGING = "charging"  # at home, waiting for a charge or a swap
-    STRANDED = "stranded"  # at home and nothing charges it: out of this round
-    LOST = "lost"
-    DONE = "done"
 
 
 @dataclass(slots=True)
@@ -434,18 +410,15 @@ class Station:
                 notices=[n.text for n in result.notices[-6:]] if not result.ok else [],
                 **self._where(aup, result),
             )
-            rest = self._rest_of(seg)
-            if result.outcome == "landed":
-                aup.state = AupState.HOME
-                aup.queue[:0] = rest  # missed way-points (none when every one was reached)
-            elif result.outcome == "diverted" and aup.returning:
-                aup.state, aup.returning = AupState.CHARGING, False
-                self._hand_over(aup, rest)
-            elif result.outcome == "diverted":
-                aup.state = AupState.ON_WATER
+            rest = self._rest_of(seg)  # missed way-points (none when every one was reached)
+            nxt = after_sortie(result.outcome, returning=aup.returning)
+            aup.state, aup.returning = nxt.state, False
+            if nxt.rest is Rest.REQUEUE:
                 aup.queue[:0] = rest
+            elif nxt.rest is Rest.HAND_OVER:
+                self._hand_over(aup, rest)
             else:
-                aup.state, aup.why, aup.lost_outcome = AupState.LOST, result.message, result.outcome
+                aup.why, aup.lost_outcome = result.message, result.outcome
                 self._log("lost", sysid=sysid, reason=result.message)
                 self._reassign(sysid, rest + aup.queue)
                 aup.queue = []
