@@ -194,6 +194,7 @@ class Station:
         self.farm_wind: Vec2 | None = None
         self._last_wind_log_s = -math.inf
         self.round = 0
+        self._round_s = 0.0  # the round's start, link s
         self.next_round_wall_s: float | None = None
         self._background: set[asyncio.Task[None]] = set()
         self._sampling = False
@@ -892,8 +893,10 @@ class Station:
             ]
             self.round = past.round
             if past.round == 0 or past.round_done:
-                if past.round_done and past.round_wall is not None:
-                    await self._wait_round(_wall_s(past.round_wall))
+                if past.round_done and past.round_wall is not None:  # a round of an earlier run
+                    wall_s = _wall_s(past.round_wall) + cfg.plan.revisit_s / cfg.time_scale
+                    left_s = max(0.0, wall_s - time.time()) * cfg.time_scale
+                    await self._wait_round(self._clock() + left_s)
                 self._new_round()
             while True:
                 summary = await self._fly_round()
@@ -903,7 +906,7 @@ class Station:
                 if cfg.fleet.rounds and self.round >= cfg.fleet.rounds:
                     self._log("finished", rounds=self.round, resolved=summary.resolved)
                     return summary
-                await self._wait_round(self._round_wall_s)
+                await self._wait_round(self._round_s + cfg.plan.revisit_s)
                 self._new_round()
         except asyncio.CancelledError:
             self._log("cancelled", round=self.round)
@@ -922,20 +925,16 @@ class Station:
         self.round += 1
         self._resolved = {}
         rec = self._journal.write("round", round=self.round) if self._journal else {}
-        self._round_wall_s = _wall_s(rec["wall"]) if rec else time.time()
+        self._round_s = float(rec["t_s"]) if rec else self._clock()
         log.info("round %d", self.round)
 
-    async def _wait_round(self, started_wall_s: float) -> None:
-        """Wait (on the ground) until the revisit period since `started_wall_s` is over."""
-        period_wall_s = self.config.plan.revisit_s / self.config.time_scale
-        due = started_wall_s + period_wall_s
-        self.next_round_wall_s = due
-        self._log(
-            "waiting",
-            round=self.round + 1,
-            in_s=round(max(0.0, due - time.time()) * self.config.time_scale, 1),
-        )
-        await asyncio.sleep(max(0.0, due - time.time()))
+    async def _wait_round(self, due_s: float) -> None:
+        """Wait (on the ground) until `due_s` on the link's clock, the next round's start."""
+        left_s = max(0.0, due_s - self._clock())
+        self.next_round_wall_s = time.time() + left_s / self.config.time_scale
+        self._log("waiting", round=self.round + 1, in_s=round(left_s, 1))
+        while (left_s := due_s - self._clock()) > 0:
+            await asyncio.sleep(min(left_s, 1.0) / self.config.time_scale)
         self.next_round_wall_s = None
 
     async def _fly_round(self) -> StationSummary:
