@@ -49,7 +49,7 @@ import math
 import struct
 import zlib
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import astuple, dataclass, field, replace
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
@@ -113,6 +113,12 @@ class StoredItem:
     y: int
     z: float
     mission_type: int
+
+    def message(self, target_system: int, target_component: int) -> Any:
+        """The MISSION_ITEM_INT message (pymavlink object) carrying this item."""
+        return mavlink2.MAVLink_mission_item_int_message(
+            target_system, target_component, *astuple(self)
+        )
 
     def packed(self) -> bytes:
         """The item's fields packed as on the wire (little-endian, floats as float32)."""
@@ -492,25 +498,7 @@ class MissionStore:
             download.last_progress_s = now_s
         it = items[seq]
         self.counters["items_served"] += 1
-        self._send(
-            mavlink2.MAVLink_mission_item_int_message(
-                sender[0],
-                sender[1],
-                it.seq,
-                it.frame,
-                it.command,
-                it.current,
-                it.autocontinue,
-                it.param1,
-                it.param2,
-                it.param3,
-                it.param4,
-                it.x,
-                it.y,
-                it.z,
-                it.mission_type,
-            )
-        )
+        self._send(it.message(*sender))
 
     def _handle_mission_ack(self, msg: Any, sender: Partner, now_s: float) -> None:
         t = self._transfer

@@ -144,24 +144,7 @@ def count(n: int, mission_type: int = MISSION) -> Any:
 
 
 def item_msg(it: MissionItem) -> Any:
-    return wire(
-        mavlink2.MAVLink_mission_item_int_message(
-            *GCS,
-            it.seq,
-            it.frame,
-            it.command,
-            it.current,
-            it.autocontinue,
-            it.param1,
-            it.param2,
-            it.param3,
-            it.param4,
-            it.x,
-            it.y,
-            it.z,
-            it.mission_type,
-        )
-    )
+    return wire(item_to_message(it, *GCS))
 
 
 def upload(n: int = 5, policy: TimeoutPolicy = FIXED, **kwargs: Any) -> tuple[Upload, Recorder]:

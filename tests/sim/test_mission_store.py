@@ -106,23 +106,7 @@ def keys(items: Sequence[Any]) -> list[tuple[Any, ...]]:
 
 
 def item_msg(it: StoredItem, target: tuple[int, int] = VEHICLE) -> Any:
-    return mavlink2.MAVLink_mission_item_int_message(
-        target[0],
-        target[1],
-        it.seq,
-        it.frame,
-        it.command,
-        it.current,
-        it.autocontinue,
-        it.param1,
-        it.param2,
-        it.param3,
-        it.param4,
-        it.x,
-        it.y,
-        it.z,
-        it.mission_type,
-    )
+    return it.message(*target)
 
 
 def home_item() -> tuple[Any, ...]:

@@ -17,6 +17,7 @@ from typing import Any, Protocol
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs.mavlink.items import MissionItem
+from gcs.mavlink.protocol import item_to_message
 from sitl_harness import ap_storage
 from tests.support.fakelink import Faults, Pipe, loopback
 
@@ -285,24 +286,7 @@ class FakeVehicle:
             return
         it = items[seq]
         self.counts["items_served"] += 1
-        self._reply(
-            mavlink2.MAVLink_mission_item_int_message(
-                *GCS,
-                it.seq,
-                it.frame,
-                it.command,
-                it.current,
-                it.autocontinue,
-                it.param1,
-                it.param2,
-                it.param3,
-                it.param4,
-                it.x,
-                it.y,
-                it.z,
-                it.mission_type,
-            )
-        )
+        self._reply(item_to_message(it, *GCS))
 
     def reported(self, mission_type: int = 0) -> list[MissionItem]:
         """The mission as a download shows it (ArduPilot: home at 0, non-INT frames)."""
