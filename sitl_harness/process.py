@@ -38,6 +38,17 @@ def _die_with_parent() -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)
 
 
+def vehicle_args(
+    home_deg: tuple[float, float], gcs_port: int | None, speedup: float | None = None
+) -> list[str]:
+    """The simulator's arguments for vehicles at ``home_deg`` (lat, lon) listening on ports the
+    system picks, beaconing to a ground station on 127.0.0.1:``gcs_port`` (None: no ground
+    station); ``speedup``: simulated seconds per wall second (None: the simulator's default)."""
+    args = ["--home", f"{home_deg[0]},{home_deg[1]}", "--listen-base", "0"]
+    args += ["--gcs", "none" if gcs_port is None else f"udpout:127.0.0.1:{gcs_port}"]
+    return args if speedup is None else [*args, "--speedup", f"{speedup:g}"]
+
+
 class SimulatorProcess:
     """``python -m sitl_harness ARGS`` in a child process (its stderr goes to ``stderr_path``),
     run in ``cwd`` (default: ours)."""

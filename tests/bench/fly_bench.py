@@ -53,7 +53,7 @@ from gcs.cli.main import main as haucs
 from gcs.flight.fly import FlightResult, FlySettings, fly_fleet
 from gcs.link.endpoint import MavlinkLink
 from gcs.planfile.read import FlyPlan, load_fly_plans
-from sitl_harness.process import SimulatorProcess
+from sitl_harness.process import SimulatorProcess, vehicle_args
 
 HOME = (27.535, -80.352)
 RATE_HZ = 50.0
@@ -136,16 +136,9 @@ def fleet_run(n: int, plan: FlyPlan, track_timeout_s: float, cwd: Path) -> dict[
         [
             "--vehicles",
             str(n),
-            "--home",
-            f"{HOME[0]},{HOME[1]}",
+            *vehicle_args(HOME, port, 1.0),
             "--home-spacing-m",
             "0",
-            "--listen-base",
-            "0",
-            "--gcs",
-            f"udpout:127.0.0.1:{port}",
-            "--speedup",
-            "1",
             "--gcs-loss-action",
             "none",
             "--seed",

@@ -27,7 +27,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from sitl_harness.process import SimulatorProcess
+from sitl_harness.process import SimulatorProcess, vehicle_args
 
 ROOT = Path(__file__).resolve().parents[2]
 HOME = (27.535, -80.352)
@@ -63,16 +63,9 @@ def _raw_items(n: int) -> list[dict[str, Any]]:
 
 def _sim_args(port: int, loss: float, speedup: float, seed: int) -> list[str]:
     return [
-        "--home",
-        f"{HOME[0]},{HOME[1]}",
-        "--listen-base",
-        "0",
-        "--gcs",
-        f"udpout:127.0.0.1:{port}",
+        *vehicle_args(HOME, port, speedup),
         "--loss",
         str(loss),
-        "--speedup",
-        str(speedup),
         "--seed",
         str(seed),
         "--gcs-loss-action",

@@ -32,6 +32,7 @@ from gcs.flight.fly import FlightResult, FlySettings, FlyStatus, fly, fly_fleet
 from gcs.flight.report import flight_metrics, write_report
 from gcs.link.endpoint import MavlinkLink
 from gcs.planfile.read import FlyPlan, load_fly_plans
+from sitl_harness.process import vehicle_args
 from tests.conftest import read_tlog
 from tests.support.ponds import plan_farm, plan_pond
 from tests.support.ponds import ring as _ring
@@ -60,14 +61,7 @@ def sim_factory(tmp_path: Path) -> Iterator[Callable[..., tuple[SimProcess, int]
         port = free_udp_port()
         sims.append(
             SimProcess(
-                "--home",
-                f"{HOME[0]},{HOME[1]}",
-                "--listen-base",
-                "0",
-                "--gcs",
-                f"udpout:127.0.0.1:{port}",
-                "--speedup",
-                str(speedup),
+                *vehicle_args(HOME, port, speedup),
                 "--gcs-loss-action",
                 "none",
                 "--position-rate-hz",

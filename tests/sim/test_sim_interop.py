@@ -19,6 +19,7 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import common as M
 
+from sitl_harness.process import vehicle_args
 from tests.support.sim_process import SimProcess, free_udp_port
 
 mavsdk = pytest.importorskip("mavsdk")
@@ -73,14 +74,7 @@ def mavsdk_gcs(tmp_path: Path) -> Iterator[tuple[Any, SimProcess]]:
     # MAVSDK's heartbeat is 1 Hz of *wall* time, i.e. 1/SPEEDUP Hz of sim time: the vehicle's
     # GCS-loss failsafe is set well above that gap so it does not fire mid-test.
     sim = SimProcess(
-        "--home",
-        f"{HOME[0]},{HOME[1]}",
-        "--listen-base",
-        "0",
-        "--gcs",
-        f"udpout:127.0.0.1:{port}",
-        "--speedup",
-        str(SPEEDUP),
+        *vehicle_args(HOME, port, SPEEDUP),
         "--gcs-loss-timeout-s",
         "30",
         cwd=tmp_path,

@@ -11,6 +11,7 @@ import pytest
 from pymavlink.dialects.v20 import common as M
 
 from sitl_harness.cli import main
+from sitl_harness.process import vehicle_args
 from tests.support.sim_process import SimProcess, free_udp_port
 
 Received = list[tuple[M.MAVLink_message, tuple[str, int]]]
@@ -98,17 +99,7 @@ def test_speedup_runs_sim_time_faster_than_wall_time(tmp_path: Path) -> None:
     port = gcs.getsockname()[1]
     mav = M.MAVLink(None, 255, 190)
     mav.robust_parsing = True
-    with SimProcess(
-        "--home",
-        "27.5,-80.3",
-        "--listen-base",
-        "0",
-        "--speedup",
-        "10",
-        "--gcs",
-        f"udpout:127.0.0.1:{port}",
-        cwd=tmp_path,
-    ):
+    with SimProcess(*vehicle_args((27.5, -80.3), port, 10), cwd=tmp_path):
         _recv_msgs(gcs, mav, time.monotonic() + 0.3)
         t0 = time.monotonic()
         msgs = _recv_msgs(gcs, mav, t0 + 1.5)
@@ -205,14 +196,7 @@ def test_failed_vehicle_falls_silent_but_keeps_its_port_and_the_process_runs(
     with SimProcess(
         "--vehicles",
         "2",
-        "--home",
-        "27.5,-80.3",
-        "--listen-base",
-        "0",
-        "--gcs",
-        f"udpout:127.0.0.1:{gcs.getsockname()[1]}",
-        "--speedup",
-        "10",
+        *vehicle_args((27.5, -80.3), gcs.getsockname()[1], 10),
         "--fail",
         "1:2",
         cwd=tmp_path,
@@ -272,12 +256,7 @@ def test_signing_over_udp(tmp_path: Path) -> None:
     plain = M.MAVLink(None, 255, 190)
     plain.robust_parsing = True
     with SimProcess(
-        "--home",
-        "27.5,-80.3",
-        "--listen-base",
-        "0",
-        "--gcs",
-        "none",
+        *vehicle_args((27.5, -80.3), None),
         "--signing-key",
         key.hex(),
         "--signing-state-dir",

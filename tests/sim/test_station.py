@@ -38,7 +38,7 @@ from gcs.station.config import load_config
 from gcs.station.journal import Journal, replay
 from gcs.station.station import Station, protective_point
 from gcs.station.work import Segment, length_m, remaining, share_out, sortie_m, split
-from sitl_harness.process import SimulatorProcess
+from sitl_harness.process import SimulatorProcess, vehicle_args
 from tests.conftest import MISSIONS, read_tlog
 from tests.support.sim_process import LOCKSTEP, free_udp_port
 
@@ -189,9 +189,8 @@ def fleet(tmp_path: Path) -> Iterator[Any]:
         sims.append(
             SimulatorProcess(
                 [
-                    "--vehicles", "3", "--home", f"{home[0]!r},{home[1]!r}",
-                    "--home-spacing-m", "20", "--listen-base", "0",
-                    "--gcs", f"udpout:127.0.0.1:{port}", "--speedup", f"{SPEEDUP:g}", *LOCKSTEP,
+                    "--vehicles", "3", *vehicle_args(home, port, SPEEDUP),
+                    "--home-spacing-m", "20", *LOCKSTEP,
                     "--position-rate-hz", "10", "--wind-e-m-s", "3", "--gust-m-s", "0.5",
                     "--seed", "3", *sim_args,
                 ],
@@ -468,8 +467,7 @@ def _simulator(
 ) -> SimulatorProcess:
     """`vehicles` simulated AUPs, 20 m apart from `home` eastwards, at SPEEDUP, 10 Hz, seed 5."""
     return SimulatorProcess(
-        ["--vehicles", str(vehicles), "--home", f"{home[0]},{home[1]}", "--home-spacing-m", "20",
-         "--listen-base", "0", "--gcs", f"udpout:127.0.0.1:{port}", "--speedup", f"{SPEEDUP:g}",
+        ["--vehicles", str(vehicles), *vehicle_args(home, port, SPEEDUP), "--home-spacing-m", "20",
          *LOCKSTEP, "--position-rate-hz", "10", "--seed", "5", *extra],
         stderr_path=folder / "simulator.log",
     )  # fmt: skip

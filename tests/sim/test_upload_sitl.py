@@ -24,6 +24,7 @@ from gcs.mavlink.ardupilot import stored_item
 from gcs.mavlink.items import MissionItem
 from gcs.mavlink.protocol import compare_items
 from gcs.planfile.read import VehicleJob
+from sitl_harness.process import vehicle_args
 from tests.support.sim_process import LOCKSTEP, SimProcess, free_udp_port
 
 SPEEDUP = 10.0
@@ -66,16 +67,8 @@ def mission(
 
 
 def start_sim(tmp_path: Path, *args: str, gcs_port: int | None) -> SimProcess:
-    gcs = f"udpout:127.0.0.1:{gcs_port}" if gcs_port is not None else "none"
     return SimProcess(
-        "--home",
-        f"{HOME[0]},{HOME[1]}",
-        "--listen-base",
-        "0",
-        "--gcs",
-        gcs,
-        "--speedup",
-        str(SPEEDUP),
+        *vehicle_args(HOME, gcs_port, SPEEDUP),
         "--gcs-loss-action",
         "none",
         *LOCKSTEP,
