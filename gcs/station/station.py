@@ -261,6 +261,16 @@ class Station:
         async with self._cond:
             await self._cond.wait_for(pred)
 
+    async def _wait_until(self, pred: Callable[[], bool], for_s: float) -> bool:
+        """Wait until `pred` holds, up to `for_s` of the link's clock; whether it holds."""
+        deadline_s = self._clock() + for_s
+        while not pred() and (left_s := deadline_s - self._clock()) > 0:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(
+                    self._wait_for(pred), min(left_s, 1.0) / self.config.time_scale
+                )
+        return pred()
+
     def _left(self, plan: str) -> list[Segment]:
         """What is left of a plan in this round, a piece per planned sortie."""
         n = len(self._plans[plan].waypoints_n_e_m)
@@ -964,13 +974,9 @@ class Station:
             return False
         wait_s = self.config.fleet.rejoin_wait_s
         self._log("awaiting_rejoin", sysids=[a.config.sysid for a in waiting], for_s=wait_s)
-        assert self._link is not None
-        with contextlib.suppress(TimeoutError):
-            await asyncio.wait_for(
-                self._wait_for(lambda: any(a.state != AupState.LOST for a in waiting)),
-                wait_s / self._link.time_scale,
-            )
-        return any(a.state != AupState.LOST for a in waiting)
+        return await self._wait_until(
+            lambda: any(a.state != AupState.LOST for a in waiting), wait_s
+        )
 
     async def _discover_and_upload(self, past: Replay) -> None:
         assert self._link is not None
