@@ -93,7 +93,7 @@ import asyncio
 import logging
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from pymavlink.dialects.v20 import common as mavlink2
@@ -102,9 +102,6 @@ from gcs.core.errors import InputError
 from gcs.core.frames import NorthEast
 from gcs.flight.control import (
     POSITION_GAINS,
-    ControlState,
-    PathController,
-    ReferencePath,
     ReferenceSettings,
     SmcGains,
     Variant,
@@ -115,6 +112,7 @@ from gcs.flight.lean import LeanGovernor, LeanSettings
 from gcs.flight.modechange import Cause, GapWatch
 from gcs.flight.sample import PondSample, SampleVisit
 from gcs.flight.setpoints import POSITION_ONLY, POSITION_VELOCITY, SetpointStream
+from gcs.flight.tracking import Tracker
 from gcs.flight.upload import upload_and_verify
 from gcs.flight.vehicle import (
     AP_GUIDED,
@@ -397,12 +395,7 @@ class _Flight:
     pending_track: tuple[float, Vec2, float] | None = None  # the freshest, not yet answered
     stream: SetpointStream = field(init=False)  # the setpoints, their gaps and lateness
     resumes: int = 0
-    diverted: bool = False
-    plan_events: tuple[WaypointEvent, ...] | None = None  # frozen when diverted
-    controller: PathController | None = None
-    state: ControlState | None = None
-    n_prefix: int = 0  # 1 when a start point was put before the plan's way-points
-    n_way: int = 0
+    tracker: Tracker | None = None  # the path under the controller, from the take-off
     done: bool = False
     prestream_start_s: float | None = None
     samples: list[FlightSample] = field(default_factory=list)
@@ -595,16 +588,15 @@ class _Flight:
         self._wake()
 
     def _track(self, t: float, pos: Vec2, now_s: float) -> None:
-        assert self.controller is not None and self.state is not None
-        if self.control is not None and self.control.divert_n_e_m is not None and not self.diverted:
-            self._divert(pos, self.control.divert_n_e_m)
-        cap = math.inf
-        if self.lean is not None:
-            _, leg = self.controller.path.point_at(self.state.ref_arc_m)
-            last = self.state.t_s
-            dt = min(t - last if last is not None else 0.0, self.controller.gains.max_dt_s)
-            cap = self.lean.step(dt, self.controller.path.tangents[leg])
-        cmd, self.state, d = self.controller.step(t, pos, self.state, pace_cap_m_s=cap)
+        tr = self.tracker
+        assert tr is not None
+        if self.control is not None and self.control.divert_n_e_m is not None and not tr.diverted:
+            point = self.control.divert_n_e_m
+            tr.divert(pos, point)
+            self.done = False
+            self.note(f"diverted to ({point[0]:.1f}, {point[1]:.1f}) m north/east: landing there")
+        step = tr.step(t, pos)
+        cmd, d = step.command_n_e_m_s, step.diagnostics
         if self.setpoints == "position":
             self._send_position(t, d.ref_n_e_m, cmd)
         else:
@@ -623,14 +615,11 @@ class _Flight:
                 cmd[1],
             )
         )
-        for e in d.resolved:
-            i = e.index - self.n_prefix
-            if self.diverted or not 0 <= i < self.n_way or self.plan.kinds[i] != "sample":
-                continue
+        for e in step.samples:
             if e.reached:
-                self._begin_sample(i)
+                self._begin_sample(e.index)
             else:
-                self.note(f"sample way-point {i + 1} missed by the controller: not sampled")
+                self.note(f"sample way-point {e.index + 1} missed by the controller: not sampled")
         if d.done and not self.done:
             self.done = True
             self._wake()
@@ -690,7 +679,7 @@ class _Flight:
             t, pos, self.vs.alt_m, self._in_place, self.vs.position_step_s, self.settings.stall_s
         )
         cmd = self._send_hold(t, pos) if v.streaming and not self.lost else (0.0, 0.0)
-        w = self.state.w_hat_n_e_m_s if self.state is not None else (math.nan, math.nan)
+        w = self.tracker.w_hat_n_e_m_s if self.tracker is not None else (math.nan, math.nan)
         self.samples.append(
             FlightSample(t, pos[0], pos[1], self.vs.alt_m, "sample", math.nan, w[0], w[1], *cmd)
         )
@@ -704,24 +693,6 @@ class _Flight:
         return error_m <= s.sample_tolerance_m and (
             abs(self.vs.alt_m - self.plan.sample_alt_m) <= s.sample_alt_tolerance_m
         )
-
-    def _divert(self, pos: Vec2, point: Vec2) -> None:
-        """Replace the rest of the path by a leg to `point`, keeping the wind estimate."""
-        assert self.controller is not None and self.state is not None
-        self.plan_events = self.events()
-        self.diverted = True
-        self.done = False
-        pts = (
-            [pos, point]
-            if math.hypot(point[0] - pos[0], point[1] - pos[1]) > 0.5
-            else [
-                pos,
-                (pos[0] + 0.5, pos[1]),
-            ]
-        )
-        self.controller = replace(self.controller, path=ReferencePath.build(pts, ["main", "main"]))
-        self.state = self.controller.initial_state(w_hat_n_e_m_s=self.state.w_hat_n_e_m_s)
-        self.note(f"diverted to ({point[0]:.1f}, {point[1]:.1f}) m north/east: landing there")
 
     def _send_velocity(self, t: float, v_n_e: Vec2, now_s: float) -> None:
         s = self.settings
@@ -748,13 +719,13 @@ class _Flight:
         wind with 0.8 m/s gusts; with it 0.27 m RMS, 0.63 m at worst. Its own wind compensation
         stays, so the wind estimate is not added (it would count twice)."""
         v = self.visit
-        assert v is not None and self.controller is not None
+        assert v is not None and self.tracker is not None
         s, plan = self.settings, self.plan
         vz = v.step_altitude(plan.climb_m_s, min(self.vs.position_step_s, s.gains.max_dt_s))
         fb = feedback_law(
             (pos[0] - v.point_n_e_m[0], pos[1] - v.point_n_e_m[1]),
             s.gains,
-            self.controller.variant,
+            self.tracker.controller.variant,
         )
         k = min(1.0, max(s.gains.k2_m_s) / max(math.hypot(*fb), 1e-9))
         ff = (fb[0] * k, fb[1] * k)
@@ -798,16 +769,7 @@ class _Flight:
         )
 
     def events(self) -> tuple[WaypointEvent, ...]:
-        if self.plan_events is not None:
-            return self.plan_events
-        if self.state is None:
-            return tuple(self.auto_events)
-        out = []
-        for e in self.state.events:
-            i = e.index - self.n_prefix
-            if 0 <= i < self.n_way:
-                out.append(replace(e, index=i, kind=self.plan.kinds[i]))
-        return tuple(out)
+        return self.tracker.events() if self.tracker is not None else tuple(self.auto_events)
 
     # ---- waiting and commands ----
 
@@ -1128,31 +1090,15 @@ class _Flight:
             suspendable=suspendable,
         )
 
-    def _build_controller(self, start: Vec2) -> None:
-        s, plan = self.settings, self.plan
-        acc = s.reference.acceptance_m
-        pts: list[Vec2] = list(plan.waypoints_n_e_m)
-        # The reference stops at every sample point, as at a main way-point.
-        kinds = ["main" if k == "sample" else k for k in plan.kinds]
-        self.n_prefix = 0
-        if math.hypot(start[0] - pts[0][0], start[1] - pts[0][1]) > acc:
-            pts.insert(0, start)
-            kinds.insert(0, "main")
-            self.n_prefix = 1
-        land = plan.land_n_e_m
-        if math.hypot(land[0] - pts[-1][0], land[1] - pts[-1][1]) > acc:
-            pts.append(land)
-            kinds.append("main")
-        self.n_way = len(plan.waypoints_n_e_m)
+    def _build_tracker(self, start: Vec2) -> None:
+        s = self.settings
         variant: Variant = (
             "smc"
             if s.controller == "smc"
             else ("smc-fixed" if s.controller == "smc-fixed" else "p")
         )
-        ref = replace(s.reference, cruise_m_s=plan.speed_m_s)
         gains = s.position_gains if self.setpoints == "position" else s.gains
-        self.controller = PathController(ReferencePath.build(pts, kinds), gains, ref, variant)
-        self.state = self.controller.initial_state()
+        self.tracker = Tracker(self.plan, start, gains, s.reference, variant, self.lean)
 
     async def _engage(self) -> None:
         """Stream zero velocity for > 1 s of vehicle time, then switch to OFFBOARD / GUIDED."""
@@ -1171,6 +1117,9 @@ class _Flight:
         if self.tracking_t_s is None:
             self.tracking_t_s = self.vs.t_s
         self.phase = "track"
+
+    def _diverted(self) -> bool:
+        return self.tracker is not None and self.tracker.diverted
 
     def _gone(self) -> bool:
         """Lost for longer than ``resume_timeout_s`` without a heartbeat showing why."""
@@ -1216,7 +1165,7 @@ class _Flight:
                 how += f", pace kept {s.lean.margin_deg:g} deg below the {limit:.3g} deg tilt limit"
         await self._takeoff()
         assert self.vs.pos_n_e_m is not None
-        self._build_controller(self.vs.pos_n_e_m)
+        self._build_tracker(self.vs.pos_n_e_m)
         self.note(f"tracking with {s.controller} ({how})")
         while True:
             await self._engage()
@@ -1227,7 +1176,7 @@ class _Flight:
                 await self._await_resume()
         self.phase = "land"
         assert self.vs.pos_n_e_m is not None
-        self.note("diverted point reached: landing" if self.diverted else "path done: landing")
+        self.note("diverted point reached: landing" if self._diverted() else "path done: landing")
         await self.command(
             M.MAV_CMD_NAV_LAND, (0.0, 0.0, 0.0, math.nan, *self.here_deg(), 0.0), "land"
         )
@@ -1489,7 +1438,7 @@ async def fly(
     link.core.add_event_listener(flight.on_link_event)
     try:
         await flight.run()
-        if flight.diverted:
+        if flight._diverted():
             return flight.result("diverted", f"{plan.name}: diverted, landed and disarmed there")
         return flight.result("landed", f"{plan.name}: flight done, landed and disarmed")
     except _Abort as exc:
