@@ -31,6 +31,8 @@ one that stays silent longer is let go and the vehicle's failsafes act as withou
 Each vehicle asks the ground station TIMESYNC at 10 Hz (``timesync_period_s``) and runs at most
 0.5 s past the newest request answered, so a ground station working through a backlog is
 waited for too. Sim time starts when a ground station connects (it waits up to 30 s for one).
+While a vehicle waits and the ground station is silent, it sends its heartbeat every 0.2 s of
+wall time, so that a ground station started (or restarted) meanwhile finds it.
 Real autopilots do not wait: keep it off to measure what a vehicle does.
 """
 
@@ -79,7 +81,8 @@ _log = logging.getLogger(__name__)
 _TIME_EPS_S = 1e-9
 #: Lock-step: how long the simulation waits for a ground station to connect, wall seconds.
 _FIRST_GCS_WALL_S = 30.0
-#: ... sending each vehicle's heartbeat this often meanwhile, wall seconds.
+#: ... sending each vehicle's heartbeat this often meanwhile, and during any lock-step wait in
+#: which the ground station stays silent (wall seconds).
 _BEACON_WALL_S = 0.2
 
 
@@ -529,10 +532,11 @@ async def serve(
                         arrived.clear()
                         left_s = wait_s - (now_w - held_since)
                         with contextlib.suppress(asyncio.TimeoutError):
-                            await asyncio.wait_for(
-                                arrived.wait(), left_s if heard else min(left_s, _BEACON_WALL_S)
-                            )
-                        if not heard:  # so that a ground station starting now finds them
+                            await asyncio.wait_for(arrived.wait(), min(left_s, _BEACON_WALL_S))
+                        if not arrived.is_set():
+                            # The ground station is silent: beacon, so that one starting now
+                            # (or restarted, listening on udpin: it can answer only a vehicle
+                            # it has heard) finds them.
                             for i, v in enumerate(sim.vehicles):
                                 if not v.failed:
                                     v.autopilot.beacon()
