@@ -320,7 +320,17 @@ class FlightControl:
 
     def __init__(self) -> None:
         self.divert_n_e_m: NorthEast | None = None
+        self.held = False
         self._wake: Callable[[], None] | None = None
+
+    def hold(self) -> None:
+        """Stop on the path where the vehicle is, in the air, until `resume` (from the next
+        tracking step: a sample under way is finished first); a divert still goes."""
+        self.held = True
+
+    def resume(self) -> None:
+        """Go on along the path from where the hold stopped it."""
+        self.held = False
 
     def divert(self, point_n_e_m: NorthEast) -> None:
         """Leave the path for ``point_n_e_m`` (plan frame) as soon as the loop is tracking (a
@@ -396,6 +406,7 @@ class _Flight:
     stream: SetpointStream = field(init=False)  # the setpoints, their gaps and lateness
     resumes: int = 0
     tracker: Tracker | None = None  # the path under the controller, from the take-off
+    hold_n_e_m: Vec2 | None = None  # where the owner's hold stopped it (`FlightControl.hold`)
     done: bool = False
     prestream_start_s: float | None = None
     samples: list[FlightSample] = field(default_factory=list)
@@ -595,6 +606,12 @@ class _Flight:
             tr.divert(pos, point)
             self.done = False
             self.note(f"diverted to ({point[0]:.1f}, {point[1]:.1f}) m north/east: landing there")
+        if self.control is not None and self.control.held and not tr.diverted:
+            self._hold(t, pos)
+            return
+        if self.hold_n_e_m is not None:
+            self.hold_n_e_m = None
+            self.note("hold released: on along the path")
         step = tr.step(t, pos)
         cmd, d = step.command_n_e_m_s, step.diagnostics
         if self.setpoints == "position":
@@ -623,6 +640,22 @@ class _Flight:
         if d.done and not self.done:
             self.done = True
             self._wake()
+
+    def _hold(self, t: float, pos: Vec2) -> None:
+        """The owner's hold: a position target where the hold began, at the plan's altitude;
+        the controller's reference waits where it was."""
+        if self.hold_n_e_m is None:
+            self.hold_n_e_m = pos
+            self.note(f"holding at ({pos[0]:.1f}, {pos[1]:.1f}) m north/east until resumed")
+        lat, lon = self.plan.to_geo_deg(NorthEast(*self.hold_n_e_m))
+        msg = self.stream.global_target(
+            t, POSITION_ONLY, round(lat * 1e7), round(lon * 1e7), self.plan.alt_m, (0.0, 0.0), 0.0
+        )
+        self._send_setpoint(t, msg)
+        w = self.tracker.w_hat_n_e_m_s if self.tracker is not None else (math.nan, math.nan)
+        self.samples.append(
+            FlightSample(t, pos[0], pos[1], self.vs.alt_m, "track", math.nan, *w, 0.0, 0.0)
+        )
 
     def _begin_sample(self, index: int) -> None:
         """Stop tracking for the sample at way-point ``index``, from where the vehicle is."""

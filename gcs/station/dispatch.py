@@ -9,6 +9,8 @@ here with no vehicle and no clock.
     diverted, sent home on a
       low battery               -> CHARGING   the rest of the sortie to the others
     diverted (high wind)        -> ON_WATER   the rest of the sortie first in its own queue
+    diverted by the operator
+      (return home, land now)   -> HELD       the rest of the sortie first in its own queue
     operator, failsafe,
       link-lost, failed,
       cancelled                 -> LOST       the rest and its whole queue to the others
@@ -34,6 +36,7 @@ class AupState(str, enum.Enum):
                    FLYING -> CHARGING -> FLYING       home on a low battery, charged
                    CHARGING -> STRANDED               nothing charges it (out of the round)
                    FLYING -> LOST -> HOME             its link back, disarmed (it rejoins)
+                   FLYING -> HELD -> FLYING           the operator's return or land, resumed
         HOME | WAITING -> DONE                        no work left
         a new round: every AUP but a LOST one is WAITING again
     """
@@ -43,6 +46,7 @@ class AupState(str, enum.Enum):
     ON_WATER = "on-water"  # landed on a pond, waiting out high wind
     HOME = "home"  # landed at home between sorties
     CHARGING = "charging"  # at home, waiting for a charge or a swap
+    HELD = "held"  # landed where the operator sent it (home, or where it was), until resumed
     STRANDED = "stranded"  # at home and nothing charges it: out of this round
     LOST = "lost"
     DONE = "done"
@@ -69,11 +73,13 @@ class AfterSortie:
         return self.rest is Rest.REASSIGN
 
 
-def after_sortie(outcome: Outcome, *, returning: bool) -> AfterSortie:
+def after_sortie(outcome: Outcome, *, returning: bool, operator: bool = False) -> AfterSortie:
     """The table of the module doc; `returning`: the station had sent the AUP home on a low
-    battery (`divert` to its home)."""
+    battery (`divert` to its home); `operator`: the operator had diverted it (return, land)."""
     if outcome == "landed":
         return AfterSortie(AupState.HOME, Rest.REQUEUE)
+    if outcome == "diverted" and operator:
+        return AfterSortie(AupState.HELD, Rest.REQUEUE)
     if outcome == "diverted" and returning:
         return AfterSortie(AupState.CHARGING, Rest.HAND_OVER)
     if outcome == "diverted":

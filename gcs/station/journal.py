@@ -11,8 +11,10 @@ ignored; any other unreadable line is an error naming the file and the line.
 from __future__ import annotations
 
 import datetime as dt
+import itertools
 import json
 import os
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
@@ -92,14 +94,34 @@ def _apply(out: Replay, rec: dict[str, Any]) -> None:
         out.finished = True
 
 
-class Journal:
-    """Appends events to the log; each line is flushed and synced before `write` returns."""
+#: How many of the latest records a journal keeps in memory for `Journal.since`.
+RECENT = 2000
 
-    def __init__(self, path: Path, clock_s: Any) -> None:
+
+class Journal:
+    """Appends events to the log; each line is flushed and synced before `write` returns.
+
+    Records are numbered in the order written, on from the records already in the file
+    (`first_id`: the number of the next one); the latest `RECENT` are kept for `since`."""
+
+    def __init__(self, path: Path, clock_s: Any, first_id: int = 1) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
         self._clock = clock_s
         self._file: TextIO = path.open("a", encoding="utf-8")
+        self._ids = itertools.count(first_id)
+        self._recent: deque[dict[str, Any]] = deque(maxlen=RECENT)
+
+    @property
+    def last_id(self) -> int:
+        """The number of the latest record written (0 before any)."""
+        return int(self._recent[-1]["id"]) if self._recent else 0
+
+    def since(self, after_id: int, limit: int = 500) -> list[dict[str, Any]]:
+        """Up to `limit` records numbered above `after_id`, oldest first, each with its ``id``
+        (the latest `RECENT` at most: older ones are in the file)."""
+        out = [r for r in self._recent if r["id"] > after_id]
+        return out[:limit]
 
     def write(self, event: str, **fields: Any) -> dict[str, Any]:
         """Log one event now; returns the record."""
@@ -112,6 +134,7 @@ class Journal:
         self._file.write(json.dumps(rec, allow_nan=False, separators=(",", ":")) + "\n")
         self._file.flush()
         os.fsync(self._file.fileno())
+        self._recent.append({"id": next(self._ids), **rec})
         return rec
 
     def close(self) -> None:

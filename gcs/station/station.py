@@ -53,6 +53,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import datetime as dt
+import enum
 import hashlib
 import itertools
 import json
@@ -63,6 +64,7 @@ import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any
 
 from pymavlink.dialects.v20 import common as M
@@ -82,6 +84,7 @@ from gcs.planning.sampling import sortie_s
 from gcs.station.config import AupConfig, StationConfig
 from gcs.station.dispatch import AupState, Rest, after_sortie
 from gcs.station.journal import Journal, Replay, replay
+from gcs.station.ponds import PondBook
 from gcs.station.windguard import (
     WindAction,
     WindGuard,
@@ -101,6 +104,7 @@ _WIND_LOG_S = 10.0  # journal the farm wind this often
 _BATTERY_WAIT_S = 5.0  # before a launch, wait this long (link s) for a battery reading
 # Flight outcomes after which a lost AUP may come back: its own failsafe acted (not a pilot).
 _REJOIN_AFTER: tuple[Outcome, ...] = ("link-lost", "failsafe")
+_SILENT_S = 3.0  # an AUP not heard for this long (link s) shows its link as "silent"
 
 
 def protective_point(water_m: Any, position_n_e_m: NorthEast) -> NorthEast:
@@ -126,10 +130,33 @@ class _Aup:
     battery_pct: int | None = None
     control: FlightControl | None = None
     returning: bool = False  # sent home on a low battery
+    held: bool = False  # by the operator (`Station.command`): launches nothing until resumed
+    operator_divert: bool = False  # this sortie was diverted by the operator (return, land)
     sorties: int = 0
     segment: Segment | None = None
     lost_outcome: Outcome | None = None  # the outcome that lost it (None: discovery or upload)
     charge: _Charge | None = None  # while it waits at home for a charge or a swap
+    fix: _Fix | None = None  # its latest GLOBAL_POSITION_INT, flying or not
+    heard_s: float | None = None  # link time of its latest message
+
+
+class Command(str, enum.Enum):
+    """An operator's command (`Station.command`)."""
+
+    HOLD = "hold"
+    RESUME = "resume"
+    RETURN = "return"
+    LAND = "land"
+
+
+@dataclass(frozen=True, slots=True)
+class _Fix:
+    """Where an AUP last said it was: degrees, metres above home, heading (None: unknown)."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    heading_deg: float | None
 
 
 @dataclass(slots=True)
@@ -199,6 +226,9 @@ class Station:
         self._background: set[asyncio.Task[None]] = set()
         self._sampling = False
         self._sorties: dict[str, list[tuple[int, int]]] = {}  # the plan's, by plan name
+        self.ponds: PondBook | None = None  # from `prepare`
+        self.plan_dir: Path | None = None  # the plan files, from `prepare`
+        self._geojson: dict[str, Any] | None = None
 
     # ---- preparation (no network) ----------------------------------------------------------
 
@@ -236,6 +266,11 @@ class Station:
             water if not water.is_empty else unary_union([p.polygon_m for p in farm.ponds])
         )
         self._digest = digest
+        self.ponds = PondBook.build(
+            [(p.name, p.polygon_m) for p in farm.ponds],
+            {name: plan.waypoints_n_e_m for name, plan in self._plans.items()},
+        )
+        self.plan_dir = plan_dir
         self._sampling = cfg.plan.mode == "sampling"
         self._sorties = {a.name: [(s.first, s.last) for s in a.sorties] for a in farm_plan.aups}
         return past
@@ -337,8 +372,12 @@ class Station:
         have = self._resolved.setdefault(seg.plan, set())
         if all(i in have for i in range(seg.start, upto + 1)):
             return
-        have.update(range(seg.start, upto + 1))
+        new = [k for k in range(seg.start, upto + 1) if k not in have]
+        have.update(new)
         self._log("progress", round=self.round, plan=seg.plan, **{"from": seg.start, "upto": upto})
+        if self.ponds is not None:
+            for pond in self.ponds.note_resolved(seg.plan, new, self._resolved, self._wall()):
+                self._log("pond_done", round=self.round, pond=self.ponds.names[pond], index=pond)
 
     def _fly_settings(self) -> FlySettings:
         cfg = self.config
@@ -365,6 +404,10 @@ class Station:
                 await self._changed()
                 return
             await self._wait_for(lambda: not self.wind.protect or self.wind.probe == sysid)
+            if aup.held:
+                self._log("held", sysid=sysid, queued=len(aup.queue))
+                await self._wait_for(lambda: not aup.held or aup.state == AupState.LOST)
+                continue
             low = (
                 aup.battery_pct is not None
                 and aup.battery_pct < self.config.fleet.battery_reserve_pct
@@ -422,8 +465,10 @@ class Station:
                 **self._where(aup, result),
             )
             rest = self._rest_of(seg)  # missed way-points (none when every one was reached)
-            nxt = after_sortie(result.outcome, returning=aup.returning)
-            aup.state, aup.returning = nxt.state, False
+            nxt = after_sortie(
+                result.outcome, returning=aup.returning, operator=aup.operator_divert
+            )
+            aup.state, aup.returning, aup.operator_divert = nxt.state, False, False
             if nxt.rest is Rest.REQUEUE:
                 aup.queue[:0] = rest
             elif nxt.rest is Rest.HAND_OVER:
@@ -692,18 +737,27 @@ class Station:
         for a in self._aups.values():
             st = a.status
             flying = a.state == AupState.FLYING
+            fix, wind_est = a.fix, st.w_hat_n_e_m_s if st and a.tracking_since_s else None
             aups.append(
                 {
                     "sysid": a.config.sysid,
                     "name": a.config.name,
                     "state": a.state.value,
                     "phase": st.phase if st is not None and flying else None,
+                    "link": self._link_state(a),
+                    "held": a.held,
+                    "lat_deg": round(fix.lat_deg, 7) if fix else None,
+                    "lon_deg": round(fix.lon_deg, 7) if fix else None,
+                    "heading_deg": _round(fix.heading_deg) if fix else None,
+                    "wind_n_m_s": _round(wind_est[0]) if wind_est else None,
+                    "wind_e_m_s": _round(wind_est[1]) if wind_est else None,
+                    "eta_s": self._eta_s(a),
                     "sortie": (
                         [a.segment.plan, a.segment.start, a.segment.end] if a.segment else None
                     ),
                     "north_m": _round(st.position_n_e_m[0]) if st and st.position_n_e_m else None,
                     "east_m": _round(st.position_n_e_m[1]) if st and st.position_n_e_m else None,
-                    "alt_m": _round(st.alt_m) if st else None,
+                    "alt_m": _round(fix.alt_m) if fix else (_round(st.alt_m) if st else None),
                     "battery_pct": a.battery_pct,
                     "queued_m": round(self._left_m(a), 1),
                     "waypoints_done": st.waypoints_done if st and flying else None,
@@ -731,8 +785,52 @@ class Station:
             "probe": self.wind.probe,
             "farm_wind_n_m_s": _round(wind[0]) if wind else None,
             "farm_wind_e_m_s": _round(wind[1]) if wind else None,
+            "round": self.round,
             "aups": aups,
+            "ponds": self._pond_view(),
         }
+
+    def _link_state(self, a: _Aup) -> str:
+        """ "lost" (out of service for it), "never" (not heard yet), "up", or "silent" (not
+        heard for `_SILENT_S`)."""
+        if a.state == AupState.LOST:
+            return "lost"
+        if a.heard_s is None or self._link is None:
+            return "never"
+        return "up" if self._clock() - a.heard_s < _SILENT_S else "silent"
+
+    def _eta_s(self, a: _Aup) -> float | None:
+        """Seconds of flight at cruise speed until `a` has flown its sortie and its queue
+        (transits home and battery swaps not counted); None with nothing to fly."""
+        left_m = self._left_m(a)
+        seg, st = a.segment, a.status
+        if seg is not None and a.state == AupState.FLYING:
+            done = st.waypoints_done if st is not None else 0
+            if seg.start + done <= seg.end:
+                rest = Segment(seg.plan, seg.start + done, seg.end)
+                left_m += length_m(rest, self._plans[seg.plan].waypoints_n_e_m)
+        elif not a.queue:
+            return None
+        return round(left_m / a.plan.speed_m_s, 1)
+
+    def _pond_view(self) -> list[dict[str, Any]]:
+        """Every pond: its index (farm order), name, state this round and when it was last
+        done (local time)."""
+        if self.ponds is None:
+            return []
+        flying = [a.segment for a in self._aups.values() if a.segment is not None]
+        states = self.ponds.states(self._resolved, flying)
+        return [
+            {
+                "index": i,
+                "name": name,
+                "state": state.value,
+                "last_done_at": (
+                    _local_iso(self.ponds.last_done_s[i]) if i in self.ponds.last_done_s else None
+                ),
+            }
+            for i, (name, state) in enumerate(zip(self.ponds.names, states, strict=True))
+        ]
 
     def _write_status(self) -> None:
         doc = self.status()
@@ -755,6 +853,10 @@ class Station:
         aup = self._aups.get(msg.get_srcSystem())
         if aup is None:
             return
+        aup.heard_s = self._clock()
+        if kind == "GLOBAL_POSITION_INT":
+            aup.fix = _fix(msg)
+            return
         if kind == "HEARTBEAT" and int(msg.autopilot) != M.MAV_AUTOPILOT_INVALID:
             armed = int(msg.base_mode) & M.MAV_MODE_FLAG_SAFETY_ARMED
             if aup.state == AupState.LOST and aup.lost_outcome in _REJOIN_AFTER and not armed:
@@ -776,6 +878,7 @@ class Station:
             and aup.battery_pct < fleet.battery_reserve_pct
             and aup.control is not None
             and not aup.returning
+            and not aup.operator_divert
         ):
             aup.returning = True
             self._log("battery_low", sysid=aup.config.sysid, battery_pct=aup.battery_pct)
@@ -785,6 +888,60 @@ class Station:
         if charging and before is not None and before < ready <= aup.battery_pct:
             self._log("battery_ready", sysid=aup.config.sysid, battery_pct=aup.battery_pct)
             self._notify()
+
+    def command(self, command: Command, sysid: int | None, by: str) -> dict[int, str]:
+        """An operator's command to AUP `sysid` (None: every AUP), from `by` (who or where
+        from, for the journal): what it did to each AUP, by sysid. `InputError` for an AUP
+        the station does not fly.
+
+        hold: an AUP in the air stops where it is (`FlightControl.hold`), one on the ground
+        launches nothing; resume: both go on; return: an AUP in the air flies home and lands,
+        then is held; land: it lands where it is, then is held. An AUP on the ground is held by
+        return and land (it is not launched to fly home)."""
+        if self._journal is None:
+            raise OperationError("the station is starting (no journal yet); try again in a moment")
+        if sysid is not None and sysid not in self._aups:
+            known = ", ".join(str(k) for k in self._aups)
+            raise InputError(f"sysid={sysid} is not an AUP of this station; use one of {known}")
+        targets = [self._aups[sysid]] if sysid is not None else list(self._aups.values())
+        done = {a.config.sysid: self._command(a, command) for a in targets}
+        self._log("command", command=command.value, sysid=sysid, by=by, result=done)
+        self._notify()
+        return done
+
+    def events_since(self, after_id: int, limit: int) -> list[dict[str, Any]]:
+        """Journal records of this run numbered above `after_id`, oldest first (the latest
+        `gcs.station.journal.RECENT`)."""
+        return self._journal.since(after_id, limit) if self._journal is not None else []
+
+    def plan_geojson(self) -> dict[str, Any] | None:
+        """The plan's GeoJSON (ponds, paths, way-points); None before `prepare`."""
+        if self.plan_dir is None:
+            return None
+        if self._geojson is None:
+            self._geojson = json.loads((self.plan_dir / "plan.geojson").read_text("utf-8"))
+        return self._geojson
+
+    def _command(self, a: _Aup, command: Command) -> str:
+        control = a.control if a.state == AupState.FLYING else None
+        if command is Command.RESUME:
+            a.held = False
+            if control is not None:
+                control.resume()
+            return "resumed"
+        a.held = True
+        if control is None:
+            return "held on the ground" if a.state != AupState.LOST else "held (lost now)"
+        if command is Command.HOLD:
+            control.hold()
+            return "holding in the air"
+        a.operator_divert = True
+        if command is Command.RETURN:
+            control.divert(a.plan.land_n_e_m)
+            return "returning home to land"
+        here = a.plan.to_local(a.fix.lat_deg, a.fix.lon_deg) if a.fix else a.plan.land_n_e_m
+        control.divert(here)
+        return "landing where it is"
 
     def _notify(self) -> None:
         """`_changed` from a message listener (which cannot await)."""
@@ -875,7 +1032,7 @@ class Station:
         assert self._link is not None
         link, cfg = self._link, self.config
         self._cond = asyncio.Condition()
-        self._journal = Journal(cfg.state_dir / "journal.jsonl", link.clock)
+        self._journal = Journal(cfg.state_dir / "journal.jsonl", link.clock, past.records + 1)
         self._started = (self._wall(), link.clock())
         done, total = self.totals()
         self._log(
@@ -1051,6 +1208,17 @@ class Station:
             message,
             self.round,
         )
+
+
+def _fix(msg: Any) -> _Fix:
+    """A GLOBAL_POSITION_INT as a `_Fix`: heading from ``hdg``, else from the ground velocity
+    when it moves (> 0.5 m/s), else unknown."""
+    heading: float | None = None
+    if int(msg.hdg) != 65535:
+        heading = int(msg.hdg) / 100.0
+    elif math.hypot(msg.vx, msg.vy) > 50:  # cm/s
+        heading = math.degrees(math.atan2(msg.vy, msg.vx)) % 360.0
+    return _Fix(msg.lat / 1e7, msg.lon / 1e7, msg.relative_alt / 1000.0, heading)
 
 
 def _local_iso(wall_s: float) -> str:

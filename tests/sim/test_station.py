@@ -17,7 +17,6 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -41,8 +40,8 @@ from gcs.station.work import Segment, length_m, remaining, share_out, sortie_m, 
 from sitl_harness.process import SimulatorProcess, vehicle_args
 from tests.conftest import MISSIONS, read_tlog
 from tests.support.sim_process import LOCKSTEP, free_udp_port
+from tests.support.station_fleet import SPEEDUP, config_text
 
-SPEEDUP = 30.0
 WALL_LIMIT_S = 150.0
 
 
@@ -111,6 +110,27 @@ def test_journal_replays_progress_and_ignores_a_torn_last_line(tmp_path: Path) -
     assert r.resolved == {"aup-1": set(range(7))}
 
 
+def test_journal_numbers_its_records_on_from_the_file_and_keeps_the_latest(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    path = tmp_path / "journal.jsonl"
+    j = Journal(path, lambda: 1.0)
+    for k in range(3):
+        j.write("progress", plan="p", **{"from": k, "upto": k})
+    j.close()
+    assert replay(path).records == 3
+    monkeypatch.setattr("gcs.station.journal.RECENT", 4)
+    j = Journal(path, lambda: 2.0, first_id=replay(path).records + 1)
+    assert j.last_id == 0 and j.since(0) == []
+    for k in range(6):
+        j.write("wind", n_m_s=float(k))
+    assert j.last_id == 9
+    assert [r["id"] for r in j.since(0)] == [6, 7, 8, 9]  # the latest RECENT only
+    assert [r["id"] for r in j.since(7)] == [8, 9] and [r["id"] for r in j.since(0, 1)] == [6]
+    assert j.since(9) == []
+    j.close()
+
+
 def test_journal_with_a_bad_line_in_the_middle_is_an_error(tmp_path: Path) -> None:
     path = tmp_path / "journal.jsonl"
     path.write_text('{"event": "start"}\nnot json\n{"event": "finished"}\n')
@@ -119,19 +139,6 @@ def test_journal_with_a_bad_line_in_the_middle_is_an_error(tmp_path: Path) -> No
 
 
 # ---- configuration ----------------------------------------------------------------------------
-
-
-def _config_text(farm: Path, port: int, homes: list[tuple[float, float]], **extra: str) -> str:
-    aups = "".join(
-        f"[[aup]]\nsysid = {i + 1}\nhome = [{h[0]!r}, {h[1]!r}]\n" for i, h in enumerate(homes)
-    )
-    wind = extra.get("wind", "limit_m_s = 6.0\nresume_m_s = 4.0\nwait_s = 20.0\nconverge_s = 15.0")
-    return (
-        f'farm = "{farm}"\nconnect = "udpin:127.0.0.1:{port}"\nstate_dir = "state"\n'
-        f"time_scale = {SPEEDUP}\n[plan]\nswath_m = 100.0\nspeed_m_s = 10.0\nalt_m = 7.0\n"
-        f"[wind]\n{wind}\n[fleet]\nlost_after_s = 10.0\nposition_rate_hz = 10.0\n"
-        f"status_interval_s = 10.0\ndiscovery_timeout_s = 10.0\n{aups}"
-    )
 
 
 @pytest.mark.parametrize(
@@ -152,7 +159,7 @@ def test_bad_configuration_is_one_line_exit_2(
 ) -> None:
     homes = [(27.535, -80.352), (27.535, -80.3518)]
     cfg = tmp_path / "station.toml"
-    cfg.write_text(edit(_config_text(bundled_farm(), 14550, homes)))
+    cfg.write_text(edit(config_text(bundled_farm(), 14550, homes)))
     assert main(["station", str(cfg)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and err.startswith("haucs: error: ")
@@ -163,47 +170,12 @@ def test_status_before_any_run_is_exit_1(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     cfg = tmp_path / "station.toml"
-    cfg.write_text(_config_text(bundled_farm(), 14550, [(27.535, -80.352)]))
+    cfg.write_text(config_text(bundled_farm(), 14550, [(27.535, -80.352)]))
     assert main(["station", str(cfg), "--status"]) == 1
     assert "no station status" in capsys.readouterr().err
 
 
 # ---- end to end against the simulator ---------------------------------------------------------
-
-
-def _homes() -> list[tuple[float, float]]:
-    """Vehicle i of the simulator stands 20 m east of vehicle 0, at the farm's first corner."""
-    doc = json.loads(bundled_farm().read_text())
-    lon, lat = doc["features"][0]["geometry"]["coordinates"][0][0]
-    step = 20.0 / (111_320.0 * math.cos(math.radians(lat)))
-    return [(lat, lon + i * step) for i in range(3)]
-
-
-@pytest.fixture
-def fleet(tmp_path: Path) -> Iterator[Any]:
-    sims: list[SimulatorProcess] = []
-
-    def start(*sim_args: str, **cfg_extra: str) -> Path:
-        port = free_udp_port()
-        home = _homes()[0]
-        sims.append(
-            SimulatorProcess(
-                [
-                    "--vehicles", "3", *vehicle_args(home, port, SPEEDUP),
-                    "--home-spacing-m", "20", *LOCKSTEP,
-                    "--position-rate-hz", "10", "--wind-e-m-s", "3", "--gust-m-s", "0.5",
-                    "--seed", "3", *sim_args,
-                ],
-                stderr_path=tmp_path / "simulator.log",
-            )
-        )  # fmt: skip
-        cfg = tmp_path / "station.toml"
-        cfg.write_text(_config_text(bundled_farm(), port, _homes(), **cfg_extra))
-        return cfg
-
-    yield start
-    for sim in sims:
-        sim.stop()
 
 
 def _run_station(cfg: Path) -> Any:
@@ -377,7 +349,7 @@ def test_signing_key_file_signs_the_station_link_with_its_timestamp_in_state_dir
     key = bytes(range(32))
     (tmp_path / "key.hex").write_text(key.hex() + "\n")
     cfg = tmp_path / "station.toml"
-    text = _config_text(bundled_farm(), 14550, [(27.535, -80.352)])
+    text = config_text(bundled_farm(), 14550, [(27.535, -80.352)])
     cfg.write_text('signing_key_file = "key.hex"\n' + text)
     settings = Station(load_config(cfg)).link_settings()
     assert settings.signing_key == key
@@ -391,7 +363,7 @@ def test_signing_key_file_signs_the_station_link_with_its_timestamp_in_state_dir
 def _no_vehicle_config(folder: Path, **top: str) -> Path:
     """A one-AUP station on a port nobody sends to: it finds no AUP (3 s of its clock, 0.1 s
     of wall time) and ends with exit 1."""
-    text = _config_text(bundled_farm(), free_udp_port(), [(27.535, -80.352)])
+    text = config_text(bundled_farm(), free_udp_port(), [(27.535, -80.352)])
     text = text.replace(
         "discovery_timeout_s = 10.0", "discovery_timeout_s = 3.0\nrejoin_wait_s = 3.0"
     )
@@ -485,7 +457,7 @@ def test_work_that_found_nobody_is_flown_by_the_first_aup_back(tmp_path: Path) -
     with _simulator(
         tmp_path, port, home, 2, "--wind-e-m-s", "2", "--fail", "1:20", "--radio-out", "0:40:120"
     ):
-        text = _config_text(_small_farm(tmp_path, home, ponds=2), port, homes)
+        text = config_text(_small_farm(tmp_path, home, ponds=2), port, homes)
         cfg = tmp_path / "station.toml"
         cfg.write_text(text.replace("swath_m = 100.0", "swath_m = 10.0"))
         summary = _run_station(cfg)
@@ -507,7 +479,7 @@ def test_rounds_repeat_the_farm_every_revisit_period(tmp_path: Path) -> None:
     home = (27.535, -80.352)
     port = free_udp_port()
     with _simulator(tmp_path, port, home, 1, "--wind-e-m-s", "2"):
-        text = _config_text(_small_farm(tmp_path, home), port, [home])
+        text = config_text(_small_farm(tmp_path, home), port, [home])
         text = text.replace("swath_m = 100.0", "swath_m = 20.0\nrevisit_s = 120.0")
         text = text.replace("[fleet]\n", "[fleet]\nrounds = 2\n")
         cfg = tmp_path / "station.toml"
@@ -533,7 +505,7 @@ def _battery_run(tmp_path: Path, swap_s: str, *edits: tuple[str, str]) -> tuple[
     port = free_udp_port()
     with _simulator(tmp_path, port, home, 1, "--wind-e-m-s", "2", "--endurance-s", "200",
                     "--battery-swap-s", swap_s):  # fmt: skip
-        text = _config_text(_small_farm(tmp_path, home, ponds=3), port, [home])
+        text = config_text(_small_farm(tmp_path, home, ponds=3), port, [home])
         for old, new in edits:
             text = text.replace(old, new)
         cfg = tmp_path / "station.toml"
@@ -569,7 +541,7 @@ def test_sigterm_stops_the_station_like_ctrl_c(tmp_path: Path) -> None:
     home = (27.535, -80.352)
     port = free_udp_port()
     with _simulator(tmp_path, port, home, 1):
-        text = _config_text(_small_farm(tmp_path, home, ponds=2), port, [home])
+        text = config_text(_small_farm(tmp_path, home, ponds=2), port, [home])
         cfg = tmp_path / "station.toml"
         cfg.write_text(text.replace("swath_m = 100.0", "swath_m = 10.0"))
         journal = tmp_path / "state" / "journal.jsonl"
@@ -599,7 +571,7 @@ def test_sampling_rounds_with_a_lost_aup_sample_every_pond(tmp_path: Path) -> No
     homes = [home, (home[0], home[1] + step)]
     port = free_udp_port()
     with _simulator(tmp_path, port, home, 2, "--wind-e-m-s", "2", "--fail", "1:40"):
-        text = _config_text(_small_farm(tmp_path, home, ponds=4), port, homes)
+        text = config_text(_small_farm(tmp_path, home, ponds=4), port, homes)
         text = text.replace(
             "swath_m = 100.0",
             'swath_m = 10.0\nmode = "sampling"\ndwell_s = 10.0\nsample_alt_m = 1.5',
@@ -680,7 +652,7 @@ def _charging_station(tmp_path: Path, swap_s: float) -> tuple[Station, _ManualLi
     home = (27.535, -80.352)
     step = 20.0 / (111_320.0 * math.cos(math.radians(home[0])))
     homes = [home, (home[0], home[1] + step)]
-    text = _config_text(_small_farm(tmp_path, home, ponds=4), 14999, homes)
+    text = config_text(_small_farm(tmp_path, home, ponds=4), 14999, homes)
     text = text.replace(
         "swath_m = 100.0",
         'swath_m = 10.0\nmode = "sampling"\ndwell_s = 10.0\n'

@@ -26,6 +26,14 @@ def test_sent_home_on_a_low_battery_it_charges_and_the_others_fly_the_rest() -> 
     assert (nxt.state, nxt.rest, nxt.lost) == (AupState.CHARGING, Rest.HAND_OVER, False)
 
 
+@pytest.mark.parametrize("returning", [False, True])
+def test_diverted_by_the_operator_it_is_held_with_its_own_work(returning: bool) -> None:
+    nxt = after_sortie("diverted", returning=returning, operator=True)
+    assert (nxt.state, nxt.rest, nxt.lost) == (AupState.HELD, Rest.REQUEUE, False)
+    # The operator's divert does not change the other outcomes: a lost AUP is lost.
+    assert after_sortie("link-lost", returning=returning, operator=True).lost
+
+
 @pytest.mark.parametrize("outcome", ["operator", "failsafe", "link-lost", "failed", "cancelled"])
 @pytest.mark.parametrize("returning", [False, True])
 def test_any_other_end_is_lost_and_its_work_goes_to_the_others(
