@@ -1031,6 +1031,12 @@ def _add_station_parser(sub: Any) -> None:
         help="print the running (or last) station's status as JSON and exit",
     )
     p.add_argument("--json", action="store_true", help="print the final summary as JSON")
+    p.add_argument(
+        "--http",
+        metavar="HOST:PORT",
+        help="serve the farm's live map and API there (a PORT alone: on 127.0.0.1); commands "
+        "need the token of the config's http_token_file",
+    )
     p.add_argument("-v", "--verbose", action="count", default=0, help="log to stderr")
     p.set_defaults(func=_cmd_station)
 
@@ -1045,6 +1051,11 @@ def _cmd_station(args: argparse.Namespace) -> int:
     from gcs.station.station import Station, read_status
 
     config = load_config(args.config)
+    address = None
+    if args.http is not None:
+        from gcs.web.server import parse_address
+
+        address = parse_address(args.http)
     if args.status:
         sys.stdout.write(json.dumps(read_status(config), allow_nan=False) + "\n")
         return 0
@@ -1066,7 +1077,20 @@ def _cmd_station(args: argparse.Namespace) -> int:
         task = asyncio.current_task()
         assert task is not None
         asyncio.get_running_loop().add_signal_handler(signal.SIGTERM, task.cancel)
-        return await Station(config, on_status=on_status).run()
+        station = Station(config, on_status=on_status)
+        if address is None:
+            return await station.run()
+        from gcs.web.server import WebSettings, serve
+
+        web = WebSettings(config.http_token, config.http_tiles_url, config.http_tiles_attribution)
+        runner = await serve(station, web, *address)
+        sys.stderr.write(
+            f"haucs station: live map on http://{_url_host(address[0])}:{address[1]}/\n"
+        )
+        try:
+            return await station.run()
+        finally:
+            await runner.cleanup()
 
     try:
         summary = aio.run(run())
@@ -1083,6 +1107,10 @@ def _cmd_station(args: argparse.Namespace) -> int:
     if not summary.finished:
         sys.stderr.write(f"haucs: error: {summary.message}\n")
     return 0 if summary.finished else 1
+
+
+def _url_host(host: str) -> str:
+    return f"[{host}]" if ":" in host else host
 
 
 def main(argv: Sequence[str] | None = None) -> int:

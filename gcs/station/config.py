@@ -12,6 +12,11 @@ have defaults)::
     signing_key_file = "key.hex"   # optional: MAVLink 2 signing, 64 hex digits in the file
     tlog = true                    # every MAVLink frame: state_dir/session-<UTC time>.tlog;
                                    # a path: that file, appended to; false: none
+    http_token_file = "token.txt"  # optional: the live map's commands need this token
+                                   # (haucs station --http); without it the map is read-only
+    http_tiles_url = "https://tile.openstreetmap.org/{z}/{x}/{y}.png"  # optional basemap;
+                                   # without it the ponds are drawn on a plain background
+    http_tiles_attribution = "© OpenStreetMap contributors"
 
     [plan]                         # as haucs plan: swath_m, margin_m, alt_m, speed_m_s, ...
     swath_m = 20.0                 # mode = "sampling" with dwell_s, revisit_s, sample, ...
@@ -132,6 +137,9 @@ class StationConfig:
     aups: tuple[AupConfig, ...]
     signing_key: bytes | None = None  # from signing_key_file; the timestamp persists in state_dir
     tlog: Path | bool = True  # True: state_dir/session-<UTC time>.tlog; a file; False: none
+    http_token: str | None = None  # from http_token_file: the live map's commands need it
+    http_tiles_url: str | None = None  # the live map's basemap ({z}/{x}/{y}); None: plain
+    http_tiles_attribution: str = ""
 
 
 class _Reader:
@@ -213,6 +221,9 @@ def load_config(path: Path) -> StationConfig:
             "time_scale",
             "signing_key_file",
             "tlog",
+            "http_token_file",
+            "http_tiles_url",
+            "http_tiles_attribution",
             "plan",
             "wind",
             "fleet",
@@ -307,6 +318,35 @@ def load_config(path: Path) -> StationConfig:
                 "path (a string, relative to this file) or false (no log)",
             )
         tlog = r.path(doc, "tlog", None)
+    token = None
+    if "http_token_file" in doc:
+        token_path = r.path(doc, "http_token_file", None)
+        try:
+            token = token_path.read_text(encoding="utf-8").strip()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise r.fail("http_token_file", str(token_path), f"cannot be read ({exc})") from None
+        if len(token) < 16 or any(c.isspace() for c in token):
+            raise r.fail(
+                "http_token_file",
+                str(token_path),
+                "must hold one token of 16 or more characters without spaces (e.g. the output "
+                "of: python3 -c 'import secrets; print(secrets.token_urlsafe(24))')",
+            )
+    tiles = doc.get("http_tiles_url")
+    if tiles is not None and (
+        not isinstance(tiles, str)
+        or not tiles.startswith(("https://", "http://"))
+        or not all(k in tiles for k in ("{z}", "{x}", "{y}"))
+    ):
+        raise r.fail(
+            "http_tiles_url",
+            tiles,
+            "must be a tile URL template with {z}, {x} and {y}, e.g. "
+            "https://tile.openstreetmap.org/{z}/{x}/{y}.png",
+        )
+    attribution = doc.get("http_tiles_attribution", "")
+    if not isinstance(attribution, str):
+        raise r.fail("http_tiles_attribution", attribution, "must be a string")
     return StationConfig(
         path,
         farm,
@@ -320,4 +360,7 @@ def load_config(path: Path) -> StationConfig:
         aups,
         key,
         tlog,
+        token,
+        tiles,
+        attribution,
     )

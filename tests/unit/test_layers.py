@@ -12,7 +12,7 @@ import pytest
 
 from tests.conftest import ROOT
 
-LAYERS = ("core", "planning", "mavlink", "planfile", "link", "flight", "station", "cli")
+LAYERS = ("core", "planning", "mavlink", "planfile", "link", "flight", "station", "web", "cli")
 
 
 def module_name(path: Path) -> str:
