@@ -50,6 +50,7 @@ class DemoSettings:
     rate_hz: float = 10.0  # position and setpoint rate (vehicle time); 10 Hz keeps 16x light
     seed: int = 7
     max_rms_cross_track_m: float = 1.0  # the demo's own check of its report
+    http: tuple[str, int] | None = None  # serve the live map there (host, port)
 
 
 def bundled_farm() -> Path:
@@ -66,13 +67,18 @@ def _free_udp_port() -> int:
 
 
 def run_demo(
-    settings: DemoSettings, *, progress: TextIO | None = None, live: bool = False
+    settings: DemoSettings,
+    *,
+    progress: TextIO | None = None,
+    live: bool = False,
+    said: TextIO | None = None,
 ) -> dict[str, Any]:
     """Plan, simulate, upload, fly and report; returns the summary (also in summary.json).
     `progress`: where to show each AUP's upload and flight as they go (`gcs.cli.progress`: rows
-    redrawn in place when `live`, else plain log lines); None: nothing."""
+    redrawn in place when `live`, else plain log lines); None: nothing. `said`: where to tell
+    the live map's address and command token (with ``settings.http``)."""
     from gcs.cli.progress import FlyBoard, UploadBoard
-    from gcs.flight.fly import FlySettings, fly_fleet
+    from gcs.flight.fly import FlightControl, FlySettings, fly_fleet
     from gcs.flight.report import flight_metrics, write_report
     from gcs.flight.upload import upload_fleet
     from gcs.link.endpoint import MavlinkLink
@@ -170,12 +176,29 @@ def run_demo(
                 )
                 if not all(u.ok for u in uploads):
                     return uploads, ()
-                return uploads, await fly_fleet(
-                    link,
-                    fly_plans,
-                    fly_settings,
-                    on_status=flying.update if flying is not None else None,
-                )
+                controls = [FlightControl() for _ in fly_plans]
+                view, runner = None, None
+                if settings.http is not None:
+                    view, runner = await _live_map(
+                        settings.http, farm, fly_plans, controls, out, link.clock, said
+                    )
+
+                def on_status(st: Any) -> None:
+                    if flying is not None:
+                        flying.update(st)
+                    if view is not None:
+                        view.on_status(st)
+
+                try:
+                    flights = await fly_fleet(
+                        link, fly_plans, fly_settings, on_status=on_status, controls=controls
+                    )
+                    if view is not None:
+                        view.finished(flights)
+                    return uploads, flights
+                finally:
+                    if runner is not None:
+                        await runner.cleanup()
 
         uploads, flights = aio.run(mission())
     finally:
@@ -213,6 +236,38 @@ def run_demo(
     }
     write_files(out, {"summary.json": (json.dumps(summary, indent=1) + "\n").encode()})
     return summary
+
+
+async def _live_map(
+    address: tuple[str, int],
+    farm: Any,
+    plans: Sequence[Any],
+    controls: Sequence[Any],
+    out: Path,
+    clock: Any,
+    said: TextIO | None,
+) -> tuple[Any, Any]:
+    """Serve the live map of the demo's flights (`gcs.web.flights`) with a fresh command
+    token; returns the view and the server's runner."""
+    import secrets
+
+    from gcs.station.ponds import PondBook
+    from gcs.web.flights import FlightsView
+    from gcs.web.server import WebSettings, serve
+
+    ponds = PondBook.build(
+        [(p.name, p.polygon_m) for p in farm.ponds], {p.name: p.waypoints_n_e_m for p in plans}
+    )
+    geojson = json.loads((out / "plan" / "plan.geojson").read_text("utf-8"))
+    view = FlightsView(plans, controls, ponds, geojson, clock)
+    token = secrets.token_urlsafe(18)
+    runner = await serve(view, WebSettings(token=token), *address)
+    host, port = runner.addresses[0][:2]
+    if said is not None:
+        url_host = f"[{host}]" if ":" in host else host
+        said.write(f"haucs demo: live map on http://{url_host}:{port}/ (command token {token})\n")
+        said.flush()
+    return view, runner
 
 
 def _fleet_map(path: Path, flights: Sequence[Any]) -> None:

@@ -340,6 +340,12 @@ def _add_demo_parser(sub: Any) -> None:
     )
     p.add_argument("--seed", type=int, default=d.seed, help="seed of wind and gusts")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.add_argument(
+        "--http",
+        metavar="[HOST:]PORT",
+        help="serve the fleet's live map there while it flies (a PORT alone: on 127.0.0.1); "
+        "the command token is printed with the address",
+    )
     p.set_defaults(func=_cmd_demo)
 
 
@@ -364,6 +370,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         gust_m_s=args.gust_m_s,
         speedup=args.speedup,
         seed=args.seed,
+        http=_http_address(args.http),
     )
     _configure_logging(0)
     if not args.json:
@@ -372,7 +379,12 @@ def _cmd_demo(args: argparse.Namespace) -> int:
             flush=True,
         )
     mode = _progress_mode(args)
-    summary = run_demo(settings, progress=sys.stderr if mode is not None else None, live=bool(mode))
+    summary = run_demo(
+        settings,
+        progress=sys.stderr if mode is not None else None,
+        live=bool(mode),
+        said=sys.stderr,
+    )
     if args.json:
         sys.stdout.write(json.dumps(summary, allow_nan=False) + "\n")
     else:
@@ -1051,11 +1063,7 @@ def _cmd_station(args: argparse.Namespace) -> int:
     from gcs.station.station import Station, read_status
 
     config = load_config(args.config)
-    address = None
-    if args.http is not None:
-        from gcs.web.server import parse_address
-
-        address = parse_address(args.http)
+    address = _http_address(args.http)
     if args.status:
         sys.stdout.write(json.dumps(read_status(config), allow_nan=False) + "\n")
         return 0
@@ -1107,6 +1115,15 @@ def _cmd_station(args: argparse.Namespace) -> int:
     if not summary.finished:
         sys.stderr.write(f"haucs: error: {summary.message}\n")
     return 0 if summary.finished else 1
+
+
+def _http_address(text: str | None) -> tuple[str, int] | None:
+    """--http's (host, port), or None without it."""
+    if text is None:
+        return None
+    from gcs.web.server import parse_address
+
+    return parse_address(text)
 
 
 def _url_host(host: str) -> str:

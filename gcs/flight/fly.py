@@ -1492,16 +1492,24 @@ async def fly_fleet(
     settings: FlySettings | Sequence[FlySettings] | None = None,
     *,
     on_status: Callable[[FlyStatus], None] | None = None,
+    controls: Sequence[FlightControl] | None = None,
 ) -> tuple[FlightResult, ...]:
-    """Fly every plan at once on one link (one task each); results in the plans' order."""
+    """Fly every plan at once on one link (one task each); results in the plans' order.
+    `controls`: one `FlightControl` per plan, for the caller to hold or divert each."""
     if settings is None or isinstance(settings, FlySettings):
         per: Sequence[FlySettings] = [settings or FlySettings()] * len(plans)
     else:
         per = settings
         if len(per) != len(plans):
             raise InputError(f"{len(per)} settings for {len(plans)} plans; give one each")
+    ctl: Sequence[FlightControl | None] = controls if controls is not None else [None] * len(plans)
+    if len(ctl) != len(plans):
+        raise InputError(f"{len(ctl)} flight controls for {len(plans)} plans; give one each")
     return tuple(
         await asyncio.gather(
-            *(fly(link, p, s, on_status=on_status) for p, s in zip(plans, per, strict=True))
+            *(
+                fly(link, p, s, on_status=on_status, control=c)
+                for p, s, c in zip(plans, per, ctl, strict=True)
+            )
         )
     )

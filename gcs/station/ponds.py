@@ -10,8 +10,9 @@ resolved, *active* while an AUP flies a sortie that holds one of its unresolved 
 from __future__ import annotations
 
 import enum
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import shapely
 from shapely.geometry import Point, Polygon
@@ -92,6 +93,26 @@ class PondBook:
                 self.last_done_s[pond] = now_s
                 finished.append(pond)
         return finished
+
+    def view(
+        self,
+        resolved: Mapping[str, set[int]],
+        flying: Sequence[Segment],
+        local_iso: Callable[[float], str],
+    ) -> list[dict[str, Any]]:
+        """Every pond JSON-ready: its index (farm order), name, state, and when it was last done
+        (`local_iso` of the time noted)."""
+        return [
+            {
+                "index": i,
+                "name": name,
+                "state": state.value,
+                "last_done_at": (local_iso(self.last_done_s[i]) if i in self.last_done_s else None),
+            }
+            for i, (name, state) in enumerate(
+                zip(self.names, self.states(resolved, flying), strict=True)
+            )
+        ]
 
     def states(
         self, resolved: Mapping[str, set[int]], flying: Sequence[Segment]

@@ -807,30 +807,19 @@ class Station:
         if seg is not None and a.state == AupState.FLYING:
             done = st.waypoints_done if st is not None else 0
             if seg.start + done <= seg.end:
-                rest = Segment(seg.plan, seg.start + done, seg.end)
-                left_m += length_m(rest, self._plans[seg.plan].waypoints_n_e_m)
+                pts = self._plans[seg.plan].waypoints_n_e_m
+                left_m += length_m(Segment(seg.plan, seg.start + done, seg.end), pts)
+                if st is not None and st.position_n_e_m is not None:  # to the next way-point
+                    left_m += math.dist(st.position_n_e_m, pts[seg.start + done])
         elif not a.queue:
             return None
         return round(left_m / a.plan.speed_m_s, 1)
 
     def _pond_view(self) -> list[dict[str, Any]]:
-        """Every pond: its index (farm order), name, state this round and when it was last
-        done (local time)."""
         if self.ponds is None:
             return []
         flying = [a.segment for a in self._aups.values() if a.segment is not None]
-        states = self.ponds.states(self._resolved, flying)
-        return [
-            {
-                "index": i,
-                "name": name,
-                "state": state.value,
-                "last_done_at": (
-                    _local_iso(self.ponds.last_done_s[i]) if i in self.ponds.last_done_s else None
-                ),
-            }
-            for i, (name, state) in enumerate(zip(self.ponds.names, states, strict=True))
-        ]
+        return self.ponds.view(self._resolved, flying, _local_iso)
 
     def _write_status(self) -> None:
         doc = self.status()
