@@ -4,13 +4,14 @@ the sliding-mode loop and AUTO, sampling by landing on the water, a radio cut mi
 from __future__ import annotations
 
 import asyncio
+import math
 from pathlib import Path
 from typing import Any
 
 import pytest
 
 from gcs.cli.main import main
-from gcs.flight.fly import FlightResult, FlySettings, fly_fleet
+from gcs.flight.fly import FlightControl, FlightResult, FlySettings, fly_fleet
 from gcs.flight.report import flight_metrics
 from gcs.link.endpoint import MavlinkLink
 from gcs.planfile.read import load_fly_plans
@@ -140,6 +141,62 @@ def test_sampling_on_the_water_or_hovering_and_on_again(
         assert r.landed_t_s is not None and r.landed_t_s > taken.end_t_s
     else:
         assert abs(taken.alt_m - 1.5) < 0.3
+
+
+@pytest.mark.slow
+def test_an_operator_hold_stops_it_in_the_air_and_resume_finishes_the_path(
+    start_sitl: StartSitl, tmp_path: Path
+) -> None:
+    """The live map's Hold (`FlightControl.hold`, docs/livemap.md) on the real autopilot: a
+    position target where the hold began, in a 3 m/s wind; then on along the path."""
+    sitl = start_sitl(*HOME, params=WIND)
+    plan = plan_pond(tmp_path, HOME, 60, 40, "--flavour", "ardupilot")
+    control = FlightControl()
+    marks: dict[str, float] = {}
+
+    def on_status(st: Any) -> None:
+        if st.phase != "track":
+            return
+        marks.setdefault("track", st.t_s)
+        if "hold" not in marks and st.t_s >= marks["track"] + 8.0:
+            marks["hold"] = st.t_s
+            control.hold()
+        if "hold" in marks and "resume" not in marks and st.t_s >= marks["hold"] + 20.0:
+            marks["resume"] = st.t_s
+            control.resume()
+
+    async def run() -> FlightResult:
+        async with MavlinkLink(sitl.endpoint, time_scale=SPEEDUP) as link:
+            (r,) = await fly_fleet(
+                link, load_fly_plans(plan), FlySettings(), on_status=on_status, controls=[control]
+            )
+            return r
+
+    r = asyncio.run(asyncio.wait_for(run(), WALL_LIMIT_S))
+    m = _landed_well(r)
+    # ArduCopter brakes from 5 m/s with its own jerk limits: 6 m past the point, back on it
+    # within 7 s, then still (measured: 0.4 m from the point, 0.03 m of spread).
+    (at,) = [q for q in r.samples if q.t_s >= marks["hold"]][:1]
+    during = [q for q in r.samples if marks["hold"] <= q.t_s <= marks["resume"]]
+    settled = [q for q in during if q.t_s >= marks["hold"] + 8.0]
+    assert len(settled) > 50
+
+    def off_m(q: Any, p: Any) -> float:
+        return math.hypot(q.north_m - p.north_m, q.east_m - p.east_m)
+
+    overshoot = max(off_m(q, at) for q in during)
+    spread = max(off_m(q, settled[0]) for q in settled)
+    print(
+        f"hold: overshoot {overshoot:.2f} m, settled {off_m(settled[-1], at):.2f} m from the "
+        f"point, spread {spread:.2f} m; path RMS {m['rms_cross_track_m']}"
+    )
+    assert overshoot < 10.0 and off_m(settled[-1], at) < 1.0 and spread < 0.3
+    texts = _texts(r)
+    assert (
+        any(t.startswith("holding at") for t in texts)
+        and "hold released: on along the path" in texts
+    )
+    assert sitl.alive()
 
 
 @pytest.mark.slow

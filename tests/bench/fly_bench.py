@@ -129,8 +129,17 @@ def small_plan(folder: Path, width_e_m: float = 30.0, height_n_m: float = 10.0) 
     return load_fly_plans(folder / "plan" / "plan.json")[0]
 
 
-def fleet_run(n: int, plan: FlyPlan, track_timeout_s: float, cwd: Path) -> dict[str, Any]:
-    """Fly N copies of `plan` at once against a fresh simulator; the figures for N."""
+def fleet_run(
+    n: int,
+    plan: FlyPlan,
+    track_timeout_s: float,
+    cwd: Path,
+    rate_hz: float = RATE_HZ,
+    attach: Any = None,
+) -> dict[str, Any]:
+    """Fly N copies of `plan` at once against a fresh simulator; the figures for N.
+    `attach(link, plans)`: awaited before the flights, returns (on_status, controls, close):
+    what else watches them (``livemap_bench.py``: the live map); ``close()`` is awaited after."""
     port = _free_port()
     sim = SimulatorProcess(
         [
@@ -148,13 +157,21 @@ def fleet_run(n: int, plan: FlyPlan, track_timeout_s: float, cwd: Path) -> dict[
     )
     try:
         settings = FlySettings(
-            position_rate_hz=RATE_HZ, flight_timeout_s=track_timeout_s, discovery_timeout_s=20.0
+            position_rate_hz=rate_hz, flight_timeout_s=track_timeout_s, discovery_timeout_s=20.0
         )
         plans = [plan.with_sysid(i + 1) for i in range(n)]
 
         async def go() -> tuple[FlightResult, ...]:
             async with MavlinkLink(f"udpin:127.0.0.1:{port}") as link:
-                return await fly_fleet(link, plans, settings)
+                if attach is None:
+                    return await fly_fleet(link, plans, settings)
+                on_status, controls, close = await attach(link, plans)
+                try:
+                    return await fly_fleet(
+                        link, plans, settings, on_status=on_status, controls=controls
+                    )
+                finally:
+                    await close()
 
         udp0 = _udp_rcvbuf_errors()
         sim_cpu0, cpu0, wall0 = sim.cpu_s(), time.process_time(), time.monotonic()
