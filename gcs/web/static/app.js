@@ -195,7 +195,7 @@
       const li = document.createElement("li");
       li.textContent = eventText(e);
       if (["lost", "protect", "battery_low", "unassigned"].includes(e.event)) li.className = "bad";
-      if (["reassigned", "awaiting_rejoin", "command", "held"].includes(e.event)) li.className = "warn";
+      if (["reassign", "awaiting_rejoin", "command", "held", "rejoined", "probe"].includes(e.event)) li.className = "warn";
       list.prepend(li);
       while (list.children.length > EVENTS_SHOWN) list.lastChild.remove();
       markEvent(e);
