@@ -12,7 +12,18 @@ import pytest
 
 from tests.conftest import ROOT
 
-LAYERS = ("core", "planning", "mavlink", "planfile", "link", "flight", "station", "web", "cli")
+LAYERS = (
+    "core",
+    "planning",
+    "mavlink",
+    "planfile",
+    "link",
+    "flight",
+    "station",
+    "bus",
+    "web",
+    "cli",
+)
 
 
 def module_name(path: Path) -> str:
