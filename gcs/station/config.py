@@ -18,6 +18,15 @@ have defaults)::
                                    # without it the ponds are drawn on a plain background
     http_tiles_attribution = "© OpenStreetMap contributors"
 
+    [mqtt]                         # optional: the farm bus (docs/farmbus.md)
+    url = "mqtt://127.0.0.1:1883"  # mqtts:// for TLS
+    farm_id = "farm-1"             # in every topic: haucs/<farm_id>/...
+    username = "station-1"
+    password_file = "mqtt.pw"      # the password, one line
+    do_threshold_mg_l = 3.0        # a pond reading below this is a distress call
+    [mqtt.pond_threshold_mg_l]     # per pond, by the pond's name in the farm file
+    "North 7" = 4.0
+
     [plan]                         # as haucs plan: swath_m, margin_m, alt_m, speed_m_s, ...
     swath_m = 20.0                 # mode = "sampling" with dwell_s, revisit_s, sample, ...
 
@@ -53,6 +62,7 @@ import math
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlsplit
 
 import tomllib
 
@@ -62,7 +72,7 @@ from gcs.link.endpoint import parse_signing_key
 from gcs.planning.plan import PlanParams
 from gcs.planning.sorties import DEFAULT_RESERVE_PCT
 
-__all__ = ["AupConfig", "FleetLimits", "StationConfig", "WindLimits", "load_config"]
+__all__ = ["AupConfig", "FleetLimits", "MqttConfig", "StationConfig", "WindLimits", "load_config"]
 
 _CONTROLLERS = ("smc", "smc-fixed", "p")
 _PLAN_KEYS = (
@@ -122,6 +132,21 @@ class FleetLimits:
 
 
 @dataclass(frozen=True, slots=True)
+class MqttConfig:
+    """The farm bus (docs/farmbus.md): the broker, the farm's id, the station's credentials,
+    and the dissolved-oxygen thresholds of distress calls (mg/L)."""
+
+    host: str
+    port: int
+    tls: bool
+    farm_id: str
+    username: str | None = None
+    password: str | None = None  # from password_file
+    do_threshold_mg_l: float = 3.0
+    pond_threshold_mg_l: tuple[tuple[str, float], ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
 class StationConfig:
     """A validated station configuration."""
 
@@ -140,6 +165,7 @@ class StationConfig:
     http_token: str | None = None  # from http_token_file: the live map's commands need it
     http_tiles_url: str | None = None  # the live map's basemap ({z}/{x}/{y}); None: plain
     http_tiles_attribution: str = ""
+    mqtt: MqttConfig | None = None  # [mqtt]: the farm bus; None: none
 
 
 class _Reader:
@@ -228,6 +254,7 @@ def load_config(path: Path) -> StationConfig:
             "wind",
             "fleet",
             "aup",
+            "mqtt",
         ),
         "",
     )
@@ -347,6 +374,7 @@ def load_config(path: Path) -> StationConfig:
     attribution = doc.get("http_tiles_attribution", "")
     if not isinstance(attribution, str):
         raise r.fail("http_tiles_attribution", attribution, "must be a string")
+    mqtt = _mqtt(r, doc["mqtt"]) if "mqtt" in doc else None
     return StationConfig(
         path,
         farm,
@@ -363,4 +391,60 @@ def load_config(path: Path) -> StationConfig:
         token,
         tiles,
         attribution,
+        mqtt,
+    )
+
+
+def _mqtt(r: _Reader, raw: Any) -> MqttConfig:
+    """The [mqtt] table."""
+    if not isinstance(raw, dict):
+        raise r.fail("mqtt", raw, "must be a table ([mqtt] with url and farm_id)")
+    keys = ("url", "farm_id", "username", "password_file", "do_threshold_mg_l")
+    r.known(raw, (*keys, "pond_threshold_mg_l"), "mqtt.")
+    url = raw.get("url")
+    parts = urlsplit(url) if isinstance(url, str) else None
+    try:
+        port = parts.port if parts is not None else None
+    except ValueError:
+        port = -1
+    if (
+        parts is None
+        or parts.scheme not in ("mqtt", "mqtts")
+        or not parts.hostname
+        or port == -1
+        or parts.path not in ("", "/")
+    ):
+        raise r.fail("mqtt.url", url, "must be mqtt://HOST:PORT (or mqtts:// for TLS)")
+    tls = parts.scheme == "mqtts"
+    farm_id = raw.get("farm_id")
+    if not isinstance(farm_id, str) or not farm_id or any(c in farm_id for c in "/+# \0"):
+        raise r.fail("mqtt.farm_id", farm_id, "must be a name without spaces, '/', '+' or '#'")
+    user = raw.get("username")
+    if user is not None and (not isinstance(user, str) or not user):
+        raise r.fail("mqtt.username", user, "must be a non-empty string")
+    password = None
+    if "password_file" in raw:
+        pw_path = r.path(raw, "password_file", None)
+        try:
+            password = pw_path.read_text(encoding="utf-8").strip()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise r.fail("mqtt.password_file", str(pw_path), f"cannot be read ({exc})") from None
+        if user is None:
+            raise r.fail("mqtt.password_file", str(pw_path), "needs mqtt.username beside it")
+    default = r.number(raw, "do_threshold_mg_l", "mqtt.", 3.0)
+    per = raw.get("pond_threshold_mg_l", {})
+    if not isinstance(per, dict):
+        raise r.fail("mqtt.pond_threshold_mg_l", per, 'must be a table: "pond name" = mg/L')
+    ponds = tuple(
+        (str(name), r.number(per, name, "mqtt.pond_threshold_mg_l.", default)) for name in per
+    )
+    return MqttConfig(
+        parts.hostname,
+        port if port is not None else (8883 if tls else 1883),
+        tls,
+        farm_id,
+        user,
+        password,
+        default,
+        ponds,
     )

@@ -166,6 +166,49 @@ def test_bad_configuration_is_one_line_exit_2(
     assert message in err and str(cfg) in err
 
 
+MQTT = '[mqtt]\nurl = "mqtt://127.0.0.1:1884"\nfarm_id = "farm-1"\nusername = "st1"\n'
+
+
+def test_the_farm_bus_table_is_read_with_its_credentials_and_thresholds(tmp_path: Path) -> None:
+    (tmp_path / "mqtt.pw").write_text("pa55word\n")
+    cfg = tmp_path / "station.toml"
+    text = config_text(bundled_farm(), 14550, [(27.535, -80.352)])
+    extra = 'password_file = "mqtt.pw"\n[mqtt.pond_threshold_mg_l]\n"North 7" = 4.5\n'
+    cfg.write_text(text + MQTT + extra)
+    m = load_config(cfg).mqtt
+    assert m is not None
+    assert (m.host, m.port, m.tls, m.farm_id) == ("127.0.0.1", 1884, False, "farm-1")
+    assert (m.username, m.password, m.do_threshold_mg_l) == ("st1", "pa55word", 3.0)
+    assert m.pond_threshold_mg_l == (("North 7", 4.5),)
+    cfg.write_text(text + MQTT.replace("mqtt://127.0.0.1:1884", "mqtts://broker.farm"))
+    m = load_config(cfg).mqtt
+    assert m is not None and (m.host, m.port, m.tls) == ("broker.farm", 8883, True)
+    cfg.write_text(text)
+    assert load_config(cfg).mqtt is None
+
+
+@pytest.mark.parametrize(
+    ("mqtt", "message"),
+    [
+        (MQTT.replace("mqtt://127.0.0.1:1884", "http://x:1"), "mqtt.url='http://x:1' must be"),
+        (MQTT.replace("127.0.0.1:1884", "h:99999"), "mqtt.url="),
+        (MQTT.replace('"farm-1"', '"a/b"'), "mqtt.farm_id='a/b'"),
+        (MQTT + 'password_file = "nope.pw"\n', "mqtt.password_file="),
+        (MQTT + "do_threshold_mg_l = -1\n", "mqtt.do_threshold_mg_l=-1"),
+        (MQTT + "qos = 2\n", "mqtt.qos=2 is not a known key"),
+        (MQTT + '[mqtt.pond_threshold_mg_l]\n"P1" = "low"\n', "pond_threshold_mg_l.P1="),
+    ],
+)
+def test_a_bad_farm_bus_table_is_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], mqtt: str, message: str
+) -> None:
+    cfg = tmp_path / "station.toml"
+    cfg.write_text(config_text(bundled_farm(), 14550, [(27.535, -80.352)]) + mqtt)
+    assert main(["station", str(cfg)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and message in err, err
+
+
 def test_status_before_any_run_is_exit_1(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
