@@ -29,7 +29,12 @@ MAX_PAYLOAD_BYTES = 4096  # a reading is a few dozen bytes
 
 
 class BadMessage(InputError):
-    """A message the station does not take, and why (one line)."""
+    """A message the station does not take, and why (one line); `kind` groups them for the
+    counters ("topic", "unknown-pond", "size", "json", "field:<name>", "time")."""
+
+    def __init__(self, message: str, kind: str) -> None:
+        super().__init__(message)
+        self.kind = kind
 
 
 @dataclass(frozen=True, slots=True)
@@ -89,13 +94,13 @@ def topics(farm: str) -> Topics:
 
 def _object(payload: bytes, what: str) -> dict[str, Any]:
     if len(payload) > MAX_PAYLOAD_BYTES:
-        raise BadMessage(f"{what}: {len(payload)} bytes, over {MAX_PAYLOAD_BYTES}")
+        raise BadMessage(f"{what}: {len(payload)} bytes, over {MAX_PAYLOAD_BYTES}", "size")
     try:
         doc = json.loads(payload.decode("utf-8"), parse_constant=_no_constant)
     except (UnicodeDecodeError, ValueError) as exc:
-        raise BadMessage(f"{what}: not JSON ({exc})") from None
+        raise BadMessage(f"{what}: not JSON ({exc})", "json") from None
     if not isinstance(doc, dict):
-        raise BadMessage(f"{what}: not a JSON object")
+        raise BadMessage(f"{what}: not a JSON object", "json")
     return doc
 
 
@@ -106,7 +111,7 @@ def _no_constant(name: str) -> None:
 def _number(doc: dict[str, Any], key: str, what: str, lo: float, hi: float) -> float:
     v = doc.get(key)
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
-        raise BadMessage(f"{what}: {key}={v!r} must be a number in {lo:g}..{hi:g}")
+        raise BadMessage(f"{what}: {key}={v!r} must be a number in {lo:g}..{hi:g}", f"field:{key}")
     return float(v)
 
 
@@ -121,7 +126,8 @@ def _time_s(doc: dict[str, Any], what: str) -> float:
     except ValueError:
         raise BadMessage(
             f"{what}: time={raw!r} must be an RFC 3339 time with its offset, e.g. "
-            "2026-12-23T23:10:00Z"
+            "2026-12-23T23:10:00Z",
+            "time",
         ) from None
     return t.timestamp()
 
@@ -131,10 +137,12 @@ def parse_reading(topic: str, payload: bytes, farm: str, ponds: Container[str]) 
     value for anything else (an unknown pond, a malformed or out-of-range payload)."""
     parts = topic.split("/")
     if len(parts) != 5 or parts[:3] != ["haucs", farm, "pond"] or parts[4] != "reading":
-        raise BadMessage(f"topic {topic!r} is not haucs/{farm}/pond/<pond>/reading")
+        raise BadMessage(f"topic {topic!r} is not haucs/{farm}/pond/<pond>/reading", "topic")
     pond = parts[3]
     if pond not in ponds:
-        raise BadMessage(f"unknown pond {pond!r} (topic {topic}); the farm file names its ponds")
+        raise BadMessage(
+            f"unknown pond {pond!r} (topic {topic}); the farm file names its ponds", "unknown-pond"
+        )
     what = f"pond {pond!r} reading"
     doc = _object(payload, what)
     do = _number(doc, "do_mg_l", what, 0.0, 30.0)
@@ -150,7 +158,9 @@ def parse_weather(payload: bytes) -> WeatherReading:
     e = _number(doc, "wind_e_m_s", what, -60.0, 60.0)
     gust = None if doc.get("gust_m_s") is None else _number(doc, "gust_m_s", what, 0.0, 80.0)
     if math.hypot(n, e) > 60.0:
-        raise BadMessage(f"{what}: wind of {math.hypot(n, e):.1f} m/s is beyond 60 m/s")
+        raise BadMessage(
+            f"{what}: wind of {math.hypot(n, e):.1f} m/s is beyond 60 m/s", "field:wind"
+        )
     return WeatherReading(n, e, gust, _time_s(doc, what))
 
 

@@ -1086,19 +1086,28 @@ def _cmd_station(args: argparse.Namespace) -> int:
         assert task is not None
         asyncio.get_running_loop().add_signal_handler(signal.SIGTERM, task.cancel)
         station = Station(config, on_status=on_status)
-        if address is None:
-            return await station.run()
-        from gcs.web.server import WebSettings, serve
+        side: list[asyncio.Task[None]] = []
+        runner = None
+        if config.mqtt is not None:
+            from gcs.bus.client import StationBus
 
-        web = WebSettings(config.http_token, config.http_tiles_url, config.http_tiles_attribution)
-        runner = await serve(station, web, *address)
-        sys.stderr.write(
-            f"haucs station: live map on http://{_url_host(address[0])}:{address[1]}/\n"
-        )
+            side.append(asyncio.create_task(StationBus.attach(station).run(), name="farm-bus"))
         try:
+            if address is not None:
+                from gcs.web.server import WebSettings, serve
+
+                web = WebSettings(
+                    config.http_token, config.http_tiles_url, config.http_tiles_attribution
+                )
+                runner = await serve(station, web, *address)
+                where = f"http://{_url_host(address[0])}:{address[1]}/"
+                sys.stderr.write(f"haucs station: live map on {where}\n")
             return await station.run()
         finally:
-            await runner.cleanup()
+            for t in side:
+                t.cancel()
+            if runner is not None:
+                await runner.cleanup()
 
     try:
         summary = aio.run(run())

@@ -124,7 +124,7 @@ class Journal:
         return out[:limit]
 
     def write(self, event: str, **fields: Any) -> dict[str, Any]:
-        """Log one event now; returns the record."""
+        """Log one event now; returns the record, with its number (``id``)."""
         rec: dict[str, Any] = {
             "event": event,
             "t_s": round(float(self._clock()), 3),
@@ -134,8 +134,9 @@ class Journal:
         self._file.write(json.dumps(rec, allow_nan=False, separators=(",", ":")) + "\n")
         self._file.flush()
         os.fsync(self._file.fileno())
-        self._recent.append({"id": next(self._ids), **rec})
-        return rec
+        numbered = {"id": next(self._ids), **rec}
+        self._recent.append(numbered)
+        return numbered
 
     def close(self) -> None:
         """Close the file (idempotent)."""

@@ -83,6 +83,7 @@ from gcs.planning.planner import coverage_flight_s
 from gcs.planning.sampling import sortie_s
 from gcs.station.config import AupConfig, StationConfig
 from gcs.station.dispatch import AupState, Rest, after_sortie
+from gcs.station.distress import DistressBook, PondReading, Verdict
 from gcs.station.journal import Journal, Replay, replay
 from gcs.station.ponds import PondBook
 from gcs.station.windguard import (
@@ -229,6 +230,12 @@ class Station:
         self.ponds: PondBook | None = None  # from `prepare`
         self.plan_dir: Path | None = None  # the plan files, from `prepare`
         self._geojson: dict[str, Any] | None = None
+        self._event_listeners: list[Callable[[dict[str, Any]], None]] = []
+        self._status_listeners: list[Callable[[dict[str, Any]], None]] = []
+        m = config.mqtt
+        self._distress = (
+            DistressBook(m.do_threshold_mg_l, dict(m.pond_threshold_mg_l)) if m else None
+        )
 
     # ---- preparation (no network) ----------------------------------------------------------
 
@@ -283,8 +290,39 @@ class Station:
 
     def _log(self, event: str, **fields: Any) -> None:
         assert self._journal is not None
-        self._journal.write(event, **fields)
+        rec = self._journal.write(event, **fields)
         log.info("%s %s", event, fields)
+        for listener in self._event_listeners:
+            listener(rec)
+
+    def pond_names(self) -> frozenset[str]:
+        """The farm's pond names (none before `prepare`)."""
+        return frozenset(self.ponds.names) if self.ponds is not None else frozenset()
+
+    def add_event_listener(self, listener: Callable[[dict[str, Any]], None]) -> None:
+        """Call `listener` with every journal record as it is written (with its ``id``)."""
+        self._event_listeners.append(listener)
+
+    def add_status_listener(self, listener: Callable[[dict[str, Any]], None]) -> None:
+        """Call `listener` with the status document every ``fleet.status_interval_s``."""
+        self._status_listeners.append(listener)
+
+    def on_reading(self, r: PondReading) -> None:
+        """A pond's sensor reading from the farm bus: a distress call is journaled
+        (``distress``; docs/farmbus.md); the rest is not the station's business."""
+        if self._distress is None or self._journal is None:
+            return
+        verdict, _ = self._distress.reading(r, self._wall(), self._clock())
+        if verdict is Verdict.CALL:
+            self._log(
+                "distress",
+                pond=r.pond,
+                do_mg_l=r.do_mg_l,
+                temp_c=r.temp_c,
+                threshold_mg_l=self._distress.threshold_mg_l(r.pond),
+            )
+        elif verdict is Verdict.MERGED:
+            log.info("distress: %s at %.2f mg/L merged into its call", r.pond, r.do_mg_l)
 
     async def _changed(self) -> None:
         assert self._cond is not None
@@ -357,13 +395,35 @@ class Station:
 
     def _on_fly_status(self, aup: _Aup, seg: Segment, st: FlyStatus) -> None:
         now = self._clock()
+        before = aup.status
         aup.status, aup.status_clock_s = st, now
         if st.phase in ("track", "sample"):  # a sample holds the estimate it had
             if aup.tracking_since_s is None:
                 aup.tracking_since_s = now
         else:
             aup.tracking_since_s = None
+        if st.phase == "sample" and (before is None or before.phase != "sample"):
+            self._sample_started(aup, seg.start + st.waypoints_done)
         self._record_progress(seg, st.waypoints_done)
+
+    def _sample_started(self, aup: _Aup, k: int) -> None:
+        """The sample of way-point `k` of `aup`'s sortie plan began: it answers its pond's
+        distress call, if one waits (``distress_sampled``, with the response time)."""
+        seg = aup.segment
+        if self._distress is None or self.ponds is None or seg is None:
+            return
+        ix = self.ponds.of_waypoint.get(seg.plan, ())
+        pond = ix[k] if 0 <= k < len(ix) else None
+        if pond is None:
+            return
+        call = self._distress.answer(self.ponds.names[pond], self._clock())
+        if call is not None and call.response_s is not None:
+            self._log(
+                "distress_sampled",
+                pond=call.pond,
+                sysid=aup.config.sysid,
+                response_s=round(call.response_s, 1),
+            )
 
     def _record_progress(self, seg: Segment, done: int) -> None:
         if done <= 0:
@@ -830,6 +890,8 @@ class Station:
         os.replace(tmp, path)
         if self._on_status is not None:
             self._on_status(doc)
+        for listener in self._status_listeners:
+            listener(doc)
 
     async def _status_loop(self) -> None:
         assert self._link is not None

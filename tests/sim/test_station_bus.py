@@ -1,0 +1,129 @@
+"""The station on the farm bus, end to end: two simulated AUPs sampling four ponds, a real
+Mosquitto (password file, ACL), a pond sensor and the central server as MQTT clients, all on
+127.0.0.1. A low dissolved-oxygen reading is a distress call (journaled and published); when
+the pond's sample starts the call is answered with its response time; bad readings are
+counted and ignored; the station's events reach the server in order."""
+
+from __future__ import annotations
+
+import asyncio
+import datetime as dt
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import aiomqtt
+import pytest
+
+from gcs.bus.client import StationBus
+from gcs.station.config import load_config
+from gcs.station.station import Station
+from tests.sim.test_station import _events, _simulator, _small_farm
+from tests.support.broker import MOSQUITTO, Broker
+from tests.support.sim_process import free_udp_port
+from tests.support.station_fleet import config_text
+
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(MOSQUITTO is None, reason="no mosquitto (apt-get install mosquitto)"),
+]
+
+USERS = {"station": "st-pw-1", "sensor": "se-pw-2", "server": "sv-pw-3"}
+ACL = """user station
+topic readwrite haucs/farm-1/#
+user sensor
+topic write haucs/farm-1/pond/+/reading
+user server
+topic read haucs/#
+"""
+WALL_LIMIT_S = 200.0
+
+
+def _reading(do_mg_l: float) -> bytes:
+    now = dt.datetime.now(dt.UTC).isoformat()
+    return json.dumps({"do_mg_l": do_mg_l, "temp_c": 29.5, "time": now}).encode()
+
+
+def test_a_low_oxygen_reading_is_a_call_answered_when_its_pond_is_sampled(tmp_path: Path) -> None:
+    broker = Broker(tmp_path / "broker", USERS, ACL)
+    broker.start()
+    home = (27.535, -80.352)
+    step = 20.0 / (111_320.0 * math.cos(math.radians(home[0])))
+    port = free_udp_port()
+    (tmp_path / "mqtt.pw").write_text(USERS["station"])
+    try:
+        with _simulator(tmp_path, port, home, 2, "--wind-e-m-s", "2"):
+            text = config_text(
+                _small_farm(tmp_path, home, ponds=4), port, [home, (home[0], home[1] + step)]
+            )
+            text = text.replace(
+                "swath_m = 100.0",
+                'swath_m = 10.0\nmode = "sampling"\ndwell_s = 10.0\nsample_alt_m = 1.5',
+            )
+            text += (
+                f'[mqtt]\nurl = "mqtt://127.0.0.1:{broker.port}"\nfarm_id = "farm-1"\n'
+                'username = "station"\npassword_file = "mqtt.pw"\n'
+            )
+            cfg = tmp_path / "station.toml"
+            cfg.write_text(text)
+            summary, heard, bus = asyncio.run(asyncio.wait_for(_fly(cfg, broker), WALL_LIMIT_S))
+    finally:
+        broker.stop()
+    assert summary.finished, summary.message
+    ev = _events(cfg)
+    (call,) = [e for e in ev if e["event"] == "distress"]
+    assert (call["pond"], call["do_mg_l"], call["threshold_mg_l"]) == ("P4", 2.0, 3.0)
+    (answer,) = [e for e in ev if e["event"] == "distress_sampled"]
+    assert answer["pond"] == "P4" and answer["sysid"] in (1, 2)
+    assert answer["response_s"] == pytest.approx(answer["t_s"] - call["t_s"], abs=0.2)
+    assert answer["response_s"] > 0
+    # Merged, not a second call: the repeat while the first waited.
+    assert sum(e["event"] == "distress" for e in ev) == 1
+    assert bus.counts["bad:json"] == 1 and bus.counts["bad:unknown-pond"] == 1
+    # The server heard the station's events in order, the call and its answer among them.
+    ids = [e["id"] for e in heard]
+    assert ids == sorted(ids) and {"distress", "distress_sampled"} <= {e["event"] for e in heard}
+
+
+async def _fly(cfg: Path, broker: Broker) -> tuple[Any, list[dict[str, Any]], StationBus]:
+    station = Station(load_config(cfg))
+    bus = StationBus.attach(station)
+    bus_task = asyncio.create_task(bus.run())
+    heard: list[dict[str, Any]] = []
+
+    async def server() -> None:
+        async with aiomqtt.Client(
+            "127.0.0.1", broker.port, username="server", password=USERS["server"], identifier="srv"
+        ) as c:
+            await c.subscribe("haucs/farm-1/events", qos=1)
+            async for msg in c.messages:
+                assert isinstance(msg.payload, bytes)
+                heard.append(json.loads(msg.payload))
+
+    async def sensor() -> None:
+        while not any(e["event"] == "sortie" for e in station.events_since(0, 1000)):
+            await asyncio.sleep(0.05)
+        async with aiomqtt.Client(
+            "127.0.0.1", broker.port, username="sensor", password=USERS["sensor"], identifier="s"
+        ) as c:
+            for topic, payload in (
+                ("haucs/farm-1/pond/P4/reading", _reading(2.0)),
+                ("haucs/farm-1/pond/P4/reading", _reading(1.8)),  # merged into the call
+                ("haucs/farm-1/pond/P2/reading", b"{broken"),
+                ("haucs/farm-1/pond/P9/reading", _reading(1.0)),
+                ("haucs/farm-1/pond/P1/reading", _reading(6.5)),  # fine
+            ):
+                await c.publish(topic, payload, qos=1)
+
+    listening = asyncio.create_task(server())
+    talking = asyncio.create_task(sensor())
+    try:
+        summary = await station.run()
+        await talking
+        while not any(e["event"] == "finished" for e in heard):  # the last events arrive
+            await asyncio.sleep(0.05)
+        return summary, heard, bus
+    finally:
+        for t in (bus_task, listening, talking):
+            t.cancel()
