@@ -37,10 +37,14 @@ from gcs.station.config import load_config
 from gcs.station.journal import Journal, replay
 from gcs.station.station import Station, protective_point
 from gcs.station.work import Segment, length_m, remaining, share_out, sortie_m, split
-from sitl_harness.process import SimulatorProcess, vehicle_args
 from tests.conftest import MISSIONS, read_tlog
-from tests.support.sim_process import LOCKSTEP, free_udp_port
-from tests.support.station_fleet import SPEEDUP, config_text
+from tests.support.sim_process import free_udp_port
+from tests.support.station_fleet import (
+    config_text,
+    fleet_simulator,
+    journal_events,
+    small_farm,
+)
 
 WALL_LIMIT_S = 150.0
 
@@ -228,11 +232,6 @@ def _run_station(cfg: Path) -> Any:
     return asyncio.run(bounded())
 
 
-def _events(cfg: Path) -> list[dict[str, Any]]:
-    lines = (cfg.parent / "state" / "journal.jsonl").read_text().splitlines()
-    return [json.loads(line) for line in lines if line.strip()]
-
-
 def _assert_whole_farm_covered(cfg: Path) -> None:
     r = replay(cfg.parent / "state" / "journal.jsonl")
     for plan in load_fly_plans(cfg.parent / "state" / "plan" / "plan.json"):
@@ -254,7 +253,7 @@ def test_a_killed_aup_s_work_is_finished_by_the_others_and_a_lost_one_comes_back
     summary = _run_station(cfg)
     assert summary.finished, summary.message
     assert {a["sysid"]: a["state"] for a in summary.aups} == {1: "done", 2: "done", 3: "lost"}
-    ev = _events(cfg)
+    ev = journal_events(cfg)
     lost = {e["sysid"]: e for e in ev if e["event"] == "lost"}
     assert set(lost) == {2, 3} and all("no heartbeat" in e["reason"] for e in lost.values())
     rejoined = [e for e in ev if e["event"] == "rejoined"]
@@ -293,7 +292,7 @@ def test_wind_above_the_limit_lands_every_aup_on_the_water_and_they_resume(fleet
     cfg = fleet("--wind-step", "150:0,9", "--wind-step", "300:0,2")  # 3 -> 9 -> 2 m/s
     summary = _run_station(cfg)
     assert summary.finished, summary.message
-    ev = _events(cfg)
+    ev = journal_events(cfg)
     kinds = [e["event"] for e in ev]
     first_protect = kinds.index("protect")
     resume = kinds.index("resume")
@@ -356,7 +355,7 @@ def test_a_restarted_station_resumes_without_reflying_finished_lines(fleet: Any)
     assert second.returncode == 0, (cfg.parent / "station.log").read_text()[-2000:]
     summary = json.loads(out)
     assert summary["finished"]
-    ev = _events(cfg)
+    ev = journal_events(cfg)
     starts = [i for i, e in enumerate(ev) if e["event"] == "start"]
     assert len(starts) == 2 and ev[starts[1]]["resumed"]
     assert ev[starts[1]]["resolved"] == sum(len(v) for v in before.resolved.values())
@@ -461,33 +460,6 @@ def test_a_bad_tlog_is_one_line_exit_2_before_the_link_opens(
     assert not (tmp_path / "state" / "journal.jsonl").exists()  # nothing ran
 
 
-def _small_farm(folder: Path, home: tuple[float, float], ponds: int = 1) -> Path:
-    """`ponds` 60 x 40 m ponds in a row east of `home`, 20 m apart."""
-    lat0, lon0 = home[0] + 0.0003, home[1] + 0.0003
-    dlat, dlon = 40 / 111_000, 60 / (111_000 * math.cos(math.radians(lat0)))
-    gap = 80 / (111_000 * math.cos(math.radians(lat0)))
-    features = []
-    for i in range(ponds):
-        x = lon0 + i * gap
-        ring = [[x, lat0], [x + dlon, lat0], [x + dlon, lat0 + dlat], [x, lat0 + dlat], [x, lat0]]
-        features.append({"type": "Feature", "properties": {"name": f"P{i + 1}"},
-                         "geometry": {"type": "Polygon", "coordinates": [ring]}})  # fmt: skip
-    farm = folder / "small-farm.geojson"
-    farm.write_text(json.dumps({"type": "FeatureCollection", "features": features}))
-    return farm
-
-
-def _simulator(
-    folder: Path, port: int, home: tuple[float, float], vehicles: int, *extra: str
-) -> SimulatorProcess:
-    """`vehicles` simulated AUPs, 20 m apart from `home` eastwards, at SPEEDUP, 10 Hz, seed 5."""
-    return SimulatorProcess(
-        ["--vehicles", str(vehicles), *vehicle_args(home, port, SPEEDUP), "--home-spacing-m", "20",
-         *LOCKSTEP, "--position-rate-hz", "10", "--seed", "5", *extra],
-        stderr_path=folder / "simulator.log",
-    )  # fmt: skip
-
-
 @pytest.mark.slow
 def test_work_that_found_nobody_is_flown_by_the_first_aup_back(tmp_path: Path) -> None:
     """Two AUPs over two ponds: sysid 2 dies at 20 s (its work goes to sysid 1), then sysid 1 is
@@ -497,16 +469,16 @@ def test_work_that_found_nobody_is_flown_by_the_first_aup_back(tmp_path: Path) -
     step = 20.0 / (111_320.0 * math.cos(math.radians(home[0])))
     homes = [home, (home[0], home[1] + step)]
     port = free_udp_port()
-    with _simulator(
+    with fleet_simulator(
         tmp_path, port, home, 2, "--wind-e-m-s", "2", "--fail", "1:20", "--radio-out", "0:40:120"
     ):
-        text = config_text(_small_farm(tmp_path, home, ponds=2), port, homes)
+        text = config_text(small_farm(tmp_path, home, ponds=2), port, homes)
         cfg = tmp_path / "station.toml"
         cfg.write_text(text.replace("swath_m = 100.0", "swath_m = 10.0"))
         summary = _run_station(cfg)
     assert summary.finished, summary.message
     assert {a["sysid"]: a["state"] for a in summary.aups} == {1: "done", 2: "lost"}
-    ev = _events(cfg)
+    ev = journal_events(cfg)
     kinds = [e["event"] for e in ev]
     assert kinds.index("unassigned") < kinds.index("rejoined")
     (dropped,) = [e for e in ev if e["event"] == "unassigned"]
@@ -521,15 +493,15 @@ def test_work_that_found_nobody_is_flown_by_the_first_aup_back(tmp_path: Path) -
 def test_rounds_repeat_the_farm_every_revisit_period(tmp_path: Path) -> None:
     home = (27.535, -80.352)
     port = free_udp_port()
-    with _simulator(tmp_path, port, home, 1, "--wind-e-m-s", "2"):
-        text = config_text(_small_farm(tmp_path, home), port, [home])
+    with fleet_simulator(tmp_path, port, home, 1, "--wind-e-m-s", "2"):
+        text = config_text(small_farm(tmp_path, home), port, [home])
         text = text.replace("swath_m = 100.0", "swath_m = 20.0\nrevisit_s = 120.0")
         text = text.replace("[fleet]\n", "[fleet]\nrounds = 2\n")
         cfg = tmp_path / "station.toml"
         cfg.write_text(text)
         summary = _run_station(cfg)
     assert summary.finished and summary.rounds == 2, summary.message
-    ev = _events(cfg)
+    ev = journal_events(cfg)
     rounds = [e for e in ev if e["event"] == "round"]
     assert [e["round"] for e in rounds] == [1, 2]
     # The second round began one revisit period (120 s of vehicle time) after the first.
@@ -546,9 +518,9 @@ def _battery_run(tmp_path: Path, swap_s: str, *edits: tuple[str, str]) -> tuple[
     new): the station's summary and configuration file."""
     home = (27.535, -80.352)
     port = free_udp_port()
-    with _simulator(tmp_path, port, home, 1, "--wind-e-m-s", "2", "--endurance-s", "200",
+    with fleet_simulator(tmp_path, port, home, 1, "--wind-e-m-s", "2", "--endurance-s", "200",
                     "--battery-swap-s", swap_s):  # fmt: skip
-        text = config_text(_small_farm(tmp_path, home, ponds=3), port, [home])
+        text = config_text(small_farm(tmp_path, home, ponds=3), port, [home])
         for old, new in edits:
             text = text.replace(old, new)
         cfg = tmp_path / "station.toml"
@@ -563,7 +535,7 @@ def test_a_low_battery_sends_the_aup_home_and_it_goes_on_after_the_swap(tmp_path
     summary, cfg = _battery_run(tmp_path, "10", ("swath_m = 100.0", "swath_m = 10.0"),
                                 ("[fleet]\n", "[fleet]\nbattery_reserve_pct = 40.0\n"))  # fmt: skip
     assert summary.finished, summary.message
-    ev = _events(cfg)
+    ev = journal_events(cfg)
     kinds = [e["event"] for e in ev]
     low = kinds.index("battery_low")
     assert ev[low]["battery_pct"] < 40
@@ -583,8 +555,8 @@ def test_a_low_battery_sends_the_aup_home_and_it_goes_on_after_the_swap(tmp_path
 def test_sigterm_stops_the_station_like_ctrl_c(tmp_path: Path) -> None:
     home = (27.535, -80.352)
     port = free_udp_port()
-    with _simulator(tmp_path, port, home, 1):
-        text = config_text(_small_farm(tmp_path, home, ponds=2), port, [home])
+    with fleet_simulator(tmp_path, port, home, 1):
+        text = config_text(small_farm(tmp_path, home, ponds=2), port, [home])
         cfg = tmp_path / "station.toml"
         cfg.write_text(text.replace("swath_m = 100.0", "swath_m = 10.0"))
         journal = tmp_path / "state" / "journal.jsonl"
@@ -599,7 +571,7 @@ def test_sigterm_stops_the_station_like_ctrl_c(tmp_path: Path) -> None:
     assert proc.returncode == 143
     err = (tmp_path / "station.log").read_text().strip().splitlines()
     assert err[-1].startswith("haucs: stopped (SIGTERM)")
-    ev = _events(cfg)
+    ev = journal_events(cfg)
     assert ev[-1]["event"] == "cancelled"
     end = [e for e in ev if e["event"] == "sortie_end"]
     assert not end  # the sortie did not end on its own: it was cut, the vehicle told to land
@@ -613,8 +585,8 @@ def test_sampling_rounds_with_a_lost_aup_sample_every_pond(tmp_path: Path) -> No
     step = 20.0 / (111_320.0 * math.cos(math.radians(home[0])))
     homes = [home, (home[0], home[1] + step)]
     port = free_udp_port()
-    with _simulator(tmp_path, port, home, 2, "--wind-e-m-s", "2", "--fail", "1:40"):
-        text = config_text(_small_farm(tmp_path, home, ponds=4), port, homes)
+    with fleet_simulator(tmp_path, port, home, 2, "--wind-e-m-s", "2", "--fail", "1:40"):
+        text = config_text(small_farm(tmp_path, home, ponds=4), port, homes)
         text = text.replace(
             "swath_m = 100.0",
             'swath_m = 10.0\nmode = "sampling"\ndwell_s = 10.0\nsample_alt_m = 1.5',
@@ -623,7 +595,7 @@ def test_sampling_rounds_with_a_lost_aup_sample_every_pond(tmp_path: Path) -> No
         cfg.write_text(text)
         summary = _run_station(cfg)
     assert summary.finished, summary.message
-    ev = _events(cfg)
+    ev = journal_events(cfg)
     assert {a["sysid"]: a["state"] for a in summary.aups} == {1: "done", 2: "lost"}
     plans = {p.name: p for p in load_fly_plans(cfg.parent / "state" / "plan" / "plan.json")}
     assert all(set(p.kinds) == {"sample"} for p in plans.values())
@@ -695,7 +667,7 @@ def _charging_station(tmp_path: Path, swap_s: float) -> tuple[Station, _ManualLi
     home = (27.535, -80.352)
     step = 20.0 / (111_320.0 * math.cos(math.radians(home[0])))
     homes = [home, (home[0], home[1] + step)]
-    text = config_text(_small_farm(tmp_path, home, ponds=4), 14999, homes)
+    text = config_text(small_farm(tmp_path, home, ponds=4), 14999, homes)
     text = text.replace(
         "swath_m = 100.0",
         'swath_m = 10.0\nmode = "sampling"\ndwell_s = 10.0\n'
@@ -792,7 +764,7 @@ def test_an_aup_nothing_charges_is_stranded_at_once_and_its_work_goes_to_the_oth
         i for s in work for i in s.indices()
     }
     station._journal.close()  # type: ignore[union-attr]
-    ev = _events(tmp_path / "station.toml")
+    ev = journal_events(tmp_path / "station.toml")
     assert [e["event"] for e in ev] == ["charging", "not_charging"] + ["reassign"] * (len(ev) - 2)
 
 
@@ -819,7 +791,7 @@ def test_a_sampling_round_is_flown_in_the_plans_sorties_with_a_swap_and_takes_th
     doc = json.loads((cfg.parent / "state" / "plan" / "plan.json").read_text())
     planned = doc["aups"][0]["sorties"]
     assert len(planned) >= 2 and doc["sampling"]["swaps"] == len(planned) - 1
-    ev = _events(cfg)
+    ev = journal_events(cfg)
     flown = [e for e in ev if e["event"] == "sortie"]
     assert [(e["start"], e["end"]) for e in flown] == [(s["first"], s["last"]) for s in planned]
     waits = [e for e in ev if e["event"] == "charging"]

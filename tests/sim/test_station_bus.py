@@ -19,10 +19,14 @@ import pytest
 from gcs.bus.client import StationBus
 from gcs.station.config import load_config
 from gcs.station.station import Station
-from tests.sim.test_station import _events, _simulator, _small_farm
 from tests.support.broker import MOSQUITTO, Broker
 from tests.support.sim_process import free_udp_port
-from tests.support.station_fleet import config_text
+from tests.support.station_fleet import (
+    config_text,
+    fleet_simulator,
+    journal_events,
+    small_farm,
+)
 
 pytestmark = [
     pytest.mark.slow,
@@ -53,9 +57,9 @@ def test_a_low_oxygen_reading_is_a_call_answered_when_its_pond_is_sampled(tmp_pa
     port = free_udp_port()
     (tmp_path / "mqtt.pw").write_text(USERS["station"])
     try:
-        with _simulator(tmp_path, port, home, 2, "--wind-e-m-s", "2"):
+        with fleet_simulator(tmp_path, port, home, 2, "--wind-e-m-s", "2"):
             text = config_text(
-                _small_farm(tmp_path, home, ponds=4), port, [home, (home[0], home[1] + step)]
+                small_farm(tmp_path, home, ponds=4), port, [home, (home[0], home[1] + step)]
             )
             text = text.replace(
                 "swath_m = 100.0",
@@ -71,7 +75,7 @@ def test_a_low_oxygen_reading_is_a_call_answered_when_its_pond_is_sampled(tmp_pa
     finally:
         broker.stop()
     assert summary.finished, summary.message
-    ev = _events(cfg)
+    ev = journal_events(cfg)
     (call,) = [e for e in ev if e["event"] == "distress"]
     assert (call["pond"], call["do_mg_l"], call["threshold_mg_l"]) == ("P4", 2.0, 3.0)
     (answer,) = [e for e in ev if e["event"] == "distress_sampled"]

@@ -1,5 +1,6 @@
 """Three simulated AUPs on the bundled farm and a station configuration for them: the
-end-to-end station tests (`tests/sim/test_station.py`, the live map's tests)."""
+end-to-end station tests (`tests/sim/test_station.py`, the live map's and the farm bus's),
+and their small farms and journals."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import json
 import math
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 from gcs.cli.demo import bundled_farm
 from sitl_harness.process import SimulatorProcess, vehicle_args
@@ -65,3 +67,36 @@ def fleet_factory(folder: Path) -> Iterator[Callable[..., Path]]:
     yield start
     for sim in sims:
         sim.stop()
+
+
+def journal_events(cfg: Path) -> list[dict[str, Any]]:
+    """The station's journal under `cfg`'s folder, as records."""
+    lines = (cfg.parent / "state" / "journal.jsonl").read_text().splitlines()
+    return [json.loads(line) for line in lines if line.strip()]
+
+
+def small_farm(folder: Path, home: tuple[float, float], ponds: int = 1) -> Path:
+    """`ponds` 60 x 40 m ponds in a row east of `home`, 20 m apart."""
+    lat0, lon0 = home[0] + 0.0003, home[1] + 0.0003
+    dlat, dlon = 40 / 111_000, 60 / (111_000 * math.cos(math.radians(lat0)))
+    gap = 80 / (111_000 * math.cos(math.radians(lat0)))
+    features = []
+    for i in range(ponds):
+        x = lon0 + i * gap
+        ring = [[x, lat0], [x + dlon, lat0], [x + dlon, lat0 + dlat], [x, lat0 + dlat], [x, lat0]]
+        features.append({"type": "Feature", "properties": {"name": f"P{i + 1}"},
+                         "geometry": {"type": "Polygon", "coordinates": [ring]}})  # fmt: skip
+    farm = folder / "small-farm.geojson"
+    farm.write_text(json.dumps({"type": "FeatureCollection", "features": features}))
+    return farm
+
+
+def fleet_simulator(
+    folder: Path, port: int, home: tuple[float, float], vehicles: int, *extra: str
+) -> SimulatorProcess:
+    """`vehicles` simulated AUPs, 20 m apart from `home` eastwards, at SPEEDUP, 10 Hz, seed 5."""
+    return SimulatorProcess(
+        ["--vehicles", str(vehicles), *vehicle_args(home, port, SPEEDUP), "--home-spacing-m", "20",
+         *LOCKSTEP, "--position-rate-hz", "10", "--seed", "5", *extra],
+        stderr_path=folder / "simulator.log",
+    )  # fmt: skip
