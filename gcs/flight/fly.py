@@ -69,6 +69,10 @@ Failures, each ends commanding at once and is reported in `FlightResult.outcome`
   the water, is not a take-over), and no step of a sample times out while the link is lost.
 - ``diverted``: the owner asked (`FlightControl.divert`) to leave the path for a point, e.g. a
   protective way-point on the water in high wind: the vehicle flew there, landed and disarmed.
+- ``retasked``: the owner asked (`FlightControl.retask`) for the vehicle to leave its path, e.g.
+  for a pond's distress call: at the first tracking step with no sample under way (a coverage
+  line finished first) it is left holding a position target in the air, for the next `fly`
+  to take over there.
 - ``failed``: a command was refused or timed out, or a phase exceeded its deadline.
 - ``cancelled``: the task was cancelled (Ctrl-C): setpoints stop, the vehicle is switched to
   hold (AUTO.LOITER / LOITER), then told to land where it is; the cancellation re-raises.
@@ -149,7 +153,9 @@ Phase = Literal["idle", "prestream", "track", "sample", "suspended", "auto", "la
 #: The phase a recorded position was flown in.
 SamplePhase = Literal["track", "sample", "auto", "land"]
 #: How a flight ended.
-Outcome = Literal["landed", "diverted", "operator", "failsafe", "link-lost", "failed", "cancelled"]
+Outcome = Literal[
+    "landed", "diverted", "retasked", "operator", "failsafe", "link-lost", "failed", "cancelled"
+]
 CONTROLLERS: tuple[str, ...] = ("smc", "smc-fixed", "p", "auto")
 #: What the offboard loop sends: "velocity" (velocity only, the paper's plant) or "position"
 #: (the reference point as a position target with the law's velocity as feed-forward).
@@ -321,7 +327,17 @@ class FlightControl:
     def __init__(self) -> None:
         self.divert_n_e_m: NorthEast | None = None
         self.held = False
+        self.retask_requested = False
         self._wake: Callable[[], None] | None = None
+
+    def retask(self) -> None:
+        """End this flight in the air, at the first tracking step with no sample under way (a
+        coverage line is finished first: at its next main way-point); the vehicle is left
+        holding a position target there and the flight ends as ``retasked``, for the owner to
+        fly another plan from the air (`fly` takes over a vehicle in the air)."""
+        self.retask_requested = True
+        if self._wake is not None:
+            self._wake()
 
     def hold(self) -> None:
         """Stop on the path where the vehicle is, in the air, until `resume` (from the next
@@ -407,6 +423,7 @@ class _Flight:
     resumes: int = 0
     tracker: Tracker | None = None  # the path under the controller, from the take-off
     hold_n_e_m: Vec2 | None = None  # where the owner's hold stopped it (`FlightControl.hold`)
+    retasked: bool = False  # ended in the air for another plan (`FlightControl.retask`)
     done: bool = False
     prestream_start_s: float | None = None
     samples: list[FlightSample] = field(default_factory=list)
@@ -637,6 +654,17 @@ class _Flight:
                 self._begin_sample(e.index)
             else:
                 self.note(f"sample way-point {e.index + 1} missed by the controller: not sampled")
+        if (
+            self.control is not None
+            and self.control.retask_requested
+            and self.visit is None
+            and not tr.diverted
+            and not self.done
+            and ("sample" in self.plan.kinds or any(e.kind == "main" for e in d.resolved))
+        ):
+            self.retasked = self.done = True
+            self.note("re-tasked: leaving the path here, in the air, for another plan")
+            self._wake()
         if d.done and not self.done:
             self.done = True
             self._wake()
@@ -1199,16 +1227,31 @@ class _Flight:
         await self._takeoff()
         assert self.vs.pos_n_e_m is not None
         self._build_tracker(self.vs.pos_n_e_m)
+        if self.control is not None and self.control.retask_requested:  # before any tracking
+            self.retasked = True
+            self.note("re-tasked on the climb-out: leaving for another plan")
         self.note(f"tracking with {s.controller} ({how})")
-        while True:
+        while not self.retasked:
             await self._engage()
             try:
                 await self._follow()
                 break
             except _Suspended:
                 await self._await_resume()
-        self.phase = "land"
         assert self.vs.pos_n_e_m is not None
+        if self.retasked:  # left holding where it is, for the next plan to take over
+            here = self.vs.pos_n_e_m
+            lat, lon = self.plan.to_geo_deg(here)
+            self.phase = "stopped"
+            self._send_setpoint(
+                self.vs.t_s or 0.0,
+                self.stream.global_target(
+                    self.vs.t_s or 0.0, POSITION_ONLY, round(lat * 1e7), round(lon * 1e7),
+                    self.plan.alt_m, (0.0, 0.0), 0.0,
+                ),
+            )  # fmt: skip
+            return
+        self.phase = "land"
         self.note("diverted point reached: landing" if self._diverted() else "path done: landing")
         await self.command(
             M.MAV_CMD_NAV_LAND, (0.0, 0.0, 0.0, math.nan, *self.here_deg(), 0.0), "land"
@@ -1473,6 +1516,11 @@ async def fly(
         await flight.run()
         if flight._diverted():
             return flight.result("diverted", f"{plan.name}: diverted, landed and disarmed there")
+        if flight.retasked:
+            done = len(flight.events())
+            return flight.result(
+                "retasked", f"{plan.name}: re-tasked in the air after {done} way-points"
+            )
         return flight.result("landed", f"{plan.name}: flight done, landed and disarmed")
     except _Abort as exc:
         flight.phase = "stopped"

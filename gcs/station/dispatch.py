@@ -11,6 +11,8 @@ here with no vehicle and no clock.
     diverted (high wind)        -> ON_WATER   the rest of the sortie first in its own queue
     diverted by the operator
       (return home, land now)   -> HELD       the rest of the sortie first in its own queue
+    retasked (a distress call)  -> FLYING     in the air; the rest first in its own queue,
+                                              behind the call's pond
     operator, failsafe,
       link-lost, failed,
       cancelled                 -> LOST       the rest and its whole queue to the others
@@ -80,6 +82,8 @@ def after_sortie(outcome: Outcome, *, returning: bool, operator: bool = False) -
         return AfterSortie(AupState.HOME, Rest.REQUEUE)
     if outcome == "diverted" and operator:
         return AfterSortie(AupState.HELD, Rest.REQUEUE)
+    if outcome == "retasked":
+        return AfterSortie(AupState.FLYING, Rest.REQUEUE)
     if outcome == "diverted" and returning:
         return AfterSortie(AupState.CHARGING, Rest.HAND_OVER)
     if outcome == "diverted":

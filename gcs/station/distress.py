@@ -6,16 +6,18 @@ that pond is already waiting, or was answered less than `merge_s` ago (the AUP h
 there: the next reading after its sample tells whether the pond recovers); a reading older
 than `stale_s` counts for nothing. `answered(pond, now_s)` is the start of the pond's sample:
 the call's response time is from its acceptance to then, on the station's link clock.
+`first_there` picks the AUP that can be over the pond first.
 Unit tests: tests/unit/test_distress.py.
 """
 
 from __future__ import annotations
 
 import enum
-from collections.abc import Mapping
+import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
-__all__ = ["Call", "DistressBook", "PondReading", "Verdict"]
+__all__ = ["Call", "DistressBook", "PondReading", "Responder", "Verdict", "first_there"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -100,3 +102,28 @@ class DistressBook:
         call.answered_s = now_s
         self.answered.append(call)
         return call
+
+
+@dataclass(frozen=True, slots=True)
+class Responder:
+    """An AUP that could answer a call: its sysid, where it is (the plan's frame, m), the
+    seconds it needs before it can head for the pond (a sample to finish, a take-off), and its
+    cruise speed (m/s)."""
+
+    sysid: int
+    pos_n_e_m: tuple[float, float]
+    busy_s: float
+    speed_m_s: float
+
+
+def first_there(
+    responders: Sequence[Responder], pond_n_e_m: tuple[float, float]
+) -> tuple[int, float] | None:
+    """The AUP that can be over the pond first and in how many seconds (its busy time, then the
+    straight line at its cruise speed; the lowest sysid of a tie); None without any."""
+    best: tuple[float, int] | None = None
+    for r in responders:
+        eta_s = r.busy_s + math.dist(r.pos_n_e_m, pond_n_e_m) / r.speed_m_s
+        if best is None or (eta_s, r.sysid) < best:
+            best = (eta_s, r.sysid)
+    return None if best is None else (best[1], best[0])

@@ -83,7 +83,7 @@ from gcs.planning.planner import coverage_flight_s
 from gcs.planning.sampling import sortie_s
 from gcs.station.config import AupConfig, StationConfig
 from gcs.station.dispatch import AupState, Rest, after_sortie
-from gcs.station.distress import DistressBook, PondReading, Verdict
+from gcs.station.distress import DistressBook, PondReading, Responder, Verdict, first_there
 from gcs.station.journal import Journal, Replay, replay
 from gcs.station.ponds import PondBook
 from gcs.station.windguard import (
@@ -138,6 +138,7 @@ class _Aup:
     lost_outcome: Outcome | None = None  # the outcome that lost it (None: discovery or upload)
     charge: _Charge | None = None  # while it waits at home for a charge or a swap
     fix: _Fix | None = None  # its latest GLOBAL_POSITION_INT, flying or not
+    urgent: Segment | None = None  # a distress call's pond, to fly as soon as this sortie ends
     heard_s: float | None = None  # link time of its latest message
 
 
@@ -232,6 +233,10 @@ class Station:
         self._geojson: dict[str, Any] | None = None
         self._event_listeners: list[Callable[[dict[str, Any]], None]] = []
         self._status_listeners: list[Callable[[dict[str, Any]], None]] = []
+        self._sent: dict[str, int] = {}  # a distress call's pond -> the AUP sent to it
+        self._calls_flown: set[Segment] = set()  # the calls' sorties, flown as they are
+        self._called_plans: set[str] = set()  # plans a call's sortie took a pond of
+        self._waiting_said: dict[str, str] = {}  # pond -> why its call waits, said once
         m = config.mqtt
         self._distress = (
             DistressBook(m.do_threshold_mg_l, dict(m.pond_threshold_mg_l)) if m else None
@@ -321,6 +326,7 @@ class Station:
                 temp_c=r.temp_c,
                 threshold_mg_l=self._distress.threshold_mg_l(r.pond),
             )
+            self._dispatch_calls()
         elif verdict is Verdict.MERGED:
             log.info("distress: %s at %.2f mg/L merged into its call", r.pond, r.do_mg_l)
 
@@ -406,6 +412,66 @@ class Station:
             self._sample_started(aup, seg.start + st.waypoints_done)
         self._record_progress(seg, st.waypoints_done)
 
+    def _dispatch_calls(self) -> None:
+        """Send to each waiting, unsent distress call the AUP that can be over its pond first
+        (`first_there`): one in the air finishes the sample or line it is on
+        (`FlightControl.retask`) and flies there from the air; one on the ground flies it
+        next. In high wind (a protective landing) nobody is launched for it: the call waits,
+        and says so once."""
+        if self._distress is None or self.ponds is None or self._link is None:
+            return
+        for call in list(self._distress.waiting.values()):
+            if call.pond in self._sent:
+                continue
+            pairs = self.ponds.waypoints_of(self.ponds.names.index(call.pond))
+            if not pairs:
+                self._call_waits(call.pond, "no way-point of the plan samples this pond")
+                continue
+            plan, k = pairs[0]
+            seg, point = Segment(plan, k, k), self._plans[plan].waypoints_n_e_m[k]
+            if self.wind.protect:
+                self._call_waits(call.pond, "the fleet is down on the water in high wind")
+                continue
+            best = first_there(self._responders(seg), point)
+            if best is None:
+                self._call_waits(call.pond, "no AUP is free (lost, held, charging or busy)")
+                continue
+            sysid, eta_s = best
+            a = self._aups[sysid]
+            self._sent[call.pond] = sysid
+            self._calls_flown.add(seg)
+            self._log("distress_sent", pond=call.pond, sysid=sysid, eta_s=round(eta_s, 1))
+            if a.state == AupState.FLYING and a.control is not None:
+                a.urgent = seg
+                a.control.retask()
+            else:
+                a.queue.insert(0, seg)
+                self._notify()
+
+    def _responders(self, seg: Segment) -> list[Responder]:
+        """The AUPs that could fly `seg` now, and how long each needs before it can head there:
+        the rest of a sample under way, or a take-off."""
+        out = []
+        for a in self._aups.values():
+            bad = (AupState.LOST, AupState.STRANDED, AupState.CHARGING, AupState.DONE)
+            if a.state in bad or a.held or a.urgent is not None or not self._can_fly(a, seg):
+                continue
+            p = a.plan
+            pos = p.to_local(a.fix.lat_deg, a.fix.lon_deg) if a.fix else p.land_n_e_m
+            climb_s = p.alt_m / max(p.climb_m_s, 0.5)
+            phase = a.status.phase if a.status is not None else None
+            if a.state != AupState.FLYING or phase in (None, "idle", "prestream"):
+                busy_s = climb_s  # a take-off, or one under way
+            else:
+                busy_s = p.dwell_s if phase == "sample" else 0.0
+            out.append(Responder(a.config.sysid, pos, busy_s, p.speed_m_s))
+        return out
+
+    def _call_waits(self, pond: str, why: str) -> None:
+        if self._waiting_said.get(pond) != why:
+            self._waiting_said[pond] = why
+            self._log("distress_waiting", pond=pond, reason=why)
+
     def _sample_started(self, aup: _Aup, k: int) -> None:
         """The sample of way-point `k` of `aup`'s sortie plan began: it answers its pond's
         distress call, if one waits (``distress_sampled``, with the response time)."""
@@ -417,6 +483,8 @@ class Station:
         if pond is None:
             return
         call = self._distress.answer(self.ponds.names[pond], self._clock())
+        self._sent.pop(self.ponds.names[pond], None)
+        self._waiting_said.pop(self.ponds.names[pond], None)
         if call is not None and call.response_s is not None:
             self._log(
                 "distress_sampled",
@@ -468,8 +536,10 @@ class Station:
                 self._log("held", sysid=sysid, queued=len(aup.queue))
                 await self._wait_for(lambda: not aup.held or aup.state == AupState.LOST)
                 continue
+            in_air = aup.state == AupState.FLYING  # re-tasked: its next sortie starts up there
             low = (
-                aup.battery_pct is not None
+                not in_air
+                and aup.battery_pct is not None
                 and aup.battery_pct < self.config.fleet.battery_reserve_pct
             )
             if aup.state == AupState.CHARGING or low:  # sent home on a low battery, or low now
@@ -480,7 +550,7 @@ class Station:
                     continue
             if aup.battery_pct is None:
                 await self._await_battery(aup)
-            if not self._can_fly(aup, aup.queue[0]):  # the next sortie needs a fresh battery
+            if not in_air and not self._can_fly(aup, aup.queue[0]):  # a fresh battery needed
                 if not await self._charge(aup):
                     self._strand(aup)
                     await self._changed()
@@ -489,6 +559,14 @@ class Station:
                     aup.state = AupState.HOME
                     continue
             seg = aup.queue.pop(0)
+            if seg in self._calls_flown:  # a distress call's pond: sampled again if need be
+                self._calls_flown.discard(seg)
+                self._called_plans.add(seg.plan)
+            elif seg.plan in self._called_plans:  # a call's pond sampled early: not again
+                pieces = self._rest_of(seg)
+                if not pieces:
+                    continue
+                seg, aup.queue[:0] = pieces[0], pieces[1:]
             aup.segment, aup.state, aup.sorties = seg, AupState.FLYING, aup.sorties + 1
             aup.control = FlightControl()
             if self.wind.protect and self.wind.probe == sysid:
@@ -531,6 +609,9 @@ class Station:
             aup.state, aup.returning, aup.operator_divert = nxt.state, False, False
             if nxt.rest is Rest.REQUEUE:
                 aup.queue[:0] = rest
+                if aup.urgent is not None:  # a distress call's pond goes first
+                    aup.queue.insert(0, aup.urgent)
+                    aup.urgent = None
             elif nxt.rest is Rest.HAND_OVER:
                 self._hand_over(aup, rest)
             else:
@@ -757,6 +838,7 @@ class Station:
         while True:
             await asyncio.sleep(1.0 / self._link.time_scale)
             now = self._clock()
+            self._dispatch_calls()  # a call that waited (high wind, nobody free) may go now
             est, sources = farm_wind(now, self._wind_reports(), w.converge_s)
             self.farm_wind = est
             if est is not None and now - self._last_wind_log_s >= _WIND_LOG_S:

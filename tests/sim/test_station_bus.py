@@ -82,6 +82,17 @@ def test_a_low_oxygen_reading_is_a_call_answered_when_its_pond_is_sampled(tmp_pa
     assert answer["pond"] == "P4" and answer["sysid"] in (1, 2)
     assert answer["response_s"] == pytest.approx(answer["t_s"] - call["t_s"], abs=0.2)
     assert answer["response_s"] > 0
+    # Sent to the AUP that could be there first, which flew it next (from the air when it was
+    # flying: re-tasked after the sample or leg it was on), then the rest of the round.
+    (sent,) = [e for e in ev if e["event"] == "distress_sent"]
+    assert sent["pond"] == "P4" and sent["sysid"] == answer["sysid"]
+    after = [
+        e for e in ev[ev.index(sent) :] if e["event"] == "sortie" and e["sysid"] == sent["sysid"]
+    ]
+    assert after and after[0]["start"] == after[0]["end"]  # the pond's one sample way-point
+    # It answers within its estimate, plus what the estimate leaves out: the hand-over in the
+    # air (a new flight's pre-stream, 1 s), the approach and descent to the sample altitude.
+    assert answer["response_s"] <= sent["eta_s"] + 30.0, (answer, sent)
     # Merged, not a second call: the repeat while the first waited.
     assert sum(e["event"] == "distress" for e in ev) == 1
     assert bus.counts["bad:json"] == 1 and bus.counts["bad:unknown-pond"] == 1

@@ -45,4 +45,9 @@ def test_any_other_end_is_lost_and_its_work_goes_to_the_others(
 
 def test_every_outcome_the_flight_can_report_is_in_the_table() -> None:
     states = {after_sortie(o, returning=False).state for o in get_args(Outcome)}
-    assert states == {AupState.HOME, AupState.ON_WATER, AupState.LOST}
+    assert states == {AupState.HOME, AupState.ON_WATER, AupState.FLYING, AupState.LOST}
+
+
+def test_retasked_for_a_call_it_stays_in_the_air_and_keeps_the_rest() -> None:
+    nxt = after_sortie("retasked", returning=False)
+    assert (nxt.state, nxt.rest, nxt.lost) == (AupState.FLYING, Rest.REQUEUE, False)

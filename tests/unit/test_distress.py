@@ -65,3 +65,17 @@ def test_stale_or_future_readings_count_for_nothing(age_s: float) -> None:
 def test_a_sample_no_call_waited_for_answers_nothing() -> None:
     b = book()
     assert b.answer("P3", 10.0) is None and b.answered == []
+
+
+def test_the_aup_that_can_be_there_first_answers() -> None:
+    from gcs.station.distress import Responder, first_there
+
+    pond = (0.0, 1000.0)
+    near_busy = Responder(1, (0.0, 900.0), 60.0, 5.0)  # 60 s of sample left, 100 m: 80 s
+    far_free = Responder(2, (0.0, 0.0), 0.0, 10.0)  # 1000 m at 10 m/s: 100 s
+    assert first_there([near_busy, far_free], pond) == (1, 80.0)
+    slower = Responder(1, (0.0, 900.0), 85.0, 5.0)  # 105 s
+    assert first_there([slower, far_free], pond) == (2, 100.0)
+    tie = Responder(3, (0.0, 0.0), 0.0, 10.0)
+    assert first_there([tie, far_free], pond) == (2, 100.0)  # the lowest sysid of a tie
+    assert first_there([], pond) is None
