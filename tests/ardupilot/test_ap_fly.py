@@ -200,6 +200,39 @@ def test_an_operator_hold_stops_it_in_the_air_and_resume_finishes_the_path(
 
 
 @pytest.mark.slow
+def test_a_retask_ends_the_flight_in_the_air_and_the_next_takes_over_there(
+    start_sitl: StartSitl, tmp_path: Path
+) -> None:
+    """A distress call's re-task (`FlightControl.retask`, docs/farmbus.md) on the real
+    autopilot: the flight leaves its path in the air, holding; the next flight, another plan,
+    takes the vehicle over up there (no landing between) and lands it."""
+    sitl = start_sitl(*HOME, params=WIND)
+    first = plan_pond(tmp_path / "a", HOME, 60, 40, "--flavour", "ardupilot")
+    second = plan_pond(tmp_path / "b", HOME, 30, 20, "--flavour", "ardupilot")
+    control = FlightControl()
+
+    def on_status(st: Any) -> None:
+        if st.phase == "track" and st.waypoints_done >= 2:
+            control.retask()
+
+    async def run() -> tuple[FlightResult, FlightResult]:
+        async with MavlinkLink(sitl.endpoint, time_scale=SPEEDUP) as link:
+            (r1,) = await fly_fleet(
+                link, load_fly_plans(first), FlySettings(), on_status=on_status, controls=[control]
+            )
+            (r2,) = await fly_fleet(link, load_fly_plans(second), FlySettings())
+            return r1, r2
+
+    r1, r2 = asyncio.run(asyncio.wait_for(run(), WALL_LIMIT_S))
+    assert r1.outcome == "retasked", (r1.message, _texts(r1)[-6:])
+    assert 2 <= len(r1.events) < len(r1.waypoints_n_e_m)
+    assert any(t.startswith("already in the air") for t in _texts(r2)), _texts(r2)[:6]
+    assert r2.samples[0].alt_m > 5.0  # still up there: no landing between the two flights
+    _landed_well(r2)
+    assert sitl.alive()
+
+
+@pytest.mark.slow
 def test_a_radio_cut_mid_flight_lets_the_failsafe_act_then_fly_resumes(
     start_sitl: StartSitl, tmp_path: Path
 ) -> None:
