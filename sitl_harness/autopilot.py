@@ -764,8 +764,12 @@ class Autopilot:
     }
 
     def beacon(self) -> None:
-        """Lock-step, waiting for a ground station to connect: a HEARTBEAT, no time passing."""
+        """Lock-step, waiting for a silent ground station, no time passing: a HEARTBEAT and,
+        once a ground station was heard, the TIMESYNC request of now again (a ground station
+        restarted meanwhile answers it, and the wait ends; its clock stays on ours)."""
         self._send_heartbeat()
+        if self.settings.timesync_period_s > 0 and self._gcs_last_s is not None:
+            self._send(M.MAVLink_timesync_message(0, int(self.now_s * 1e9)))
 
     @property
     def heard_gcs(self) -> bool:

@@ -31,8 +31,9 @@ one that stays silent longer is let go and the vehicle's failsafes act as withou
 Each vehicle asks the ground station TIMESYNC at 10 Hz (``timesync_period_s``) and runs at most
 0.5 s past the newest request answered, so a ground station working through a backlog is
 waited for too. Sim time starts when a ground station connects (it waits up to 30 s for one).
-While a vehicle waits and the ground station is silent, it sends its heartbeat every 0.2 s of
-wall time, so that a ground station started (or restarted) meanwhile finds it.
+While a vehicle waits and the ground station is silent, it sends its heartbeat, and its
+TIMESYNC request of the moment, every 0.2 s of wall time, so that a ground station started (or
+restarted) meanwhile finds it, answers it, and keeps its clock on the vehicle's.
 Real autopilots do not wait: keep it off to measure what a vehicle does.
 """
 
