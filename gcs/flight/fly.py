@@ -675,15 +675,19 @@ class _Flight:
         if self.hold_n_e_m is None:
             self.hold_n_e_m = pos
             self.note(f"holding at ({pos[0]:.1f}, {pos[1]:.1f}) m north/east until resumed")
-        lat, lon = self.plan.to_geo_deg(NorthEast(*self.hold_n_e_m))
-        msg = self.stream.global_target(
-            t, POSITION_ONLY, round(lat * 1e7), round(lon * 1e7), self.plan.alt_m, (0.0, 0.0), 0.0
-        )
-        self._send_setpoint(t, msg)
+        self._send_stay(t, self.hold_n_e_m)
         w = self.tracker.w_hat_n_e_m_s if self.tracker is not None else (math.nan, math.nan)
         self.samples.append(
             FlightSample(t, pos[0], pos[1], self.vs.alt_m, "track", math.nan, *w, 0.0, 0.0)
         )
+
+    def _send_stay(self, t: float, point: Vec2) -> None:
+        """A position target at `point` and the plan's altitude, nothing else: stay there."""
+        lat, lon = self.plan.to_geo_deg(NorthEast(*point))
+        msg = self.stream.global_target(
+            t, POSITION_ONLY, round(lat * 1e7), round(lon * 1e7), self.plan.alt_m, (0.0, 0.0), 0.0
+        )
+        self._send_setpoint(t, msg)
 
     def _begin_sample(self, index: int) -> None:
         """Stop tracking for the sample at way-point ``index``, from where the vehicle is."""
@@ -1240,16 +1244,8 @@ class _Flight:
                 await self._await_resume()
         assert self.vs.pos_n_e_m is not None
         if self.retasked:  # left holding where it is, for the next plan to take over
-            here = self.vs.pos_n_e_m
-            lat, lon = self.plan.to_geo_deg(here)
             self.phase = "stopped"
-            self._send_setpoint(
-                self.vs.t_s or 0.0,
-                self.stream.global_target(
-                    self.vs.t_s or 0.0, POSITION_ONLY, round(lat * 1e7), round(lon * 1e7),
-                    self.plan.alt_m, (0.0, 0.0), 0.0,
-                ),
-            )  # fmt: skip
+            self._send_stay(self.vs.t_s or 0.0, self.vs.pos_n_e_m)
             return
         self.phase = "land"
         self.note("diverted point reached: landing" if self._diverted() else "path done: landing")

@@ -198,6 +198,14 @@ class _Reader:
                     where + key, table[key], f"is not a known key; use one of {', '.join(allowed)}"
                 )
 
+    def secret(self, doc: dict[str, Any], key: str, where: str = "") -> tuple[str, Path]:
+        """The one line of the file named by `key` (a token, a password) and its path."""
+        path = self.path(doc, key, None)
+        try:
+            return path.read_text(encoding="utf-8").strip(), path
+        except (OSError, UnicodeDecodeError) as exc:
+            raise self.fail(where + key, str(path), f"cannot be read ({exc})") from None
+
     def path(self, doc: dict[str, Any], key: str, default: str | None) -> Path:
         value = doc.get(key, default)
         if not isinstance(value, str) or not value:
@@ -347,11 +355,7 @@ def load_config(path: Path) -> StationConfig:
         tlog = r.path(doc, "tlog", None)
     token = None
     if "http_token_file" in doc:
-        token_path = r.path(doc, "http_token_file", None)
-        try:
-            token = token_path.read_text(encoding="utf-8").strip()
-        except (OSError, UnicodeDecodeError) as exc:
-            raise r.fail("http_token_file", str(token_path), f"cannot be read ({exc})") from None
+        token, token_path = r.secret(doc, "http_token_file")
         if len(token) < 16 or any(c.isspace() for c in token):
             raise r.fail(
                 "http_token_file",
@@ -424,11 +428,7 @@ def _mqtt(r: _Reader, raw: Any) -> MqttConfig:
         raise r.fail("mqtt.username", user, "must be a non-empty string")
     password = None
     if "password_file" in raw:
-        pw_path = r.path(raw, "password_file", None)
-        try:
-            password = pw_path.read_text(encoding="utf-8").strip()
-        except (OSError, UnicodeDecodeError) as exc:
-            raise r.fail("mqtt.password_file", str(pw_path), f"cannot be read ({exc})") from None
+        password, pw_path = r.secret(raw, "password_file", "mqtt.")
         if user is None:
             raise r.fail("mqtt.password_file", str(pw_path), "needs mqtt.username beside it")
     default = r.number(raw, "do_threshold_mg_l", "mqtt.", 3.0)
