@@ -28,11 +28,12 @@ WIND = {"SIM_WIND_SPD": 3.0, "SIM_WIND_DIR": 90.0, "SIM_WIND_T": 1.0}
 SAMPLING = {"MIS_OPTIONS": 4.0, "DISARM_DELAY": 0.0}
 GCS_FAILSAFE = {"FS_GCS_ENABLE": 1.0, "FS_GCS_TIMEOUT": 5.0}
 WALL_LIMIT_S = 240.0
+ACCURACY_SPEEDUP = 5.0
 
 
-def _fly(url: str, plan_path: Path, **settings: Any) -> FlightResult:
+def _fly(url: str, plan_path: Path, *, speedup: float = SPEEDUP, **settings: Any) -> FlightResult:
     async def run() -> FlightResult:
-        async with MavlinkLink(url, time_scale=SPEEDUP) as link:
+        async with MavlinkLink(url, time_scale=speedup) as link:
             (r,) = await fly_fleet(link, load_fly_plans(plan_path), FlySettings(**settings))
             return r
 
@@ -57,6 +58,12 @@ def _landed_well(r: FlightResult) -> dict[str, Any]:
         m["max_cross_track_m"],
         "flight",
         m["flight_time_s"],
+        "late",
+        r.setpoints_late,
+        "/",
+        r.setpoints_sent,
+        "gap",
+        round(r.max_setpoint_gap_s, 3),
     )
     assert r.outcome == "landed", (r.outcome, r.message, _texts(r)[-8:])
     assert m["waypoints_reached"] == m["waypoints_total"]
@@ -67,9 +74,14 @@ def _landed_well(r: FlightResult) -> dict[str, Any]:
 @pytest.mark.slow
 @pytest.mark.parametrize("controller", ["smc", "auto"])
 def test_fly_from_boot_to_disarmed(start_sitl: StartSitl, tmp_path: Path, controller: str) -> None:
-    sitl = start_sitl(*HOME, params=WIND)
+    # The sliding-mode loop runs here, not on board: at 10 times real time it needs 10 times the
+    # CPU, and a clean-clone CI run failed this test twice (0.26 and 0.48 m RMS, 1.4 and 3.1 m
+    # max; it passed alone and beside two CPU hogs, 158 of 2,348 setpoints late there). Its
+    # accuracy is measured at 5 times (0 late beside nothing). AUTO flies on board.
+    speedup = ACCURACY_SPEEDUP if controller == "smc" else SPEEDUP
+    sitl = start_sitl(*HOME, params=WIND, speedup=speedup)
     plan = plan_pond(tmp_path, HOME, 60, 40, "--flavour", "ardupilot")
-    r = _fly(sitl.endpoint, plan, controller=controller)
+    r = _fly(sitl.endpoint, plan, speedup=speedup, controller=controller)
     texts = _texts(r)
     # It booted a moment ago: arming was refused with its reasons until the EKF had settled.
     assert any(t.startswith("not armable yet") for t in texts), texts[:10]
@@ -83,7 +95,10 @@ def test_fly_from_boot_to_disarmed(start_sitl: StartSitl, tmp_path: Path, contro
         assert any(
             "position setpoints, pace kept 2 deg below the 30 deg tilt limit" in t for t in texts
         ), texts
-        assert m["rms_cross_track_m"] < 0.3 and m["max_cross_track_m"] < 1.0
+        assert m["rms_cross_track_m"] < 0.3 and m["max_cross_track_m"] < 1.0, (
+            m,
+            f"{r.setpoints_late} of {r.setpoints_sent} setpoints late",
+        )
     assert sitl.alive()  # nothing we sent hurt it
 
 
