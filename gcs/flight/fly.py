@@ -328,6 +328,7 @@ class FlightControl:
         self.divert_n_e_m: NorthEast | None = None
         self.held = False
         self.retask_requested = False
+        self.skipped: set[int] = set()  # sample way-points not to sample (`skip_sample`)
         self._wake: Callable[[], None] | None = None
 
     def retask(self) -> None:
@@ -338,6 +339,12 @@ class FlightControl:
         self.retask_requested = True
         if self._wake is not None:
             self._wake()
+
+    def skip_sample(self, index: int) -> None:
+        """Do not sample at way-point `index` of this flight's plan (another AUP sampled the
+        pond meanwhile): the vehicle passes it like a main way-point. A sample under way is
+        finished. The offboard loop only; AUTO flies its mission as uploaded."""
+        self.skipped.add(index)
 
     def hold(self) -> None:
         """Stop on the path where the vehicle is, in the air, until `resume` (from the next
@@ -650,7 +657,9 @@ class _Flight:
             )
         )
         for e in step.samples:
-            if e.reached:
+            if e.reached and self.control is not None and e.index in self.control.skipped:
+                self.note(f"sample way-point {e.index + 1} skipped: its pond was sampled meanwhile")
+            elif e.reached:
                 self._begin_sample(e.index)
             else:
                 self.note(f"sample way-point {e.index + 1} missed by the controller: not sampled")

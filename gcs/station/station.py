@@ -34,7 +34,12 @@ Contract
    heard again, disarmed, is back: it takes back the pieces of its plan still queued at the others
    (those being flown stay), and the pieces the others inherited and have not started are shared out
    again.
-6. ends when no work is left (``finished`` in the journal) or no AUP is left to do it (after
+6. with ``[mqtt]``, a pond's distress call (`on_reading`, `gcs.station.distress`) sends the AUP
+   that can be over the pond first: one in the air after the sample or line it is on
+   (`FlightControl.retask`), one on the ground next; between rounds it flies the pond at once,
+   not at the next round. The status shows each pond's call (waiting, sent, answered;
+   docs/farmbus.md).
+7. ends when no work is left (``finished`` in the journal) or no AUP is left to do it (after
    waiting ``fleet.rejoin_wait_s`` for one lost with its link to come back). Status:
    ``state_dir/status.json`` (rewritten every ``fleet.status_interval_s``) and the `on_status`
    callback: the local ``time_of_day`` and ``updated_at``, ``started_at``, ``elapsed_s`` (wall
@@ -140,6 +145,7 @@ class _Aup:
     fix: _Fix | None = None  # its latest GLOBAL_POSITION_INT, flying or not
     urgent: Segment | None = None  # a distress call's pond, to fly as soon as this sortie ends
     heard_s: float | None = None  # link time of its latest message
+    air_max_m_s: float = math.inf  # the fastest through the air seen while tracking (m/s)
 
 
 class Command(str, enum.Enum):
@@ -159,6 +165,7 @@ class _Fix:
     lon_deg: float
     alt_m: float
     heading_deg: float | None
+    vel_n_e_m_s: tuple[float, float] = (0.0, 0.0)  # over the ground
 
 
 @dataclass(slots=True)
@@ -432,7 +439,7 @@ class Station:
             if self.wind.protect:
                 self._call_waits(call.pond, "the fleet is down on the water in high wind")
                 continue
-            best = first_there(self._responders(seg), point)
+            best = first_there(self._responders(seg), point, self.farm_wind or (0.0, 0.0))
             if best is None:
                 self._call_waits(call.pond, "no AUP is free (lost, held, charging or busy)")
                 continue
@@ -453,7 +460,7 @@ class Station:
         the rest of a sample under way, or a take-off."""
         out = []
         for a in self._aups.values():
-            bad = (AupState.LOST, AupState.STRANDED, AupState.CHARGING, AupState.DONE)
+            bad = (AupState.LOST, AupState.STRANDED, AupState.CHARGING)
             if a.state in bad or a.held or a.urgent is not None or not self._can_fly(a, seg):
                 continue
             p = a.plan
@@ -464,7 +471,7 @@ class Station:
                 busy_s = climb_s  # a take-off, or one under way
             else:
                 busy_s = p.dwell_s if phase == "sample" else 0.0
-            out.append(Responder(a.config.sysid, pos, busy_s, p.speed_m_s))
+            out.append(Responder(a.config.sysid, pos, busy_s, p.speed_m_s, a.air_max_m_s))
         return out
 
     def _call_waits(self, pond: str, why: str) -> None:
@@ -482,7 +489,7 @@ class Station:
         pond = ix[k] if 0 <= k < len(ix) else None
         if pond is None:
             return
-        call = self._distress.answer(self.ponds.names[pond], self._clock())
+        call = self._distress.answer(self.ponds.names[pond], self._clock(), aup.config.sysid)
         self._sent.pop(self.ponds.names[pond], None)
         self._waiting_said.pop(self.ponds.names[pond], None)
         if call is not None and call.response_s is not None:
@@ -492,6 +499,25 @@ class Station:
                 sysid=aup.config.sysid,
                 response_s=round(call.response_s, 1),
             )
+            self._skip_elsewhere(aup, pond)
+
+    def _skip_elsewhere(self, sampler: _Aup, pond: int) -> None:
+        """A call's pond was just sampled by `sampler`: the flights under way of the others
+        that hold it ahead pass it without a sample (`FlightControl.skip_sample`)."""
+        assert self.ponds is not None
+        for a in self._aups.values():
+            seg = a.segment
+            if a is sampler or seg is None or a.control is None:
+                continue
+            for plan, k in self.ponds.waypoints_of(pond):
+                if plan == seg.plan and seg.start <= k <= seg.end:
+                    a.control.skip_sample(k - seg.start)
+                    self._log(
+                        "distress_skip",
+                        pond=self.ponds.names[pond],
+                        sysid=a.config.sysid,
+                        sampled_by=sampler.config.sysid,
+                    )
 
     def _record_progress(self, seg: Segment, done: int) -> None:
         if done <= 0:
@@ -961,7 +987,36 @@ class Station:
         if self.ponds is None:
             return []
         flying = [a.segment for a in self._aups.values() if a.segment is not None]
-        return self.ponds.view(self._resolved, flying, _local_iso)
+        rows = self.ponds.view(self._resolved, flying, _local_iso)
+        if self._distress is not None:
+            for row in rows:
+                row["call"] = self._call_view(row["name"])
+        return rows
+
+    def _call_view(self, pond: str) -> dict[str, Any] | None:
+        """`pond`'s distress call for the live map: waiting (and why), sent (to which AUP) or
+        answered (by which, in how long; until `merge_s` after its sample); None without one."""
+        assert self._distress is not None
+        now = self._clock()
+        call = self._distress.waiting.get(pond)
+        if call is not None:
+            sent = self._sent.get(pond)
+            return {
+                "state": "waiting" if sent is None else "sent",
+                "do_mg_l": call.do_mg_l,
+                "for_s": round(now - call.called_s, 1),
+                "sysid": sent,
+                "reason": self._waiting_said.get(pond) if sent is None else None,
+            }
+        done = self._distress.recent(pond, now)
+        if done is None or done.response_s is None:
+            return None
+        return {
+            "state": "answered",
+            "do_mg_l": done.do_mg_l,
+            "response_s": round(done.response_s, 1),
+            "sysid": done.sysid,
+        }
 
     def _write_status(self) -> None:
         doc = self.status()
@@ -989,6 +1044,7 @@ class Station:
         aup.heard_s = self._clock()
         if kind == "GLOBAL_POSITION_INT":
             aup.fix = _fix(msg)
+            self._note_air_speed(aup)
             return
         if kind == "HEARTBEAT" and int(msg.autopilot) != M.MAV_AUTOPILOT_INVALID:
             armed = int(msg.base_mode) & M.MAV_MODE_FLAG_SAFETY_ARMED
@@ -1021,6 +1077,22 @@ class Station:
         if charging and before is not None and before < ready <= aup.battery_pct:
             self._log("battery_ready", sysid=aup.config.sysid, battery_pct=aup.battery_pct)
             self._notify()
+
+    def _note_air_speed(self, aup: _Aup) -> None:
+        """Its air speed (ground velocity less its own wind estimate) while it tracks at cruise
+        with a settled estimate: the highest seen is what it can fly through the air (its tilt
+        limit), which a head wind's distress call estimate needs (`first_there`)."""
+        st, fix = aup.status, aup.fix
+        if st is None or fix is None or st.phase != "track" or aup.tracking_since_s is None:
+            return
+        if self._clock() - aup.tracking_since_s < self.config.wind.converge_s:
+            return
+        gn, ge = fix.vel_n_e_m_s
+        if math.hypot(gn, ge) < 0.8 * aup.plan.speed_m_s:  # slowing for a way-point
+            return
+        air = math.hypot(gn - st.w_hat_n_e_m_s[0], ge - st.w_hat_n_e_m_s[1])
+        if math.isfinite(air):
+            aup.air_max_m_s = air if math.isinf(aup.air_max_m_s) else max(aup.air_max_m_s, air)
 
     def command(self, command: Command, sysid: int | None, by: str) -> dict[int, str]:
         """An operator's command to AUP `sysid` (None: every AUP), from `by` (who or where
@@ -1234,8 +1306,19 @@ class Station:
         self.next_round_wall_s = time.time() + left_s / self.config.time_scale
         self._log("waiting", round=self.round + 1, in_s=round(left_s, 1))
         while (left_s := due_s - self._clock()) > 0:
+            if any(a.queue for a in self._aups.values()):
+                await self._fly_calls()
+                continue
             await asyncio.sleep(min(left_s, 1.0) / self.config.time_scale)
         self.next_round_wall_s = None
+
+    async def _fly_calls(self) -> None:
+        """Between rounds: the AUPs a distress call was sent to (`_dispatch_calls`) fly its
+        pond now, not at the next round; the others stay on the ground."""
+        for aup in self._aups.values():
+            if aup.state == AupState.DONE:
+                aup.state = AupState.WAITING
+        await asyncio.gather(*(self._worker(a) for a in self._aups.values()))
 
     async def _fly_round(self) -> StationSummary:
         """Fly what is left of this round; the summary says whether all of it was flown."""
@@ -1351,7 +1434,13 @@ def _fix(msg: Any) -> _Fix:
         heading = int(msg.hdg) / 100.0
     elif math.hypot(msg.vx, msg.vy) > 50:  # cm/s
         heading = math.degrees(math.atan2(msg.vy, msg.vx)) % 360.0
-    return _Fix(msg.lat / 1e7, msg.lon / 1e7, msg.relative_alt / 1000.0, heading)
+    return _Fix(
+        msg.lat / 1e7,
+        msg.lon / 1e7,
+        msg.relative_alt / 1000.0,
+        heading,
+        (msg.vx / 100, msg.vy / 100),
+    )
 
 
 def _local_iso(wall_s: float) -> str:

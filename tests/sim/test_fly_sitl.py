@@ -28,7 +28,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs.cli.main import main
 from gcs.core.errors import InputError
-from gcs.flight.fly import FlightResult, FlySettings, FlyStatus, fly, fly_fleet
+from gcs.flight.fly import FlightControl, FlightResult, FlySettings, FlyStatus, fly, fly_fleet
 from gcs.flight.report import flight_metrics, write_report
 from gcs.link.endpoint import MavlinkLink
 from gcs.planfile.read import FlyPlan, load_fly_plans
@@ -685,6 +685,36 @@ def test_ardupilot_lands_on_the_water_to_sample_and_takes_off_again(
         assert p.max_error_m < 1.0
     m = flight_metrics(r)
     assert (m["samples_done"], m["samples_total"]) == (3, 3)
+
+
+def test_a_pond_sampled_meanwhile_by_another_aup_is_passed_without_a_sample(
+    tmp_path: Path, sim_factory: Callable[..., tuple[SimProcess, int]]
+) -> None:
+    plan = _three_ponds(tmp_path)
+    _, port = sim_factory()
+    control = FlightControl()
+
+    def on_status(st: FlyStatus) -> None:  # while it samples the first pond: not the second
+        if st.phase == "sample":
+            control.skip_sample(1)
+
+    async def scenario() -> FlightResult:
+        async with MavlinkLink(f"udpin:127.0.0.1:{port}", time_scale=SPEEDUP) as link:
+            return await fly(
+                link,
+                plan,
+                FlySettings(position_rate_hz=RATE_HZ),
+                on_status=on_status,
+                control=control,
+            )
+
+    r = _run(scenario())
+    assert r.outcome == "landed", (r.outcome, r.message)
+    assert [p.index for p in r.pond_samples] == [0, 2]
+    assert [e.index for e in r.events] == [0, 1, 2]  # passed: resolved, like a main way-point
+    assert any("sample way-point 2 skipped" in n.text for n in r.notices)
+    over = [s for s in r.samples if math.dist((s.north_m, s.east_m), plan.waypoints_n_e_m[1]) < 3]
+    assert over and min(s.alt_m for s in over) > plan.alt_m - 0.5  # it did not go down
 
 
 def test_one_pond_is_a_sampling_plan_too(

@@ -3,14 +3,12 @@ station against three simulated AUPs, everything on 127.0.0.1: the page loads wi
 errors, shows every pond and every AUP, the markers move as the vehicles fly, a page without
 the token cannot command, and Hold pressed on the page holds the vehicles.
 
-Screenshots go to ``$HAUCS_TEST_ARTIFACTS`` (default: ``test-artifacts/`` in the checkout)."""
+Screenshots go to `tests.support.browser.artifacts`."""
 
 from __future__ import annotations
 
 import asyncio
 import math
-import os
-import shutil
 from pathlib import Path
 from typing import Any
 
@@ -20,33 +18,17 @@ import pytest
 from gcs.station.config import load_config
 from gcs.station.station import Station
 from gcs.web.server import WebSettings, serve
-from tests.conftest import ROOT
+from tests.support.browser import CHROMIUM, FLAGS, artifacts
 
 playwright = pytest.importorskip("playwright.async_api")
 
 TOKEN = "browser-token-0123456789"
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-FLAGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
 WALL_LIMIT_S = 240.0
 
 pytestmark = [
     pytest.mark.slow,
     pytest.mark.skipif(CHROMIUM is None, reason="no chromium (apt-get install chromium)"),
 ]
-
-
-def artifacts() -> Path:
-    folder = Path(os.environ.get("HAUCS_TEST_ARTIFACTS", ROOT / "test-artifacts"))
-    folder.mkdir(parents=True, exist_ok=True)
-    return folder
 
 
 def _dist_m(a: tuple[float, float], b: tuple[float, float]) -> float:

@@ -18,6 +18,7 @@ import pytest
 
 from gcs.bus.client import StationBus
 from gcs.station.config import load_config
+from gcs.station.distress import PondReading
 from gcs.station.station import Station
 from tests.support.broker import MOSQUITTO, Broker
 from tests.support.sim_process import free_udp_port
@@ -28,10 +29,10 @@ from tests.support.station_fleet import (
     small_farm,
 )
 
-pytestmark = [
-    pytest.mark.slow,
-    pytest.mark.skipif(MOSQUITTO is None, reason="no mosquitto (apt-get install mosquitto)"),
-]
+pytestmark = pytest.mark.slow
+needs_broker = pytest.mark.skipif(
+    MOSQUITTO is None, reason="no mosquitto (apt-get install mosquitto)"
+)
 
 USERS = {"station": "st-pw-1", "sensor": "se-pw-2", "server": "sv-pw-3"}
 ACL = """user station
@@ -49,6 +50,7 @@ def _reading(do_mg_l: float) -> bytes:
     return json.dumps({"do_mg_l": do_mg_l, "temp_c": 29.5, "time": now}).encode()
 
 
+@needs_broker
 def test_a_low_oxygen_reading_is_a_call_answered_when_its_pond_is_sampled(tmp_path: Path) -> None:
     broker = Broker(tmp_path / "broker", USERS, ACL)
     broker.start()
@@ -142,3 +144,50 @@ async def _fly(cfg: Path, broker: Broker) -> tuple[Any, list[dict[str, Any]], St
     finally:
         for t in (bus_task, listening, talking):
             t.cancel()
+
+
+def test_a_call_between_rounds_is_flown_at_once_and_the_next_round_starts_on_time(
+    tmp_path: Path,
+) -> None:
+    # The station's distress logic without the broker: the reading handed to it as the bus does.
+    home = (27.535, -80.352)
+    port = free_udp_port()
+    with fleet_simulator(tmp_path, port, home, 1, "--wind-e-m-s", "2"):
+        text = config_text(small_farm(tmp_path, home, ponds=2), port, [home])
+        text = text.replace(
+            "swath_m = 100.0",
+            'swath_m = 10.0\nmode = "sampling"\ndwell_s = 10.0\nsample_alt_m = 1.5\n'
+            "revisit_s = 600.0",
+        )
+        text = text.replace("[fleet]\n", "[fleet]\nrounds = 2\n")
+        text += '[mqtt]\nurl = "mqtt://127.0.0.1:1"\nfarm_id = "farm-1"\nusername = "station"\n'
+        cfg = tmp_path / "station.toml"
+        cfg.write_text(text)
+
+        async def scenario() -> Any:
+            station = Station(load_config(cfg))
+            run = asyncio.create_task(station.run())
+            while not any(e["event"] == "waiting" for e in station.events_since(0, 1000)):
+                await asyncio.sleep(0.05)
+            station.on_reading(PondReading("P2", 2.0, 29.5, dt.datetime.now(dt.UTC).timestamp()))
+            return await run
+
+        summary = asyncio.run(asyncio.wait_for(scenario(), WALL_LIMIT_S))
+    assert summary.finished and summary.rounds == 2, summary.message
+    ev = journal_events(cfg)
+    kinds = [e["event"] for e in ev]
+    wait, call = kinds.index("waiting"), kinds.index("distress")
+    assert wait < call < kinds.index("round", call)  # between the rounds
+    (sent,) = [e for e in ev if e["event"] == "distress_sent"]
+    (answer,) = [e for e in ev if e["event"] == "distress_sampled"]
+    assert sent["sysid"] == answer["sysid"] == 1 and sent["pond"] == answer["pond"] == "P2"
+    # It took off for the pond at once, sampled it and came home, alone: no round in between.
+    sortie = next(e for e in ev[call:] if e["event"] == "sortie")
+    assert sortie["start"] == sortie["end"] and sortie["t_s"] - ev[call]["t_s"] < 1.0
+    assert answer["response_s"] <= sent["eta_s"] + 30.0, (sent, answer)
+    end = next(e for e in ev[call:] if e["event"] == "sortie_end")
+    assert end["outcome"] == "landed"
+    rounds = [e for e in ev if e["event"] == "round"]
+    assert rounds[1]["t_s"] > end["t_s"]
+    # ... and the next round still began one revisit period after the first.
+    assert 600.0 - 1.0 <= rounds[1]["t_s"] - rounds[0]["t_s"] <= 600.0 + 10.0

@@ -25,9 +25,15 @@ def homes() -> list[tuple[float, float]]:
     return [(lat, lon + i * step) for i in range(3)]
 
 
-def config_text(farm: Path, port: int, homes: list[tuple[float, float]], **extra: str) -> str:
-    """A station configuration for `homes`, listening on `port`; `extra`: ``wind`` (the [wind]
-    table's lines) and top-level keys (``name = "value"`` lines as given)."""
+def config_text(
+    farm: Path,
+    port: int,
+    homes: list[tuple[float, float]],
+    speedup: float = SPEEDUP,
+    **extra: str,
+) -> str:
+    """A station configuration for `homes`, listening on `port`, at `speedup`; `extra`:
+    ``wind`` (the [wind] table's lines) and top-level keys (``name = "value"`` lines as given)."""
     aups = "".join(
         f"[[aup]]\nsysid = {i + 1}\nhome = [{h[0]!r}, {h[1]!r}]\n" for i, h in enumerate(homes)
     )
@@ -35,7 +41,7 @@ def config_text(farm: Path, port: int, homes: list[tuple[float, float]], **extra
     top = "".join(f"{k} = {v}\n" for k, v in extra.items())
     return (
         f'{top}farm = "{farm}"\nconnect = "udpin:127.0.0.1:{port}"\nstate_dir = "state"\n'
-        f"time_scale = {SPEEDUP}\n[plan]\nswath_m = 100.0\nspeed_m_s = 10.0\nalt_m = 7.0\n"
+        f"time_scale = {speedup}\n[plan]\nswath_m = 100.0\nspeed_m_s = 10.0\nalt_m = 7.0\n"
         f"[wind]\n{wind}\n[fleet]\nlost_after_s = 10.0\nposition_rate_hz = 10.0\n"
         f"status_interval_s = 10.0\ndiscovery_timeout_s = 10.0\n{aups}"
     )
@@ -92,11 +98,16 @@ def small_farm(folder: Path, home: tuple[float, float], ponds: int = 1) -> Path:
 
 
 def fleet_simulator(
-    folder: Path, port: int, home: tuple[float, float], vehicles: int, *extra: str
+    folder: Path,
+    port: int,
+    home: tuple[float, float],
+    vehicles: int,
+    *extra: str,
+    speedup: float = SPEEDUP,
 ) -> SimulatorProcess:
-    """`vehicles` simulated AUPs, 20 m apart from `home` eastwards, at SPEEDUP, 10 Hz, seed 5."""
+    """`vehicles` simulated AUPs, 20 m apart from `home` eastwards, at `speedup`, 10 Hz, seed 5."""
     return SimulatorProcess(
-        ["--vehicles", str(vehicles), *vehicle_args(home, port, SPEEDUP), "--home-spacing-m", "20",
+        ["--vehicles", str(vehicles), *vehicle_args(home, port, speedup), "--home-spacing-m", "20",
          *LOCKSTEP, "--position-rate-hz", "10", "--seed", "5", *extra],
         stderr_path=folder / "simulator.log",
     )  # fmt: skip

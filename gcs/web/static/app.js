@@ -8,6 +8,9 @@
     waiting: { color: "#2471a3", weight: 1.5, fillColor: "#aed6f1", fillOpacity: 0.45 },
     active: { color: "#b9770e", weight: 2.5, fillColor: "#f9e79f", fillOpacity: 0.6 },
     done: { color: "#1e8449", weight: 1.5, fillColor: "#abebc6", fillOpacity: 0.55 },
+    // A distress call (low dissolved oxygen): waiting or an AUP on its way; then answered.
+    distress: { color: "#c0392b", weight: 4, fillColor: "#f1948a", fillOpacity: 0.75 },
+    answered: { color: "#c0392b", weight: 2.5, fillColor: "#abebc6", fillOpacity: 0.55, dashArray: "5 4" },
   };
   const TRAIL_POINTS = 600;
   const EVENTS_SHOWN = 60;
@@ -88,10 +91,20 @@
       const pond = state.ponds[p.index];
       if (!pond) continue;
       pond.state = p.state;
-      pond.layer.setStyle(POND_STYLE[p.state] || POND_STYLE.waiting);
+      pond.call = p.call ? p.call.state : null;
+      const style = pond.call === "answered" ? "answered" : (pond.call ? "distress" : p.state);
+      pond.layer.setStyle(POND_STYLE[style] || POND_STYLE.waiting);
       const when = p.last_done_at ? "last done " + p.last_done_at.slice(11, 19) : "not done yet";
-      pond.layer.setTooltipContent(p.name + ": " + p.state + ", " + when);
+      pond.layer.setTooltipContent(p.name + ": " + p.state + ", " + when + callText(p.call));
     }
+  }
+
+  function callText(c) {
+    if (!c) return "";
+    const low = "; DISTRESS: DO " + c.do_mg_l.toFixed(1) + " mg/L, ";
+    if (c.state === "sent") return low + "AUP " + c.sysid + " on its way (" + Math.round(c.for_s) + " s)";
+    if (c.state === "waiting") return low + "waiting (" + (c.reason || "no AUP yet") + ")";
+    return low + "answered by AUP " + c.sysid + " in " + Math.round(c.response_s) + " s";
   }
 
   function aupIcon(a) {
@@ -153,6 +166,15 @@
     el("wind").textContent = "farm wind: " + farm + (st.protect ? " — PROTECTIVE LANDING" : "");
     el("summary").textContent = "round " + st.round + ": " + st.resolved + "/" + st.total +
       " way-points" + (st.time_of_day ? " at " + st.time_of_day : "");
+    const calls = el("calls");
+    calls.replaceChildren();
+    for (const p of st.ponds || []) {
+      if (!p.call) continue;
+      const li = document.createElement("li");
+      li.textContent = p.name + callText(p.call).slice(1);
+      if (p.call.state === "answered") li.className = "answered";
+      calls.appendChild(li);
+    }
     const body = el("fleet").tBodies[0];
     body.replaceChildren();
     const select = el("target");
@@ -194,8 +216,8 @@
       if (e.event === "wind") continue; // the farm wind is shown above the list
       const li = document.createElement("li");
       li.textContent = eventText(e);
-      if (["lost", "protect", "battery_low", "unassigned"].includes(e.event)) li.className = "bad";
-      if (["reassign", "awaiting_rejoin", "command", "held", "rejoined", "probe"].includes(e.event)) li.className = "warn";
+      if (["lost", "protect", "battery_low", "unassigned", "distress", "distress_waiting"].includes(e.event)) li.className = "bad";
+      if (["reassign", "awaiting_rejoin", "command", "held", "rejoined", "probe", "distress_sent"].includes(e.event)) li.className = "warn";
       list.prepend(li);
       while (list.children.length > EVENTS_SHOWN) list.lastChild.remove();
       markEvent(e);
