@@ -25,6 +25,7 @@ from gcs.bus.messages import BadMessage, encode, parse_reading, parse_weather, t
 from gcs.station.config import MqttConfig
 from gcs.station.distress import PondReading
 from gcs.station.station import Station
+from gcs.station.windguard import WeatherReading
 
 __all__ = ["OUTBOX", "StationBus"]
 
@@ -43,7 +44,7 @@ class StationBus:
         cfg: MqttConfig,
         ponds: Callable[[], Container[str]],
         on_reading: Callable[[PondReading], None],
-        on_weather: Callable[[Any], None] | None = None,
+        on_weather: Callable[[WeatherReading], None] | None = None,
     ) -> None:
         self.cfg = cfg
         self.topics = topics(cfg.farm_id)
@@ -58,10 +59,11 @@ class StationBus:
 
     @classmethod
     def attach(cls, station: Station) -> StationBus:
-        """The bus of `station` (its config's [mqtt]): readings to `Station.on_reading`, its
-        events and status out. Run it beside the station (`run`)."""
+        """The bus of `station` (its config's [mqtt]): readings to `Station.on_reading`, the
+        weather to `Station.on_weather`, its events and status out. Run it beside the station
+        (`run`)."""
         assert station.config.mqtt is not None
-        bus = cls(station.config.mqtt, station.pond_names, station.on_reading)
+        bus = cls(station.config.mqtt, station.pond_names, station.on_reading, station.on_weather)
         station.add_event_listener(bus.event)
         station.add_status_listener(bus.status)
         return bus

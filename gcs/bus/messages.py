@@ -14,11 +14,11 @@ from typing import Any
 
 from gcs.core.errors import InputError
 from gcs.station.distress import PondReading
+from gcs.station.windguard import WeatherReading
 
 __all__ = [
     "MAX_PAYLOAD_BYTES",
     "BadMessage",
-    "WeatherReading",
     "encode",
     "parse_reading",
     "parse_weather",
@@ -35,17 +35,6 @@ class BadMessage(InputError):
     def __init__(self, message: str, kind: str) -> None:
         super().__init__(message)
         self.kind = kind
-
-
-@dataclass(frozen=True, slots=True)
-class WeatherReading:
-    """A weather station's wind (towards north and east, m/s), its gusts (m/s, or None) and
-    when it was measured (Unix s)."""
-
-    wind_n_m_s: float
-    wind_e_m_s: float
-    gust_m_s: float | None
-    time_s: float
 
 
 @dataclass(frozen=True, slots=True)

@@ -36,6 +36,8 @@ have defaults)::
     hold_s = 5.0                   # the farm wind must stay above the limit this long
     wait_s = 300.0                 # on the water this long before one AUP probes the wind
     converge_s = 20.0              # an AUP's estimate counts once it tracked this long
+    gust_limit_m_s = 15.0          # a weather station's gust above this protects as well
+    weather_max_age_s = 120.0      # a weather reading (farm bus) older than this is ignored
 
     [fleet]
     rounds = 1                     # the farm this often, one round every plan.revisit_s (0: on)
@@ -113,6 +115,8 @@ class WindLimits:
     hold_s: float = 5.0
     wait_s: float = 300.0
     converge_s: float = 20.0
+    gust_limit_m_s: float = 15.0  # a weather station's gust above this protects as well
+    weather_max_age_s: float = 120.0  # a weather reading older than this is ignored
 
 
 @dataclass(frozen=True, slots=True)
@@ -299,6 +303,12 @@ def load_config(path: Path) -> StationConfig:
     if wind.resume_m_s > wind.limit_m_s:
         raise r.fail(
             "wind.resume_m_s", wind.resume_m_s, f"must not exceed wind.limit_m_s={wind.limit_m_s:g}"
+        )
+    if wind.gust_limit_m_s < wind.limit_m_s:
+        raise r.fail(
+            "wind.gust_limit_m_s",
+            wind.gust_limit_m_s,
+            f"must not be below wind.limit_m_s={wind.limit_m_s:g}",
         )
     fleet_t = r.table(doc, "fleet")
     r.known(fleet_t, tuple(f.name for f in fields(FleetLimits)), "fleet.")

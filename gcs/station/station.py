@@ -92,11 +92,13 @@ from gcs.station.distress import DistressBook, PondReading, Responder, Verdict, 
 from gcs.station.journal import Journal, Replay, replay
 from gcs.station.ponds import PondBook
 from gcs.station.windguard import (
+    WeatherReading,
     WindAction,
     WindGuard,
     WindReport,
     WindView,
     farm_wind,
+    fuse_wind,
 )
 from gcs.station.work import Segment, cut_at, length_m, remaining, share_out, sortie_m, split
 
@@ -228,6 +230,8 @@ class Station:
         self._cond: asyncio.Condition | None = None
         self.wind = WindGuard(config.wind)
         self.farm_wind: Vec2 | None = None
+        self._weather: WeatherReading | None = None  # the weather station's latest reading
+        self._weather_said = ""  # what the journal last said of the feed ("", fresh, stale)
         self._last_wind_log_s = -math.inf
         self.round = 0
         self._round_s = 0.0  # the round's start, link s
@@ -336,6 +340,26 @@ class Station:
             self._dispatch_calls()
         elif verdict is Verdict.MERGED:
             log.info("distress: %s at %.2f mg/L merged into its call", r.pond, r.do_mg_l)
+
+    def on_weather(self, r: WeatherReading) -> None:
+        """A weather station's reading from the farm bus: the newest fresh one takes part in
+        the farm wind (`gcs.station.windguard.fuse_wind`) until ``wind.weather_max_age_s``
+        after it was taken; an older one, or one from the future, is ignored (said once)."""
+        if self._fresh(r):
+            if self._weather is None or r.time_s >= self._weather.time_s:
+                self._weather = r
+            self._say_weather("fresh", gust_m_s=r.gust_m_s)
+        else:
+            self._say_weather("stale", age_s=round(self._wall() - r.time_s, 1))
+
+    def _fresh(self, r: WeatherReading) -> bool:
+        max_age_s = self.config.wind.weather_max_age_s
+        return -max_age_s < self._wall() - r.time_s <= max_age_s
+
+    def _say_weather(self, what: str, **fields: Any) -> None:
+        if self._weather_said != what and self._journal is not None:
+            self._weather_said = what
+            self._log("weather_feed", state=what, **fields)
 
     async def _changed(self) -> None:
         assert self._cond is not None
@@ -865,11 +889,21 @@ class Station:
             await asyncio.sleep(1.0 / self._link.time_scale)
             now = self._clock()
             self._dispatch_calls()  # a call that waited (high wind, nobody free) may go now
-            est, sources = farm_wind(now, self._wind_reports(), w.converge_s)
+            aups, sources = farm_wind(now, self._wind_reports(), w.converge_s)
+            weather = self._weather if self._weather and self._fresh(self._weather) else None
+            if self._weather is not None and weather is None:
+                self._say_weather("stale", age_s=round(self._wall() - self._weather.time_s, 1))
+            est = fuse_wind(aups, len(sources), weather)
             self.farm_wind = est
             if est is not None and now - self._last_wind_log_s >= _WIND_LOG_S:
                 self._last_wind_log_s = now
-                self._log("wind", n_m_s=round(est[0], 2), e_m_s=round(est[1], 2), sources=sources)
+                self._log(
+                    "wind",
+                    n_m_s=round(est[0], 2),
+                    e_m_s=round(est[1], 2),
+                    sources=sources,
+                    weather=weather is not None,
+                )
             probe = self._aups.get(self.wind.probe) if self.wind.probe is not None else None
             decision = self.wind.step(
                 WindView(
@@ -884,13 +918,23 @@ class Station:
                     ],
                     probe_busy=probe is not None
                     and (probe.state == AupState.FLYING or bool(probe.queue)),
+                    gust_m_s=weather.gust_m_s if weather is not None else None,
                 )
             )
             if decision is None:
                 continue
             speed = None if decision.wind_m_s is None else round(decision.wind_m_s, 2)
             if decision.action is WindAction.PROTECT:
-                self._log("protect", wind_m_s=speed, limit_m_s=w.limit_m_s)
+                gust = weather.gust_m_s if weather is not None else None
+                self._log(
+                    "protect",
+                    wind_m_s=speed,
+                    limit_m_s=w.limit_m_s,
+                    gust_m_s=gust,
+                    gust_limit_m_s=w.gust_limit_m_s,
+                    sources=sources,
+                    weather=weather is not None,
+                )
                 self._divert_all()
             elif decision.action is WindAction.RESUME:
                 self._log("resume", wind_m_s=speed, resume_m_s=w.resume_m_s)
@@ -953,9 +997,23 @@ class Station:
             "probe": self.wind.probe,
             "farm_wind_n_m_s": _round(wind[0]) if wind else None,
             "farm_wind_e_m_s": _round(wind[1]) if wind else None,
+            "weather": self._weather_view(),
             "round": self.round,
             "aups": aups,
             "ponds": self._pond_view(),
+        }
+
+    def _weather_view(self) -> dict[str, Any] | None:
+        """The weather station's latest reading and its age (wall s), whether it counts."""
+        r = self._weather
+        if r is None:
+            return None
+        return {
+            "wind_n_m_s": r.wind_n_m_s,
+            "wind_e_m_s": r.wind_e_m_s,
+            "gust_m_s": r.gust_m_s,
+            "age_s": round(self._wall() - r.time_s, 1),
+            "fresh": self._fresh(r),
         }
 
     def _link_state(self, a: _Aup) -> str:

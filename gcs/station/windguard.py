@@ -1,5 +1,14 @@
-"""The fleet's protection from high wind, without I/O: the farm wind from the AUPs' estimates,
-and when to go down onto the water, probe and go on (docs/architecture.md, "the station").
+"""The fleet's protection from high wind, without I/O: the farm wind from the AUPs' estimates
+and a weather station's readings, and when to go down onto the water, probe and go on
+(docs/architecture.md, "the station"; the weather feed: docs/farmbus.md).
+
+The farm wind (`fuse_wind`) is the inverse-variance weighted mean of the AUPs' converged
+estimates (`farm_wind`: each counted as one measurement of `AUP_SIGMA_M_S`) and the weather
+station's latest mean wind (`WEATHER_SIGMA_M_S`: a mast anemometer away from the ponds and at
+another height), while that reading is younger than ``wind.weather_max_age_s``. So the station
+alone decides before any AUP has converged (or while all are down on the water), and a fleet
+in the air outweighs it (two AUPs: 8 to 1). The weather station's gust counts on its own,
+against ``wind.gust_limit_m_s``.
 
 `WindGuard.step` is called once per second of the link's clock with what the station sees; it
 returns what to do, and the station does it (journal, divert, wake its workers). Nothing here
@@ -8,7 +17,9 @@ sleeps, reads a clock or touches a vehicle, so its rules are tested on virtual t
 ::
 
     CLEAR --wind > limit for hold_s--> PROTECT      every flying AUP lands on the water
-    PROTECT --wait_s, nobody flying--> PROBING      one AUP (the lowest sysid with work) goes on
+                (or gust > gust_limit)
+    PROTECT --wait_s, nobody flying--> PROBING      one AUP (the lowest sysid with work) goes on,
+                                                    unless the wind known is above the limit
     PROBING --its estimate < resume--> CLEAR        the others follow
     PROBING --wind > limit for hold_s--> PROTECT    it lands again, the wait starts over
     PROBING --probe done or lost-----> PROTECT      (waited already) another one is picked
@@ -25,17 +36,34 @@ from gcs.station.config import WindLimits
 
 __all__ = [
     "Guard",
+    "WeatherReading",
     "WindAction",
     "WindDecision",
     "WindGuard",
     "WindReport",
     "WindView",
     "farm_wind",
+    "fuse_wind",
 ]
 
 Vec2 = tuple[float, float]  # (north, east) m/s
 #: An AUP's estimate older than this (link s) is not used.
 REPORT_MAX_AGE_S = 3.0
+#: The spread of one AUP's converged adaptive estimate, and of a weather station's mean wind
+#: as a measure of the wind over the ponds at flight height (m/s): the weights of `fuse_wind`.
+AUP_SIGMA_M_S = 0.5
+WEATHER_SIGMA_M_S = 1.5
+
+
+@dataclass(frozen=True, slots=True)
+class WeatherReading:
+    """A weather station's wind (the air's motion towards north and east, m/s), its gusts (m/s,
+    or None) and when it was measured (Unix s)."""
+
+    wind_n_m_s: float
+    wind_e_m_s: float
+    gust_m_s: float | None
+    time_s: float
 
 
 @dataclass(frozen=True, slots=True)
@@ -69,6 +97,25 @@ def farm_wind(
     n = sum(r.w_hat_n_e_m_s[0] for r in used) / len(used)
     e = sum(r.w_hat_n_e_m_s[1] for r in used) / len(used)
     return (n, e), [r.sysid for r in used]
+
+
+def fuse_wind(
+    aups_n_e_m_s: Vec2 | None, n_aups: int, weather: WeatherReading | None
+) -> Vec2 | None:
+    """The farm wind (module doc) from `farm_wind`'s mean of `n_aups` estimates and a fresh
+    weather reading (None: none, or stale); None when neither is there."""
+    parts: list[tuple[Vec2, float]] = []
+    if aups_n_e_m_s is not None and n_aups > 0:
+        parts.append((aups_n_e_m_s, n_aups / AUP_SIGMA_M_S**2))
+    if weather is not None:
+        parts.append(((weather.wind_n_m_s, weather.wind_e_m_s), 1.0 / WEATHER_SIGMA_M_S**2))
+    if not parts:
+        return None
+    total = sum(w for _, w in parts)
+    return (
+        sum(v[0] * w for v, w in parts) / total,
+        sum(v[1] * w for v, w in parts) / total,
+    )
 
 
 class Guard(enum.Enum):
@@ -105,6 +152,7 @@ class WindView:
     flying: bool  # any AUP in the air
     ready: Sequence[int]  # AUPs in service with work queued (probe candidates)
     probe_busy: bool  # the probe is flying or has work queued
+    gust_m_s: float | None = None  # the weather station's, while fresh
 
 
 class WindGuard:
@@ -127,7 +175,8 @@ class WindGuard:
         w, now = self.limits, view.now_s
         est = view.wind_n_e_m_s
         speed = math.hypot(*est) if est is not None else None
-        if speed is not None and speed > w.limit_m_s:
+        gusty = view.gust_m_s is not None and view.gust_m_s > w.gust_limit_m_s
+        if (speed is not None and speed > w.limit_m_s) or gusty:
             if self._above_since_s is None:
                 self._above_since_s = now
         else:
@@ -140,6 +189,8 @@ class WindGuard:
         if self.state is Guard.PROTECT:
             assert self.since_s is not None
             if view.flying or now - self.since_s < w.wait_s or not view.ready:
+                return None
+            if self._above_since_s is not None:  # the weather station still says too much
                 return None
             self.state, self.probe = Guard.PROBING, min(view.ready)
             return WindDecision(WindAction.PROBE, speed, self.probe)

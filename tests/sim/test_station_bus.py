@@ -10,6 +10,7 @@ import asyncio
 import datetime as dt
 import json
 import math
+import time
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +21,7 @@ from gcs.bus.client import StationBus
 from gcs.station.config import load_config
 from gcs.station.distress import PondReading
 from gcs.station.station import Station
+from gcs.station.windguard import WeatherReading
 from tests.support.broker import MOSQUITTO, Broker
 from tests.support.sim_process import free_udp_port
 from tests.support.station_fleet import (
@@ -191,3 +193,63 @@ def test_a_call_between_rounds_is_flown_at_once_and_the_next_round_starts_on_tim
     assert rounds[1]["t_s"] > end["t_s"]
     # ... and the next round still began one revisit period after the first.
     assert 600.0 - 1.0 <= rounds[1]["t_s"] - rounds[0]["t_s"] <= 600.0 + 10.0
+
+
+def _await(station: Station, pred: Any) -> Any:
+    """Poll the running station's journal (in its own loop) until `pred(records)` is true."""
+
+    async def wait() -> None:
+        while not pred(station.events_since(0, 2000)):
+            await asyncio.sleep(0.02)
+
+    return wait()
+
+
+def test_the_weather_station_lands_the_fleet_before_any_aup_converged_and_a_stale_one_is_ignored(
+    fleet: Any,
+) -> None:
+    # The AUPs' own estimates count only after 120 s of tracking: until then the weather
+    # station's word is all there is.
+    wind = "limit_m_s = 6.0\nresume_m_s = 4.0\nwait_s = 20.0\nconverge_s = 120.0"
+    cfg = fleet(wind=wind)
+
+    def weather(speed_m_s: float, gust_m_s: float, age_s: float = 0.0) -> WeatherReading:
+        return WeatherReading(0.0, speed_m_s, gust_m_s, time.time() - age_s)
+
+    async def scenario() -> tuple[Any, float]:
+        station = Station(load_config(cfg))
+        run = asyncio.create_task(station.run())
+
+        def tracking() -> bool:
+            aups = station.status()["aups"]
+            return bool(aups) and all(a["phase"] == "track" for a in aups)
+
+        while not tracking():
+            await asyncio.sleep(0.02)
+        station.on_weather(weather(15.0, 20.0, age_s=300.0))  # five minutes old: ignored
+        t_stale = station.status()["t_s"]
+        while station.status()["t_s"] < t_stale + 15.0:  # three hold_s of the link's clock
+            await asyncio.sleep(0.02)
+        station.on_weather(weather(9.0, 12.0))
+        t_high = station.status()["t_s"]
+        await _await(station, lambda ev: any(e["event"] == "protect" for e in ev))
+        while not all(a["state"] == "on-water" for a in station.status()["aups"]):
+            await asyncio.sleep(0.02)
+        station.on_weather(weather(1.5, 3.0))  # calm again: the probe goes and the rest follow
+        return await run, t_high
+
+    summary, t_high = asyncio.run(asyncio.wait_for(scenario(), WALL_LIMIT_S))
+    assert summary.finished, summary.message
+    ev = journal_events(cfg)
+    (stale,) = [e for e in ev if e["event"] == "weather_feed" and e["state"] == "stale"][:1]
+    assert stale["age_s"] >= 299.0
+    (protect,) = [e for e in ev if e["event"] == "protect"]
+    # Not on the stale 15 m/s; on the fresh 9 m/s within hold_s (5 s) and a step, from the
+    # weather station alone (no AUP had converged), the AUPs' 3 m/s wind weighing nothing yet.
+    assert t_high <= protect["t_s"] <= t_high + 5.0 + 2.0
+    assert protect["sources"] == [] and protect["weather"] is True
+    assert protect["wind_m_s"] == pytest.approx(9.0)
+    diverted = [e for e in ev if e["event"] == "sortie_end" and e["outcome"] == "diverted"]
+    assert {e["sysid"] for e in diverted} == {1, 2, 3}
+    (resume,) = [e for e in ev if e["event"] == "resume"]
+    assert resume["wind_m_s"] < 4.0 and resume["t_s"] > protect["t_s"]

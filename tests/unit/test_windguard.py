@@ -8,13 +8,17 @@ import pytest
 
 from gcs.station.config import WindLimits
 from gcs.station.windguard import (
+    AUP_SIGMA_M_S,
     REPORT_MAX_AGE_S,
+    WEATHER_SIGMA_M_S,
     Guard,
+    WeatherReading,
     WindAction,
     WindGuard,
     WindReport,
     WindView,
     farm_wind,
+    fuse_wind,
 )
 
 LIMITS = WindLimits(limit_m_s=10.0, resume_m_s=7.0, hold_s=5.0, wait_s=300.0, converge_s=20.0)
@@ -28,9 +32,10 @@ def view(
     flying: bool = True,
     ready: tuple[int, ...] = (2, 3),
     probe_busy: bool = True,
+    gust_m_s: float | None = None,
 ) -> WindView:
     wind = None if speed_m_s is None else (0.0, speed_m_s)
-    return WindView(t_s, wind, sources if wind else (), flying, ready, probe_busy)
+    return WindView(t_s, wind, sources if wind else (), flying, ready, probe_busy, gust_m_s)
 
 
 def run(guard: WindGuard, t0_s: float, t1_s: float, speed_m_s: float | None, **kw: object) -> list:
@@ -127,3 +132,33 @@ def test_a_probe_that_finished_or_was_lost_is_replaced_at_once() -> None:
     assert g.state is Guard.PROTECT and g.probe is None
     nxt = run(g, 311, 312, None, flying=False, ready=(3,))  # no new wait_s
     assert [(d.action, d.probe) for _, d in nxt] == [(WindAction.PROBE, 3)]
+
+
+def test_the_farm_wind_weighs_the_aups_and_the_weather_station_by_their_spread() -> None:
+    ws = WeatherReading(0.0, 9.0, 12.0, 1_000.0)
+    assert fuse_wind(None, 0, None) is None
+    assert fuse_wind(None, 0, ws) == (0.0, 9.0)  # before any AUP converged: the station alone
+    assert fuse_wind((0.0, 3.0), 2, None) == (0.0, 3.0)
+    # Two AUPs at 3 m/s (each 1/0.5^2 = 4) and the station at 9 m/s (1/1.5^2): 8 to 0.44.
+    w_aups, w_ws = 2 / AUP_SIGMA_M_S**2, 1 / WEATHER_SIGMA_M_S**2
+    expected = (3.0 * w_aups + 9.0 * w_ws) / (w_aups + w_ws)
+    assert fuse_wind((0.0, 3.0), 2, ws) == pytest.approx((0.0, expected))
+    assert 3.0 < expected < 3.4
+
+
+def test_a_gust_above_its_limit_protects_even_in_a_mean_wind_below_the_limit() -> None:
+    g = WindGuard(LIMITS)
+    assert LIMITS.gust_limit_m_s == 15.0
+    assert run(g, 0, 10, 6.0, gust_m_s=14.0) == []
+    decisions = run(g, 10, 20, 6.0, gust_m_s=16.0)
+    assert [(t, d.action) for t, d in decisions] == [(15, WindAction.PROTECT)]
+
+
+def test_no_probe_is_launched_while_the_weather_station_says_the_wind_is_above_the_limit() -> None:
+    g = WindGuard(LIMITS)
+    run(g, 0, 6, 11.0)  # protect at 5; everyone down, the station's reading still 11 m/s
+    assert run(g, 6, 600, 11.0, sources=(), flying=False) == []
+    assert g.state is Guard.PROTECT
+    # It drops below the limit (not yet below resume): now the probe goes to tell.
+    decisions = run(g, 600, 602, 8.0, sources=(), flying=False)
+    assert [(t, d.action) for t, d in decisions] == [(600, WindAction.PROBE)]

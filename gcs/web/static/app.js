@@ -163,7 +163,11 @@
     const farm = st.farm_wind_n_m_s === null ? "not converged" :
       Math.hypot(st.farm_wind_n_m_s, st.farm_wind_e_m_s).toFixed(1) + " m/s from " +
       ((Math.atan2(-st.farm_wind_e_m_s, -st.farm_wind_n_m_s) * 180 / Math.PI + 360) % 360).toFixed(0) + "°";
-    el("wind").textContent = "farm wind: " + farm + (st.protect ? " — PROTECTIVE LANDING" : "");
+    const w = st.weather;
+    const station = !w ? "" : "; weather station " + Math.hypot(w.wind_n_m_s, w.wind_e_m_s).toFixed(1) +
+      " m/s" + (w.gust_m_s === null ? "" : ", gusts " + w.gust_m_s.toFixed(1)) +
+      (w.fresh ? "" : " (stale: " + Math.round(w.age_s) + " s old, ignored)");
+    el("wind").textContent = "farm wind: " + farm + station + (st.protect ? " — PROTECTIVE LANDING" : "");
     el("summary").textContent = "round " + st.round + ": " + st.resolved + "/" + st.total +
       " way-points" + (st.time_of_day ? " at " + st.time_of_day : "");
     const calls = el("calls");
