@@ -1,12 +1,14 @@
-"""The station's MQTT client (aiomqtt; docs/farmbus.md): it takes the ponds' readings and the
-weather from the farm bus, and publishes the station's events, status and AUP states.
+"""MQTT clients of the farm bus (aiomqtt; docs/farmbus.md): `BusClient`, the connection any of
+ours keeps (the station's, the central server's), and `StationBus`, the station's: it takes the
+ponds' readings, the weather and the server's relayed commands, and publishes the station's
+events, status, AUP states and plan.
 
-It never stops the station: a broker that is down or refuses the credentials is said once per
-outage and tried again (1 s, doubling to 30 s of wall time); what the station publishes
-meanwhile waits in an outbox (QoS 1, `OUTBOX` messages at most; the oldest are dropped and
-counted beyond that) and goes out in order once connected again. A message it cannot take
-(malformed, oversized, out of range, stale, an unknown pond) is counted by its reason and
-logged once per reason, then ignored.
+A client never stops its process: a broker that is down or refuses the credentials is said once
+per outage and tried again (1 s, doubling to 30 s of wall time); what is published meanwhile
+waits in an outbox (`OUTBOX` messages at most; the oldest are dropped and counted beyond that)
+and goes out in order once connected again, each message taken off only once the broker has it
+(QoS 1: its PUBACK). A message it cannot take (malformed, oversized, out of range, stale, an
+unknown pond) is counted by its reason and logged once per reason, then ignored.
 """
 
 from __future__ import annotations
@@ -16,18 +18,26 @@ import contextlib
 import logging
 import ssl
 from collections import Counter, deque
-from collections.abc import Callable, Container
+from collections.abc import Callable, Container, Sequence
 from typing import Any
 
 import aiomqtt
 
-from gcs.bus.messages import BadMessage, encode, parse_reading, parse_weather, topics
-from gcs.station.config import MqttConfig
+from gcs.bus.messages import (
+    BadMessage,
+    encode,
+    parse_command,
+    parse_reading,
+    parse_weather,
+    topics,
+)
+from gcs.core.errors import InputError
+from gcs.station.config import BrokerConfig, MqttConfig
 from gcs.station.distress import PondReading
 from gcs.station.station import Station
 from gcs.station.windguard import WeatherReading
 
-__all__ = ["OUTBOX", "StationBus"]
+__all__ = ["OUTBOX", "BusClient", "StationBus"]
 
 log = logging.getLogger(__name__)
 
@@ -35,38 +45,31 @@ OUTBOX = 10_000
 _RETRY_S = (1.0, 2.0, 4.0, 8.0, 16.0, 30.0)
 
 
-class StationBus:
-    """One station on the farm bus of `cfg`. `ponds()`: the farm's pond names now;
-    `on_reading`, `on_weather`: what the station does with a valid reading."""
+class BusClient:
+    """One connection to `broker` as `identifier` (a persistent session): `subscriptions`
+    (topic filter, QoS) are taken on every connect, each message goes to `handle(topic,
+    payload)` (a `BadMessage` it raises is counted and said once), `publish` queues in order.
+    `who` names it in the log ("farm bus", "server bus")."""
 
     def __init__(
         self,
-        cfg: MqttConfig,
-        ponds: Callable[[], Container[str]],
-        on_reading: Callable[[PondReading], None],
-        on_weather: Callable[[WeatherReading], None] | None = None,
+        broker: BrokerConfig,
+        identifier: str,
+        subscriptions: Sequence[tuple[str, int]],
+        handle: Callable[[str, bytes], None],
+        who: str = "farm bus",
     ) -> None:
-        self.cfg = cfg
-        self.topics = topics(cfg.farm_id)
-        self._ponds = ponds
-        self._on_reading = on_reading
-        self._on_weather = on_weather
+        self.broker = broker
+        self.identifier = identifier
+        self.subscriptions = tuple(subscriptions)
+        self._handle = handle
+        self.who = who
         self._outbox: deque[tuple[str, bytes, int, bool]] = deque()
         self._pending = asyncio.Event()
         self.connected = False
+        self.on_connect: Callable[[], None] | None = None
         self.counts: Counter[str] = Counter()  # received, published, bad:<reason>, dropped
         self._said: set[str] = set()
-
-    @classmethod
-    def attach(cls, station: Station) -> StationBus:
-        """The bus of `station` (its config's [mqtt]): readings to `Station.on_reading`, the
-        weather to `Station.on_weather`, its events and status out. Run it beside the station
-        (`run`)."""
-        assert station.config.mqtt is not None
-        bus = cls(station.config.mqtt, station.pond_names, station.on_reading, station.on_weather)
-        station.add_event_listener(bus.event)
-        station.add_status_listener(bus.status)
-        return bus
 
     def publish(
         self, topic: str, doc: dict[str, Any], *, qos: int = 1, retain: bool = False
@@ -78,64 +81,58 @@ class StationBus:
         self._outbox.append((topic, encode(doc), qos, retain))
         self._pending.set()
 
-    def event(self, rec: dict[str, Any]) -> None:
-        """A journal record, for ``haucs/<farm>/events``."""
-        self.publish(self.topics.events, rec)
-
-    def status(self, doc: dict[str, Any]) -> None:
-        """The station's status, for ``haucs/<farm>/status`` and each AUP's state topic
-        (retained: a client that connects later sees the latest at once)."""
-        self.publish(self.topics.status, doc, qos=0, retain=True)
-        for aup in doc.get("aups", []):
-            self.publish(self.topics.aup_state(int(aup["sysid"])), aup, qos=0, retain=True)
-
-    def handle(self, topic: str, payload: bytes) -> None:
-        """One message from the bus: a reading, the weather, or something counted and
-        ignored."""
+    def take(self, topic: str, payload: bytes) -> None:
+        """One message from the bus, to `handle`; one it refuses is counted and ignored."""
         self.counts["received"] += 1
         try:
-            if topic == self.topics.weather:
-                if self._on_weather is not None:
-                    self._on_weather(parse_weather(payload))
-                return
-            self._on_reading(parse_reading(topic, payload, self.cfg.farm_id, self._ponds()))
+            self._handle(topic, payload)
         except BadMessage as exc:
             self.counts[f"bad:{exc.kind}"] += 1
             said = str(exc) if exc.kind == "unknown-pond" else exc.kind  # each unknown pond named
             if said not in self._said:
                 self._said.add(said)
-                log.warning("farm bus: ignored: %s (said once; counted from now on)", exc)
+                log.warning("%s: ignored: %s (said once; counted from now on)", self.who, exc)
 
     def _client(self) -> aiomqtt.Client:
-        c = self.cfg
+        b = self.broker
         return aiomqtt.Client(
-            c.host,
-            c.port,
-            username=c.username,
-            password=c.password,
-            identifier=f"haucs-station-{c.farm_id}",
+            b.host,
+            b.port,
+            username=b.username,
+            password=b.password,
+            identifier=self.identifier,
             clean_session=False,
-            tls_context=ssl.create_default_context() if c.tls else None,
+            tls_context=ssl.create_default_context() if b.tls else None,
             keepalive=15,
         )
 
     async def run(self) -> None:
         """Connect, subscribe, carry messages both ways; reconnect for ever (cancel to stop)."""
+        try:
+            await self._connect_for_ever()
+        finally:
+            self.connected = False
+
+    async def _connect_for_ever(self) -> None:
         attempt = 0
+        b = self.broker
         while True:
             try:
                 async with self._client() as client:
                     self.connected, attempt = True, 0
-                    log.info("farm bus: connected to %s:%d", self.cfg.host, self.cfg.port)
-                    await client.subscribe(self.topics.readings, qos=1)
-                    await client.subscribe(self.topics.weather, qos=1)
+                    log.info("%s: connected to %s:%d", self.who, b.host, b.port)
+                    for topic, qos in self.subscriptions:
+                        await client.subscribe(topic, qos=qos)
+                    if self.on_connect is not None:
+                        self.on_connect()
                     await self._carry(client)
             except aiomqtt.MqttError as exc:
                 if self.connected or attempt == 0:
                     log.warning(
-                        "farm bus: %s:%d: %s; the station flies on and tries again",
-                        self.cfg.host,
-                        self.cfg.port,
+                        "%s: %s:%d: %s; carrying on without it and trying again",
+                        self.who,
+                        b.host,
+                        b.port,
                         exc,
                     )
                 self.connected = False
@@ -147,7 +144,7 @@ class StationBus:
         async def receive() -> None:
             async for msg in client.messages:
                 payload = msg.payload if isinstance(msg.payload, bytes) else b""
-                self.handle(str(msg.topic), payload)
+                self.take(str(msg.topic), payload)
 
         reader = asyncio.create_task(receive())
         try:
@@ -167,3 +164,102 @@ class StationBus:
             reader.cancel()
             with contextlib.suppress(asyncio.CancelledError, aiomqtt.MqttError):
                 await reader
+
+
+class StationBus:
+    """One station on the farm bus of `cfg`. `ponds()`: the farm's pond names now;
+    `on_reading`, `on_weather`: what the station does with a valid reading; `on_command`: with
+    a relayed command (what it did to each AUP, by sysid; `InputError` for an AUP it does not
+    fly); `plan()`: the plan's GeoJSON once made (published retained, once per run)."""
+
+    def __init__(
+        self,
+        cfg: MqttConfig,
+        ponds: Callable[[], Container[str]],
+        on_reading: Callable[[PondReading], None],
+        on_weather: Callable[[WeatherReading], None] | None = None,
+        on_command: Callable[..., dict[int, str]] | None = None,
+        plan: Callable[[], dict[str, Any] | None] | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.topics = topics(cfg.farm_id)
+        self._ponds = ponds
+        self._on_reading = on_reading
+        self._on_weather = on_weather
+        self._on_command = on_command
+        self._plan = plan
+        self._plan_sent = False
+        subscriptions = [(self.topics.readings, 1), (self.topics.weather, 1)]
+        if on_command is not None:
+            subscriptions.append((self.topics.command, 1))
+        self.client = BusClient(
+            cfg.broker, f"haucs-station-{cfg.farm_id}", subscriptions, self.handle
+        )
+
+    @classmethod
+    def attach(cls, station: Station) -> StationBus:
+        """The bus of `station` (its config's [mqtt]): readings to `Station.on_reading`, the
+        weather to `Station.on_weather`, relayed commands to `Station.command`; its events,
+        status and plan out. Run it beside the station (`run`)."""
+        assert station.config.mqtt is not None
+        bus = cls(
+            station.config.mqtt,
+            station.pond_names,
+            station.on_reading,
+            station.on_weather,
+            station.command,
+            station.plan_geojson,
+        )
+        station.add_event_listener(bus.event)
+        station.add_status_listener(bus.status)
+        return bus
+
+    @property
+    def counts(self) -> Counter[str]:
+        """received, published, bad:<reason>, dropped."""
+        return self.client.counts
+
+    @property
+    def connected(self) -> bool:
+        """Whether the broker is connected now."""
+        return self.client.connected
+
+    async def run(self) -> None:
+        """The connection (`BusClient.run`): cancel to stop."""
+        await self.client.run()
+
+    def event(self, rec: dict[str, Any]) -> None:
+        """A journal record, for ``haucs/<farm>/events``."""
+        self.client.publish(self.topics.events, rec)
+
+    def status(self, doc: dict[str, Any]) -> None:
+        """The station's status, for ``haucs/<farm>/status`` and each AUP's state topic
+        (retained: a client that connects later sees the latest at once); the plan with the
+        first status after it is made."""
+        if not self._plan_sent and self._plan is not None:
+            plan = self._plan()
+            if plan is not None:
+                self.client.publish(self.topics.plan, plan, qos=1, retain=True)
+                self._plan_sent = True
+        self.client.publish(self.topics.status, doc, qos=0, retain=True)
+        for aup in doc.get("aups", []):
+            self.client.publish(self.topics.aup_state(int(aup["sysid"])), aup, qos=0, retain=True)
+
+    def handle(self, topic: str, payload: bytes) -> None:
+        """One message from the bus: a reading, the weather, a command; `BadMessage` for
+        anything else."""
+        if topic == self.topics.weather:
+            if self._on_weather is not None:
+                self._on_weather(parse_weather(payload))
+            return
+        if topic == self.topics.command and self._on_command is not None:
+            cmd = parse_command(payload)
+            reply: dict[str, Any] = {"id": cmd.id, "command": cmd.command.value, "sysid": cmd.sysid}
+            try:
+                done = self._on_command(cmd.command, cmd.sysid, by=f"server ({cmd.by})")
+                reply |= {"ok": True, "result": {str(k): v for k, v in done.items()}}
+            except InputError as exc:
+                reply |= {"ok": False, "error": str(exc)}
+            self.client.publish(self.topics.command_reply, reply)
+            return
+        self._on_reading(parse_reading(topic, payload, self.cfg.farm_id, self._ponds()))

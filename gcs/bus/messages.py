@@ -14,18 +14,27 @@ from typing import Any
 
 from gcs.core.errors import InputError
 from gcs.station.distress import PondReading
+from gcs.station.station import Command
 from gcs.station.windguard import WeatherReading
 
 __all__ = [
+    "MAX_DOCUMENT_BYTES",
     "MAX_PAYLOAD_BYTES",
     "BadMessage",
+    "BusCommand",
     "encode",
+    "parse_command",
+    "parse_document",
     "parse_reading",
+    "parse_station_topic",
     "parse_weather",
     "topics",
 ]
 
-MAX_PAYLOAD_BYTES = 4096  # a reading is a few dozen bytes
+MAX_PAYLOAD_BYTES = 4096  # a reading or a command is a few dozen bytes
+MAX_DOCUMENT_BYTES = 8 * 1024 * 1024  # a station's status, event or plan (a farm's GeoJSON)
+#: What a station publishes, by the last level(s) of its topics (`parse_station_topic`).
+STATION_KINDS = ("status", "events", "plan", "command/reply")
 
 
 class BadMessage(InputError):
@@ -71,6 +80,21 @@ class Topics:
         """Where the station publishes AUP `sysid`'s state."""
         return f"haucs/{self.farm}/aup/{sysid}/state"
 
+    @property
+    def plan(self) -> str:
+        """Where the station publishes its plan (GeoJSON, retained)."""
+        return f"haucs/{self.farm}/plan"
+
+    @property
+    def command(self) -> str:
+        """Where the central server sends the station an operator's command."""
+        return f"haucs/{self.farm}/command"
+
+    @property
+    def command_reply(self) -> str:
+        """Where the station answers a command."""
+        return f"haucs/{self.farm}/command/reply"
+
 
 def topics(farm: str) -> Topics:
     """The topics of farm `farm`; `InputError` for an id MQTT cannot carry in a topic level."""
@@ -81,9 +105,9 @@ def topics(farm: str) -> Topics:
     return Topics(farm)
 
 
-def _object(payload: bytes, what: str) -> dict[str, Any]:
-    if len(payload) > MAX_PAYLOAD_BYTES:
-        raise BadMessage(f"{what}: {len(payload)} bytes, over {MAX_PAYLOAD_BYTES}", "size")
+def _object(payload: bytes, what: str, max_bytes: int = MAX_PAYLOAD_BYTES) -> dict[str, Any]:
+    if len(payload) > max_bytes:
+        raise BadMessage(f"{what}: {len(payload)} bytes, over {max_bytes}", "size")
     try:
         doc = json.loads(payload.decode("utf-8"), parse_constant=_no_constant)
     except (UnicodeDecodeError, ValueError) as exc:
@@ -151,6 +175,60 @@ def parse_weather(payload: bytes) -> WeatherReading:
             f"{what}: wind of {math.hypot(n, e):.1f} m/s is beyond 60 m/s", "field:wind"
         )
     return WeatherReading(n, e, gust, _time_s(doc, what))
+
+
+@dataclass(frozen=True, slots=True)
+class BusCommand:
+    """An operator's command relayed by the central server: its id (for the reply), what, to
+    which AUP (None: every AUP) and who sent it."""
+
+    id: str
+    command: Command
+    sysid: int | None
+    by: str
+
+
+def parse_command(payload: bytes) -> BusCommand:
+    """A command on ``haucs/<farm>/command``: ``{"id": "...", "command": "hold" | "resume" |
+    "return" | "land", "sysid": N or null, "by": "..."}``; `BadMessage` for anything else."""
+    what = "command"
+    doc = _object(payload, what)
+    unknown = sorted(set(doc) - {"id", "command", "sysid", "by"})
+    if unknown:
+        raise BadMessage(f"{what}: unknown field(s) {', '.join(unknown)}", "field:unknown")
+    cid, by = doc.get("id"), doc.get("by", "")
+    if not isinstance(cid, str) or not 0 < len(cid) <= 64:
+        raise BadMessage(f"{what}: id={cid!r} must be a string of 1-64 characters", "field:id")
+    if not isinstance(by, str) or len(by) > 200:
+        raise BadMessage(f"{what}: by={by!r} must be a string of at most 200", "field:by")
+    try:
+        command = Command(doc.get("command"))
+    except ValueError:
+        names = ", ".join(c.value for c in Command)
+        raise BadMessage(
+            f"{what}: command={doc.get('command')!r} is not one of {names}", "field:command"
+        ) from None
+    sysid = doc.get("sysid")
+    if sysid is not None and (
+        isinstance(sysid, bool) or not isinstance(sysid, int) or not 1 <= sysid <= 255
+    ):
+        raise BadMessage(f"{what}: sysid={sysid!r} must be 1..255 or null", "field:sysid")
+    return BusCommand(cid, command, sysid, by)
+
+
+def parse_station_topic(topic: str) -> tuple[str, str]:
+    """(farm, kind) of a topic a station publishes on (kind one of `STATION_KINDS`);
+    `BadMessage` for any other topic."""
+    parts = topic.split("/")
+    kind = "/".join(parts[2:])
+    if len(parts) < 3 or parts[0] != "haucs" or not parts[1] or kind not in STATION_KINDS:
+        raise BadMessage(f"topic {topic!r} is not one a station publishes on", "topic")
+    return parts[1], kind
+
+
+def parse_document(payload: bytes, what: str) -> dict[str, Any]:
+    """A station's JSON object (status, event, plan, command reply); `BadMessage` otherwise."""
+    return _object(payload, what, MAX_DOCUMENT_BYTES)
 
 
 def encode(doc: dict[str, Any]) -> bytes:

@@ -301,6 +301,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_fly_parser(sub)
     _add_demo_parser(sub)
     _add_station_parser(sub)
+    _add_server_parser(sub)
     sub.add_parser(
         "sim",
         help="run simulated AUPs that speak MAVLink over UDP (same as python -m sitl_harness)",
@@ -1124,6 +1125,59 @@ def _cmd_station(args: argparse.Namespace) -> int:
     if not summary.finished:
         sys.stderr.write(f"haucs: error: {summary.message}\n")
     return 0 if summary.finished else 1
+
+
+def _add_server_parser(sub: Any) -> None:
+    p = sub.add_parser(
+        "server",
+        help="the central server: several farms' stations over the farm bus, one page",
+        description=(
+            "Subscribe to every farm's topics on the MQTT broker of CONFIG (TOML), keep the "
+            "latest state of every station and AUP, serve one live-map page for all farms, "
+            "warn when AUPs of different farms come within separation_m, and relay an "
+            "operator's command to the right station. Keys: gcs/server/config.py and "
+            "docs/farmbus.md."
+        ),
+    )
+    p.add_argument("config", type=Path, help="server configuration (TOML)")
+    p.add_argument("-v", "--verbose", action="count", default=0, help="log to stderr")
+    p.set_defaults(func=_cmd_server)
+
+
+def _cmd_server(args: argparse.Namespace) -> int:
+    import asyncio
+    import signal
+
+    from gcs.core import aio
+    from gcs.server.central import CentralServer
+    from gcs.server.config import load_server_config
+
+    config = load_server_config(args.config)
+    _configure_logging(max(args.verbose, 1))  # its warnings (separation, the broker) matter
+
+    async def run() -> None:
+        task = asyncio.current_task()
+        assert task is not None
+        asyncio.get_running_loop().add_signal_handler(signal.SIGTERM, task.cancel)
+        server = CentralServer(config)
+        runner = await server.serve()
+        host, port = config.listen
+        farms = ", ".join(config.farms) if config.farms else "every farm"
+        sys.stderr.write(
+            f"haucs server: {farms} on {config.broker.host}:{config.broker.port}; page on "
+            f"http://{_url_host(host)}:{port}/\n"
+        )
+        try:
+            await server.run(runner)
+        finally:
+            await runner.cleanup()
+
+    try:
+        aio.run(run())
+    except asyncio.CancelledError:
+        sys.stderr.write("haucs server: stopped\n")
+        return 143
+    return 0
 
 
 def _http_address(text: str | None) -> tuple[str, int] | None:

@@ -60,21 +60,30 @@ have defaults)::
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
 
-import tomllib
-
 from gcs.core.errors import InputError, PlanError
 from gcs.core.frames import LatLon
+from gcs.core.tomlconf import Reader, load_toml
 from gcs.link.endpoint import parse_signing_key
 from gcs.planning.plan import PlanParams
 from gcs.planning.sorties import DEFAULT_RESERVE_PCT
 
-__all__ = ["AupConfig", "FleetLimits", "MqttConfig", "StationConfig", "WindLimits", "load_config"]
+__all__ = [
+    "AupConfig",
+    "BrokerConfig",
+    "FleetLimits",
+    "MqttConfig",
+    "StationConfig",
+    "WindLimits",
+    "load_config",
+    "read_broker",
+    "read_tiles",
+    "read_token",
+]
 
 _CONTROLLERS = ("smc", "smc-fixed", "p")
 _PLAN_KEYS = (
@@ -136,16 +145,23 @@ class FleetLimits:
 
 
 @dataclass(frozen=True, slots=True)
-class MqttConfig:
-    """The farm bus (docs/farmbus.md): the broker, the farm's id, the station's credentials,
-    and the dissolved-oxygen thresholds of distress calls (mg/L)."""
+class BrokerConfig:
+    """An MQTT broker and the credentials to log in with (the farm bus, docs/farmbus.md)."""
 
     host: str
     port: int
     tls: bool
-    farm_id: str
     username: str | None = None
     password: str | None = None  # from password_file
+
+
+@dataclass(frozen=True, slots=True)
+class MqttConfig:
+    """The farm bus (docs/farmbus.md): the broker, the farm's id, the station's credentials,
+    and the dissolved-oxygen thresholds of distress calls (mg/L)."""
+
+    broker: BrokerConfig
+    farm_id: str
     do_threshold_mg_l: float = 3.0
     pond_threshold_mg_l: tuple[tuple[str, float], ...] = ()
 
@@ -172,53 +188,7 @@ class StationConfig:
     mqtt: MqttConfig | None = None  # [mqtt]: the farm bus; None: none
 
 
-class _Reader:
-    def __init__(self, source: Path) -> None:
-        self.source = source
-
-    def fail(self, key: str, value: Any, fix: str) -> InputError:
-        return InputError(f"{self.source}: {key}={value!r} {fix}")
-
-    def number(self, table: dict[str, Any], key: str, where: str, default: float) -> float:
-        value = table.get(key, default)
-        if (
-            isinstance(value, bool)
-            or not isinstance(value, (int, float))
-            or not (math.isfinite(value) and value > 0)
-        ):
-            raise self.fail(where + key, value, "must be a number > 0")
-        return float(value)
-
-    def table(self, doc: dict[str, Any], key: str) -> dict[str, Any]:
-        value = doc.get(key, {})
-        if not isinstance(value, dict):
-            raise self.fail(key, value, f"must be a table ([{key}])")
-        return value
-
-    def known(self, table: dict[str, Any], allowed: tuple[str, ...], where: str) -> None:
-        for key in table:
-            if key not in allowed:
-                raise self.fail(
-                    where + key, table[key], f"is not a known key; use one of {', '.join(allowed)}"
-                )
-
-    def secret(self, doc: dict[str, Any], key: str, where: str = "") -> tuple[str, Path]:
-        """The one line of the file named by `key` (a token, a password) and its path."""
-        path = self.path(doc, key, None)
-        try:
-            return path.read_text(encoding="utf-8").strip(), path
-        except (OSError, UnicodeDecodeError) as exc:
-            raise self.fail(where + key, str(path), f"cannot be read ({exc})") from None
-
-    def path(self, doc: dict[str, Any], key: str, default: str | None) -> Path:
-        value = doc.get(key, default)
-        if not isinstance(value, str) or not value:
-            raise self.fail(key, value, "must be a path (a string, relative to this file)")
-        p = Path(value).expanduser()
-        return p if p.is_absolute() else self.source.parent / p
-
-
-def _aup(r: _Reader, index: int, raw: Any) -> AupConfig:
+def _aup(r: Reader, index: int, raw: Any) -> AupConfig:
     where = f"aup[{index}]."
     if not isinstance(raw, dict):
         raise r.fail(f"aup[{index}]", raw, "must be a table ([[aup]] with sysid and home)")
@@ -242,13 +212,8 @@ def _aup(r: _Reader, index: int, raw: Any) -> AupConfig:
 
 def load_config(path: Path) -> StationConfig:
     """Read and validate a station configuration file."""
-    r = _Reader(path)
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise InputError(f"{path}: cannot be read ({exc.strerror}); fix: check the path") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: not valid TOML ({exc}); fix: correct the file") from None
+    r = Reader(path)
+    doc = load_toml(path)
     r.known(
         doc,
         (
@@ -363,31 +328,8 @@ def load_config(path: Path) -> StationConfig:
                 "path (a string, relative to this file) or false (no log)",
             )
         tlog = r.path(doc, "tlog", None)
-    token = None
-    if "http_token_file" in doc:
-        token, token_path = r.secret(doc, "http_token_file")
-        if len(token) < 16 or any(c.isspace() for c in token):
-            raise r.fail(
-                "http_token_file",
-                str(token_path),
-                "must hold one token of 16 or more characters without spaces (e.g. the output "
-                "of: python3 -c 'import secrets; print(secrets.token_urlsafe(24))')",
-            )
-    tiles = doc.get("http_tiles_url")
-    if tiles is not None and (
-        not isinstance(tiles, str)
-        or not tiles.startswith(("https://", "http://"))
-        or not all(k in tiles for k in ("{z}", "{x}", "{y}"))
-    ):
-        raise r.fail(
-            "http_tiles_url",
-            tiles,
-            "must be a tile URL template with {z}, {x} and {y}, e.g. "
-            "https://tile.openstreetmap.org/{z}/{x}/{y}.png",
-        )
-    attribution = doc.get("http_tiles_attribution", "")
-    if not isinstance(attribution, str):
-        raise r.fail("http_tiles_attribution", attribution, "must be a string")
+    token = read_token(r, doc, "http_token_file")
+    tiles, attribution = read_tiles(r, doc, "http_")
     mqtt = _mqtt(r, doc["mqtt"]) if "mqtt" in doc else None
     return StationConfig(
         path,
@@ -409,12 +351,9 @@ def load_config(path: Path) -> StationConfig:
     )
 
 
-def _mqtt(r: _Reader, raw: Any) -> MqttConfig:
-    """The [mqtt] table."""
-    if not isinstance(raw, dict):
-        raise r.fail("mqtt", raw, "must be a table ([mqtt] with url and farm_id)")
-    keys = ("url", "farm_id", "username", "password_file", "do_threshold_mg_l")
-    r.known(raw, (*keys, "pond_threshold_mg_l"), "mqtt.")
+def read_broker(r: Reader, raw: dict[str, Any], where: str) -> BrokerConfig:
+    """`url` (``mqtt://HOST:PORT``, ``mqtts://`` for TLS), `username` and `password_file` of
+    table `raw` (`where`: its name in errors, e.g. ``mqtt.``)."""
     url = raw.get("url")
     parts = urlsplit(url) if isinstance(url, str) else None
     try:
@@ -428,19 +367,68 @@ def _mqtt(r: _Reader, raw: Any) -> MqttConfig:
         or port == -1
         or parts.path not in ("", "/")
     ):
-        raise r.fail("mqtt.url", url, "must be mqtt://HOST:PORT (or mqtts:// for TLS)")
+        raise r.fail(where + "url", url, "must be mqtt://HOST:PORT (or mqtts:// for TLS)")
     tls = parts.scheme == "mqtts"
+    user = raw.get("username")
+    if user is not None and (not isinstance(user, str) or not user):
+        raise r.fail(where + "username", user, "must be a non-empty string")
+    password = None
+    if "password_file" in raw:
+        password, pw_path = r.secret(raw, "password_file", where)
+        if user is None:
+            raise r.fail(where + "password_file", str(pw_path), f"needs {where}username beside it")
+    return BrokerConfig(
+        parts.hostname, port if port is not None else (8883 if tls else 1883), tls, user, password
+    )
+
+
+def read_token(r: Reader, doc: dict[str, Any], key: str) -> str | None:
+    """The bearer token in the file `key` names (None without the key): one token of 16 or
+    more characters without spaces."""
+    if key not in doc:
+        return None
+    token, token_path = r.secret(doc, key)
+    if len(token) < 16 or any(c.isspace() for c in token):
+        raise r.fail(
+            key,
+            str(token_path),
+            "must hold one token of 16 or more characters without spaces (e.g. the output "
+            "of: python3 -c 'import secrets; print(secrets.token_urlsafe(24))')",
+        )
+    return token
+
+
+def read_tiles(r: Reader, doc: dict[str, Any], prefix: str) -> tuple[str | None, str]:
+    """The live map's basemap: `prefix` + ``tiles_url`` (a template with {z}, {x}, {y}; None:
+    no basemap) and `prefix` + ``tiles_attribution``."""
+    tiles = doc.get(prefix + "tiles_url")
+    if tiles is not None and (
+        not isinstance(tiles, str)
+        or not tiles.startswith(("https://", "http://"))
+        or not all(k in tiles for k in ("{z}", "{x}", "{y}"))
+    ):
+        raise r.fail(
+            prefix + "tiles_url",
+            tiles,
+            "must be a tile URL template with {z}, {x} and {y}, e.g. "
+            "https://tile.openstreetmap.org/{z}/{x}/{y}.png",
+        )
+    attribution = doc.get(prefix + "tiles_attribution", "")
+    if not isinstance(attribution, str):
+        raise r.fail(prefix + "tiles_attribution", attribution, "must be a string")
+    return tiles, attribution
+
+
+def _mqtt(r: Reader, raw: Any) -> MqttConfig:
+    """The [mqtt] table."""
+    if not isinstance(raw, dict):
+        raise r.fail("mqtt", raw, "must be a table ([mqtt] with url and farm_id)")
+    keys = ("url", "farm_id", "username", "password_file", "do_threshold_mg_l")
+    r.known(raw, (*keys, "pond_threshold_mg_l"), "mqtt.")
+    broker = read_broker(r, raw, "mqtt.")
     farm_id = raw.get("farm_id")
     if not isinstance(farm_id, str) or not farm_id or any(c in farm_id for c in "/+# \0"):
         raise r.fail("mqtt.farm_id", farm_id, "must be a name without spaces, '/', '+' or '#'")
-    user = raw.get("username")
-    if user is not None and (not isinstance(user, str) or not user):
-        raise r.fail("mqtt.username", user, "must be a non-empty string")
-    password = None
-    if "password_file" in raw:
-        password, pw_path = r.secret(raw, "password_file", "mqtt.")
-        if user is None:
-            raise r.fail("mqtt.password_file", str(pw_path), "needs mqtt.username beside it")
     default = r.number(raw, "do_threshold_mg_l", "mqtt.", 3.0)
     per = raw.get("pond_threshold_mg_l", {})
     if not isinstance(per, dict):
@@ -448,13 +436,4 @@ def _mqtt(r: _Reader, raw: Any) -> MqttConfig:
     ponds = tuple(
         (str(name), r.number(per, name, "mqtt.pond_threshold_mg_l.", default)) for name in per
     )
-    return MqttConfig(
-        parts.hostname,
-        port if port is not None else (8883 if tls else 1883),
-        tls,
-        farm_id,
-        user,
-        password,
-        default,
-        ponds,
-    )
+    return MqttConfig(broker, farm_id, default, ponds)

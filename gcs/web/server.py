@@ -30,6 +30,7 @@ import asyncio
 import contextlib
 import functools
 import hmac
+import inspect
 import json
 import logging
 from collections.abc import Awaitable, Callable
@@ -45,11 +46,14 @@ from gcs.station.station import Command
 
 __all__ = [
     "MAX_BODY_BYTES",
+    "FleetDirectory",
     "FleetSource",
     "WebSettings",
     "make_app",
+    "make_farms_app",
     "parse_address",
     "serve",
+    "start_site",
 ]
 
 log = logging.getLogger(__name__)
@@ -73,8 +77,21 @@ class FleetSource(Protocol):
     def events_since(self, after_id: int, limit: int) -> list[dict[str, Any]]:
         """Journal records numbered above `after_id` (each with its ``id``), oldest first."""
 
-    def command(self, command: Command, sysid: int | None, by: str) -> dict[int, str]:
-        """Carry out an operator's command; what it did to each AUP."""
+    def command(
+        self, command: Command, sysid: int | None, by: str
+    ) -> dict[int, str] | Awaitable[dict[int, str]]:
+        """Carry out an operator's command (or relay it: awaitable); what it did to each AUP.
+        `InputError` for an AUP it does not fly, `OperationError` when it cannot now."""
+
+
+class FleetDirectory(Protocol):
+    """Several farms' fleets (the central server, `gcs.server`)."""
+
+    def farm_ids(self) -> list[str]:
+        """The farms heard of so far, in order."""
+
+    def source(self, farm: str) -> FleetSource | None:
+        """Farm `farm`'s fleet; None for a farm not heard of."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -87,11 +104,12 @@ class WebSettings:
     tiles_url: str | None = None
     tiles_attribution: str = ""
     push_hz: float = 2.0
+    token_key: str = "http_token_file"  # the configuration key of the token, for errors
 
 
-def parse_address(text: str) -> tuple[str, int]:
+def parse_address(text: str, what: str = "--http ") -> tuple[str, int]:
     """``HOST:PORT``, ``[IPV6]:PORT`` or ``PORT`` (on 127.0.0.1) -> (host, port);
-    `InputError` naming the value otherwise."""
+    `InputError` naming `what` and the value otherwise."""
     host, sep, port = text.strip().rpartition(":")
     if not sep:
         host = "127.0.0.1"
@@ -101,7 +119,7 @@ def parse_address(text: str) -> tuple[str, int]:
         host = ""  # an IPv6 address needs its brackets
     if not (host and port.isdigit() and 1 <= int(port) <= 65535):
         raise InputError(
-            f"--http {text!r} is not an address; give HOST:PORT (e.g. 127.0.0.1:8080) or a "
+            f"{what}{text!r} is not an address; give HOST:PORT (e.g. 127.0.0.1:8080) or a "
             "PORT in 1..65535 (served on 127.0.0.1)"
         )
     return host, int(port)
@@ -175,18 +193,81 @@ def _cross_site(request: web.Request) -> str | None:
     return None
 
 
-def make_app(source: FleetSource, settings: WebSettings) -> web.Application:
-    """The live map's aiohttp application for `source`."""
-    hub = _Hub(source, settings.push_hz)
+def _csp(settings: WebSettings) -> str:
     tiles_origin = ""
     if settings.tiles_url:  # {s} (Leaflet's sub-domains) as a CSP wildcard
         parts = urlsplit(settings.tiles_url)
         tiles_origin = f" {parts.scheme}://{parts.netloc.replace('{s}', '*')}"
-    csp = (
+    return (
         "default-src 'self'; script-src 'self'; style-src 'self'; connect-src 'self'; "
         f"img-src 'self' data:{tiles_origin}; frame-ancestors 'none'; base-uri 'none'; "
         "form-action 'none'"
     )
+
+
+def make_app(source: FleetSource, settings: WebSettings) -> web.Application:
+    """The live map's aiohttp application for `source` (a station): the page at ``/``, its
+    API under ``/api/``."""
+    hub = _Hub(source, settings.push_hz)
+    app = _base_app(settings, {}, "/api/status, /api/plan.geojson, /api/events, /api/commands")
+    _fleet_routes(app, "", lambda _request: source, lambda _request: hub, settings)
+
+    async def start_hub(_app: web.Application) -> None:
+        hub.start()
+
+    async def stop_hub(_app: web.Application) -> None:
+        await hub.stop()
+
+    app.on_startup.append(start_hub)
+    app.on_shutdown.append(stop_hub)
+    return app
+
+
+def make_farms_app(farms: FleetDirectory, settings: WebSettings) -> web.Application:
+    """The central server's application (docs/farmbus.md): the same page at ``/``,
+    ``/api/config`` with the farms, and each farm's API under ``/farm/<id>/api/``."""
+    hubs: dict[str, _Hub] = {}
+
+    def source_of(request: web.Request) -> FleetSource:
+        farm = request.match_info["farm"]
+        found = farms.source(farm)
+        if found is None:
+            known = ", ".join(farms.farm_ids()) or "none yet"
+            raise _NotFound(f"no farm {farm!r} has reported to this server (farms: {known})")
+        return found
+
+    def hub_of(request: web.Request) -> _Hub:
+        farm = request.match_info["farm"]
+        if farm not in hubs:
+            hubs[farm] = _Hub(source_of(request), settings.push_hz)
+            hubs[farm].start()
+        return hubs[farm]
+
+    app = _base_app(
+        settings,
+        {"farms": farms.farm_ids},
+        "/api/config, /farm/<id>/api/status, .../plan.geojson, .../events, .../commands",
+    )
+    _fleet_routes(app, "/farm/{farm}", source_of, hub_of, settings)
+
+    async def stop_hubs(_app: web.Application) -> None:
+        for hub in hubs.values():
+            await hub.stop()
+
+    app.on_shutdown.append(stop_hubs)
+    return app
+
+
+class _NotFound(Exception):
+    """A request for something this server does not have: 404 with this message."""
+
+
+def _base_app(
+    settings: WebSettings, extra: dict[str, Callable[[], Any]], paths: str
+) -> web.Application:
+    """The page, its static files, ``/api/config`` (with each `extra` key's value now), the
+    error middleware and the security headers."""
+    csp = _csp(settings)
 
     @web.middleware
     async def errors(
@@ -194,12 +275,13 @@ def make_app(source: FleetSource, settings: WebSettings) -> web.Application:
     ) -> web.StreamResponse:
         try:
             return await handler(request)
+        except _NotFound as exc:
+            return _error(404, str(exc))
         except web.HTTPException as exc:
             if exc.status < 400:
                 raise
             message = {
-                404: f"no such path: {request.path}; see /api/status, /api/plan.geojson, "
-                "/api/events, /api/commands",
+                404: f"no such path: {request.path}; see {paths}",
                 405: f"{request.method} is not allowed on {request.path}",
                 413: f"the request body is over {MAX_BODY_BYTES} bytes; a command is a small "
                 "JSON object",
@@ -207,7 +289,7 @@ def make_app(source: FleetSource, settings: WebSettings) -> web.Application:
             return _error(exc.status, message)
         except Exception:
             log.exception("live map: %s %s failed", request.method, request.path)
-            return _error(500, "internal error; the station's log has the details")
+            return _error(500, "internal error; the server's log has the details")
 
     async def headers(_request: web.Request, response: web.StreamResponse) -> None:
         response.headers["Content-Security-Policy"] = csp
@@ -225,19 +307,38 @@ def make_app(source: FleetSource, settings: WebSettings) -> web.Application:
                 "tiles_attribution": settings.tiles_attribution,
                 "commands": settings.token is not None,
                 "push_hz": settings.push_hz,
+                **{key: value() for key, value in extra.items()},
             }
         )
 
-    async def status(_request: web.Request) -> web.Response:
-        return _json(source.status())
+    app = web.Application(client_max_size=MAX_BODY_BYTES, middlewares=[errors])
+    app.on_response_prepare.append(headers)
+    app.router.add_get("/", page)
+    app.router.add_static("/static/", STATIC, follow_symlinks=False)
+    app.router.add_get("/api/config", config)
+    return app
 
-    async def plan(_request: web.Request) -> web.Response:
-        doc = source.plan_geojson()
+
+def _fleet_routes(
+    app: web.Application,
+    prefix: str,
+    source_of: Callable[[web.Request], FleetSource],
+    hub_of: Callable[[web.Request], _Hub],
+    settings: WebSettings,
+) -> None:
+    """A fleet's API under `prefix` + ``/api/`` (the module doc)."""
+
+    async def status(request: web.Request) -> web.Response:
+        return _json(source_of(request).status())
+
+    async def plan(request: web.Request) -> web.Response:
+        doc = source_of(request).plan_geojson()
         if doc is None:
             return _error(503, "the plan is not made yet; try again in a moment")
         return _json(doc, "application/geo+json")
 
     async def events(request: web.Request) -> web.Response:
+        source = source_of(request)
         after = _int_query(request, "after", 0, 0, 2**53)
         limit = _int_query(request, "limit", 200, 1, _MAX_EVENTS)
         if isinstance(after, web.Response):
@@ -248,6 +349,7 @@ def make_app(source: FleetSource, settings: WebSettings) -> web.Application:
         return _json({"events": found, "last_id": found[-1]["id"] if found else after})
 
     async def live(request: web.Request) -> web.StreamResponse:
+        source, hub = source_of(request), hub_of(request)
         why = _cross_site(request)
         if why is not None:
             return _error(403, f"a page of another site ({why}) may not watch the fleet")
@@ -267,10 +369,11 @@ def make_app(source: FleetSource, settings: WebSettings) -> web.Application:
         return ws
 
     async def commands(request: web.Request) -> web.Response:
+        source = source_of(request)
         if settings.token is None:
             return _error(
                 403,
-                "commands are off: the station's config has no http_token_file; the map is "
+                f"commands are off: the configuration has no {settings.token_key}; the map is "
                 "read-only",
             )
         why = _cross_site(request)
@@ -284,7 +387,7 @@ def make_app(source: FleetSource, settings: WebSettings) -> web.Application:
             what = "no Authorization header" if not given else "a wrong token"
             return _error(
                 401,
-                f"{what}; send Authorization: Bearer <the token of http_token_file>",
+                f"{what}; send Authorization: Bearer <the token of {settings.token_key}>",
                 **{"WWW-Authenticate": 'Bearer realm="haucs"'},
             )
         if request.content_type != "application/json":
@@ -300,6 +403,8 @@ def make_app(source: FleetSource, settings: WebSettings) -> web.Application:
         command, sysid = parsed
         try:
             result = source.command(command, sysid, by=f"http {request.remote or '?'}")
+            if inspect.isawaitable(result):
+                result = await result
         except InputError as exc:
             return _error(404, str(exc))
         except OperationError as exc:
@@ -312,26 +417,11 @@ def make_app(source: FleetSource, settings: WebSettings) -> web.Application:
             }
         )
 
-    app = web.Application(client_max_size=MAX_BODY_BYTES, middlewares=[errors])
-    app.on_response_prepare.append(headers)
-    app.router.add_get("/", page)
-    app.router.add_static("/static/", STATIC, follow_symlinks=False)
-    app.router.add_get("/api/config", config)
-    app.router.add_get("/api/status", status)
-    app.router.add_get("/api/plan.geojson", plan)
-    app.router.add_get("/api/events", events)
-    app.router.add_get("/api/live", live)
-    app.router.add_post("/api/commands", commands)
-
-    async def start_hub(_app: web.Application) -> None:
-        hub.start()
-
-    async def stop_hub(_app: web.Application) -> None:
-        await hub.stop()
-
-    app.on_startup.append(start_hub)
-    app.on_shutdown.append(stop_hub)
-    return app
+    app.router.add_get(prefix + "/api/status", status)
+    app.router.add_get(prefix + "/api/plan.geojson", plan)
+    app.router.add_get(prefix + "/api/events", events)
+    app.router.add_get(prefix + "/api/live", live)
+    app.router.add_post(prefix + "/api/commands", commands)
 
 
 _COMMAND_SHAPE = '{"command": "hold" | "resume" | "return" | "land", "sysid": N (omit: every AUP)}'
@@ -376,14 +466,19 @@ def _parse_command(doc: Any) -> tuple[Command, int | None] | str:
 async def serve(source: FleetSource, settings: WebSettings, host: str, port: int) -> web.AppRunner:
     """Serve the live map on host:port; the caller ends it with ``await runner.cleanup()``.
     `InputError` when the address cannot be bound."""
-    runner = web.AppRunner(make_app(source, settings), access_log=None, handle_signals=False)
+    return await start_site(make_app(source, settings), host, port)
+
+
+async def start_site(app: web.Application, host: str, port: int) -> web.AppRunner:
+    """Serve `app` on host:port; the caller ends it with ``await runner.cleanup()``.
+    `InputError` when the address cannot be bound."""
+    runner = web.AppRunner(app, access_log=None, handle_signals=False)
     await runner.setup()
     try:
         await web.TCPSite(runner, host, port).start()
     except OSError as exc:
         await runner.cleanup()
         raise InputError(
-            f"--http {host}:{port} cannot be served ({exc.strerror}); give a free port or "
-            "another address"
+            f"{host}:{port} cannot be served ({exc.strerror}); give a free port or another address"
         ) from None
     return runner

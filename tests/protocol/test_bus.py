@@ -15,9 +15,9 @@ import aiomqtt
 import pytest
 
 from gcs.bus.client import StationBus
-from gcs.station.config import MqttConfig
+from gcs.station.config import BrokerConfig, MqttConfig
 from gcs.station.distress import PondReading
-from tests.support.broker import MOSQUITTO, Broker
+from tests.support.broker import MOSQUITTO, Broker, until
 
 pytestmark = pytest.mark.skipif(
     MOSQUITTO is None, reason="no mosquitto (apt-get install mosquitto)"
@@ -45,7 +45,9 @@ def broker(tmp_path: Path) -> Iterator[Broker]:
 
 
 def station_bus(b: Broker, got: list[PondReading]) -> StationBus:
-    cfg = MqttConfig("127.0.0.1", b.port, False, "farm-1", "station", USERS["station"])
+    cfg = MqttConfig(
+        BrokerConfig("127.0.0.1", b.port, False, "station", USERS["station"]), "farm-1"
+    )
     return StationBus(cfg, lambda: {"P1", "P2"}, got.append)
 
 
@@ -58,17 +60,6 @@ def now_rfc3339() -> bytes:
     import datetime as dt
 
     return dt.datetime.now(dt.UTC).isoformat().encode()
-
-
-async def until(pred: Callable[[], bool], what: str) -> None:
-    async def wait() -> None:
-        while not pred():
-            await asyncio.sleep(0.01)
-
-    try:
-        await asyncio.wait_for(wait(), LIMIT_S)
-    except TimeoutError:
-        raise AssertionError(f"not within {LIMIT_S} s: {what}") from None
 
 
 def run(body: Callable[[], Awaitable[None]]) -> None:

@@ -181,12 +181,17 @@ def test_the_farm_bus_table_is_read_with_its_credentials_and_thresholds(tmp_path
     cfg.write_text(text + MQTT + extra)
     m = load_config(cfg).mqtt
     assert m is not None
-    assert (m.host, m.port, m.tls, m.farm_id) == ("127.0.0.1", 1884, False, "farm-1")
-    assert (m.username, m.password, m.do_threshold_mg_l) == ("st1", "pa55word", 3.0)
+    b = m.broker
+    assert (b.host, b.port, b.tls, m.farm_id) == ("127.0.0.1", 1884, False, "farm-1")
+    assert (b.username, b.password, m.do_threshold_mg_l) == ("st1", "pa55word", 3.0)
     assert m.pond_threshold_mg_l == (("North 7", 4.5),)
     cfg.write_text(text + MQTT.replace("mqtt://127.0.0.1:1884", "mqtts://broker.farm"))
     m = load_config(cfg).mqtt
-    assert m is not None and (m.host, m.port, m.tls) == ("broker.farm", 8883, True)
+    assert m is not None and (m.broker.host, m.broker.port, m.broker.tls) == (
+        "broker.farm",
+        8883,
+        True,
+    )
     cfg.write_text(text)
     assert load_config(cfg).mqtt is None
 

@@ -4,11 +4,13 @@ its queued messages, as a real farm's broker restarts)."""
 
 from __future__ import annotations
 
+import asyncio
 import getpass
 import shutil
 import socket
 import subprocess
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 MOSQUITTO = shutil.which("mosquitto") or (
@@ -77,3 +79,17 @@ class Broker:
             self.proc.terminate()
             self.proc.wait(10)
         self.proc = None
+
+
+async def until(pred: Callable[[], bool], what: str, limit_s: float = 30.0) -> None:
+    """Wait (polling every 10 ms of wall time) until `pred()`; an AssertionError naming `what`
+    after `limit_s` of wall time."""
+
+    async def wait() -> None:
+        while not pred():
+            await asyncio.sleep(0.01)
+
+    try:
+        await asyncio.wait_for(wait(), limit_s)
+    except TimeoutError:
+        raise AssertionError(f"not within {limit_s} s: {what}") from None

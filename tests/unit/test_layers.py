@@ -22,6 +22,7 @@ LAYERS = (
     "station",
     "bus",
     "web",
+    "server",
     "cli",
 )
 

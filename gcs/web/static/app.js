@@ -1,5 +1,8 @@
-// The farm's live map (docs/livemap.md): the plan from /api/plan.geojson, the fleet live from the
-// WebSocket /api/live, commands to POST /api/commands with the operator's token.
+// The farm's live map (docs/livemap.md): the plan from api/plan.geojson, the fleet live from the
+// WebSocket api/live, commands to POST api/commands with the operator's token. Served by the
+// central server (docs/farmbus.md), api/config lists the farms and each farm's API is under
+// farm/<id>/: the page shows the farm of ?farm=<id> (the first by default), every farm's
+// summary, the separation warnings and the other farms' AUPs in them.
 "use strict";
 
 (function () {
@@ -17,7 +20,7 @@
 
   const state = {
     ready: false, config: null, status: null, ponds: [], markers: {}, trails: {}, eventMarkers: [],
-    lastEventId: 0, messages: 0,
+    lastEventId: 0, messages: 0, base: "", farm: null, neighbours: {},
   };
   window.haucs = state; // for the browser tests and the curious operator
 
@@ -253,13 +256,83 @@
     updatePonds(st.ponds);
     updateAups(st.aups);
     updatePanel(st);
+    if (st.server) updateServer(st.server);
+  }
+
+  // ---- the central server: several farms --------------------------------------------------
+
+  function chooseFarm(farms) {
+    const asked = new URLSearchParams(location.search).get("farm");
+    state.farm = farms.includes(asked) ? asked : farms[0];
+    state.base = "farm/" + encodeURIComponent(state.farm) + "/";
+    el("farm").hidden = false;
+    el("server").hidden = false;
+    el("farm").addEventListener("change", () => {
+      location.search = "?farm=" + encodeURIComponent(el("farm").value);
+    });
+    addFarmOptions(farms);
+  }
+
+  function addFarmOptions(farms) {
+    const select = el("farm");
+    for (const f of farms) {
+      if ([...select.options].some((o) => o.value === f)) continue;
+      const o = document.createElement("option");
+      o.value = f;
+      o.textContent = "farm " + f;
+      select.appendChild(o);
+    }
+    select.value = state.farm;
+  }
+
+  function updateServer(sv) {
+    addFarmOptions(sv.farms.map((f) => f.farm));
+    const list = el("farms");
+    list.replaceChildren();
+    for (const f of sv.farms) {
+      const li = document.createElement("li");
+      const calls = f.calls ? ", " + f.calls + " distress call(s)" : "";
+      const silent = f.silent ? " — SILENT" + (f.status_age_s === null ? "" : " for " + Math.round(f.status_age_s) + " s") : "";
+      li.textContent = f.farm + ": round " + (f.round ?? "–") + ", " + (f.resolved ?? "–") + "/" +
+        (f.total ?? "–") + ", " + f.flying + "/" + f.aups + " AUPs flying" +
+        (f.lost ? ", " + f.lost + " lost" : "") + calls + (f.protect ? ", protective landing" : "") + silent;
+      if (f.silent || f.lost || f.calls) li.className = "bad";
+      if (f.farm === state.farm) li.classList.add("current");
+      list.appendChild(li);
+    }
+    const warn = el("separation");
+    warn.replaceChildren();
+    for (const c of sv.separation) {
+      const li = document.createElement("li");
+      li.textContent = "SEPARATION: " + c.farm_a + " AUP " + c.sysid_a + " and " + c.farm_b +
+        " AUP " + c.sysid_b + " " + c.distance_m.toFixed(1) + " m apart (under " + sv.separation_m + " m)";
+      warn.appendChild(li);
+    }
+    const seen = new Set();
+    for (const n of sv.neighbours) {
+      const key = n.farm + ":" + n.sysid;
+      seen.add(key);
+      const ll = [n.lat_deg, n.lon_deg];
+      if (!state.neighbours[key]) {
+        state.neighbours[key] = L.marker(ll, {
+          icon: L.divIcon({ className: "neighbour-icon", html: "⚠ " + escapeHtml(key), iconSize: [70, 20] }),
+          title: "farm " + n.farm + " AUP " + n.sysid,
+        }).addTo(map);
+      } else {
+        state.neighbours[key].setLatLng(ll);
+      }
+    }
+    for (const key of Object.keys(state.neighbours)) {
+      if (!seen.has(key)) { state.neighbours[key].remove(); delete state.neighbours[key]; }
+    }
   }
 
   let retryMs = 500;
 
   function connect() {
     const proto = location.protocol === "https:" ? "wss:" : "ws:";
-    const ws = new WebSocket(proto + "//" + location.host + "/api/live");
+    const url = new URL(state.base + "api/live", location.href);
+    const ws = new WebSocket(proto + "//" + url.host + url.pathname);
     ws.onopen = () => { el("conn").className = "conn up"; retryMs = 500; };
     ws.onmessage = (m) => {
       const doc = JSON.parse(m.data);
@@ -301,7 +374,7 @@
     reply.className = "";
     reply.textContent = command + "…";
     try {
-      const r = await fetch("/api/commands", {
+      const r = await fetch(state.base + "api/commands", {
         method: "POST",
         headers: { "Content-Type": "application/json", Authorization: "Bearer " + el("token").value },
         body: JSON.stringify(body),
@@ -321,7 +394,7 @@
 
   async function loadPlan() {
     for (;;) {
-      try { return await getJson("/api/plan.geojson"); }
+      try { return await getJson(state.base + "api/plan.geojson"); }
       catch (err) { await new Promise((r) => setTimeout(r, 1000)); }
     }
   }
@@ -332,7 +405,13 @@
       p.classList.toggle("collapsed");
       el("toggle").setAttribute("aria-expanded", String(!p.classList.contains("collapsed")));
     });
-    const config = await getJson("/api/config");
+    let config = await getJson("api/config");
+    while (config.farms !== undefined && config.farms.length === 0) {
+      el("summary").textContent = "no station has reported to this server yet";
+      await new Promise((r) => setTimeout(r, 2000));
+      config = await getJson("api/config");
+    }
+    if (config.farms !== undefined) chooseFarm(config.farms);
     state.config = config;
     makeMap(config);
     setUpControls(config);
