@@ -304,12 +304,14 @@ class Station:
         assert self._link is not None
         return self._link.clock()
 
-    def _log(self, event: str, **fields: Any) -> None:
+    def _log(self, event: str, **fields: Any) -> dict[str, Any]:
+        """Journal `event` (and tell the listeners: the farm bus, the live map); the record."""
         assert self._journal is not None
         rec = self._journal.write(event, **fields)
         log.info("%s %s", event, fields)
         for listener in self._event_listeners:
             listener(rec)
+        return rec
 
     def pond_names(self) -> frozenset[str]:
         """The farm's pond names (none before `prepare`)."""
@@ -1354,9 +1356,7 @@ class Station:
     def _new_round(self) -> None:
         self.round += 1
         self._resolved = {}
-        rec = self._journal.write("round", round=self.round) if self._journal else {}
-        self._round_s = float(rec["t_s"]) if rec else self._clock()
-        log.info("round %d", self.round)
+        self._round_s = float(self._log("round", round=self.round)["t_s"])
 
     async def _wait_round(self, due_s: float) -> None:
         """Wait (on the ground) until `due_s` on the link's clock, the next round's start."""
