@@ -49,6 +49,15 @@ def vehicle_args(
     return args if speedup is None else [*args, "--speedup", f"{speedup:g}"]
 
 
+def cpu_s_of(pid: int) -> float | None:
+    """User + system CPU seconds of process `pid` so far (Linux /proc), else None."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 class SimulatorProcess:
     """``python -m sitl_harness ARGS`` in a child process (its stderr goes to ``stderr_path``),
     run in ``cwd`` (default: ours)."""
@@ -126,11 +135,7 @@ class SimulatorProcess:
 
     def cpu_s(self) -> float | None:
         """User + system CPU seconds of the simulator so far (Linux /proc), else None."""
-        try:
-            fields = Path(f"/proc/{self.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            return None
-        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        return cpu_s_of(self.proc.pid)
 
     def stop(self, sig: int = signal.SIGTERM, timeout_s: float = 10.0) -> int:
         """End the simulator with ``sig`` (SIGKILL after timeout_s); its exit status

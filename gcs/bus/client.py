@@ -16,7 +16,9 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import ssl
+import time
 from collections import Counter, deque
 from collections.abc import Callable, Container, Sequence
 from typing import Any
@@ -42,6 +44,7 @@ __all__ = ["OUTBOX", "BusClient", "StationBus"]
 log = logging.getLogger(__name__)
 
 OUTBOX = 10_000
+_AGES_KEPT = 10_000
 _RETRY_S = (1.0, 2.0, 4.0, 8.0, 16.0, 30.0)
 
 
@@ -70,6 +73,11 @@ class BusClient:
         self.on_connect: Callable[[], None] | None = None
         self.counts: Counter[str] = Counter()  # received, published, bad:<reason>, dropped
         self._said: set[str] = set()
+
+    @property
+    def queued(self) -> int:
+        """Messages in the outbox, not yet taken by the broker."""
+        return len(self._outbox)
 
     def publish(
         self, topic: str, doc: dict[str, Any], *, qos: int = 1, retain: bool = False
@@ -189,6 +197,9 @@ class StationBus:
         self._on_command = on_command
         self._plan = plan
         self._plan_sent = False
+        self._wall = time.time
+        self._last_s: dict[str, float] = {}  # pond -> the time of its newest reading taken
+        self._ages_s: deque[float] = deque(maxlen=_AGES_KEPT)
         subscriptions = [(self.topics.readings, 1), (self.topics.weather, 1)]
         if on_command is not None:
             subscriptions.append((self.topics.command, 1))
@@ -241,7 +252,7 @@ class StationBus:
             if plan is not None:
                 self.client.publish(self.topics.plan, plan, qos=1, retain=True)
                 self._plan_sent = True
-        self.client.publish(self.topics.status, doc, qos=0, retain=True)
+        self.client.publish(self.topics.status, doc | {"bus": self.stats()}, qos=0, retain=True)
         for aup in doc.get("aups", []):
             self.client.publish(self.topics.aup_state(int(aup["sysid"])), aup, qos=0, retain=True)
 
@@ -262,4 +273,34 @@ class StationBus:
                 reply |= {"ok": False, "error": str(exc)}
             self.client.publish(self.topics.command_reply, reply)
             return
-        self._on_reading(parse_reading(topic, payload, self.cfg.farm_id, self._ponds()))
+        r = parse_reading(topic, payload, self.cfg.farm_id, self._ponds())
+        if r.time_s <= self._last_s.get(r.pond, -math.inf):
+            self.counts["repeats"] += 1  # QoS 1 sends again after a reconnection: judged once
+            return
+        self._last_s[r.pond] = r.time_s
+        self.counts["readings"] += 1
+        self._ages_s.append(self._wall() - r.time_s)
+        self._on_reading(r)
+
+    def stats(self) -> dict[str, Any]:
+        """The bus as the status shows it: connected, the counters, the outbox, and the age of
+        the readings on arrival (from the time they carry to their handling; p50, p99 over the
+        latest `_AGES_KEPT`, seconds)."""
+        ages = sorted(self._ages_s)
+
+        def pct(q: float) -> float | None:
+            return round(ages[min(len(ages) - 1, int(q * len(ages)))], 4) if ages else None
+
+        c = self.counts
+        return {
+            "connected": self.connected,
+            "received": c["received"],
+            "readings": c["readings"],
+            "repeats": c["repeats"],
+            "published": c["published"],
+            "dropped": c["dropped"],
+            "outbox": self.client.queued,
+            "bad": {k[4:]: v for k, v in c.items() if k.startswith("bad:")},
+            "reading_age_p50_s": pct(0.50),
+            "reading_age_p99_s": pct(0.99),
+        }

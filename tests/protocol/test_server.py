@@ -264,3 +264,43 @@ class _None:
 
 
 _NONE = _None()
+
+
+def test_haucs_server_serves_the_page_and_stops_on_sigterm(broker: Broker, tmp_path: Path) -> None:
+    import signal
+    import subprocess
+    import sys
+
+    from tests.support.broker import free_tcp_port
+
+    port = free_tcp_port()
+    (tmp_path / "server.pw").write_text(USERS["server"])
+    cfg = tmp_path / "server.toml"
+    cfg.write_text(
+        f'listen = "127.0.0.1:{port}"\n[mqtt]\nurl = "mqtt://127.0.0.1:{broker.port}"\n'
+        'username = "server"\npassword_file = "server.pw"\nfarms = ["a"]\n'
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "gcs.cli", "server", str(cfg)],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert proc.stderr is not None
+        first = proc.stderr.readline()
+        assert first.startswith("haucs server: a on 127.0.0.1:"), first
+        assert f"page on http://127.0.0.1:{port}/" in first
+
+        async def get() -> tuple[dict[str, Any], int]:
+            async with aiohttp.ClientSession() as http:
+                cfg_doc = await (await http.get(f"http://127.0.0.1:{port}/api/config")).json()
+                page = await http.get(f"http://127.0.0.1:{port}/")
+                return cfg_doc, page.status
+
+        doc, status = asyncio.run(get())
+        assert doc["farms"] == ["a"] and doc["commands"] is False and status == 200
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(10) == 143
+    finally:
+        if proc.poll() is None:
+            proc.kill()
