@@ -159,6 +159,8 @@ async def _round(cfg: Path, broker: Broker) -> tuple[StationSummary, dict[str, A
             await page.goto(base + "/")
             await page.wait_for_function("() => window.haucs.ready && window.haucs.status")
             while sum(p["state"] == "done" for p in station.status()["ponds"]) < CALL_AFTER_PONDS:
+                if run.done():  # ended before the call: say why
+                    return await run, seen
                 await asyncio.sleep(0.05)
             st = station.status()
             pond = _farthest_pond_left(st, centres)

@@ -1,5 +1,5 @@
 """`haucs server` end to end: two farms' stations, each flying its simulated AUP (lock-step,
-10x), a real Mosquitto (password file, ACL), the central server and its page in headless
+20x), a real Mosquitto (password file, ACL), the central server and its page in headless
 chromium; everything on 127.0.0.1.
 
 The two farms lie 20 m apart, so their AUPs fly within the 30 m separation: the server warns on
@@ -35,7 +35,7 @@ pytestmark = [
     pytest.mark.skipif(CHROMIUM is None, reason="no chromium (apt-get install chromium)"),
 ]
 
-SPEEDUP = 10.0
+SPEEDUP = 20.0
 HOME_A = (27.535, -80.352)
 HOME_B = (27.535 + 20.0 / 111_320.0, -80.352)  # 20 m north
 USERS = {"st-a": "pw-a-1", "st-b": "pw-b-2", "server": "pw-s-3"}

@@ -7,6 +7,7 @@ counted and ignored; the station's events reach the server in order."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import datetime as dt
 import json
 import math
@@ -159,7 +160,7 @@ def test_a_call_between_rounds_is_flown_at_once_and_the_next_round_starts_on_tim
         text = text.replace(
             "swath_m = 100.0",
             'swath_m = 10.0\nmode = "sampling"\ndwell_s = 10.0\nsample_alt_m = 1.5\n'
-            "revisit_s = 600.0",
+            "revisit_s = 300.0",
         )
         text = text.replace("[fleet]\n", "[fleet]\nrounds = 2\n")
         text += '[mqtt]\nurl = "mqtt://127.0.0.1:1"\nfarm_id = "farm-1"\nusername = "station"\n'
@@ -192,7 +193,7 @@ def test_a_call_between_rounds_is_flown_at_once_and_the_next_round_starts_on_tim
     rounds = [e for e in ev if e["event"] == "round"]
     assert rounds[1]["t_s"] > end["t_s"]
     # ... and the next round still began one revisit period after the first.
-    assert 600.0 - 1.0 <= rounds[1]["t_s"] - rounds[0]["t_s"] <= 600.0 + 10.0
+    assert 300.0 - 1.0 <= rounds[1]["t_s"] - rounds[0]["t_s"] <= 300.0 + 10.0
 
 
 def _await(station: Station, pred: Any) -> Any:
@@ -236,10 +237,15 @@ def test_the_weather_station_lands_the_fleet_before_any_aup_converged_and_a_stal
         while not all(a["state"] == "on-water" for a in station.status()["aups"]):
             await asyncio.sleep(0.02)
         station.on_weather(weather(1.5, 3.0))  # calm again: the probe goes and the rest follow
-        return await run, t_high
+        await _await(station, lambda ev: any(e["event"] == "resume" for e in ev))
+        while not all(a["state"] == "flying" for a in station.status()["aups"]):
+            await asyncio.sleep(0.02)
+        run.cancel()  # the rest of the farm is the wind test's (tests/sim/test_station.py)
+        with contextlib.suppress(asyncio.CancelledError):
+            await run
+        return t_high
 
-    summary, t_high = asyncio.run(asyncio.wait_for(scenario(), WALL_LIMIT_S))
-    assert summary.finished, summary.message
+    t_high = asyncio.run(asyncio.wait_for(scenario(), WALL_LIMIT_S))
     ev = journal_events(cfg)
     (stale,) = [e for e in ev if e["event"] == "weather_feed" and e["state"] == "stale"][:1]
     assert stale["age_s"] >= 299.0
@@ -253,3 +259,7 @@ def test_the_weather_station_lands_the_fleet_before_any_aup_converged_and_a_stal
     assert {e["sysid"] for e in diverted} == {1, 2, 3}
     (resume,) = [e for e in ev if e["event"] == "resume"]
     assert resume["wind_m_s"] < 4.0 and resume["t_s"] > protect["t_s"]
+    # ... the probe first, then the other two after it.
+    (probe,) = [e["sysid"] for e in ev if e["event"] == "probe"]
+    after = {e["sysid"] for e in ev[ev.index(resume) :] if e["event"] == "sortie"}
+    assert after | {probe} == {1, 2, 3} and probe not in after
