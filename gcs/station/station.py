@@ -1364,10 +1364,8 @@ class Station:
         self.next_round_wall_s = time.time() + left_s / self.config.time_scale
         self._log("waiting", round=self.round + 1, in_s=round(left_s, 1))
         while (left_s := due_s - self._clock()) > 0:
-            if any(a.queue for a in self._aups.values()):
-                await self._fly_calls()
-                continue
-            await asyncio.sleep(min(left_s, 1.0) / self.config.time_scale)
+            if await self._wait_until(lambda: any(a.queue for a in self._aups.values()), left_s):
+                await self._fly_calls()  # a distress call's pond, sent meanwhile (woken at once)
         self.next_round_wall_s = None
 
     async def _fly_calls(self) -> None:
