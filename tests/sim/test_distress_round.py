@@ -1,5 +1,5 @@
 """The farm bus's acceptance run: a distress call in the middle of a sampling round of the
-60-pond farm with two simulated AUPs (lock-step, 60x), a real Mosquitto (password file, ACL),
+60-pond farm with two simulated AUPs (lock-step, 120x), a real Mosquitto (password file, ACL),
 the station's live map open in headless chromium; everything on 127.0.0.1.
 
 When about half the ponds are done, the pond's sensor reports low dissolved oxygen from the
@@ -42,7 +42,7 @@ pytestmark = [
 FARM = ROOT / "missions" / "lh_farm_60_ponds.geojson"
 # The two first pads of missions/station_lh_farm_sampling.toml, 20 m apart on the west levee.
 HOMES = [(37.7012950344357, -89.47147483647495), (37.7012950344357, -89.47124776363626)]
-SPEEDUP = 60.0
+SPEEDUP = 120.0
 USERS = {"station": "st-pw-7", "sensor": "se-pw-8"}
 ACL = """user station
 topic readwrite haucs/lh/#
@@ -57,6 +57,8 @@ WALL_LIMIT_S = 300.0
 def _config(tmp_path: Path, port: int, broker: Broker) -> Path:
     (tmp_path / "mqtt.pw").write_text(USERS["station"])
     text = config_text(FARM, port, HOMES, speedup=SPEEDUP)
+    # 10 s of discovery is 0.08 s of wall time at 120x: give the simulator's start a minute.
+    text = text.replace("discovery_timeout_s = 10.0", "discovery_timeout_s = 60.0")
     text = text.replace(
         "swath_m = 100.0",
         'mode = "sampling"\nsample = "hover"\ndwell_s = 20.0\nsample_alt_m = 1.0\n'

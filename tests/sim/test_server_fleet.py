@@ -57,6 +57,7 @@ def _station_config(
     folder.mkdir()
     (folder / "mqtt.pw").write_text(USERS[f"st-{farm}"])
     text = config_text(small_farm(folder, home, ponds=3), port, [home], speedup=SPEEDUP)
+    text = text.replace("discovery_timeout_s = 10.0", "discovery_timeout_s = 60.0")
     text = text.replace("swath_m = 100.0", "swath_m = 10.0").replace(
         "status_interval_s = 10.0", "status_interval_s = 1.0"
     )
