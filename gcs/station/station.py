@@ -21,7 +21,9 @@ Contract
    others (docs/battery.md). Progress (resolved way-points) goes into the journal as it
    happens.
 4. watches: per-AUP phase, position, battery (SYS_STATUS), progress; the *farm wind* is the
-   mean of the adaptive wind estimates of the AUPs that have tracked for ``wind.converge_s``.
+   mean of the adaptive wind estimates of the AUPs that have tracked for ``wind.converge_s``,
+   fused with a fresh weather-station reading from the farm bus (`on_weather`,
+   `gcs.station.windguard.fuse_wind`).
    Above ``wind.limit_m_s`` for ``wind.hold_s``, every flying AUP is diverted to its
    *protective way-point* (the nearest point of water ``PROTECT_MARGIN_M`` inside a pond) and
    lands there; the interrupted work goes back to the front of its queue. After ``wind.wait_s`` on
