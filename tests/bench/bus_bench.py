@@ -53,7 +53,7 @@ from gcs.server.farms import FarmBook  # noqa: E402
 from gcs.server.relay import ServerBus  # noqa: E402
 from gcs.station.config import BrokerConfig  # noqa: E402
 from sitl_harness.process import SimulatorProcess, cpu_s_of, vehicle_args  # noqa: E402
-from tests.support.broker import Broker, until  # noqa: E402
+from tests.support.broker import Broker, farm_acl, until  # noqa: E402
 from tests.support.sim_process import free_udp_port  # noqa: E402
 
 FARM = ROOT / "missions" / "lh_farm_60_ponds.geojson"
@@ -111,11 +111,7 @@ async def _run(args: argparse.Namespace, restart: bool) -> dict[str, Any]:
         farm_ids = [f"f{i + 1}" for i in range(args.stations)]
         users = {"server": "pw-server"} | {f"st-{f}": f"pw-{f}" for f in farm_ids}
         users |= {f"sensor-{f}": f"pw-sensor-{f}" for f in farm_ids}
-        acl = "user server\ntopic read haucs/#\ntopic write haucs/+/command\n" + "".join(
-            f"user st-{f}\ntopic readwrite haucs/{f}/#\n"
-            f"user sensor-{f}\ntopic write haucs/{f}/pond/+/reading\n"
-            for f in farm_ids
-        )
+        acl = farm_acl({f"st-{f}": f for f in farm_ids}, {f"sensor-{f}": f for f in farm_ids})
         broker = Broker(folder / "broker", users, acl)
         broker.start()
         sims: list[SimulatorProcess] = []

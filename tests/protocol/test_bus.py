@@ -17,31 +17,22 @@ import pytest
 from gcs.bus.client import StationBus
 from gcs.station.config import BrokerConfig, MqttConfig
 from gcs.station.distress import PondReading
-from tests.support.broker import MOSQUITTO, Broker, until
+from tests.support.broker import MOSQUITTO, Broker, farm_acl, running, until
 
 pytestmark = pytest.mark.skipif(
     MOSQUITTO is None, reason="no mosquitto (apt-get install mosquitto)"
 )
 
 USERS = {"station": "st-pw-1", "sensor": "se-pw-2", "server": "sv-pw-3"}
-ACL = """user station
-topic readwrite haucs/farm-1/#
-user sensor
-topic write haucs/farm-1/pond/+/reading
-topic write haucs/farm-1/weather
-user server
-topic read haucs/#
-"""
+ACL = farm_acl({"station": "farm-1"}, {"sensor": "farm-1"})
 READING = b'{"do_mg_l": 2.1, "temp_c": 29.5, "time": "%s"}'
 LIMIT_S = 30.0
 
 
 @pytest.fixture
 def broker(tmp_path: Path) -> Iterator[Broker]:
-    b = Broker(tmp_path / "broker", USERS, ACL)
-    b.start()
-    yield b
-    b.stop()
+    with running(tmp_path / "broker", USERS, ACL) as b:
+        yield b
 
 
 def station_bus(b: Broker, got: list[PondReading]) -> StationBus:

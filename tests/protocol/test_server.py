@@ -23,23 +23,14 @@ from gcs.server.central import CentralServer
 from gcs.server.config import ServerConfig
 from gcs.station.config import BrokerConfig, MqttConfig
 from gcs.station.station import Command
-from tests.support.broker import MOSQUITTO, Broker, until
+from tests.support.broker import MOSQUITTO, Broker, farm_acl, running, until
 
 pytestmark = pytest.mark.skipif(
     MOSQUITTO is None, reason="no mosquitto (apt-get install mosquitto)"
 )
 
 USERS = {"st-a": "pw-a-1", "st-b": "pw-b-2", "server": "pw-s-3", "sensor": "pw-x-4"}
-ACL = """user st-a
-topic readwrite haucs/a/#
-user st-b
-topic readwrite haucs/b/#
-user server
-topic read haucs/#
-topic write haucs/+/command
-user sensor
-topic write haucs/a/pond/+/reading
-"""
+ACL = farm_acl({"st-a": "a", "st-b": "b"}, {"sensor": "a"})
 TOKEN = "server-token-0123456789"
 LAT, LON = 37.70, -89.47
 M_LON = 1 / (111_320.0 * math.cos(math.radians(LAT)))
@@ -48,10 +39,8 @@ PLAN = {"type": "FeatureCollection", "features": []}
 
 @pytest.fixture
 def broker(tmp_path: Path) -> Iterator[Broker]:
-    b = Broker(tmp_path / "broker", USERS, ACL)
-    b.start()
-    yield b
-    b.stop()
+    with running(tmp_path / "broker", USERS, ACL) as b:
+        yield b
 
 
 class FakeStation:

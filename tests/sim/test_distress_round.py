@@ -26,7 +26,7 @@ from gcs.station.config import load_config
 from gcs.station.station import Station, StationSummary
 from gcs.web.server import WebSettings, serve
 from tests.conftest import ROOT
-from tests.support.broker import MOSQUITTO, Broker
+from tests.support.broker import MOSQUITTO, Broker, farm_acl
 from tests.support.browser import CHROMIUM, FLAGS, artifacts
 from tests.support.sim_process import free_udp_port
 from tests.support.station_fleet import config_text, fleet_simulator, journal_events
@@ -44,11 +44,7 @@ FARM = ROOT / "missions" / "lh_farm_60_ponds.geojson"
 HOMES = [(37.7012950344357, -89.47147483647495), (37.7012950344357, -89.47124776363626)]
 SPEEDUP = 120.0
 USERS = {"station": "st-pw-7", "sensor": "se-pw-8"}
-ACL = """user station
-topic readwrite haucs/lh/#
-user sensor
-topic write haucs/lh/pond/+/reading
-"""
+ACL = farm_acl({"station": "lh"}, {"sensor": "lh"}, None)
 CALL_AFTER_PONDS = 25
 RESPONSE_LIMIT_S = 300.0
 WALL_LIMIT_S = 300.0

@@ -22,7 +22,7 @@ from gcs.server.central import CentralServer
 from gcs.server.config import ServerConfig
 from gcs.station.config import BrokerConfig, load_config
 from gcs.station.station import Station, StationSummary
-from tests.support.broker import MOSQUITTO, Broker, until
+from tests.support.broker import MOSQUITTO, Broker, farm_acl, until
 from tests.support.browser import CHROMIUM, FLAGS, artifacts
 from tests.support.sim_process import free_udp_port
 from tests.support.station_fleet import config_text, fleet_simulator, journal_events, small_farm
@@ -39,14 +39,7 @@ SPEEDUP = 20.0
 HOME_A = (27.535, -80.352)
 HOME_B = (27.535 + 20.0 / 111_320.0, -80.352)  # 20 m north
 USERS = {"st-a": "pw-a-1", "st-b": "pw-b-2", "server": "pw-s-3"}
-ACL = """user st-a
-topic readwrite haucs/a/#
-user st-b
-topic readwrite haucs/b/#
-user server
-topic read haucs/#
-topic write haucs/+/command
-"""
+ACL = farm_acl({"st-a": "a", "st-b": "b"})
 TOKEN = "server-token-0123456789"
 WALL_LIMIT_S = 240.0
 

@@ -23,7 +23,7 @@ from gcs.station.config import load_config
 from gcs.station.distress import PondReading
 from gcs.station.station import Station
 from gcs.station.windguard import WeatherReading
-from tests.support.broker import MOSQUITTO, Broker
+from tests.support.broker import MOSQUITTO, Broker, farm_acl
 from tests.support.sim_process import free_udp_port
 from tests.support.station_fleet import (
     config_text,
@@ -38,13 +38,7 @@ needs_broker = pytest.mark.skipif(
 )
 
 USERS = {"station": "st-pw-1", "sensor": "se-pw-2", "server": "sv-pw-3"}
-ACL = """user station
-topic readwrite haucs/farm-1/#
-user sensor
-topic write haucs/farm-1/pond/+/reading
-user server
-topic read haucs/#
-"""
+ACL = farm_acl({"station": "farm-1"}, {"sensor": "farm-1"})
 WALL_LIMIT_S = 200.0
 
 

@@ -5,12 +5,13 @@ its queued messages, as a real farm's broker restarts)."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import getpass
 import shutil
 import socket
 import subprocess
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 
 MOSQUITTO = shutil.which("mosquitto") or (
@@ -93,3 +94,34 @@ async def until(pred: Callable[[], bool], what: str, limit_s: float = 30.0) -> N
         await asyncio.wait_for(wait(), limit_s)
     except TimeoutError:
         raise AssertionError(f"not within {limit_s} s: {what}") from None
+
+
+def farm_acl(
+    stations: Mapping[str, str], sensors: Mapping[str, str] = {}, server: str | None = "server"
+) -> str:
+    """The ACL of docs/farmbus.md for `stations` and `sensors` (user -> farm id) and the
+    central server's user: a station reads and writes its farm's topics, a sensor writes its
+    farm's readings and weather, the server reads everything and writes commands."""
+    lines = []
+    for user, farm in stations.items():
+        lines += [f"user {user}", f"topic readwrite haucs/{farm}/#"]
+    for user, farm in sensors.items():
+        lines += [
+            f"user {user}",
+            f"topic write haucs/{farm}/pond/+/reading",
+            f"topic write haucs/{farm}/weather",
+        ]
+    if server is not None:
+        lines += [f"user {server}", "topic read haucs/#", "topic write haucs/+/command"]
+    return "\n".join(lines) + "\n"
+
+
+@contextlib.contextmanager
+def running(folder: Path, users: dict[str, str], acl: str) -> Iterator[Broker]:
+    """A `Broker` in `folder`, started, and stopped after."""
+    b = Broker(folder, users, acl)
+    b.start()
+    try:
+        yield b
+    finally:
+        b.stop()
