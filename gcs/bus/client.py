@@ -178,7 +178,8 @@ class StationBus:
     """One station on the farm bus of `cfg`. `ponds()`: the farm's pond names now;
     `on_reading`, `on_weather`: what the station does with a valid reading; `on_command`: with
     a relayed command (what it did to each AUP, by sysid; `InputError` for an AUP it does not
-    fly); `plan()`: the plan's GeoJSON once made (published retained, once per run)."""
+    fly); `plan()`: the plan's GeoJSON once made (published retained, once per run); `wall`:
+    Unix seconds, for the readings' age."""
 
     def __init__(
         self,
@@ -188,6 +189,7 @@ class StationBus:
         on_weather: Callable[[WeatherReading], None] | None = None,
         on_command: Callable[..., dict[int, str]] | None = None,
         plan: Callable[[], dict[str, Any] | None] | None = None,
+        wall: Callable[[], float] = time.time,
     ) -> None:
         self.cfg = cfg
         self.topics = topics(cfg.farm_id)
@@ -197,7 +199,7 @@ class StationBus:
         self._on_command = on_command
         self._plan = plan
         self._plan_sent = False
-        self._wall = time.time
+        self._wall = wall
         self._last_s: dict[str, float] = {}  # pond -> the time of its newest reading taken
         self._ages_s: deque[float] = deque(maxlen=_AGES_KEPT)
         subscriptions = [(self.topics.readings, 1), (self.topics.weather, 1)]

@@ -11,12 +11,12 @@ from typing import Any
 import pytest
 
 from gcs.cli.main import main
-from gcs.flight.fly import FlightControl, FlightResult, FlySettings, fly_fleet
+from gcs.flight.fly import FlightControl, FlightResult, FlySettings, fly, fly_fleet
 from gcs.flight.report import flight_metrics
 from gcs.link.endpoint import MavlinkLink
 from gcs.planfile.read import load_fly_plans
 from tests.ardupilot.conftest import SPEEDUP, StartSitl
-from tests.support.ponds import plan_pond
+from tests.support.ponds import plan_farm, plan_pond, ring
 from tests.support.radio import CuttableRadio
 
 HOME = (27.535, -80.352)
@@ -156,6 +156,51 @@ def test_sampling_on_the_water_or_hovering_and_on_again(
         assert r.landed_t_s is not None and r.landed_t_s > taken.end_t_s
     else:
         assert abs(taken.alt_m - 1.5) < 0.3
+
+
+@pytest.mark.slow
+def test_a_pond_another_aup_sampled_meanwhile_is_passed_without_a_sample(
+    start_sitl: StartSitl, tmp_path: Path
+) -> None:
+    """`FlightControl.skip_sample` (a distress call answered by another AUP, docs/farmbus.md)
+    on the real autopilot: three ponds in a row; told while at the first not to sample the
+    second, it samples the first and the third and flies over the second at its altitude."""
+    sitl = start_sitl(*HOME, params=SAMPLING)
+    lat0 = HOME[0] + 0.0003
+    m_lon = 1 / (111_000 * math.cos(math.radians(lat0)))
+    rings = [ring(lat0, HOME[1] + (20 + 60 * i) * m_lon, 40, 30) for i in range(3)]
+    args = (
+        "--flavour",
+        "ardupilot",
+        "--mode",
+        "sampling",
+        "--dwell-s",
+        "5",
+        "--sample-alt-m",
+        "1.5",
+    )
+    plan_path = plan_farm(tmp_path, "3-ponds", rings, HOME, *args)
+    (plan,) = load_fly_plans(plan_path)
+    control = FlightControl()
+
+    def on_status(st: Any) -> None:
+        if st.phase == "sample":
+            control.skip_sample(1)
+
+    async def run() -> FlightResult:
+        async with MavlinkLink(sitl.endpoint, time_scale=SPEEDUP) as link:
+            return await fly(link, plan, FlySettings(), on_status=on_status, control=control)
+
+    r = asyncio.run(asyncio.wait_for(run(), WALL_LIMIT_S))
+    _landed_well(r)
+    assert [p.index for p in r.pond_samples] == [0, 2]
+    assert all(p.complete for p in r.pond_samples)
+    assert any("sample way-point 2 skipped" in n.text for n in r.notices)
+    over = [s for s in r.samples if math.dist((s.north_m, s.east_m), plan.waypoints_n_e_m[1]) < 3]
+    lowest = min(s.alt_m for s in over)
+    print(f"passed pond 2 no lower than {lowest:.2f} m (plan {plan.alt_m:g} m)")
+    assert over and lowest > plan.alt_m - 1.0
+    assert sitl.alive()
 
 
 @pytest.mark.slow

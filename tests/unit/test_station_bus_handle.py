@@ -21,8 +21,8 @@ def reading(time: str, do: float = 6.0) -> bytes:
 
 def test_a_reading_again_or_older_than_the_pond_s_newest_is_judged_once() -> None:
     got: list[PondReading] = []
-    bus = StationBus(CFG, lambda: {"P1", "P2"}, got.append)
-    bus._wall = lambda: 1_766_000_000.25  # type: ignore[method-assign]  # 2025-12-17T19:33:20Z
+    wall = 1_766_000_000.25  # 2025-12-17T19:33:20.25Z
+    bus = StationBus(CFG, lambda: {"P1", "P2"}, got.append, wall=lambda: wall)
     topic = "haucs/f1/pond/P1/reading"
     bus.client.take(topic, reading("2025-12-17T19:33:20Z"))
     bus.client.take(topic, reading("2025-12-17T19:33:20Z"))  # the same again
