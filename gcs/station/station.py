@@ -898,6 +898,7 @@ class Station:
             if self._weather is not None and weather is None:
                 self._say_weather("stale", age_s=round(self._wall() - self._weather.time_s, 1))
             est = fuse_wind(aups, len(sources), weather)
+            gust = weather.gust_m_s if weather is not None else None
             self.farm_wind = est
             if est is not None and now - self._last_wind_log_s >= _WIND_LOG_S:
                 self._last_wind_log_s = now
@@ -922,14 +923,13 @@ class Station:
                     ],
                     probe_busy=probe is not None
                     and (probe.state == AupState.FLYING or bool(probe.queue)),
-                    gust_m_s=weather.gust_m_s if weather is not None else None,
+                    gust_m_s=gust,
                 )
             )
             if decision is None:
                 continue
             speed = None if decision.wind_m_s is None else round(decision.wind_m_s, 2)
             if decision.action is WindAction.PROTECT:
-                gust = weather.gust_m_s if weather is not None else None
                 self._log(
                     "protect",
                     wind_m_s=speed,
